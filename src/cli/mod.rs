@@ -1,0 +1,60 @@
+//! The clap command tree. Thin: every command parses its arguments, calls the library and prints.
+//!
+//! Commands that report numbers take `--json` and then print exactly one JSON object on stdout.
+//! Errors print one line on stderr (`error: ...`) and exit with status 1 (2 for usage errors).
+
+mod dataset;
+mod env;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use serde::Serialize;
+
+/// Graph-Guided Safe Diffuser: safe diffusion planning on Maze2D, with machine-checked theory.
+#[derive(Debug, Parser)]
+#[command(name = "g2sd", version, about, long_about = None)]
+struct Cli {
+    #[command(subcommand)]
+    noun: Noun,
+}
+
+#[derive(Debug, Subcommand)]
+enum Noun {
+    /// The Maze2D environment: replay MuJoCo traces, check the D4RL planner, render scenes.
+    #[command(subcommand)]
+    Env(env::EnvCmd),
+    /// The offline dataset: generate it as D4RL did, and summarise it.
+    #[command(subcommand)]
+    Dataset(dataset::DatasetCmd),
+}
+
+/// Parses the command line, runs the command and turns errors into a one-line message.
+pub fn run() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.noun {
+        Noun::Env(cmd) => env::run(cmd),
+        Noun::Dataset(cmd) => dataset::run(cmd),
+    };
+    match result {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {}", one_line(&err));
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// Joins an error and its causes into one line, outermost first.
+fn one_line(err: &anyhow::Error) -> String {
+    err.chain()
+        .map(|e| e.to_string())
+        .collect::<Vec<_>>()
+        .join(": ")
+}
+
+/// Prints one JSON object on stdout.
+pub(crate) fn print_json<T: Serialize>(value: &T) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string(value)?);
+    Ok(())
+}

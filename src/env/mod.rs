@@ -1,0 +1,1 @@
+//! The D4RL Maze2D environment, without MuJoCo.

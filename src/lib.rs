@@ -1,0 +1,4 @@
+//! g2sd: the Graph-Guided Safe Diffuser planner, its baselines, a faithful Maze2D-large
+//! environment, and machine-checked verification of the paper's theory.
+
+pub mod env;
