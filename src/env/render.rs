@@ -1,0 +1,226 @@
+//! Pictures of scenes: walls, free cells, unsafe sets, and optionally dataset states, paths and
+//! markers. Pure Rust (plotters) with an embedded font, so no system font is needed.
+//!
+//! The picture follows the layout string: columns (qpos y) run left to right and rows (qpos x)
+//! top to bottom.
+
+use std::path::Path;
+use std::sync::Once;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::{FontStyle, register_font};
+
+use super::EnvError;
+use super::scene::{Scene, UnsafeSet};
+
+/// DejaVu Sans (Bitstream Vera licence, `assets/fonts/DejaVu-LICENSE.txt`).
+const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
+
+/// Makes the embedded font available to plotters as `sans-serif`.
+pub fn register_fonts() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The embedded font is a valid TrueType file; failure here would be a build defect.
+        let _ = register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// What to draw on top of the scene.
+#[derive(Debug, Clone)]
+pub struct RenderOptions {
+    /// Image width in pixels; the height follows the maze's aspect ratio.
+    pub width: u32,
+    /// Title above the maze (defaults to the scene's name and description).
+    pub title: Option<String>,
+    /// Scattered states (e.g. a dataset sample), drawn as small dots.
+    pub points: Vec<[f64; 2]>,
+    /// Named polylines (trajectories, plans), drawn in distinct colours with a legend.
+    pub paths: Vec<(String, Vec<[f64; 2]>)>,
+    /// Named single points (start, goal, route nodes), drawn as labelled markers.
+    pub markers: Vec<(String, [f64; 2])>,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            width: 960,
+            title: None,
+            points: Vec::new(),
+            paths: Vec::new(),
+            markers: Vec::new(),
+        }
+    }
+}
+
+/// Colours of successive paths.
+const PALETTE: [RGBColor; 6] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(23, 190, 207),
+];
+
+/// Renders `scene` with `options` to `out` (PNG or SVG by extension), written atomically.
+///
+/// # Errors
+/// [`EnvError::Render`] for an unknown extension or a drawing failure; [`EnvError::Io`] when the
+/// file cannot be written.
+pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Result<(), EnvError> {
+    register_fonts();
+    let layout = scene.layout();
+    let width = options.width.max(200);
+    let height = ((width as f64) * layout.rows() as f64 / layout.cols() as f64) as u32 + 80;
+    let ext = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or_default()
+        .to_ascii_lowercase();
+    let tmp = out.with_extension(format!("{ext}.partial"));
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| EnvError::Io {
+            path: dir.display().to_string(),
+            source: e,
+        })?;
+    }
+    let result = match ext.as_str() {
+        "png" => draw(
+            BitMapBackend::new(&tmp, (width, height)).into_drawing_area(),
+            scene,
+            options,
+        ),
+        "svg" => draw(
+            SVGBackend::new(&tmp, (width, height)).into_drawing_area(),
+            scene,
+            options,
+        ),
+        other => Err(format!(
+            "cannot write {other:?} images; use a .png or .svg output path"
+        )),
+    };
+    match result {
+        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| EnvError::Io {
+            path: out.display().to_string(),
+            source: e,
+        }),
+        Err(message) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(EnvError::Render(message))
+        }
+    }
+}
+
+/// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
+fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
+    let (c, a, p) = match *set {
+        UnsafeSet::Disc { centre, radius } => (centre, [radius, radius], 2.0),
+        UnsafeSet::Superellipse {
+            centre,
+            half_axes,
+            power,
+        } => (centre, half_axes, power),
+    };
+    (0..=256)
+        .map(|i| {
+            let t = i as f64 / 256.0 * std::f64::consts::TAU;
+            let (co, si) = (t.cos(), t.sin());
+            let x = c[0] + a[0] * co.signum() * co.abs().powf(2.0 / p);
+            let y = c[1] + a[1] * si.signum() * si.abs().powf(2.0 / p);
+            (y, -x)
+        })
+        .collect()
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    scene: &Scene,
+    options: &RenderOptions,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let layout = scene.layout();
+    let (lo, hi) = layout.extent();
+    root.fill(&WHITE).map_err(err)?;
+    let title = options
+        .title
+        .clone()
+        .unwrap_or_else(|| format!("{}: {}", scene.name, scene.description));
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(lo[1]..hi[1], -hi[0]..-lo[0])
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("qpos y")
+        .y_desc("qpos x")
+        .y_label_formatter(&|v| format!("{:.0}", -v))
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(err)?;
+    let wall_colour = RGBColor(90, 90, 100);
+    chart
+        .draw_series(layout.walls().iter().map(|w| {
+            let (x, y) = (w.centre[0], w.centre[1]);
+            Rectangle::new(
+                [(y - 0.5, -(x - 0.5)), (y + 0.5, -(x + 0.5))],
+                wall_colour.filled(),
+            )
+        }))
+        .map_err(err)?;
+    for set in &scene.unsafe_sets {
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                outline(set),
+                RGBColor(220, 40, 40).mix(0.45).filled(),
+            )))
+            .map_err(err)?;
+    }
+    if !options.points.is_empty() {
+        chart
+            .draw_series(
+                options.points.iter().map(|p| {
+                    Circle::new((p[1], -p[0]), 1, RGBColor(30, 30, 200).mix(0.25).filled())
+                }),
+            )
+            .map_err(err)?;
+    }
+    for (i, (name, path)) in options.paths.iter().enumerate() {
+        let colour = PALETTE[i % PALETTE.len()];
+        chart
+            .draw_series(LineSeries::new(
+                path.iter().map(|p| (p[1], -p[0])),
+                colour.stroke_width(2),
+            ))
+            .map_err(err)?
+            .label(name.clone())
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 16, y)], colour.stroke_width(2))
+            });
+    }
+    for (name, p) in &options.markers {
+        let pos = (p[1], -p[0]);
+        chart
+            .draw_series(std::iter::once(
+                EmptyElement::at(pos)
+                    + Circle::new((0, 0), 5, BLACK.filled())
+                    + Text::new(name.clone(), (7, -14), ("sans-serif", 14)),
+            ))
+            .map_err(err)?;
+    }
+    if !options.paths.is_empty() {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
