@@ -1,4 +1,6 @@
 //! g2sd: the Graph-Guided Safe Diffuser planner, its baselines, a faithful Maze2D-large
 //! environment, and machine-checked verification of the paper's theory.
 
+pub mod dataset;
 pub mod env;
+pub mod io;
