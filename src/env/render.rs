@@ -78,7 +78,12 @@ pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Resul
         .and_then(|e| e.to_str())
         .unwrap_or_default()
         .to_ascii_lowercase();
-    let tmp = out.with_extension(format!("{ext}.partial"));
+    // The temporary keeps the real extension: the PNG encoder picks its format from it.
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = out.with_file_name(format!(".{stem}.partial.{ext}"));
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|e| EnvError::Io {
             path: dir.display().to_string(),
@@ -158,7 +163,7 @@ fn draw<DB: DrawingBackend>(
         .disable_mesh()
         .x_desc("qpos y")
         .y_desc("qpos x")
-        .y_label_formatter(&|v| format!("{:.0}", -v))
+        .y_label_formatter(&|v| format!("{:.0}", -v + 0.0))
         .label_style(("sans-serif", 13))
         .draw()
         .map_err(err)?;
@@ -215,6 +220,7 @@ fn draw<DB: DrawingBackend>(
     if !options.paths.is_empty() {
         chart
             .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)
             .label_font(("sans-serif", 13))
