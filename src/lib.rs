@@ -4,3 +4,4 @@
 pub mod dataset;
 pub mod env;
 pub mod io;
+pub mod nn;

@@ -1,0 +1,193 @@
+//! One-dimensional convolution with bias, channels last: `y[b, l, o] = bias[o] +
+//! Σ_{c, k} w[o, c, k] · x[b, l·stride + k − padding, c]`, PyTorch's `Conv1d` (dilation 1, one
+//! group, zero padding) on the transposed activation layout.
+//!
+//! Forward: the patch matrix of `x` (im2col) times the weight viewed as a `(in·k, out)` matrix, one
+//! gemm call. Backward: `∂w = ∂yᵀ · patches`, `∂patches = ∂y · w` folded back onto the signal
+//! (col2im), `∂bias = Σ ∂y`. A 1×1 convolution skips the patch matrix.
+
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+
+use super::NnError;
+use super::cpu::{
+    MatRef, Patches, column_sums, fill_rows, matmul, storage_slice, tensor_from, with_slice,
+};
+
+/// The convolution as a candle op; the three inputs are `x`, `weight` and `bias`.
+struct Conv1d {
+    patches: Patches,
+    out_channels: usize,
+}
+
+impl Conv1d {
+    fn rows(&self) -> usize {
+        self.patches.batch * self.patches.len_out
+    }
+
+    fn out_dims(&self) -> [usize; 3] {
+        [self.patches.batch, self.patches.len_out, self.out_channels]
+    }
+
+    fn forward(&self, x: &[f32], w: &[f32], b: &[f32]) -> Result<Vec<f32>> {
+        let p = &self.patches;
+        let mut y = vec![0f32; self.rows() * self.out_channels];
+        fill_rows(&mut y, b);
+        let cols;
+        let lhs = if p.is_identity() {
+            x
+        } else {
+            cols = p.gather(x);
+            &cols
+        };
+        matmul(
+            self.rows(),
+            self.out_channels,
+            p.width(),
+            &mut y,
+            true,
+            MatRef::row_major(lhs, p.width()),
+            MatRef::transposed(w, p.width()),
+        )?;
+        Ok(y)
+    }
+}
+
+impl CustomOp3 for Conv1d {
+    fn name(&self) -> &'static str {
+        "g2sd-conv1d"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let y = self.forward(
+            storage_slice(s1, l1)?,
+            storage_slice(s2, l2)?,
+            storage_slice(s3, l3)?,
+        )?;
+        Ok((CpuStorage::F32(y), Shape::from(self.out_dims().to_vec())))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let p = self.patches;
+        let (rows, width, outc) = (self.rows(), p.width(), self.out_channels);
+        with_slice(grad, |dy| {
+            with_slice(x, |xs| {
+                with_slice(w, |ws| {
+                    let cols;
+                    let patches = if p.is_identity() {
+                        xs
+                    } else {
+                        cols = p.gather(xs);
+                        &cols
+                    };
+                    let mut dw = vec![0f32; outc * width];
+                    matmul(
+                        outc,
+                        width,
+                        rows,
+                        &mut dw,
+                        false,
+                        MatRef::transposed(dy, outc),
+                        MatRef::row_major(patches, width),
+                    )?;
+                    let mut dcols = vec![0f32; rows * width];
+                    matmul(
+                        rows,
+                        width,
+                        outc,
+                        &mut dcols,
+                        false,
+                        MatRef::row_major(dy, outc),
+                        MatRef::row_major(ws, width),
+                    )?;
+                    let dx = if p.is_identity() {
+                        dcols
+                    } else {
+                        p.scatter(&dcols)
+                    };
+                    let db = column_sums(dy, outc);
+                    Ok((
+                        Some(tensor_from(dx, x, x.dims())?),
+                        Some(tensor_from(dw, w, w.dims())?),
+                        Some(tensor_from(db, b, b.dims())?),
+                    ))
+                })
+            })
+        })
+    }
+}
+
+fn shape_error(problem: String) -> NnError {
+    NnError::Shape {
+        op: "conv1d",
+        problem,
+    }
+}
+
+/// Convolves a `(batch, length, in)` signal with a `(out, in, k)` PyTorch-layout weight and an `(out)`
+/// bias, with the given stride and zero padding; returns `(batch, (length + 2·padding − k)/stride + 1,
+/// out)`. Differentiable in all three inputs.
+///
+/// # Errors
+/// [`NnError::Shape`] when the ranks or channel counts do not fit, the stride is zero, or the padded
+/// signal is shorter than the kernel; [`NnError::Candle`] for a non-`f32` or non-CPU tensor.
+pub fn conv1d(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> std::result::Result<Tensor, NnError> {
+    let (batch, len, cin) = x.dims3().map_err(|_| {
+        shape_error(format!(
+            "input must be (batch, length, channels), got {:?}",
+            x.dims()
+        ))
+    })?;
+    let (cout, win, k) = weight.dims3().map_err(|_| {
+        shape_error(format!(
+            "weight must be (out, in, k), got {:?}",
+            weight.dims()
+        ))
+    })?;
+    if win != cin || bias.dims() != [cout] {
+        return Err(shape_error(format!(
+            "input has {cin} channels, weight is {:?}, bias is {:?}: expected weight (out, {cin}, k) and bias (out)",
+            weight.dims(),
+            bias.dims()
+        )));
+    }
+    if stride == 0 || len + 2 * padding < k || cout == 0 || cin == 0 || k == 0 {
+        return Err(shape_error(format!(
+            "length {len} with padding {padding} cannot hold kernel {k} at stride {stride}"
+        )));
+    }
+    let op = Conv1d {
+        patches: Patches {
+            batch,
+            len_in: len,
+            len_out: (len + 2 * padding - k) / stride + 1,
+            channels: cin,
+            kernel: k,
+            stride,
+            padding,
+        },
+        out_channels: cout,
+    };
+    Ok(x.contiguous()?
+        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?)
+}

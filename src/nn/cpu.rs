@@ -1,0 +1,215 @@
+//! CPU plumbing shared by the custom ops: borrowing `f32` slices out of storages and tensors, the
+//! patch matrix of a one-dimensional convolution (im2col) and its adjoint (col2im), and a checked
+//! wrapper over the `gemm` kernel.
+
+use candle_core::{CpuStorage, Layout, Result, Storage, Tensor, bail};
+use rayon::prelude::*;
+
+/// The contiguous `f32` data of a custom op's input.
+pub(crate) fn storage_slice<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
+    let data = storage.as_slice::<f32>()?;
+    match layout.contiguous_offsets() {
+        Some((start, end)) => Ok(&data[start..end]),
+        None => bail!("custom op input is not contiguous: call .contiguous() first"),
+    }
+}
+
+/// Runs `f` on the contiguous `f32` data of a CPU tensor (copying only if it is strided).
+pub(crate) fn with_slice<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> Result<R>) -> Result<R> {
+    let t = t.contiguous()?;
+    let (storage, layout) = t.storage_and_layout();
+    match &*storage {
+        Storage::Cpu(cpu) => f(storage_slice(cpu, layout)?),
+        _ => bail!("the g2sd kernels run on the CPU device only"),
+    }
+}
+
+/// A CPU `f32` tensor of the given shape holding `data`.
+pub(crate) fn tensor_from(data: Vec<f32>, like: &Tensor, dims: &[usize]) -> Result<Tensor> {
+    Tensor::from_vec(data, dims, like.device())
+}
+
+/// Geometry of a patch matrix. `X` is a `(batch, len_in, channels)` signal; the patch matrix `P` has
+/// `batch · len_out` rows and `channels · kernel` columns, with
+/// `P[(b, l), c·kernel + k] = X[b, l·stride + k − padding, c]` (zero where that index falls outside
+/// the signal). The column order (channel major, tap minor) matches PyTorch's weight layouts.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Patches {
+    pub batch: usize,
+    pub len_in: usize,
+    pub len_out: usize,
+    pub channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub padding: usize,
+}
+
+impl Patches {
+    /// Number of columns of the patch matrix.
+    pub fn width(&self) -> usize {
+        self.channels * self.kernel
+    }
+
+    /// True when the patch matrix is the signal itself (a 1×1 convolution).
+    pub fn is_identity(&self) -> bool {
+        self.kernel == 1 && self.stride == 1 && self.padding == 0 && self.len_in == self.len_out
+    }
+
+    /// Signal position read by tap `k` of patch row `l`, if inside the signal.
+    fn source(&self, l: usize, k: usize) -> Option<usize> {
+        (l * self.stride + k)
+            .checked_sub(self.padding)
+            .filter(|&j| j < self.len_in)
+    }
+
+    /// im2col: builds the patch matrix of `x`.
+    pub fn gather(&self, x: &[f32]) -> Vec<f32> {
+        let width = self.width();
+        let mut out = vec![0f32; self.batch * self.len_out * width];
+        out.par_chunks_mut(self.len_out * width)
+            .zip(x.par_chunks(self.len_in * self.channels))
+            .for_each(|(rows, signal)| {
+                for (l, row) in rows.chunks_mut(width).enumerate() {
+                    for k in 0..self.kernel {
+                        let Some(j) = self.source(l, k) else { continue };
+                        let src = &signal[j * self.channels..(j + 1) * self.channels];
+                        for (c, &v) in src.iter().enumerate() {
+                            row[c * self.kernel + k] = v;
+                        }
+                    }
+                }
+            });
+        out
+    }
+
+    /// col2im, the adjoint of [`Patches::gather`]: adds every patch entry back onto the signal
+    /// position it was read from. Each batch item is summed by one thread, in row order.
+    pub fn scatter(&self, patches: &[f32]) -> Vec<f32> {
+        let width = self.width();
+        let mut out = vec![0f32; self.batch * self.len_in * self.channels];
+        out.par_chunks_mut(self.len_in * self.channels)
+            .zip(patches.par_chunks(self.len_out * width))
+            .for_each(|(signal, rows)| {
+                for (l, row) in rows.chunks(width).enumerate() {
+                    for k in 0..self.kernel {
+                        let Some(j) = self.source(l, k) else { continue };
+                        let dst = &mut signal[j * self.channels..(j + 1) * self.channels];
+                        for (c, d) in dst.iter_mut().enumerate() {
+                            *d += row[c * self.kernel + k];
+                        }
+                    }
+                }
+            });
+        out
+    }
+}
+
+/// A read-only matrix view: element `(i, j)` is `data[i·rs + j·cs]`.
+#[derive(Clone, Copy)]
+pub(crate) struct MatRef<'a> {
+    pub data: &'a [f32],
+    pub rs: usize,
+    pub cs: usize,
+}
+
+impl<'a> MatRef<'a> {
+    /// A row-major `rows × cols` matrix.
+    pub fn row_major(data: &'a [f32], cols: usize) -> Self {
+        Self {
+            data,
+            rs: cols,
+            cs: 1,
+        }
+    }
+
+    /// The transpose of a row-major matrix with `cols` columns, viewed without copying.
+    pub fn transposed(data: &'a [f32], cols: usize) -> Self {
+        Self {
+            data,
+            rs: 1,
+            cs: cols,
+        }
+    }
+
+    fn fits(&self, rows: usize, cols: usize) -> bool {
+        rows == 0 || cols == 0 || (rows - 1) * self.rs + (cols - 1) * self.cs < self.data.len()
+    }
+}
+
+/// `dst ← [dst +] lhs · rhs` for a row-major `m × n` destination, `lhs` of shape `m × k` and `rhs`
+/// of shape `k × n`. Uses the current rayon pool's threads; see the module docs on determinism.
+pub(crate) fn matmul(
+    m: usize,
+    n: usize,
+    k: usize,
+    dst: &mut [f32],
+    accumulate: bool,
+    lhs: MatRef<'_>,
+    rhs: MatRef<'_>,
+) -> Result<()> {
+    if dst.len() != m * n || !lhs.fits(m, k) || !rhs.fits(k, n) {
+        bail!("internal matmul shape error: m={m} n={n} k={k}");
+    }
+    if m == 0 || n == 0 {
+        return Ok(());
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(0.0);
+        }
+        return Ok(());
+    }
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 {
+        gemm::Parallelism::Rayon(threads)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: the bounds of all three matrices were checked above, `dst` is exclusively borrowed
+    // and cannot alias the shared inputs.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            lhs.data.as_ptr(),
+            lhs.cs as isize,
+            lhs.rs as isize,
+            rhs.data.as_ptr(),
+            rhs.cs as isize,
+            rhs.rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+    Ok(())
+}
+
+/// Column sums of a row-major matrix with `cols` columns, accumulated in `f64` in row order.
+pub(crate) fn column_sums(data: &[f32], cols: usize) -> Vec<f32> {
+    let mut acc = vec![0f64; cols];
+    for row in data.chunks(cols) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += f64::from(v);
+        }
+    }
+    acc.into_iter().map(|a| a as f32).collect()
+}
+
+/// Writes `bias` into every row of a row-major matrix with `bias.len()` columns.
+pub(crate) fn fill_rows(dst: &mut [f32], bias: &[f32]) {
+    dst.par_chunks_mut(bias.len().max(1) * 64)
+        .for_each(|block| {
+            for row in block.chunks_mut(bias.len()) {
+                row.copy_from_slice(bias);
+            }
+        });
+}

@@ -1,0 +1,252 @@
+//! Fused affine group normalisation, channels last. For a `(batch, length, channels)` input split
+//! into `groups` equal channel groups, each (batch item, group) block is normalised by its own mean
+//! and biased variance over length × channels-in-group: `y = (x − μ)/√(σ² + eps) · γ[c] + β[c]`.
+//! This is PyTorch's `GroupNorm(groups, channels, eps, affine=True)`.
+//!
+//! Statistics are accumulated in `f64` (two passes: mean, then squared deviations), which keeps the
+//! variance accurate for any offset. The backward pass recomputes them and applies the closed form
+//! `∂x = rstd · (∂x̂ − mean(∂x̂) − x̂ · mean(∂x̂ · x̂))` with `∂x̂ = ∂y · γ`. Batch items are processed in
+//! parallel; the per-item partial sums of `∂γ` and `∂β` are added in batch order.
+
+use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
+use rayon::prelude::*;
+
+use super::NnError;
+use super::cpu::{storage_slice, tensor_from, with_slice};
+
+/// Group normalisation as a candle op; inputs `x`, `gamma`, `beta`.
+struct GroupNorm {
+    len: usize,
+    channels: usize,
+    groups: usize,
+    eps: f64,
+}
+
+/// Mean and reciprocal standard deviation of every group of one batch item.
+struct Stats {
+    mean: Vec<f64>,
+    rstd: Vec<f64>,
+}
+
+impl GroupNorm {
+    fn per_group(&self) -> usize {
+        self.channels / self.groups
+    }
+
+    /// Sums per channel of `f(x)` over the length, then per group.
+    fn group_sums(&self, item: &[f32], f: impl Fn(usize, f32) -> f64) -> Vec<f64> {
+        let mut per_channel = vec![0f64; self.channels];
+        for row in item.chunks(self.channels) {
+            for (c, (acc, &v)) in per_channel.iter_mut().zip(row).enumerate() {
+                *acc += f(c, v);
+            }
+        }
+        per_channel
+            .chunks(self.per_group())
+            .map(|g| g.iter().sum())
+            .collect()
+    }
+
+    fn stats(&self, item: &[f32]) -> Stats {
+        let n = (self.len * self.per_group()) as f64;
+        let mean: Vec<f64> = self
+            .group_sums(item, |_, v| f64::from(v))
+            .into_iter()
+            .map(|s| s / n)
+            .collect();
+        let pg = self.per_group();
+        let rstd = self
+            .group_sums(item, |c, v| (f64::from(v) - mean[c / pg]).powi(2))
+            .into_iter()
+            .map(|s| 1.0 / (s / n + self.eps).sqrt())
+            .collect();
+        Stats { mean, rstd }
+    }
+
+    fn forward(&self, x: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
+        let block = self.len * self.channels;
+        let pg = self.per_group();
+        let mut y = vec![0f32; x.len()];
+        y.par_chunks_mut(block)
+            .zip(x.par_chunks(block))
+            .for_each(|(out, item)| {
+                let s = self.stats(item);
+                let mean: Vec<f32> = (0..self.channels).map(|c| s.mean[c / pg] as f32).collect();
+                let scale: Vec<f32> = (0..self.channels)
+                    .map(|c| s.rstd[c / pg] as f32 * gamma[c])
+                    .collect();
+                for (orow, irow) in out
+                    .chunks_mut(self.channels)
+                    .zip(item.chunks(self.channels))
+                {
+                    for c in 0..self.channels {
+                        orow[c] = (irow[c] - mean[c]) * scale[c] + beta[c];
+                    }
+                }
+            });
+        y
+    }
+
+    /// Gradient of one batch item: writes `∂x` and returns its `(∂γ, ∂β)` partial sums.
+    fn backward_item(
+        &self,
+        item: &[f32],
+        dy: &[f32],
+        gamma: &[f32],
+        dx: &mut [f32],
+    ) -> (Vec<f64>, Vec<f64>) {
+        let s = self.stats(item);
+        let pg = self.per_group();
+        let n = (self.len * pg) as f64;
+        let xhat = |c: usize, v: f32| (f64::from(v) - s.mean[c / pg]) * s.rstd[c / pg];
+        let mut dgamma = vec![0f64; self.channels];
+        let mut dbeta = vec![0f64; self.channels];
+        for (xrow, grow) in item.chunks(self.channels).zip(dy.chunks(self.channels)) {
+            for c in 0..self.channels {
+                let g = f64::from(grow[c]);
+                dgamma[c] += g * xhat(c, xrow[c]);
+                dbeta[c] += g;
+            }
+        }
+        let m1: Vec<f64> = dbeta
+            .chunks(pg)
+            .zip(gamma.chunks(pg))
+            .map(|(db, ga)| {
+                db.iter()
+                    .zip(ga)
+                    .map(|(d, &g)| d * f64::from(g))
+                    .sum::<f64>()
+                    / n
+            })
+            .collect();
+        let m2: Vec<f64> = dgamma
+            .chunks(pg)
+            .zip(gamma.chunks(pg))
+            .map(|(dg, ga)| {
+                dg.iter()
+                    .zip(ga)
+                    .map(|(d, &g)| d * f64::from(g))
+                    .sum::<f64>()
+                    / n
+            })
+            .collect();
+        for ((orow, xrow), grow) in dx
+            .chunks_mut(self.channels)
+            .zip(item.chunks(self.channels))
+            .zip(dy.chunks(self.channels))
+        {
+            for c in 0..self.channels {
+                let g = c / pg;
+                let dxhat = f64::from(grow[c]) * f64::from(gamma[c]);
+                orow[c] = (s.rstd[g] * (dxhat - m1[g] - xhat(c, xrow[c]) * m2[g])) as f32;
+            }
+        }
+        (dgamma, dbeta)
+    }
+}
+
+impl CustomOp3 for GroupNorm {
+    fn name(&self) -> &'static str {
+        "g2sd-group-norm"
+    }
+
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let y = self.forward(
+            storage_slice(s1, l1)?,
+            storage_slice(s2, l2)?,
+            storage_slice(s3, l3)?,
+        );
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(
+        &self,
+        x: &Tensor,
+        gamma: &Tensor,
+        beta: &Tensor,
+        _res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let block = self.len * self.channels;
+        with_slice(grad, |dy| {
+            with_slice(x, |xs| {
+                with_slice(gamma, |gs| {
+                    let mut dx = vec![0f32; xs.len()];
+                    let partials: Vec<(Vec<f64>, Vec<f64>)> = dx
+                        .par_chunks_mut(block)
+                        .zip(xs.par_chunks(block).zip(dy.par_chunks(block)))
+                        .map(|(out, (item, g))| self.backward_item(item, g, gs, out))
+                        .collect();
+                    let mut dgamma = vec![0f64; self.channels];
+                    let mut dbeta = vec![0f64; self.channels];
+                    for (pg, pb) in &partials {
+                        for c in 0..self.channels {
+                            dgamma[c] += pg[c];
+                            dbeta[c] += pb[c];
+                        }
+                    }
+                    let to_f32 = |v: Vec<f64>| v.into_iter().map(|a| a as f32).collect();
+                    Ok((
+                        Some(tensor_from(dx, x, x.dims())?),
+                        Some(tensor_from(to_f32(dgamma), gamma, gamma.dims())?),
+                        Some(tensor_from(to_f32(dbeta), beta, beta.dims())?),
+                    ))
+                })
+            })
+        })
+    }
+}
+
+/// Group normalisation of a `(batch, length, channels)` tensor with `groups` groups, per-channel
+/// scale `gamma` and shift `beta` (both `(channels)`), and `eps` added to the variance (PyTorch's
+/// default is 1e-5). Differentiable in all three inputs.
+///
+/// # Errors
+/// [`NnError::Shape`] when `x` is not rank 3, `groups` does not divide the channel count, or
+/// `gamma`/`beta` are not `(channels)`; [`NnError::Candle`] for a non-`f32` or non-CPU tensor.
+pub fn group_norm(
+    x: &Tensor,
+    gamma: &Tensor,
+    beta: &Tensor,
+    groups: usize,
+    eps: f64,
+) -> std::result::Result<Tensor, NnError> {
+    let shape_error = |problem: String| NnError::Shape {
+        op: "group_norm",
+        problem,
+    };
+    let (_, len, channels) = x.dims3().map_err(|_| {
+        shape_error(format!(
+            "input must be (batch, length, channels), got {:?}",
+            x.dims()
+        ))
+    })?;
+    if groups == 0 || channels % groups != 0 || len == 0 {
+        return Err(shape_error(format!(
+            "{channels} channels cannot be split into {groups} equal groups over length {len}"
+        )));
+    }
+    if gamma.dims() != [channels] || beta.dims() != [channels] {
+        return Err(shape_error(format!(
+            "gamma {:?} and beta {:?} must both be ({channels})",
+            gamma.dims(),
+            beta.dims()
+        )));
+    }
+    let op = GroupNorm {
+        len,
+        channels,
+        groups,
+        eps,
+    };
+    Ok(x.contiguous()?
+        .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, op)?)
+}

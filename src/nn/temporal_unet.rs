@@ -1,0 +1,523 @@
+//! The temporal U-Net of Diffuser (Janner et al., 2022), the denoiser shared by every diffusion
+//! planner in this project.
+//!
+//! Architecture, as in the original `TemporalUnet`: channel widths `dims = [transition, dim·m₀,
+//! dim·m₁, …]`. Each level `i` holds two residual temporal blocks `RTB(dims[i] → dims[i+1])`,
+//! `RTB(dims[i+1] → dims[i+1])` and, except on the last level, a downsampler `Conv1d(C, C, 3,
+//! stride 2, padding 1)`. Two more RTBs form the middle. Each up level concatenates the matching
+//! skip, applies `RTB(2·C_out → C_in)`, `RTB(C_in → C_in)` and an upsampler `ConvTranspose1d(C, C, 4,
+//! stride 2, padding 1)`. The head is `Conv1dBlock(dim → dim)` then a 1×1 `Conv1d(dim → transition)`.
+//! A `Conv1dBlock` is `Conv1d(k = 5, padding 2) → GroupNorm(8) → Mish`; an RTB adds `Linear(Mish(t))`
+//! (broadcast over the horizon) after its first block and a residual (a 1×1 convolution when the
+//! channel count changes). The time embedding is sinusoidal (`dim` features, sines first) followed
+//! by `Linear(dim, 4·dim) → Mish → Linear(4·dim, dim)`. As in the original, the skip of the first
+//! level is stored but never used, and the `cond` argument of the original plays no part
+//! (conditioning is by inpainting, in [`crate::diffusion`]).
+//!
+//! Departures: activations are channels-last (see [`crate::nn`]), so the network takes and returns
+//! `(batch, horizon, transition)` without the original's two transposes; `Mish(t)` is computed once
+//! and shared by all blocks instead of once per block (the same values). Parameter names are the
+//! PyTorch state-dict names, so a Diffuser checkpoint exported to safetensors loads directly.
+
+use std::collections::HashMap;
+
+use candle_core::Tensor;
+
+use super::params::{ParamInit, ParamSpec};
+use super::{NnError, conv_transpose1d, conv1d, group_norm, mish};
+
+/// GroupNorm's epsilon, PyTorch's default.
+const GROUP_NORM_EPS: f64 = 1e-5;
+
+/// Shape of a temporal U-Net.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UnetConfig {
+    /// Features per trajectory step (actions then observations; 6 on Maze2D).
+    pub transition_dim: usize,
+    /// Base channel width, also the time-embedding width (Diffuser: 32).
+    pub dim: usize,
+    /// Channel multipliers per level (Diffuser Maze2D: `[1, 4, 8]`).
+    pub dim_mults: Vec<usize>,
+    /// Kernel size of the residual blocks' convolutions (Diffuser: 5).
+    pub kernel: usize,
+    /// Groups of every GroupNorm (Diffuser: 8).
+    pub groups: usize,
+}
+
+impl UnetConfig {
+    /// Diffuser's configuration with the given transition width, base width and multipliers
+    /// (kernel 5, 8 groups).
+    pub fn diffuser(transition_dim: usize, dim: usize, dim_mults: &[usize]) -> Self {
+        Self {
+            transition_dim,
+            dim,
+            dim_mults: dim_mults.to_vec(),
+            kernel: 5,
+            groups: 8,
+        }
+    }
+
+    /// Checks the configuration.
+    ///
+    /// # Errors
+    /// [`NnError::Config`] naming the bad value: an empty multiplier list, an odd kernel, a base
+    /// width below 4 or odd (the sinusoidal embedding needs `dim/2 ≥ 2` frequencies), or a width
+    /// not divisible by the group count.
+    pub fn validate(&self) -> Result<(), NnError> {
+        let bad = |s: String| Err(NnError::Config(s));
+        if self.dim_mults.is_empty() || self.dim_mults.contains(&0) {
+            return bad(format!(
+                "dim_mults {:?} must be non-empty and positive",
+                self.dim_mults
+            ));
+        }
+        if self.kernel % 2 == 0 {
+            return bad(format!(
+                "kernel {} must be odd to keep the horizon",
+                self.kernel
+            ));
+        }
+        if self.dim < 4 || self.dim % 2 == 1 {
+            return bad(format!("dim {} must be even and at least 4", self.dim));
+        }
+        if self.transition_dim == 0 {
+            return bad("transition_dim must be positive".into());
+        }
+        if let Some(w) = self
+            .widths()
+            .into_iter()
+            .skip(1)
+            .find(|w| self.groups == 0 || w % self.groups != 0)
+        {
+            return bad(format!(
+                "channel width {w} is not divisible by {} groups",
+                self.groups
+            ));
+        }
+        Ok(())
+    }
+
+    /// `[transition, dim·m₀, dim·m₁, …]`.
+    fn widths(&self) -> Vec<usize> {
+        std::iter::once(self.transition_dim)
+            .chain(self.dim_mults.iter().map(|m| self.dim * m))
+            .collect()
+    }
+
+    /// The horizon must be a multiple of this: `2^(levels − 1)`.
+    pub fn horizon_divisor(&self) -> usize {
+        1 << (self.dim_mults.len() - 1)
+    }
+
+    /// Checks that a horizon fits the network.
+    ///
+    /// # Errors
+    /// [`NnError::Horizon`] when it is not a positive multiple of [`UnetConfig::horizon_divisor`].
+    pub fn check_horizon(&self, horizon: usize) -> Result<(), NnError> {
+        let divisor = self.horizon_divisor();
+        if horizon == 0 || horizon % divisor != 0 {
+            return Err(NnError::Horizon {
+                horizon,
+                levels: self.dim_mults.len(),
+                halvings: self.dim_mults.len() - 1,
+                divisor,
+            });
+        }
+        Ok(())
+    }
+
+    /// Every parameter, with PyTorch's names, shapes and default initialisation, in the order of
+    /// the original module's state dict.
+    pub fn param_specs(&self) -> Vec<ParamSpec> {
+        let mut s = Specs::default();
+        let dim = self.dim;
+        s.linear("time_mlp.1", dim, 4 * dim);
+        s.linear("time_mlp.3", 4 * dim, dim);
+        let widths = self.widths();
+        let levels = widths.len() - 1;
+        for i in 0..levels {
+            let (cin, cout) = (widths[i], widths[i + 1]);
+            s.rtb(&format!("downs.{i}.0"), cin, cout, dim, self.kernel);
+            s.rtb(&format!("downs.{i}.1"), cout, cout, dim, self.kernel);
+            if i + 1 < levels {
+                s.conv(&format!("downs.{i}.2.conv"), cout, cout, 3);
+            }
+        }
+        let mid = widths[levels];
+        s.rtb("mid_block1", mid, mid, dim, self.kernel);
+        s.rtb("mid_block2", mid, mid, dim, self.kernel);
+        for (j, i) in (1..levels).rev().enumerate() {
+            let (cin, cout) = (widths[i], widths[i + 1]);
+            s.rtb(&format!("ups.{j}.0"), 2 * cout, cin, dim, self.kernel);
+            s.rtb(&format!("ups.{j}.1"), cin, cin, dim, self.kernel);
+            s.conv_transpose(&format!("ups.{j}.2.conv"), cin, cin, 4);
+        }
+        s.conv_block("final_conv.0", dim, dim, self.kernel);
+        s.conv("final_conv.1", dim, self.transition_dim, 1);
+        s.0
+    }
+
+    /// Total number of parameters.
+    pub fn num_params(&self) -> usize {
+        self.param_specs().iter().map(ParamSpec::numel).sum()
+    }
+}
+
+/// Accumulates parameter specs with PyTorch's default initialisation.
+#[derive(Default)]
+struct Specs(Vec<ParamSpec>);
+
+impl Specs {
+    fn push(&mut self, name: String, shape: Vec<usize>, init: ParamInit) {
+        self.0.push(ParamSpec { name, shape, init });
+    }
+
+    fn weight_bias(&mut self, prefix: &str, shape: Vec<usize>, bias: usize, fan_in: usize) {
+        let init = ParamInit::Uniform {
+            bound: 1.0 / (fan_in as f64).sqrt(),
+        };
+        self.push(format!("{prefix}.weight"), shape, init);
+        self.push(format!("{prefix}.bias"), vec![bias], init);
+    }
+
+    fn linear(&mut self, prefix: &str, cin: usize, cout: usize) {
+        self.weight_bias(prefix, vec![cout, cin], cout, cin);
+    }
+
+    fn conv(&mut self, prefix: &str, cin: usize, cout: usize, k: usize) {
+        self.weight_bias(prefix, vec![cout, cin, k], cout, cin * k);
+    }
+
+    fn conv_transpose(&mut self, prefix: &str, cin: usize, cout: usize, k: usize) {
+        self.weight_bias(prefix, vec![cin, cout, k], cout, cout * k);
+    }
+
+    fn conv_block(&mut self, prefix: &str, cin: usize, cout: usize, k: usize) {
+        self.conv(&format!("{prefix}.block.0"), cin, cout, k);
+        self.push(
+            format!("{prefix}.block.2.weight"),
+            vec![cout],
+            ParamInit::Ones,
+        );
+        self.push(
+            format!("{prefix}.block.2.bias"),
+            vec![cout],
+            ParamInit::Zeros,
+        );
+    }
+
+    fn rtb(&mut self, prefix: &str, cin: usize, cout: usize, embed: usize, k: usize) {
+        self.conv_block(&format!("{prefix}.blocks.0"), cin, cout, k);
+        self.conv_block(&format!("{prefix}.blocks.1"), cout, cout, k);
+        self.linear(&format!("{prefix}.time_mlp.1"), embed, cout);
+        if cin != cout {
+            self.conv(&format!("{prefix}.residual_conv"), cin, cout, 1);
+        }
+    }
+}
+
+/// Looks parameters up by name.
+struct Lookup<'a>(&'a HashMap<String, Tensor>);
+
+impl Lookup<'_> {
+    fn get(&self, name: &str) -> Result<Tensor, NnError> {
+        self.0.get(name).cloned().ok_or_else(|| NnError::Param {
+            name: name.to_string(),
+            problem: "missing".into(),
+        })
+    }
+
+    fn pair(&self, prefix: &str) -> Result<(Tensor, Tensor), NnError> {
+        Ok((
+            self.get(&format!("{prefix}.weight"))?,
+            self.get(&format!("{prefix}.bias"))?,
+        ))
+    }
+}
+
+struct Linear {
+    w: Tensor,
+    b: Tensor,
+}
+
+impl Linear {
+    fn new(p: &Lookup, prefix: &str) -> Result<Self, NnError> {
+        let (w, b) = p.pair(prefix)?;
+        Ok(Self { w, b })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
+        Ok(x.matmul(&self.w.t()?)?.broadcast_add(&self.b)?)
+    }
+}
+
+/// A convolution (`transposed = false`) or transposed convolution with fixed stride and padding.
+struct Conv {
+    w: Tensor,
+    b: Tensor,
+    stride: usize,
+    padding: usize,
+    transposed: bool,
+}
+
+impl Conv {
+    fn new(p: &Lookup, prefix: &str, stride: usize, padding: usize) -> Result<Self, NnError> {
+        let (w, b) = p.pair(prefix)?;
+        Ok(Self {
+            w,
+            b,
+            stride,
+            padding,
+            transposed: false,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
+        if self.transposed {
+            conv_transpose1d(x, &self.w, &self.b, self.stride, self.padding)
+        } else {
+            conv1d(x, &self.w, &self.b, self.stride, self.padding)
+        }
+    }
+}
+
+/// `Conv1d → GroupNorm → Mish`.
+struct ConvBlock {
+    conv: Conv,
+    gamma: Tensor,
+    beta: Tensor,
+    groups: usize,
+}
+
+impl ConvBlock {
+    fn new(p: &Lookup, prefix: &str, kernel: usize, groups: usize) -> Result<Self, NnError> {
+        let (gamma, beta) = p.pair(&format!("{prefix}.block.2"))?;
+        Ok(Self {
+            conv: Conv::new(p, &format!("{prefix}.block.0"), 1, kernel / 2)?,
+            gamma,
+            beta,
+            groups,
+        })
+    }
+
+    fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
+        let h = self.conv.forward(x)?;
+        let h = group_norm(&h, &self.gamma, &self.beta, self.groups, GROUP_NORM_EPS)?;
+        mish(&h)
+    }
+}
+
+/// Residual temporal block.
+struct Rtb {
+    block1: ConvBlock,
+    block2: ConvBlock,
+    time: Linear,
+    residual: Option<Conv>,
+}
+
+impl Rtb {
+    fn new(p: &Lookup, prefix: &str, cfg: &UnetConfig, change: bool) -> Result<Self, NnError> {
+        let residual = if change {
+            Some(Conv::new(p, &format!("{prefix}.residual_conv"), 1, 0)?)
+        } else {
+            None
+        };
+        Ok(Self {
+            block1: ConvBlock::new(p, &format!("{prefix}.blocks.0"), cfg.kernel, cfg.groups)?,
+            block2: ConvBlock::new(p, &format!("{prefix}.blocks.1"), cfg.kernel, cfg.groups)?,
+            time: Linear::new(p, &format!("{prefix}.time_mlp.1"))?,
+            residual,
+        })
+    }
+
+    /// `x`: `(batch, length, in)`; `mish_t`: `Mish(time embedding)`, `(batch, dim)`.
+    fn forward(&self, x: &Tensor, mish_t: &Tensor) -> Result<Tensor, NnError> {
+        let (batch, _, _) = x.dims3()?;
+        let time = self.time.forward(mish_t)?;
+        let channels = time.dim(1)?;
+        let h = self
+            .block1
+            .forward(x)?
+            .broadcast_add(&time.reshape((batch, 1, channels))?)?;
+        let h = self.block2.forward(&h)?;
+        let res = match &self.residual {
+            Some(conv) => conv.forward(x)?,
+            None => x.clone(),
+        };
+        Ok((h + res)?)
+    }
+}
+
+/// One resolution level: two RTBs and an optional resampler.
+struct Level {
+    rtb1: Rtb,
+    rtb2: Rtb,
+    resample: Option<Conv>,
+}
+
+/// Diffuser's temporal U-Net; see the module docs.
+pub struct TemporalUnet {
+    config: UnetConfig,
+    time1: Linear,
+    time2: Linear,
+    downs: Vec<Level>,
+    mid1: Rtb,
+    mid2: Rtb,
+    ups: Vec<Level>,
+    head_block: ConvBlock,
+    head: Conv,
+}
+
+impl TemporalUnet {
+    /// Builds the network over the given parameters (from [`super::ParamStore::tracked`] to train
+    /// it, or [`super::ParamStore::detached`] for a frozen copy that records no autograd graph).
+    ///
+    /// # Errors
+    /// [`NnError::Config`] for an invalid configuration; [`NnError::Param`] for a missing or
+    /// misshapen parameter.
+    pub fn new(config: &UnetConfig, params: &HashMap<String, Tensor>) -> Result<Self, NnError> {
+        config.validate()?;
+        for spec in config.param_specs() {
+            match params.get(&spec.name) {
+                Some(t) if t.dims() == spec.shape.as_slice() => {}
+                Some(t) => {
+                    return Err(NnError::Param {
+                        name: spec.name,
+                        problem: format!("shape {:?}, expected {:?}", t.dims(), spec.shape),
+                    });
+                }
+                None => {
+                    return Err(NnError::Param {
+                        name: spec.name,
+                        problem: "missing".into(),
+                    });
+                }
+            }
+        }
+        let p = Lookup(params);
+        let widths = config.widths();
+        let levels = widths.len() - 1;
+        let mut downs = Vec::with_capacity(levels);
+        for i in 0..levels {
+            let resample = if i + 1 < levels {
+                Some(Conv::new(&p, &format!("downs.{i}.2.conv"), 2, 1)?)
+            } else {
+                None
+            };
+            downs.push(Level {
+                rtb1: Rtb::new(
+                    &p,
+                    &format!("downs.{i}.0"),
+                    config,
+                    widths[i] != widths[i + 1],
+                )?,
+                rtb2: Rtb::new(&p, &format!("downs.{i}.1"), config, false)?,
+                resample,
+            });
+        }
+        let mut ups = Vec::with_capacity(levels - 1);
+        for (j, i) in (1..levels).rev().enumerate() {
+            let mut up = Conv::new(&p, &format!("ups.{j}.2.conv"), 2, 1)?;
+            up.transposed = true;
+            ups.push(Level {
+                rtb1: Rtb::new(
+                    &p,
+                    &format!("ups.{j}.0"),
+                    config,
+                    2 * widths[i + 1] != widths[i],
+                )?,
+                rtb2: Rtb::new(&p, &format!("ups.{j}.1"), config, false)?,
+                resample: Some(up),
+            });
+        }
+        Ok(Self {
+            config: config.clone(),
+            time1: Linear::new(&p, "time_mlp.1")?,
+            time2: Linear::new(&p, "time_mlp.3")?,
+            downs,
+            mid1: Rtb::new(&p, "mid_block1", config, false)?,
+            mid2: Rtb::new(&p, "mid_block2", config, false)?,
+            ups,
+            head_block: ConvBlock::new(&p, "final_conv.0", config.kernel, config.groups)?,
+            head: Conv::new(&p, "final_conv.1", 1, 0)?,
+        })
+    }
+
+    /// The configuration the network was built with.
+    pub fn config(&self) -> &UnetConfig {
+        &self.config
+    }
+
+    /// Sinusoidal embedding of the integer steps `t`: `(batch, dim)`, sines then cosines, with
+    /// frequencies `exp(−k·ln(10⁴)/(dim/2 − 1))`, computed in `f32` as the original does.
+    pub fn time_embedding(&self, t: &[usize]) -> Result<Tensor, NnError> {
+        let half = self.config.dim / 2;
+        let scale = (10000f32).ln() / (half - 1) as f32;
+        let freqs: Vec<f32> = (0..half).map(|k| (k as f32 * -scale).exp()).collect();
+        let mut data = Vec::with_capacity(t.len() * 2 * half);
+        for &step in t {
+            let args = freqs.iter().map(|f| step as f32 * f);
+            data.extend(args.clone().map(f32::sin));
+            data.extend(args.map(f32::cos));
+        }
+        Ok(Tensor::from_vec(
+            data,
+            (t.len(), 2 * half),
+            &candle_core::Device::Cpu,
+        )?)
+    }
+
+    /// Denoises a `(batch, horizon, transition)` batch at steps `t` (one per item); returns the same
+    /// shape.
+    ///
+    /// # Errors
+    /// [`NnError::Shape`] when the input is not `(batch, horizon, transition)` or `t` has the wrong
+    /// length; [`NnError::Horizon`] when the horizon is not a multiple of
+    /// [`UnetConfig::horizon_divisor`].
+    pub fn forward(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, NnError> {
+        let (batch, horizon, width) = x.dims3().map_err(|_| NnError::Shape {
+            op: "temporal_unet",
+            problem: format!(
+                "input must be (batch, horizon, transition), got {:?}",
+                x.dims()
+            ),
+        })?;
+        if width != self.config.transition_dim || t.len() != batch {
+            return Err(NnError::Shape {
+                op: "temporal_unet",
+                problem: format!(
+                    "input {:?} with {} steps: expected (batch, horizon, {}) and one step per item",
+                    x.dims(),
+                    t.len(),
+                    self.config.transition_dim
+                ),
+            });
+        }
+        self.config.check_horizon(horizon)?;
+        let emb = self.time_embedding(t)?;
+        let temb = self.time2.forward(&mish(&self.time1.forward(&emb)?)?)?;
+        let mish_t = mish(&temb)?;
+        let mut h = x.clone();
+        let mut skips = Vec::with_capacity(self.downs.len());
+        for level in &self.downs {
+            h = level.rtb1.forward(&h, &mish_t)?;
+            h = level.rtb2.forward(&h, &mish_t)?;
+            skips.push(h.clone());
+            if let Some(down) = &level.resample {
+                h = down.forward(&h)?;
+            }
+        }
+        h = self.mid1.forward(&h, &mish_t)?;
+        h = self.mid2.forward(&h, &mish_t)?;
+        for level in &self.ups {
+            let skip = skips.pop().expect("one skip per down level");
+            h = Tensor::cat(&[&h, &skip], 2)?;
+            h = level.rtb1.forward(&h, &mish_t)?;
+            h = level.rtb2.forward(&h, &mish_t)?;
+            if let Some(up) = &level.resample {
+                h = up.forward(&h)?;
+            }
+        }
+        self.head.forward(&self.head_block.forward(&h)?)
+    }
+}
