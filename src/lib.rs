@@ -2,6 +2,7 @@
 //! environment, and machine-checked verification of the paper's theory.
 
 pub mod dataset;
+pub mod diffusion;
 pub mod env;
 pub mod io;
 pub mod nn;

@@ -1,0 +1,68 @@
+//! Denoising diffusion over trajectories, as in Diffuser's `GaussianDiffusion`: the cosine noise
+//! schedule, the training loss with inpainted conditions, Adam with an exponential moving average
+//! of the weights, and a batched reverse (DDPM) sampler with inpainting and per-step hooks.
+//!
+//! The forward process is `q(x_t | x₀) = N(√ᾱ_t·x₀, (1 − ᾱ_t)·I)` for `t = 0 … T−1`; the network
+//! predicts `x̂₀` (Diffuser's Maze2D setting, clamped to `[−1, 1]`) or, optionally, the noise. One
+//! reverse step draws `x_{t−1} ~ N(μ̃_t(x̂₀, x_t), σ̃²_t·I)` from the closed-form posterior
+//! `q(x_{t−1} | x_t, x₀)` with `x̂₀` in place of `x₀`. Conditioning is pure inpainting: pinned state
+//! entries are overwritten after every step.
+//!
+//! Departures from the original: every batch item may carry its own conditions (the original repeats
+//! one set over the batch); noise and diffusion steps come from the caller's seeded generator, drawn
+//! in a fixed order, so samples are reproducible bit for bit whatever the thread count; a
+//! [`StepHook`] may inspect or replace each proposed `x_{t−1}` before inpainting (the place where
+//! SafeDiffuser's safety operation sits). The ε-prediction loss inpaints the conditions into the
+//! prediction as the original does, so pinned entries compare the condition with the noise there.
+
+mod adam;
+mod conditions;
+mod ema;
+mod sampler;
+mod schedule;
+mod trainer;
+
+pub use adam::Adam;
+pub use conditions::Conditions;
+pub use ema::Ema;
+pub use sampler::{Denoiser, Prediction, Sampler, StepHook, StepView};
+pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
+pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss};
+
+use crate::nn::NnError;
+
+/// Errors of the `diffusion` module.
+#[derive(Debug, thiserror::Error)]
+pub enum DiffusionError {
+    /// The schedule needs at least one step.
+    #[error("a diffusion schedule needs at least one step, got {0}")]
+    NoSteps(usize),
+    /// Tensors or conditions whose shapes do not fit together.
+    #[error("{0}")]
+    Shape(String),
+    /// A condition outside the trajectory.
+    #[error(
+        "condition for item {item} at time {time}: {problem}; items are 0..{batch}, times 0..{horizon}"
+    )]
+    Condition {
+        /// Batch item.
+        item: usize,
+        /// Time index.
+        time: usize,
+        /// What is wrong.
+        problem: String,
+        /// Batch size.
+        batch: usize,
+        /// Horizon.
+        horizon: usize,
+    },
+    /// A training option out of range.
+    #[error("invalid training configuration: {0}")]
+    Config(String),
+    /// An error from the network.
+    #[error(transparent)]
+    Nn(#[from] NnError),
+    /// An error from candle.
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}

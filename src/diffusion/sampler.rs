@@ -1,0 +1,207 @@
+//! The reverse (DDPM) sampler: `p_sample_loop` of Diffuser, batched with per-item conditions, with a
+//! hook on every step.
+//!
+//! `x_T ~ N(0, I)`, inpainted; then for `t = T−1 … 0`: `x̂₀ = clamp(model(x_t, t), −1, 1)` (or
+//! recovered from a noise prediction), the proposal `x_{t−1} = c1_t·x̂₀ + c2_t·x_t + 1[t > 0]·σ̃_t·z`,
+//! which a [`StepHook`] may replace, then inpainting. The noise `z` is drawn from the caller's
+//! generator as `f32` standard normals in row-major order, one tensor per step with `t > 0`.
+
+use candle_core::{Device, Tensor};
+use rand::Rng;
+use rand_distr::StandardNormal;
+
+use super::{Conditions, DiffusionError, Schedule};
+use crate::nn::TemporalUnet;
+
+/// What the network predicts.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Prediction {
+    /// The clean trajectory `x̂₀` (Diffuser's Maze2D setting, `predict_epsilon = False`).
+    Sample,
+    /// The noise `ε̂`, from which `x̂₀ = √(1/ᾱ_t)·x_t − √(1/ᾱ_t − 1)·ε̂`.
+    Noise,
+}
+
+/// A network that maps a noisy batch and its steps to a prediction of the same shape.
+pub trait Denoiser {
+    /// Prediction for `x_t` of shape `(batch, horizon, transition)` at steps `t` (one per item).
+    ///
+    /// # Errors
+    /// Whatever the network rejects (shapes, horizon).
+    fn predict(&self, x_t: &Tensor, t: &[usize]) -> Result<Tensor, DiffusionError>;
+}
+
+impl Denoiser for TemporalUnet {
+    fn predict(&self, x_t: &Tensor, t: &[usize]) -> Result<Tensor, DiffusionError> {
+        Ok(self.forward(x_t, t)?)
+    }
+}
+
+/// What a hook sees at one reverse step.
+pub struct StepView<'a> {
+    /// The step index `t` (from `T−1` down to 0).
+    pub t: usize,
+    /// The current iterate `x_t`, already inpainted.
+    pub x_t: &'a Tensor,
+    /// The proposed `x_{t−1}`, before inpainting.
+    pub proposal: &'a Tensor,
+    /// The (clamped) clean-trajectory estimate `x̂₀` behind the proposal.
+    pub x0_hat: &'a Tensor,
+    /// The schedule, for the step's coefficients.
+    pub schedule: &'a Schedule,
+}
+
+impl StepView<'_> {
+    /// The score implied by `x̂₀` (Tweedie): `∇ log p_t(x_t) ≈ −(x_t − √ᾱ_t·x̂₀)/(1 − ᾱ_t)`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Candle`] on a tensor failure.
+    pub fn score(&self) -> Result<Tensor, DiffusionError> {
+        let ab = f64::from(self.schedule.alphas_cumprod()[self.t]);
+        let centred = (self.x_t - self.x0_hat.affine(ab.sqrt(), 0.0)?)?;
+        Ok(centred.affine(-1.0 / (1.0 - ab), 0.0)?)
+    }
+
+    /// The noise estimate implied by `x̂₀`: `ε̂ = (x_t − √ᾱ_t·x̂₀)/√(1 − ᾱ_t)`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Candle`] on a tensor failure.
+    pub fn noise(&self) -> Result<Tensor, DiffusionError> {
+        let ab = f64::from(self.schedule.alphas_cumprod()[self.t]);
+        let centred = (self.x_t - self.x0_hat.affine(ab.sqrt(), 0.0)?)?;
+        Ok(centred.affine(1.0 / (1.0 - ab).sqrt(), 0.0)?)
+    }
+}
+
+/// Called at every reverse step; may replace the proposal (a safety filter, a projection, a
+/// recorder that returns `None`).
+pub trait StepHook {
+    /// Returns `Some(x)` to use `x` instead of the proposal (it is inpainted afterwards), or `None`
+    /// to keep the proposal. `x` must have the proposal's shape.
+    ///
+    /// # Errors
+    /// Any error aborts sampling and is returned to the caller.
+    fn on_step(&mut self, view: &StepView<'_>) -> Result<Option<Tensor>, DiffusionError>;
+}
+
+/// Standard normal `f32` noise of the given shape, drawn in row-major order.
+pub(crate) fn gaussian<R: Rng + ?Sized>(
+    rng: &mut R,
+    dims: (usize, usize, usize),
+) -> Result<Tensor, DiffusionError> {
+    let n = dims.0 * dims.1 * dims.2;
+    let data: Vec<f32> = (0..n).map(|_| rng.sample(StandardNormal)).collect();
+    Ok(Tensor::from_vec(data, dims, &Device::Cpu)?)
+}
+
+/// The reverse sampler: a schedule, what the network predicts, and whether `x̂₀` is clamped.
+#[derive(Clone, Debug)]
+pub struct Sampler {
+    /// The noise schedule the network was trained with.
+    pub schedule: Schedule,
+    /// What the network predicts.
+    pub prediction: Prediction,
+    /// Clamp `x̂₀` to `[−1, 1]` (Diffuser: `clip_denoised = True`).
+    pub clip_denoised: bool,
+}
+
+impl Sampler {
+    /// Diffuser's Maze2D sampler: `x̂₀`-prediction with clamping.
+    pub fn new(schedule: Schedule) -> Self {
+        Self {
+            schedule,
+            prediction: Prediction::Sample,
+            clip_denoised: true,
+        }
+    }
+
+    /// `x̂₀` from the network output at step `t`, clamped if configured.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Candle`] on a tensor failure.
+    pub fn x0_hat(
+        &self,
+        x_t: &Tensor,
+        output: &Tensor,
+        t: usize,
+    ) -> Result<Tensor, DiffusionError> {
+        let x0 = match self.prediction {
+            Prediction::Sample => output.clone(),
+            Prediction::Noise => {
+                let a = f64::from(self.schedule.sqrt_recip_alphas_cumprod()[t]);
+                let b = f64::from(self.schedule.sqrt_recipm1_alphas_cumprod()[t]);
+                (x_t.affine(a, 0.0)? - output.affine(b, 0.0)?)?
+            }
+        };
+        Ok(if self.clip_denoised {
+            x0.clamp(-1f32, 1f32)?
+        } else {
+            x0
+        })
+    }
+
+    /// Posterior mean `μ̃_t = c1_t·x̂₀ + c2_t·x_t`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Candle`] on a tensor failure.
+    pub fn posterior_mean(
+        &self,
+        x0_hat: &Tensor,
+        x_t: &Tensor,
+        t: usize,
+    ) -> Result<Tensor, DiffusionError> {
+        let c1 = f64::from(self.schedule.posterior_mean_coef1()[t]);
+        let c2 = f64::from(self.schedule.posterior_mean_coef2()[t]);
+        Ok((x0_hat.affine(c1, 0.0)? + x_t.affine(c2, 0.0)?)?)
+    }
+
+    /// Draws a batch of trajectories under `conditions` (which fix the batch shape). The denoiser
+    /// should be frozen (built from detached parameters) so that no autograd graph is recorded.
+    ///
+    /// # Errors
+    /// Errors of the denoiser or the hook, or a hook replacement of the wrong shape.
+    pub fn sample<R: Rng + ?Sized>(
+        &self,
+        denoiser: &dyn Denoiser,
+        conditions: &Conditions,
+        rng: &mut R,
+        mut hook: Option<&mut dyn StepHook>,
+    ) -> Result<Tensor, DiffusionError> {
+        let dims = conditions.dims();
+        let mut x = conditions.inpaint(&gaussian(rng, dims)?)?;
+        for t in (0..self.schedule.n_steps()).rev() {
+            let output = denoiser.predict(&x, &vec![t; dims.0])?.detach();
+            let x0_hat = self.x0_hat(&x, &output, t)?;
+            let mean = self.posterior_mean(&x0_hat, &x, t)?;
+            let proposal = if t > 0 {
+                let scale = f64::from(self.schedule.reverse_noise_scale(t));
+                (mean + gaussian(rng, dims)?.affine(scale, 0.0)?)?
+            } else {
+                mean
+            };
+            let replacement = match hook.as_deref_mut() {
+                Some(h) => h.on_step(&StepView {
+                    t,
+                    x_t: &x,
+                    proposal: &proposal,
+                    x0_hat: &x0_hat,
+                    schedule: &self.schedule,
+                })?,
+                None => None,
+            };
+            let next = match replacement {
+                Some(r) if r.dims() != proposal.dims() => {
+                    return Err(DiffusionError::Shape(format!(
+                        "hook replaced a {:?} proposal with a {:?} tensor at step {t}",
+                        proposal.dims(),
+                        r.dims()
+                    )));
+                }
+                Some(r) => r,
+                None => proposal,
+            };
+            x = conditions.inpaint(&next)?;
+        }
+        Ok(x)
+    }
+}

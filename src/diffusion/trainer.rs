@@ -1,0 +1,291 @@
+//! Training of the denoiser: Diffuser's loss with inpainted conditions, gradient accumulation, Adam
+//! and the weight average.
+//!
+//! Loss for a batch of clean windows `x₀`: `t ~ U{0, …, T−1}` per item and `ε ~ N(0, I)` (drawn in
+//! that order from the caller's generator), `x_t = √ᾱ_t·x₀ + √(1 − ᾱ_t)·ε`, inpainted; the network
+//! output at `(x_t, t)` is inpainted too, and the loss is its mean squared difference from `x₀` (or
+//! from `ε` under [`Prediction::Noise`]) over batch × horizon × transition, every weight 1. Pinned
+//! state entries therefore contribute nothing in the `x̂₀` setting; the actions at those steps
+//! still count.
+//!
+//! One [`Trainer::step`] takes several micro-batches, averages their gradients (each loss is divided
+//! by the number of micro-batches, as in the original's `gradient_accumulate_every`), applies Adam,
+//! then the EMA rule with the optimiser-step counter.
+
+use candle_core::{Device, Tensor};
+use rand::Rng;
+
+use super::sampler::gaussian;
+use super::{Adam, Conditions, Denoiser, DiffusionError, Ema, Prediction, Schedule};
+use crate::nn::{ParamStore, TemporalUnet, UnetConfig};
+
+/// Options of [`Trainer`], with Diffuser's Maze2D values as [`TrainConfig::default`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainConfig {
+    /// Adam learning rate (2e−4).
+    pub lr: f64,
+    /// EMA decay (0.995).
+    pub ema_decay: f64,
+    /// EMA update period in optimiser steps (10).
+    pub ema_every: usize,
+    /// Optimiser step from which the EMA averages instead of copying (2000).
+    pub ema_start: usize,
+    /// What the network predicts (`x̂₀`).
+    pub prediction: Prediction,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            lr: 2e-4,
+            ema_decay: 0.995,
+            ema_every: 10,
+            ema_start: 2000,
+            prediction: Prediction::Sample,
+        }
+    }
+}
+
+/// One micro-batch: clean windows `(batch, horizon, transition)` and their conditions.
+pub struct Batch {
+    /// Normalised windows, actions first.
+    pub x0: Tensor,
+    /// Inpainting conditions for those windows.
+    pub conditions: Conditions,
+}
+
+/// The per-item coefficient `coef[t_i]` as a `(batch, 1, 1)` tensor.
+fn per_item(coef: &[f32], t: &[usize]) -> Result<Tensor, DiffusionError> {
+    let data: Vec<f32> = t.iter().map(|&i| coef[i]).collect();
+    Ok(Tensor::from_vec(data, (t.len(), 1, 1), &Device::Cpu)?)
+}
+
+/// Diffuser's denoising loss on one batch (see the module docs); a scalar tensor that records the
+/// autograd graph of a trainable `model`.
+///
+/// # Errors
+/// [`DiffusionError::Shape`] when `x0` and the conditions disagree; errors of the model.
+pub fn diffusion_loss<R: Rng + ?Sized>(
+    model: &dyn Denoiser,
+    schedule: &Schedule,
+    prediction: Prediction,
+    batch: &Batch,
+    rng: &mut R,
+) -> Result<Tensor, DiffusionError> {
+    let dims = batch.conditions.dims();
+    if batch.x0.dims() != [dims.0, dims.1, dims.2] {
+        return Err(DiffusionError::Shape(format!(
+            "windows {:?} do not match conditions for {dims:?}",
+            batch.x0.dims()
+        )));
+    }
+    let t: Vec<usize> = (0..dims.0)
+        .map(|_| rng.random_range(0..schedule.n_steps()))
+        .collect();
+    let noise = gaussian(rng, dims)?;
+    let signal = batch
+        .x0
+        .broadcast_mul(&per_item(schedule.sqrt_alphas_cumprod(), &t)?)?;
+    let spread = noise.broadcast_mul(&per_item(schedule.sqrt_one_minus_alphas_cumprod(), &t)?)?;
+    let x_t = batch.conditions.inpaint(&(signal + spread)?)?;
+    let output = batch.conditions.inpaint(&model.predict(&x_t, &t)?)?;
+    let target = match prediction {
+        Prediction::Sample => &batch.x0,
+        Prediction::Noise => &noise,
+    };
+    Ok((output - target)?.sqr()?.mean_all()?)
+}
+
+/// Trains a [`TemporalUnet`]: parameters, Adam state, weight average and step counter.
+pub struct Trainer {
+    config: TrainConfig,
+    unet: UnetConfig,
+    schedule: Schedule,
+    params: ParamStore,
+    model: TemporalUnet,
+    adam: Adam,
+    ema: Ema,
+    step: usize,
+}
+
+/// Flat copies of the variables' values.
+fn flat_values(params: &ParamStore) -> Result<Vec<Vec<f32>>, DiffusionError> {
+    params
+        .vars()
+        .iter()
+        .map(|v| Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?))
+        .collect()
+}
+
+impl Trainer {
+    /// A trainer for a freshly initialised network, its weights drawn from `rng`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for a non-positive learning rate or a decay outside `[0, 1]`;
+    /// network configuration errors.
+    pub fn new<R: Rng + ?Sized>(
+        unet: &UnetConfig,
+        schedule: Schedule,
+        config: TrainConfig,
+        rng: &mut R,
+    ) -> Result<Self, DiffusionError> {
+        unet.validate()?;
+        let params = ParamStore::init(&unet.param_specs(), rng)?;
+        Self::from_params(unet, schedule, config, params)
+    }
+
+    /// A trainer starting from existing parameters (fresh optimiser state and average).
+    ///
+    /// # Errors
+    /// As [`Trainer::new`], and [`DiffusionError::Nn`] when the parameters do not fit the network.
+    pub fn from_params(
+        unet: &UnetConfig,
+        schedule: Schedule,
+        config: TrainConfig,
+        params: ParamStore,
+    ) -> Result<Self, DiffusionError> {
+        if config.lr.is_nan() || config.lr <= 0.0 || !(0.0..=1.0).contains(&config.ema_decay) {
+            return Err(DiffusionError::Config(format!(
+                "lr {} must be positive and ema_decay {} in [0, 1]",
+                config.lr, config.ema_decay
+            )));
+        }
+        let model = TemporalUnet::new(unet, &params.tracked())?;
+        let sizes: Vec<usize> = params.vars().iter().map(|v| v.elem_count()).collect();
+        let values = flat_values(&params)?;
+        Ok(Self {
+            adam: Adam::new(config.lr, &sizes),
+            ema: Ema::new(
+                config.ema_decay,
+                config.ema_every,
+                config.ema_start,
+                &values,
+            ),
+            config,
+            unet: unet.clone(),
+            schedule,
+            params,
+            model,
+            step: 0,
+        })
+    }
+
+    /// Optimiser steps taken.
+    pub fn steps(&self) -> usize {
+        self.step
+    }
+
+    /// The trainable parameters.
+    pub fn params(&self) -> &ParamStore {
+        &self.params
+    }
+
+    /// The schedule.
+    pub fn schedule(&self) -> &Schedule {
+        &self.schedule
+    }
+
+    /// The training configuration.
+    pub fn config(&self) -> &TrainConfig {
+        &self.config
+    }
+
+    /// The trainable network (its forward pass records gradients).
+    pub fn model(&self) -> &TemporalUnet {
+        &self.model
+    }
+
+    /// The loss of a batch under the current weights, without a gradient step.
+    ///
+    /// # Errors
+    /// As [`diffusion_loss`].
+    pub fn loss<R: Rng + ?Sized>(&self, batch: &Batch, rng: &mut R) -> Result<f32, DiffusionError> {
+        let frozen = self.frozen_model()?;
+        let loss = diffusion_loss(&frozen, &self.schedule, self.config.prediction, batch, rng)?;
+        Ok(loss.to_scalar::<f32>()?)
+    }
+
+    /// One optimiser step over the micro-batches (their gradients are averaged); returns the mean
+    /// loss.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Shape`] for no micro-batch or mismatched shapes; errors of the network.
+    pub fn step<R: Rng + ?Sized>(
+        &mut self,
+        micro_batches: &[Batch],
+        rng: &mut R,
+    ) -> Result<f32, DiffusionError> {
+        if micro_batches.is_empty() {
+            return Err(DiffusionError::Shape(
+                "a training step needs at least one micro-batch".into(),
+            ));
+        }
+        let scale = 1.0 / micro_batches.len() as f64;
+        let vars = self.params.vars();
+        let mut grads: Vec<Vec<f32>> = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
+        let mut total = 0f64;
+        for batch in micro_batches {
+            let loss = diffusion_loss(
+                &self.model,
+                &self.schedule,
+                self.config.prediction,
+                batch,
+                rng,
+            )?
+            .affine(scale, 0.0)?;
+            total += f64::from(loss.to_scalar::<f32>()?);
+            let store = loss.backward()?;
+            for (acc, var) in grads.iter_mut().zip(vars) {
+                if let Some(g) = store.get(var.as_tensor()) {
+                    let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
+                    for (a, b) in acc.iter_mut().zip(g) {
+                        *a += b;
+                    }
+                }
+            }
+        }
+        self.adam.step_vars(vars, &grads)?;
+        self.ema
+            .after_step(self.step, &flat_values(&self.params)?)?;
+        self.step += 1;
+        Ok(total as f32)
+    }
+
+    /// A frozen copy of the current weights (records no autograd graph).
+    ///
+    /// # Errors
+    /// Network construction errors (none for a consistent trainer).
+    pub fn frozen_model(&self) -> Result<TemporalUnet, DiffusionError> {
+        Ok(TemporalUnet::new(&self.unet, &self.params.detached())?)
+    }
+
+    /// The weight average as a parameter store (for saving or planning).
+    ///
+    /// # Errors
+    /// Candle allocation errors.
+    pub fn ema_params(&self) -> Result<ParamStore, DiffusionError> {
+        let specs = self.unet.param_specs();
+        let tensors = specs
+            .iter()
+            .zip(self.ema.values())
+            .map(|(spec, v)| {
+                Ok((
+                    spec.name.clone(),
+                    Tensor::from_vec(v.clone(), spec.shape.as_slice(), &Device::Cpu)?,
+                ))
+            })
+            .collect::<Result<std::collections::HashMap<_, _>, DiffusionError>>()?;
+        Ok(ParamStore::from_map(&specs, tensors)?)
+    }
+
+    /// A frozen network with the averaged weights, the one used for planning.
+    ///
+    /// # Errors
+    /// As [`Trainer::ema_params`].
+    pub fn ema_model(&self) -> Result<TemporalUnet, DiffusionError> {
+        Ok(TemporalUnet::new(
+            &self.unet,
+            &self.ema_params()?.detached(),
+        )?)
+    }
+}

@@ -1,0 +1,491 @@
+//! The diffusion module: schedule values, posterior identities, inpainting, the sampler's
+//! determinism across thread counts, hooks, Adam, the weight average, and a tiny U-Net that learns.
+
+use candle_core::{Device, Tensor, Var};
+use candle_nn::Optimizer;
+use g2sd::diffusion::{
+    Adam, Batch, Conditions, Denoiser, DiffusionError, Ema, Prediction, Sampler, Schedule,
+    StepHook, StepView, TrainConfig, Trainer, cosine_betas_f64,
+};
+use g2sd::nn::UnetConfig;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Unit roundoff of `f32`.
+const U: f64 = 1.0 / 16_777_216.0;
+
+fn flat(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+#[test]
+fn cosine_schedule_matches_hand_computed_values() {
+    let s = Schedule::cosine(256).unwrap();
+    // Values computed by hand from ᾱ(i) = f(i/T)/f(0), f(u) = cos²(((u + 0.008)/1.008)·π/2), in
+    // double precision: β₀ = 1 − f(1/256)/f(0); ᾱ_t telescopes to f((t+1)/T)/f(0) until the last
+    // step, whose β is clipped to 0.999 so that ᾱ_255 = 0.001·ᾱ_254.
+    let beta0 = 1.888_266_729_946_908e-4;
+    let betas64 = cosine_betas_f64(256);
+    // f64 against f64: only rounding in the formula (1e−15 relative is ample).
+    assert!((betas64[0] - beta0).abs() <= 1e-15);
+    assert!((betas64[254] - 0.749_990_736_193_044).abs() <= 1e-13);
+    assert_eq!(betas64[255], 0.999);
+    // The f32 betas are the f64 ones rounded once: relative error at most U.
+    assert!((f64::from(s.betas()[0]) - beta0).abs() <= U * beta0);
+    let expected = [
+        (0, 0.999_811_173_327_005_3),
+        (63, 0.847_012_161_326_904_7),
+        (127, 0.493_843_590_440_637_75),
+        (191, 0.144_272_102_385_735_8),
+        (254, 3.705_961_417_229_708e-5),
+        (255, 3.705_961_417_229_711e-8),
+    ];
+    for (t, value) in expected {
+        // ᾱ_t is a sequential f32 product of t + 1 factors 1 − β_s. Each factor carries the f32
+        // rounding of β_s (relative U·β_s/(1 − β_s) on the factor) and of 1 − β_s (U); each product
+        // one more U. Bound: U·Σ_{s≤t} (2 + β_s/(1 − β_s)).
+        let bound: f64 = U * betas64[..=t]
+            .iter()
+            .map(|&b| 2.0 + b / (1.0 - b))
+            .sum::<f64>();
+        let got = f64::from(s.alphas_cumprod()[t]);
+        assert!(
+            (got - value).abs() <= bound * value,
+            "ᾱ_{t} = {got}, expected {value} within relative {bound}"
+        );
+    }
+    assert_eq!(s.alphas_cumprod_prev()[0], 1.0);
+    assert_eq!(s.reverse_noise_scale(0), 0.0);
+    assert!(matches!(
+        Schedule::cosine(0),
+        Err(DiffusionError::NoSteps(0))
+    ));
+}
+
+#[test]
+fn posterior_identities_hold() {
+    let s = Schedule::cosine(256).unwrap();
+    for t in 0..256 {
+        let g = |v: &[f32]| f64::from(v[t]);
+        let (c1, c2, var) = (
+            g(s.posterior_mean_coef1()),
+            g(s.posterior_mean_coef2()),
+            g(s.posterior_variance()),
+        );
+        let (ab, abp, alpha) = (
+            g(s.alphas_cumprod()),
+            g(s.alphas_cumprod_prev()),
+            g(s.alphas()),
+        );
+        // The coefficients are f32 expressions with a few roundings each, but divided by 1 − ᾱ_t,
+        // which for small t is a cancellation: 1 − ᾱ₀ = β₀ ≈ 1.9e−4 carries an absolute error of
+        // about U, i.e. relative U/(1 − ᾱ_t). Tolerance: 8U·(1 + 1/(1 − ᾱ_t)) relative.
+        let tol = 8.0 * U * (1.0 + 1.0 / (1.0 - ab));
+        // Noise-free consistency: x_t = √ᾱ_t·x₀ must map to √ᾱ_{t−1}·x₀:
+        // c1 + c2·√ᾱ_t = √ᾱ_{t−1}.
+        let lhs = c1 + c2 * ab.sqrt();
+        assert!(
+            (lhs - abp.sqrt()).abs() <= tol * abp.sqrt(),
+            "t = {t}: {lhs}"
+        );
+        // Marginal consistency: c2²·(1 − ᾱ_t) + σ̃²_t = 1 − ᾱ_{t−1}.
+        let lhs = c2 * c2 * (1.0 - ab) + var;
+        assert!(
+            (lhs - (1.0 - abp)).abs() <= tol * (1.0 - abp) + 1e-12,
+            "t = {t}: {lhs} vs {}",
+            1.0 - abp
+        );
+        // The definitions themselves, evaluated in f64 from the f32 ingredients.
+        let beta = g(s.betas());
+        assert!((c2 - (1.0 - abp) * alpha.sqrt() / (1.0 - ab)).abs() <= tol * c2.abs() + 1e-12);
+        assert!((var - beta * (1.0 - abp) / (1.0 - ab)).abs() <= tol * var + 1e-30);
+    }
+}
+
+/// A denoiser that returns a fixed `x̂₀`, whatever the input.
+struct Oracle(Tensor);
+
+impl Denoiser for Oracle {
+    fn predict(&self, _x: &Tensor, _t: &[usize]) -> Result<Tensor, DiffusionError> {
+        Ok(self.0.clone())
+    }
+}
+
+#[test]
+fn noise_prediction_recovers_the_clean_sample() {
+    let s = Schedule::cosine(64).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let data: Vec<f32> = (0..24).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let noise: Vec<f32> = (0..24).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let x0 = Tensor::from_vec(data.clone(), (2, 4, 3), &Device::Cpu).unwrap();
+    let eps = Tensor::from_vec(noise, (2, 4, 3), &Device::Cpu).unwrap();
+    let sampler = Sampler {
+        schedule: s.clone(),
+        prediction: Prediction::Noise,
+        clip_denoised: false,
+    };
+    for t in [0, 10, 40] {
+        let a = f64::from(s.sqrt_alphas_cumprod()[t]);
+        let b = f64::from(s.sqrt_one_minus_alphas_cumprod()[t]);
+        let x_t = (x0.affine(a, 0.0).unwrap() + eps.affine(b, 0.0).unwrap()).unwrap();
+        let rec = flat(&sampler.x0_hat(&x_t, &eps, t).unwrap());
+        // x̂₀ = x_t/√ᾱ − ε·√(1/ᾱ − 1): rounding in x_t (|x_t|·2U) is amplified by 1/√ᾱ_t, the
+        // coefficients carry a few U each, and their product with |ε| ≤ 2 adds the same again.
+        let amp = 1.0 / f64::from(s.alphas_cumprod()[t]).sqrt();
+        let tol = 32.0 * U * amp * 4.0;
+        for (r, d) in rec.iter().zip(&data) {
+            assert!(f64::from(r - d).abs() <= tol, "t = {t}: {r} vs {d}");
+        }
+    }
+}
+
+fn conditions(batch: usize, horizon: usize) -> Conditions {
+    let mut c = Conditions::new(batch, horizon, 3, 1).unwrap();
+    for item in 0..batch {
+        // Each item has its own pins, at its own times.
+        let v = 0.1 * item as f32;
+        c.pin(item, 0, &[v, -v]).unwrap();
+        c.pin(item, (item + 3) % horizon, &[0.5, 0.25 + v]).unwrap();
+        c.pin(item, horizon - 1, &[-0.5, v]).unwrap();
+    }
+    c
+}
+
+#[test]
+fn inpainting_pins_exactly_and_leaves_the_rest() {
+    let c = conditions(3, 8);
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    let data: Vec<f32> = (0..72).map(|_| rng.random_range(-3.0..3.0)).collect();
+    let x = Tensor::from_vec(data.clone(), (3, 8, 3), &Device::Cpu).unwrap();
+    let y = flat(&c.inpaint(&x).unwrap());
+    let mut pinned = 0;
+    for item in 0..3 {
+        for time in 0..8 {
+            for f in 0..3 {
+                let i = (item * 8 + time) * 3 + f;
+                if c.is_pinned(item, time, f) {
+                    pinned += 1;
+                    assert_eq!(y[i], c.value(item, time, f));
+                    assert!(f > 0, "actions are never pinned");
+                } else {
+                    assert_eq!(y[i], data[i]);
+                }
+            }
+        }
+    }
+    assert_eq!(pinned, 3 * 3 * 2);
+    let err = Conditions::new(2, 8, 3, 1)
+        .unwrap()
+        .pin(2, 0, &[0.0, 0.0])
+        .unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        "condition for item 2 at time 0: outside the batch; items are 0..2, times 0..8"
+    );
+}
+
+fn tiny_unet() -> UnetConfig {
+    UnetConfig::diffuser(3, 16, &[1, 2])
+}
+
+/// Wide enough that most of its matrix products exceed gemm's threading threshold (m·n·k ≥
+/// 48·48·256) at batch 8 and horizon 16, so two threads really split them.
+fn medium_unet() -> UnetConfig {
+    UnetConfig::diffuser(3, 32, &[1, 2])
+}
+
+fn frozen_net(cfg: &UnetConfig, seed: u64) -> g2sd::nn::TemporalUnet {
+    let store =
+        g2sd::nn::ParamStore::init(&cfg.param_specs(), &mut ChaCha8Rng::seed_from_u64(seed))
+            .unwrap();
+    g2sd::nn::TemporalUnet::new(cfg, &store.detached()).unwrap()
+}
+
+#[test]
+fn samples_are_bit_identical_across_thread_counts_and_keep_conditions() {
+    let net = frozen_net(&medium_unet(), 1);
+    let c = conditions(8, 16);
+    let sampler = Sampler::new(Schedule::cosine(12).unwrap());
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(42);
+            flat(&sampler.sample(&net, &c, &mut rng, None).unwrap())
+        })
+    };
+    let one = run(1);
+    let two = run(2);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&one), bits(&two));
+    let mut rng = ChaCha8Rng::seed_from_u64(43);
+    let other = flat(&sampler.sample(&net, &c, &mut rng, None).unwrap());
+    assert_ne!(one, other, "a different seed must give a different sample");
+    for item in 0..8 {
+        for time in 0..16 {
+            for f in 0..3 {
+                if c.is_pinned(item, time, f) {
+                    assert_eq!(one[(item * 16 + time) * 3 + f], c.value(item, time, f));
+                }
+            }
+        }
+    }
+}
+
+/// Replaces every proposal with a constant, recording what it saw.
+struct Constant {
+    value: f32,
+    steps: Vec<usize>,
+    x_t_ok: bool,
+    conditions: Conditions,
+}
+
+impl StepHook for Constant {
+    fn on_step(&mut self, view: &StepView<'_>) -> Result<Option<Tensor>, DiffusionError> {
+        self.steps.push(view.t);
+        if self.steps.len() > 1 {
+            // The previous replacement, inpainted, is this step's x_t.
+            let expected = self.conditions.inpaint(&Tensor::full(
+                self.value,
+                view.x_t.dims(),
+                &Device::Cpu,
+            )?)?;
+            self.x_t_ok &= flat(view.x_t) == flat(&expected);
+        }
+        let score = view.score()?;
+        let noise = view.noise()?;
+        // Both come from the same x_t − √ᾱ·x̂₀; score·(1 − ᾱ) = −ε̂·√(1 − ᾱ) up to f32 rounding.
+        let ab = f64::from(view.schedule.alphas_cumprod()[view.t]);
+        let lhs = flat(&score.affine(1.0 - ab, 0.0)?);
+        let rhs = flat(&noise.affine(-(1.0 - ab).sqrt(), 0.0)?);
+        for (a, b) in lhs.iter().zip(&rhs) {
+            // Four f32 roundings on each side, relative to |a|.
+            self.x_t_ok &= f64::from(a - b).abs() <= 8.0 * U * f64::from(a.abs()) + 1e-30;
+        }
+        Ok(Some(Tensor::full(
+            self.value,
+            view.proposal.dims(),
+            &Device::Cpu,
+        )?))
+    }
+}
+
+#[test]
+fn a_hook_that_replaces_the_proposal_is_applied() {
+    let net = frozen_net(&tiny_unet(), 2);
+    let c = conditions(4, 16);
+    let sampler = Sampler::new(Schedule::cosine(10).unwrap());
+    let mut hook = Constant {
+        value: 0.375,
+        steps: Vec::new(),
+        x_t_ok: true,
+        conditions: c.clone(),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let out = flat(&sampler.sample(&net, &c, &mut rng, Some(&mut hook)).unwrap());
+    assert_eq!(hook.steps, (0..10).rev().collect::<Vec<_>>());
+    assert!(hook.x_t_ok);
+    for item in 0..4 {
+        for time in 0..16 {
+            for f in 0..3 {
+                let v = out[(item * 16 + time) * 3 + f];
+                if c.is_pinned(item, time, f) {
+                    assert_eq!(v, c.value(item, time, f));
+                } else {
+                    assert_eq!(v, 0.375);
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_perfect_denoiser_lands_on_its_target() {
+    // With x̂₀ fixed to the target, the last step (no noise, c1₀ = 1, c2₀ = 0) returns it.
+    let target: Vec<f32> = (0..48).map(|i| (i as f32 / 48.0) - 0.5).collect();
+    let oracle = Oracle(Tensor::from_vec(target.clone(), (1, 16, 3), &Device::Cpu).unwrap());
+    let c = Conditions::new(1, 16, 3, 1).unwrap();
+    let sampler = Sampler::new(Schedule::cosine(20).unwrap());
+    let out = flat(
+        &sampler
+            .sample(&oracle, &c, &mut ChaCha8Rng::seed_from_u64(0), None)
+            .unwrap(),
+    );
+    // The last step is x_{−1} = c1₀·x̂₀ + c2₀·x₀ with no noise; c2₀ = (1 − ᾱ_{−1})·… = 0 exactly,
+    // so the output is the f32 product c1₀·target, bit for bit.
+    let s = sampler.schedule.clone();
+    let c1 = s.posterior_mean_coef1()[0];
+    assert_eq!(s.posterior_mean_coef2()[0], 0.0);
+    for (o, t) in out.iter().zip(&target) {
+        assert_eq!(*o, t * c1);
+    }
+    // c1₀ = β₀/(1 − ᾱ₀) is 1 up to the cancellation in 1 − ᾱ₀ = 1 − fl(1 − β₀), whose absolute
+    // error U is relative U/β₀, plus a few roundings: |c1₀ − 1| ≤ 4U/β₀.
+    let beta0 = f64::from(s.betas()[0]);
+    assert!((f64::from(c1) - 1.0).abs() <= 4.0 * U / beta0, "c1₀ = {c1}");
+}
+
+#[test]
+fn adam_first_steps_match_hand_computation_and_candle_adamw() {
+    let p0 = vec![0.5f32, -1.0, 2.0, 0.0];
+    let grads = [vec![0.1f32, -0.2, 3.0, 1e-3], vec![0.3f32, 0.1, -1.0, 1e-3]];
+    let lr = 1e-2;
+    let mut adam = Adam::new(lr, &[4]);
+    let mut p = vec![p0.clone()];
+    adam.update(&mut p, &grads[..1]).unwrap();
+    // Step 1: m̂ = g and v̂ = g², so p₁ = p₀ − lr·g/(|g| + ε).
+    for i in 0..4 {
+        let g = f64::from(grads[0][i]);
+        let want = f64::from(p0[i]) - lr * g / (g.abs() + 1e-8);
+        // A handful of f32 roundings on |p| ≤ 2 and on the step (≤ lr): 8U·(|p| + lr).
+        assert!((f64::from(p[0][i]) - want).abs() <= 8.0 * U * (want.abs() + lr));
+    }
+    adam.update(&mut p, &grads[1..]).unwrap();
+    // Step 2 by hand in f64.
+    for i in 0..4 {
+        let (g1, g2) = (f64::from(grads[0][i]), f64::from(grads[1][i]));
+        let m = 0.9 * (0.1 * g1) + 0.1 * g2;
+        let v = 0.999 * (0.001 * g1 * g1) + 0.001 * g2 * g2;
+        let step = (lr / (1.0 - 0.81)) * m / (v.sqrt() / (1.0 - 0.999f64.powi(2)).sqrt() + 1e-8);
+        let step1 = lr * g1 / (g1.abs() + 1e-8);
+        let want = f64::from(p0[i]) - step1 - step;
+        // Two steps, each within 8U·(|p| + 2·lr) (the second step can reach about 2·lr).
+        assert!((f64::from(p[0][i]) - want).abs() <= 16.0 * U * (want.abs() + 2.0 * lr));
+    }
+    // candle-nn's AdamW with weight decay 0 is the same algorithm written differently.
+    let var = Var::from_vec(p0.clone(), 4, &Device::Cpu).unwrap();
+    let mut adamw = candle_nn::AdamW::new(
+        vec![var.clone()],
+        candle_nn::ParamsAdamW {
+            lr,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut ours = Adam::new(lr, &[4]);
+    let mut mine = vec![p0];
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let n = 20;
+    for _ in 0..n {
+        let g: Vec<f32> = (0..4).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let gt = Tensor::from_vec(g.clone(), 4, &Device::Cpu).unwrap();
+        // The gradient of Σ var·g with respect to var is g, exactly.
+        let loss = (var.as_tensor() * &gt).unwrap().sum_all().unwrap();
+        adamw.backward_step(&loss).unwrap();
+        ours.update(&mut mine, &[g]).unwrap();
+    }
+    let theirs = flat(var.as_tensor());
+    for (a, b) in mine[0].iter().zip(&theirs) {
+        // Each step: both round p − step (U·|p|) and compute the step with ~10 roundings
+        // (10U·lr·|m̂/√v̂|, and |m̂/√v̂| stays below 3 here). Over n steps: n·(2U·|p| + 60U·lr).
+        let tol = n as f64 * (2.0 * U * f64::from(a.abs()) + 60.0 * U * lr);
+        assert!(f64::from(a - b).abs() <= tol, "{a} vs {b}");
+    }
+}
+
+#[test]
+fn ema_copies_before_start_then_averages_every_period() {
+    let mut ema = Ema::new(0.5, 10, 20, &[vec![0.0]]);
+    ema.after_step(0, &[vec![4.0]]).unwrap();
+    assert_eq!(ema.values()[0], [4.0]); // copy (step 0 < 20)
+    ema.after_step(5, &[vec![8.0]]).unwrap();
+    assert_eq!(ema.values()[0], [4.0]); // not a multiple of 10
+    ema.after_step(10, &[vec![8.0]]).unwrap();
+    assert_eq!(ema.values()[0], [8.0]); // copy (10 < 20)
+    ema.after_step(20, &[vec![16.0]]).unwrap();
+    assert_eq!(ema.values()[0], [12.0]); // 0.5·8 + 0.5·16, exact in f32
+    ema.after_step(30, &[vec![0.0]]).unwrap();
+    assert_eq!(ema.values()[0], [6.0]);
+}
+
+/// Smooth synthetic windows in [−0.9, 0.9]: one action column, two state columns.
+fn synthetic(batch: usize, horizon: usize, seed: u64) -> Tensor {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut data = Vec::with_capacity(batch * horizon * 3);
+    for _ in 0..batch {
+        let (phase, freq): (f32, f32) = (
+            rng.random_range(0.0..std::f32::consts::TAU),
+            rng.random_range(0.5..1.5),
+        );
+        for h in 0..horizon {
+            let u = h as f32 / horizon as f32 * std::f32::consts::TAU * freq + phase;
+            data.extend([0.9 * (2.0 * u).sin(), 0.9 * u.cos(), 0.9 * u.sin()]);
+        }
+    }
+    Tensor::from_vec(data, (batch, horizon, 3), &Device::Cpu).unwrap()
+}
+
+fn train_tiny(cfg: &UnetConfig, steps: usize, threads: usize) -> (f32, f32, Vec<f32>) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let x0 = synthetic(16, 16, 7);
+        let batch = Batch {
+            conditions: Conditions::endpoints(&x0, 1).unwrap(),
+            x0,
+        };
+        let config = TrainConfig {
+            lr: 2e-3,
+            ..TrainConfig::default()
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let schedule = Schedule::cosine(20).unwrap();
+        let mut trainer = Trainer::new(cfg, schedule, config, &mut rng).unwrap();
+        // The evaluation loss uses a fixed seed, so the same t and ε before and after training.
+        let eval = |t: &Trainer| {
+            let mut r = ChaCha8Rng::seed_from_u64(99);
+            (0..4).map(|_| t.loss(&batch, &mut r).unwrap()).sum::<f32>() / 4.0
+        };
+        let before = eval(&trainer);
+        let half = Batch {
+            x0: batch.x0.narrow(0, 0, 8).unwrap(),
+            conditions: Conditions::endpoints(&batch.x0.narrow(0, 0, 8).unwrap(), 1).unwrap(),
+        };
+        let rest = Batch {
+            x0: batch.x0.narrow(0, 8, 8).unwrap(),
+            conditions: Conditions::endpoints(&batch.x0.narrow(0, 8, 8).unwrap(), 1).unwrap(),
+        };
+        for _ in 0..steps {
+            trainer
+                .step(&[half.clone_batch(), rest.clone_batch()], &mut rng)
+                .unwrap();
+        }
+        let after = eval(&trainer);
+        let weights = flat(&trainer.params().vars()[0].as_tensor().detach());
+        (before, after, weights)
+    })
+}
+
+trait CloneBatch {
+    fn clone_batch(&self) -> Batch;
+}
+
+impl CloneBatch for Batch {
+    fn clone_batch(&self) -> Batch {
+        Batch {
+            x0: self.x0.clone(),
+            conditions: self.conditions.clone(),
+        }
+    }
+}
+
+#[test]
+fn a_tiny_unet_learns_a_fixed_batch() {
+    // Measured: 0.468 -> 0.0130 after 600 steps, a factor of 35.9 (this seed; the result is the
+    // same for any thread count). The assertion asks for a factor of 10, well below that.
+    let (before, after, _) = train_tiny(&tiny_unet(), 600, 1);
+    assert!(before / after > 10.0, "loss {before} -> {after}");
+}
+
+#[test]
+fn training_is_bit_identical_across_thread_counts() {
+    let (_, a1, w1) = train_tiny(&medium_unet(), 3, 1);
+    let (_, a2, w2) = train_tiny(&medium_unet(), 3, 2);
+    assert_eq!(a1.to_bits(), a2.to_bits());
+    assert_eq!(w1, w2);
+}
