@@ -1,0 +1,174 @@
+//! Deterministic parallel Monte Carlo.
+//!
+//! # Contract
+//!
+//! A run of `samples` draws with a `seed` is cut into fixed blocks of [`BLOCK`] draws (the last
+//! one shorter). Block `j` draws from its own generator, `ChaCha8Rng::seed_from_u64(seed)` with
+//! stream `j`, so its draws do not depend on which thread runs it or when. Each block returns a
+//! sufficient statistic ([`Counts`], [`Moments`]); the blocks' statistics are merged in block
+//! order after the parallel map. The result is therefore bit-identical for any number of threads
+//! (checked with two thread pools in `tests/determinism.rs`), and a run can be split across
+//! machines by block range and merged afterwards with [`Merge::merge`].
+
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Draws per block. Fixed: changing it changes the random streams.
+pub const BLOCK: u64 = 1 << 14;
+
+/// A statistic that two disjoint sets of draws combine into the statistic of their union.
+pub trait Merge: Send {
+    /// The statistic of no draws.
+    fn empty() -> Self;
+    /// Combines `other` (later blocks) into `self`.
+    fn merge(&mut self, other: &Self);
+}
+
+/// Counts of a Bernoulli event: `hits` out of `trials`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Counts {
+    /// Number of draws where the event occurred.
+    pub hits: u64,
+    /// Number of draws.
+    pub trials: u64,
+}
+
+impl Counts {
+    /// The proportion `hits / trials` (NaN when there are no trials).
+    pub fn proportion(&self) -> f64 {
+        self.hits as f64 / self.trials as f64
+    }
+}
+
+impl Merge for Counts {
+    fn empty() -> Self {
+        Self { hits: 0, trials: 0 }
+    }
+    fn merge(&mut self, other: &Self) {
+        self.hits += other.hits;
+        self.trials += other.trials;
+    }
+}
+
+/// Count, mean and centred sum of squares of a real statistic (Welford; merged with Chan et al.'s
+/// pairwise formula).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Moments {
+    /// Number of observations.
+    pub n: u64,
+    /// Their mean.
+    pub mean: f64,
+    /// `Σ (x − mean)²`.
+    pub m2: f64,
+}
+
+impl Moments {
+    /// Adds one observation.
+    pub fn push(&mut self, x: f64) {
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+    }
+
+    /// The unbiased sample variance (NaN for fewer than two observations).
+    pub fn variance(&self) -> f64 {
+        self.m2 / (self.n as f64 - 1.0)
+    }
+
+    /// The estimated standard error of the mean, `√(variance / n)`.
+    pub fn std_error(&self) -> f64 {
+        (self.variance() / self.n as f64).sqrt()
+    }
+}
+
+impl Merge for Moments {
+    fn empty() -> Self {
+        Self {
+            n: 0,
+            mean: 0.0,
+            m2: 0.0,
+        }
+    }
+    fn merge(&mut self, other: &Self) {
+        if other.n == 0 {
+            return;
+        }
+        if self.n == 0 {
+            *self = *other;
+            return;
+        }
+        let n = self.n + other.n;
+        let d = other.mean - self.mean;
+        let w = other.n as f64 / n as f64;
+        self.mean += d * w;
+        self.m2 += other.m2 + d * d * self.n as f64 * w;
+        self.n = n;
+    }
+}
+
+impl<A: Merge, B: Merge> Merge for (A, B) {
+    fn empty() -> Self {
+        (A::empty(), B::empty())
+    }
+    fn merge(&mut self, other: &Self) {
+        self.0.merge(&other.0);
+        self.1.merge(&other.1);
+    }
+}
+
+/// The generator of block `block` for `seed`.
+pub fn block_rng(seed: u64, block: u64) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(block);
+    rng
+}
+
+/// Runs `samples` draws in blocks on the current rayon pool and merges the blocks' statistics in
+/// block order. `block_fn(rng, n)` must make exactly `n` draws' worth of statistic from `rng`.
+pub fn run_blocks<S, F>(seed: u64, samples: u64, block_fn: F) -> S
+where
+    S: Merge,
+    F: Fn(&mut ChaCha8Rng, u64) -> S + Sync,
+{
+    let blocks = samples.div_ceil(BLOCK);
+    let parts: Vec<S> = (0..blocks)
+        .into_par_iter()
+        .map(|j| {
+            let n = BLOCK.min(samples - j * BLOCK);
+            block_fn(&mut block_rng(seed, j), n)
+        })
+        .collect();
+    let mut total = S::empty();
+    for part in &parts {
+        total.merge(part);
+    }
+    total
+}
+
+/// Counts how often `event(rng)` is true in `samples` independent draws.
+pub fn count_events<F>(seed: u64, samples: u64, event: F) -> Counts
+where
+    F: Fn(&mut ChaCha8Rng) -> bool + Sync,
+{
+    run_blocks(seed, samples, |rng, n| {
+        let hits = (0..n).filter(|_| event(rng)).count() as u64;
+        Counts { hits, trials: n }
+    })
+}
+
+/// Accumulates the moments of `value(rng)` over `samples` independent draws.
+pub fn moments_of<F>(seed: u64, samples: u64, value: F) -> Moments
+where
+    F: Fn(&mut ChaCha8Rng) -> f64 + Sync,
+{
+    run_blocks(seed, samples, |rng, n| {
+        let mut m = Moments::empty();
+        for _ in 0..n {
+            m.push(value(rng));
+        }
+        m
+    })
+}
