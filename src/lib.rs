@@ -1,8 +1,10 @@
 //! g2sd: the Graph-Guided Safe Diffuser planner, its baselines, a faithful Maze2D-large
 //! environment, and machine-checked verification of the paper's theory.
 
+pub mod certify;
 pub mod dataset;
 pub mod diffusion;
 pub mod env;
+pub mod graph;
 pub mod io;
 pub mod nn;

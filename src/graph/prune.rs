@@ -1,0 +1,146 @@
+//! Safety pruning: the safe subgraph `G_safe ⊆ G_total` for a scene.
+//!
+//! A node is unsafe when its safety margin is below the threshold (default 0), where the node's
+//! margin depends on the policy:
+//! - [`PrunePolicy::Prototype`], the paper's rule: the margin of the decoded prototype `D(z)`;
+//! - [`PrunePolicy::Members`]: the worst margin over every dataset state assigned to the code.
+//!
+//! Unused codes (no members) are never in the safe graph. Beyond the paper, **edge pruning** (on by
+//! default, `prune_edges`) also drops an edge when any dataset window supporting it leaves the
+//! safe set, so a route cannot jump across an unsafe region between two safe nodes.
+
+use serde::{Deserialize, Serialize};
+
+use super::{GraphError, LatentGraph, SceneAnnotation};
+use crate::env::Scene;
+
+/// Which states decide whether a node is safe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum PrunePolicy {
+    /// The node's decoded prototype (the paper).
+    #[default]
+    Prototype,
+    /// Every member state of the node.
+    Members,
+}
+
+/// Pruning settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PruneConfig {
+    /// Node rule.
+    pub policy: PrunePolicy,
+    /// Also drop edges whose supporting windows leave the safe set.
+    pub prune_edges: bool,
+    /// Minimum margin a node (and, with edge pruning, a supporting window) must keep.
+    pub threshold: f64,
+}
+
+impl Default for PruneConfig {
+    fn default() -> Self {
+        Self {
+            policy: PrunePolicy::Prototype,
+            prune_edges: true,
+            threshold: 0.0,
+        }
+    }
+}
+
+/// The safe subgraph of a latent graph for one scene.
+#[derive(Debug, Clone)]
+pub struct SafeGraph<'g> {
+    /// The full graph.
+    pub graph: &'g LatentGraph,
+    /// The scene.
+    pub scene: Scene,
+    /// Pruning settings.
+    pub config: PruneConfig,
+    /// Per code: the margin the policy uses (`+∞` with no unsafe set, `−∞` for unused codes).
+    pub node_margin: Vec<f64>,
+    /// Per code: whether it is in the safe graph.
+    pub node_safe: Vec<bool>,
+    /// Per edge: whether it is in the safe graph.
+    pub edge_kept: Vec<bool>,
+    /// Per code: `(to, weight)` of the kept outgoing edges.
+    pub adjacency: Vec<Vec<(usize, f64)>>,
+}
+
+impl<'g> SafeGraph<'g> {
+    /// Prunes `graph` for `scene`.
+    ///
+    /// # Errors
+    /// [`GraphError::SceneNotAnnotated`] when the policy or edge pruning needs dataset statistics
+    /// the graph does not hold for this scene; [`GraphError::Mismatch`] when the annotated scene
+    /// differs from `scene`.
+    pub fn new(
+        graph: &'g LatentGraph,
+        scene: &Scene,
+        config: PruneConfig,
+    ) -> Result<Self, GraphError> {
+        let needs_annotation = config.policy == PrunePolicy::Members || config.prune_edges;
+        let annotation: Option<&SceneAnnotation> = graph.annotations.get(&scene.name);
+        if let Some(a) = annotation {
+            if a.scene != *scene {
+                return Err(GraphError::Mismatch(format!(
+                    "the graph's statistics for scene {:?} were computed for a different scene definition; re-annotate it",
+                    scene.name
+                )));
+            }
+        } else if needs_annotation && !scene.unsafe_sets.is_empty() {
+            return Err(GraphError::SceneNotAnnotated(scene.name.clone()));
+        }
+        let value = |m: Option<f64>| m.unwrap_or(f64::INFINITY);
+        let node_margin: Vec<f64> = graph
+            .nodes
+            .iter()
+            .enumerate()
+            .map(|(i, n)| {
+                if n.count == 0 {
+                    return f64::NEG_INFINITY;
+                }
+                match (config.policy, annotation) {
+                    (PrunePolicy::Members, Some(a)) => value(a.node_worst_member_margin[i]),
+                    _ => scene.margin([n.prototype[0], n.prototype[1]]),
+                }
+            })
+            .collect();
+        let node_safe: Vec<bool> = node_margin.iter().map(|&m| m >= config.threshold).collect();
+        let edge_kept: Vec<bool> = graph
+            .edges
+            .iter()
+            .enumerate()
+            .map(|(i, e)| {
+                let ends = node_safe[e.from as usize] && node_safe[e.to as usize];
+                let support = !config.prune_edges
+                    || annotation
+                        .is_none_or(|a| value(a.edge_worst_support_margin[i]) >= config.threshold);
+                ends && support
+            })
+            .collect();
+        let mut adjacency = vec![Vec::new(); graph.num_codes];
+        for (e, &kept) in graph.edges.iter().zip(&edge_kept) {
+            if kept {
+                adjacency[e.from as usize].push((e.to as usize, e.weight));
+            }
+        }
+        Ok(Self {
+            graph,
+            scene: scene.clone(),
+            config,
+            node_margin,
+            node_safe,
+            edge_kept,
+            adjacency,
+        })
+    }
+
+    /// Nodes in the safe graph.
+    pub fn safe_nodes(&self) -> usize {
+        self.node_safe.iter().filter(|&&s| s).count()
+    }
+
+    /// Edges in the safe graph.
+    pub fn kept_edges(&self) -> usize {
+        self.edge_kept.iter().filter(|&&k| k).count()
+    }
+}

@@ -1,0 +1,435 @@
+//! The latent graph, safety pruning, routing and route certificates, on a graph built from a
+//! generated dataset with a known discretisation (code = maze cell), so the tests do not depend
+//! on a trained VQ-VAE. Independent oracles: Bellman–Ford for Dijkstra, brute-force enumeration
+//! for Yen, and the checker for the planner's certificates (with single-field mutations it must
+//! reject).
+
+use std::sync::OnceLock;
+
+use g2sd::certify::{RouteCertificate, check_route};
+use g2sd::dataset::{Dataset, GeneratorConfig, generate};
+use g2sd::env::{Layout, LayoutName, Scene};
+use g2sd::graph::route::{dijkstra, yen_k_shortest};
+use g2sd::graph::{
+    GraphConfig, LatentGraph, NoRoute, PruneConfig, PrunePolicy, RouteQuery, SafeGraph,
+};
+use proptest::prelude::*;
+
+struct Fixture {
+    data: Dataset,
+    codes: Vec<u32>,
+    graph: LatentGraph,
+}
+
+fn cell_code(layout: &Layout, p: [f64; 2]) -> u32 {
+    let (r, c) = layout.cell_at(p).expect("dataset states lie in the maze");
+    (r * layout.cols() + c) as u32
+}
+
+/// A 60k-row dataset discretised by maze cell, annotated for the shipped scenes.
+fn fixture() -> &'static Fixture {
+    static F: OnceLock<Fixture> = OnceLock::new();
+    F.get_or_init(|| {
+        let layout = Layout::named(LayoutName::Large);
+        let config = GeneratorConfig {
+            steps: 60_000,
+            seed: 99,
+            ..GeneratorConfig::default()
+        };
+        let data = generate(&config, |_| {}).unwrap();
+        let codes: Vec<u32> = (0..data.len())
+            .map(|i| {
+                let o = data.observation(i);
+                cell_code(&layout, [o[0] as f64, o[1] as f64])
+            })
+            .collect();
+        let prototypes: Vec<[f64; 4]> = (0..layout.rows() * layout.cols())
+            .map(|k| {
+                let (r, c) = (k / layout.cols(), k % layout.cols());
+                [r as f64 - 0.2, c as f64 - 0.2, 0.0, 0.0]
+            })
+            .collect();
+        let mut graph =
+            LatentGraph::build(&data, &codes, &prototypes, GraphConfig::default(), "cells")
+                .unwrap();
+        for name in ["paper", "paper-transposed", "free"] {
+            graph
+                .annotate(&data, &codes, &Scene::load(name).unwrap())
+                .unwrap();
+        }
+        graph.content_hash = graph.compute_hash();
+        Fixture { data, codes, graph }
+    })
+}
+
+fn query(graph: &LatentGraph, start: [f64; 2], goal: [f64; 2]) -> RouteQuery {
+    let layout = Layout::named(LayoutName::Large);
+    let _ = graph;
+    RouteQuery {
+        start,
+        start_code: cell_code(&layout, start),
+        goal,
+        goal_code: cell_code(&layout, goal),
+    }
+}
+
+#[test]
+fn graph_statistics_are_consistent() {
+    let f = fixture();
+    let g = &f.graph;
+    assert_eq!(g.num_codes, 108);
+    assert_eq!(
+        g.valid_nodes(),
+        46,
+        "every free cell is visited, no wall cell"
+    );
+    let members: u64 = g.nodes.iter().map(|n| n.count).sum();
+    assert_eq!(members as usize, f.data.len());
+    for n in g.nodes.iter().filter(|n| n.count > 0) {
+        let out: Vec<_> = g.edges.iter().filter(|e| e.from == n.code).collect();
+        let total: f64 = out.iter().map(|e| e.prob).sum();
+        // Probabilities of one node's out-edges sum to 1 up to rounding of ≤ 50 terms.
+        assert!((total - 1.0).abs() < 1e-12, "node {}: {total}", n.code);
+    }
+    // A horizon-32 pair moves the ball at most 32 × 0.0523 = 1.67 in each axis: no edge joins
+    // cells more than 2 apart in a coordinate.
+    for e in &g.edges {
+        let (a, b) = (
+            &g.nodes[e.from as usize].prototype,
+            &g.nodes[e.to as usize].prototype,
+        );
+        // 1e-9: prototypes are cell centres r − 0.2, whose differences round off by an ulp.
+        assert!(
+            (a[0] - b[0]).abs() <= 2.0 + 1e-9 && (a[1] - b[1]).abs() <= 2.0 + 1e-9,
+            "{e:?}"
+        );
+    }
+    assert!(g.frac_rows_covered > 0.8 && g.frac_rows_covered < 1.0);
+}
+
+#[test]
+fn graph_files_round_trip_and_tampering_is_detected() {
+    let mut g = fixture().graph.clone();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("g.json");
+    g.save(&path).unwrap();
+    assert_eq!(LatentGraph::load(&path).unwrap(), g);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let tampered = text.replacen("\"count\": ", "\"count\": 1", 1);
+    std::fs::write(&path, tampered).unwrap();
+    let err = LatentGraph::load(&path).unwrap_err().to_string();
+    assert!(err.contains("content hash"), "{err}");
+    std::fs::write(&path, &text[..text.len() / 2]).unwrap();
+    let err = LatentGraph::load(&path).unwrap_err().to_string();
+    assert!(err.contains("not a readable g2sd graph"), "{err}");
+}
+
+#[test]
+fn pruning_removes_the_disc_and_edge_pruning_the_jumps() {
+    let g = &fixture().graph;
+    let scene = Scene::load("paper").unwrap();
+    let proto = SafeGraph::new(
+        g,
+        &scene,
+        PruneConfig {
+            prune_edges: false,
+            ..PruneConfig::default()
+        },
+    )
+    .unwrap();
+    // Worked by hand: the cell centres (r − 0.2, c − 0.2) within 1.1 (radius + ball) of the disc
+    // centre (6.5, 1.5) are those of (6, 2) at 0.76, (7, 1) at 0.76 and (7, 2) at 0.42; the next
+    // nearest, (5, 2) and (5, 1), are 1.73 and 1.84 away.
+    let pruned: Vec<usize> = (0..108)
+        .filter(|&i| g.nodes[i].count > 0 && !proto.node_safe[i])
+        .collect();
+    assert_eq!(pruned, vec![6 * 12 + 2, 7 * 12 + 1, 7 * 12 + 2]);
+    let members = SafeGraph::new(
+        g,
+        &scene,
+        PruneConfig {
+            policy: PrunePolicy::Members,
+            prune_edges: false,
+            threshold: 0.0,
+        },
+    )
+    .unwrap();
+    // No member state of another cell reaches within 1.1 of the disc centre (walls keep the ball
+    // at least 1.2 away), so here the member rule agrees with the prototype rule.
+    assert_eq!(members.node_safe, proto.node_safe);
+    let edges = SafeGraph::new(g, &scene, PruneConfig::default()).unwrap();
+    // Edge pruning only removes edges (its power is shown on the hand-made scene below).
+    assert!(edges.kept_edges() <= proto.kept_edges());
+    assert!(
+        edges
+            .edge_kept
+            .iter()
+            .zip(&proto.edge_kept)
+            .all(|(e, p)| !e || *p)
+    );
+    let free = SafeGraph::new(g, &Scene::load("free").unwrap(), PruneConfig::default()).unwrap();
+    assert_eq!(free.safe_nodes(), 46);
+    assert_eq!(free.kept_edges(), g.edges.len());
+    let err = SafeGraph::new(
+        g,
+        &Scene::load("safediffuser").unwrap(),
+        PruneConfig::default(),
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("graph annotate"), "{err}");
+}
+
+#[test]
+fn member_rule_catches_a_disc_between_prototypes() {
+    // A hand-made scene: a small disc on the border between cells (3, 6) and (4, 6). Both
+    // prototypes, (2.8, 5.8) and (3.8, 5.8), are 0.5 from its centre, outside radius + ball = 0.4,
+    // but the corridor's member states pass through it.
+    let f = fixture();
+    let scene = Scene::from_toml(
+        "name = 'border'\n[[unsafe]]\nkind = 'disc'\ncentre = [3.3, 5.8]\nradius = 0.3",
+    )
+    .unwrap();
+    let mut g = f.graph.clone();
+    g.annotate(&f.data, &f.codes, &scene).unwrap();
+    let no_edges = |policy| PruneConfig {
+        policy,
+        prune_edges: false,
+        threshold: 0.0,
+    };
+    let proto = SafeGraph::new(&g, &scene, no_edges(PrunePolicy::Prototype)).unwrap();
+    let members = SafeGraph::new(&g, &scene, no_edges(PrunePolicy::Members)).unwrap();
+    let (a, b) = (3 * 12 + 6, 4 * 12 + 6);
+    assert!(proto.node_safe[a] && proto.node_safe[b]);
+    assert!(!members.node_safe[a] && !members.node_safe[b]);
+    // Edge pruning alone (prototype rule) already removes the edges whose windows cross it.
+    let edges = SafeGraph::new(&g, &scene, PruneConfig::default()).unwrap();
+    let crossing = g
+        .edges
+        .iter()
+        .position(|e| (e.from, e.to) == (a as u32, b as u32))
+        .unwrap();
+    assert!(proto.edge_kept[crossing] && !edges.edge_kept[crossing]);
+}
+
+#[test]
+fn routes_avoid_the_disc_and_certificates_check() {
+    let f = fixture();
+    let scene = Scene::load("paper").unwrap();
+    let safe = SafeGraph::new(&f.graph, &scene, PruneConfig::default()).unwrap();
+    let pairs = [
+        ([1.0, 1.0], [7.0, 9.0]),
+        ([7.0, 4.0], [3.0, 1.0]),
+        ([1.0, 10.0], [7.0, 5.0]),
+    ];
+    for (start, goal) in pairs {
+        let q = query(&f.graph, start, goal);
+        let route = safe.route(&q).unwrap();
+        for &n in &route.nodes {
+            let p = f.graph.nodes[n as usize].prototype;
+            assert!(scene.margin([p[0], p[1]]) >= 0.0);
+        }
+        let cert = RouteCertificate::issue(&safe, &route, start, goal);
+        let v = check_route(&cert, &f.graph, &scene);
+        assert!(v.valid, "{v:?}");
+        let k = safe.k_routes(&q, 4).unwrap();
+        assert_eq!(k[0].nodes, route.nodes);
+        assert!(k.windows(2).all(|w| w[0].cost <= w[1].cost + 1e-12));
+    }
+    // With the disc, (7, 1) is cut off from the rest of the maze except through unsafe cells.
+    let q = query(&f.graph, [7.0, 1.0], [1.0, 1.0]);
+    let outcome = safe.route(&q);
+    match outcome {
+        Ok(r) => assert_ne!(
+            r.start_mapping.code(),
+            7 * 12 + 1,
+            "an unsafe start is re-attached"
+        ),
+        Err(NoRoute::Disconnected { .. }) => {}
+        Err(other) => panic!("{other}"),
+    }
+}
+
+fn valid_certificate() -> (RouteCertificate, Scene) {
+    let f = fixture();
+    let scene = Scene::load("paper").unwrap();
+    let safe = SafeGraph::new(&f.graph, &scene, PruneConfig::default()).unwrap();
+    let route = safe
+        .route(&query(&f.graph, [1.0, 1.0], [7.0, 9.0]))
+        .unwrap();
+    (
+        RouteCertificate::issue(&safe, &route, [1.0, 1.0], [7.0, 9.0]),
+        scene,
+    )
+}
+
+/// The single-field mutations of a certificate, each of which the checker must reject.
+fn mutate(cert: &RouteCertificate, kind: usize, pick: usize) -> RouteCertificate {
+    let g = &fixture().graph;
+    let mut m = cert.clone();
+    let n = m.route.len();
+    let k = pick % n;
+    match kind {
+        // Replace a route node by a node inside the unsafe disc (cell (6, 2)).
+        0 => {
+            let code = 6 * 12 + 2;
+            m.route[k] = code;
+            m.nodes[k].code = code;
+            m.nodes[k].prototype = g.nodes[code as usize].prototype;
+        }
+        // Change an edge weight.
+        1 => {
+            let e = pick % m.edges.len();
+            m.edges[e].weight += 0.01 * (1.0 + m.edges[e].weight.abs());
+        }
+        // Drop a label.
+        2 => {
+            let i = pick % m.labels.len();
+            m.labels.remove(i);
+        }
+        // Swap two adjacent route nodes (and their records).
+        3 => {
+            let i = pick % (n - 1);
+            m.route.swap(i, i + 1);
+            m.nodes.swap(i, i + 1);
+        }
+        // Alter a hash.
+        4 => {
+            let h = [&mut m.scene_hash, &mut m.graph_hash, &mut m.dataset_hash];
+            let s = h.into_iter().nth(pick % 3).unwrap();
+            let last = s.pop().unwrap();
+            s.push(if last == '0' { '1' } else { '0' });
+        }
+        // Lower the stated cost.
+        5 => m.cost *= 0.9,
+        // Change a label value.
+        6 => {
+            let i = pick % m.labels.len();
+            m.labels[i].1 += 0.5;
+        }
+        _ => {
+            // Move a node's stated prototype into the disc.
+            m.nodes[k].prototype[0] = 6.5;
+            m.nodes[k].prototype[1] = 1.5;
+        }
+    }
+    m
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    #[test]
+    fn checker_rejects_every_single_field_mutation(kind in 0usize..8, pick in 0usize..1000) {
+        let (cert, scene) = valid_certificate();
+        prop_assert!(check_route(&cert, &fixture().graph, &scene).valid);
+        let m = mutate(&cert, kind, pick);
+        prop_assume!(m != cert);
+        let v = check_route(&m, &fixture().graph, &scene);
+        prop_assert!(!v.valid, "mutation {kind}/{pick} accepted: {v:?}");
+        prop_assert!(v.detail.is_some() && v.failed_claim.is_some());
+    }
+
+    #[test]
+    fn dijkstra_equals_bellman_ford(n in 2usize..12, edges in prop::collection::vec((0usize..12, 0usize..12, 0.0f64..10.0), 0..40)) {
+        let mut adj = vec![Vec::new(); n];
+        for &(u, v, w) in &edges {
+            if u < n && v < n {
+                adj[u].push((v, w));
+            }
+        }
+        let (dist, pred) = dijkstra(&adj, 0);
+        // Bellman–Ford: n − 1 rounds of relaxing every edge.
+        let mut bf = vec![f64::INFINITY; n];
+        bf[0] = 0.0;
+        for _ in 0..n {
+            for (u, list) in adj.iter().enumerate() {
+                for &(v, w) in list {
+                    if bf[u] + w < bf[v] {
+                        bf[v] = bf[u] + w;
+                    }
+                }
+            }
+        }
+        for v in 0..n {
+            // Both sum the same weights along a shortest path, possibly a different one of equal
+            // cost: agreement to rounding of ≤ 12 additions.
+            prop_assert!(dist[v] == bf[v] || (dist[v] - bf[v]).abs() < 1e-9, "{v}: {} vs {}", dist[v], bf[v]);
+            if let (true, Some(p)) = (dist[v].is_finite(), g2sd::graph::route::path_to(&pred, 0, v)) {
+                let cost: f64 = p.windows(2).map(|w| adj[w[0]].iter().filter(|e| e.0 == w[1]).map(|e| e.1).fold(f64::INFINITY, f64::min)).sum();
+                prop_assert!((cost - dist[v]).abs() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn yen_equals_brute_force(n in 3usize..7, edges in prop::collection::vec((0usize..7, 0usize..7, 0.1f64..5.0), 0..20), k in 1usize..6) {
+        let mut adj = vec![Vec::new(); n];
+        for &(u, v, w) in &edges {
+            if u < n && v < n && u != v && !adj[u].iter().any(|e: &(usize, f64)| e.0 == v) {
+                adj[u].push((v, w));
+            }
+        }
+        let target = n - 1;
+        // Enumerate every simple path by depth-first search.
+        let mut all: Vec<(Vec<usize>, f64)> = Vec::new();
+        let mut stack = vec![(vec![0usize], 0.0f64)];
+        while let Some((path, cost)) = stack.pop() {
+            let u = *path.last().unwrap();
+            if u == target {
+                all.push((path, cost));
+                continue;
+            }
+            for &(v, w) in &adj[u] {
+                if !path.contains(&v) {
+                    let mut p = path.clone();
+                    p.push(v);
+                    stack.push((p, cost + w));
+                }
+            }
+        }
+        all.sort_by(|a, b| a.1.total_cmp(&b.1));
+        let yen = yen_k_shortest(&adj, 0, target, k);
+        prop_assert_eq!(yen.len(), all.len().min(k));
+        for (i, (_, c)) in yen.iter().enumerate() {
+            // Costs of the i-th best path agree (paths may differ only among equal costs).
+            prop_assert!((c - all[i].1).abs() < 1e-9, "{i}: {c} vs {}", all[i].1);
+        }
+        for (p, _) in &yen {
+            prop_assert!(all.iter().any(|(q, _)| q == p), "{p:?} is not a simple path");
+        }
+    }
+}
+
+#[test]
+fn graph_build_refuses_mismatched_inputs() {
+    let f = fixture();
+    let err = LatentGraph::build(
+        &f.data,
+        &f.codes[1..],
+        &[[0.0; 4]; 108],
+        GraphConfig::default(),
+        "x",
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("codes for"), "{err}");
+    let err = LatentGraph::build(
+        &f.data,
+        &f.codes,
+        &[[0.0; 4]; 10],
+        GraphConfig::default(),
+        "x",
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains("outside the codebook"), "{err}");
+    let mut other = f.data.clone();
+    other.meta.content_hash = "elsewhere".into();
+    let mut g = f.graph.clone();
+    let err = g
+        .annotate(&other, &f.codes, &Scene::load("paper").unwrap())
+        .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("not the one this graph was built from"),
+        "{err}"
+    );
+}
