@@ -37,6 +37,7 @@ pub mod bridge;
 pub mod error;
 pub mod kolmogorov;
 pub mod lambert_w;
+pub mod manifold;
 pub mod parallel;
 pub mod sampler;
 pub mod segments;
