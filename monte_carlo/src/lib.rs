@@ -34,7 +34,9 @@
 
 pub mod bounds;
 pub mod bridge;
+pub mod diagnostics;
 pub mod error;
+pub mod gp_bridge;
 pub mod kolmogorov;
 pub mod lambert_w;
 pub mod manifold;
