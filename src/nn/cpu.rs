@@ -30,9 +30,10 @@ pub(crate) fn tensor_from(data: Vec<f32>, like: &Tensor, dims: &[usize]) -> Resu
 }
 
 /// Geometry of a patch matrix. `X` is a `(batch, len_in, channels)` signal; the patch matrix `P` has
-/// `batch · len_out` rows and `channels · kernel` columns, with
-/// `P[(b, l), c·kernel + k] = X[b, l·stride + k − padding, c]` (zero where that index falls outside
-/// the signal). The column order (channel major, tap minor) matches PyTorch's weight layouts.
+/// `batch · len_out` rows and `kernel · channels` columns, with
+/// `P[(b, l), k·channels + c] = X[b, l·stride + k − padding, c]` (zero where that index falls outside
+/// the signal). Tap-major columns make every tap of a row one contiguous copy of the signal; the
+/// weights are permuted to match ([`swap_inner`]).
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Patches {
     pub batch: usize,
@@ -64,44 +65,71 @@ impl Patches {
 
     /// im2col: builds the patch matrix of `x`.
     pub fn gather(&self, x: &[f32]) -> Vec<f32> {
-        let width = self.width();
-        let mut out = vec![0f32; self.batch * self.len_out * width];
-        out.par_chunks_mut(self.len_out * width)
-            .zip(x.par_chunks(self.len_in * self.channels))
+        let (width, ch) = (self.width(), self.channels);
+        let n = self.batch * self.len_out * width;
+        let mut out: Vec<f32> = Vec::with_capacity(n);
+        out.spare_capacity_mut()[..n]
+            .par_chunks_mut(self.len_out * width)
+            .zip(x.par_chunks(self.len_in * ch))
             .for_each(|(rows, signal)| {
-                for (l, row) in rows.chunks_mut(width).enumerate() {
-                    for k in 0..self.kernel {
-                        let Some(j) = self.source(l, k) else { continue };
-                        let src = &signal[j * self.channels..(j + 1) * self.channels];
-                        for (c, &v) in src.iter().enumerate() {
-                            row[c * self.kernel + k] = v;
+                for (l, row) in rows.chunks_exact_mut(width).enumerate() {
+                    for (k, tap) in row.chunks_exact_mut(ch).enumerate() {
+                        match self.source(l, k) {
+                            Some(j) => {
+                                for (d, &v) in tap.iter_mut().zip(&signal[j * ch..(j + 1) * ch]) {
+                                    d.write(v);
+                                }
+                            }
+                            None => {
+                                for d in tap {
+                                    d.write(0.0);
+                                }
+                            }
                         }
                     }
                 }
             });
+        // SAFETY: the chunks cover the first `n` slots and every slot of every tap was written.
+        unsafe { out.set_len(n) };
         out
     }
 
     /// col2im, the adjoint of [`Patches::gather`]: adds every patch entry back onto the signal
     /// position it was read from. Each batch item is summed by one thread, in row order.
     pub fn scatter(&self, patches: &[f32]) -> Vec<f32> {
-        let width = self.width();
-        let mut out = vec![0f32; self.batch * self.len_in * self.channels];
-        out.par_chunks_mut(self.len_in * self.channels)
+        let (width, ch) = (self.width(), self.channels);
+        let mut out = vec![0f32; self.batch * self.len_in * ch];
+        out.par_chunks_mut(self.len_in * ch)
             .zip(patches.par_chunks(self.len_out * width))
             .for_each(|(signal, rows)| {
-                for (l, row) in rows.chunks(width).enumerate() {
-                    for k in 0..self.kernel {
+                for (l, row) in rows.chunks_exact(width).enumerate() {
+                    for (k, tap) in row.chunks_exact(ch).enumerate() {
                         let Some(j) = self.source(l, k) else { continue };
-                        let dst = &mut signal[j * self.channels..(j + 1) * self.channels];
-                        for (c, d) in dst.iter_mut().enumerate() {
-                            *d += row[c * self.kernel + k];
+                        for (d, &v) in signal[j * ch..(j + 1) * ch].iter_mut().zip(tap) {
+                            *d += v;
                         }
                     }
                 }
             });
         out
     }
+}
+
+/// Swaps the two inner axes of a row-major `(outer, a, b)` array, giving `(outer, b, a)`.
+pub(crate) fn swap_inner(data: &[f32], outer: usize, a: usize, b: usize) -> Vec<f32> {
+    let mut out = vec![0f32; data.len()];
+    for (src, dst) in data
+        .chunks_exact(a * b)
+        .zip(out.chunks_exact_mut(a * b))
+        .take(outer)
+    {
+        for i in 0..a {
+            for j in 0..b {
+                dst[j * a + i] = src[i * b + j];
+            }
+        }
+    }
+    out
 }
 
 /// A read-only matrix view: element `(i, j)` is `data[i·rs + j·cs]`.

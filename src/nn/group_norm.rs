@@ -22,7 +22,7 @@ struct GroupNorm {
     eps: f64,
 }
 
-/// Mean and reciprocal standard deviation of every group of one batch item.
+/// Mean and reciprocal standard deviation of the group of every channel, for one batch item.
 struct Stats {
     mean: Vec<f64>,
     rstd: Vec<f64>,
@@ -33,30 +33,47 @@ impl GroupNorm {
         self.channels / self.groups
     }
 
-    /// Sums per channel of `f(x)` over the length, then per group.
-    fn group_sums(&self, item: &[f32], f: impl Fn(usize, f32) -> f64) -> Vec<f64> {
-        let mut per_channel = vec![0f64; self.channels];
-        for row in item.chunks(self.channels) {
-            for (c, (acc, &v)) in per_channel.iter_mut().zip(row).enumerate() {
-                *acc += f(c, v);
+    /// Per-channel sums over the length of one batch item, `Σ_l (x[l, c] − centre[c])²` when
+    /// squaring, `Σ_l x[l, c]` otherwise, in `f64`.
+    fn channel_sums(&self, item: &[f32], centre: Option<&[f64]>) -> Vec<f64> {
+        let mut acc = vec![0f64; self.channels];
+        for row in item.chunks_exact(self.channels) {
+            match centre {
+                Some(m) => {
+                    for ((a, &v), &m) in acc.iter_mut().zip(row).zip(m) {
+                        let d = f64::from(v) - m;
+                        *a += d * d;
+                    }
+                }
+                None => {
+                    for (a, &v) in acc.iter_mut().zip(row) {
+                        *a += f64::from(v);
+                    }
+                }
             }
         }
+        acc
+    }
+
+    /// Group totals of per-channel values, spread back to one value per channel.
+    fn per_channel_group_total(&self, per_channel: &[f64]) -> Vec<f64> {
+        let pg = self.per_group();
         per_channel
-            .chunks(self.per_group())
-            .map(|g| g.iter().sum())
+            .chunks_exact(pg)
+            .flat_map(|g| std::iter::repeat_n(g.iter().sum::<f64>(), pg))
             .collect()
     }
 
+    /// Mean and reciprocal standard deviation of each channel's group, for one batch item.
     fn stats(&self, item: &[f32]) -> Stats {
         let n = (self.len * self.per_group()) as f64;
         let mean: Vec<f64> = self
-            .group_sums(item, |_, v| f64::from(v))
+            .per_channel_group_total(&self.channel_sums(item, None))
             .into_iter()
             .map(|s| s / n)
             .collect();
-        let pg = self.per_group();
         let rstd = self
-            .group_sums(item, |c, v| (f64::from(v) - mean[c / pg]).powi(2))
+            .per_channel_group_total(&self.channel_sums(item, Some(&mean)))
             .into_iter()
             .map(|s| 1.0 / (s / n + self.eps).sqrt())
             .collect();
@@ -65,19 +82,21 @@ impl GroupNorm {
 
     fn forward(&self, x: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
         let block = self.len * self.channels;
-        let pg = self.per_group();
         let mut y = vec![0f32; x.len()];
         y.par_chunks_mut(block)
             .zip(x.par_chunks(block))
             .for_each(|(out, item)| {
                 let s = self.stats(item);
-                let mean: Vec<f32> = (0..self.channels).map(|c| s.mean[c / pg] as f32).collect();
-                let scale: Vec<f32> = (0..self.channels)
-                    .map(|c| s.rstd[c / pg] as f32 * gamma[c])
+                let mean: Vec<f32> = s.mean.iter().map(|&m| m as f32).collect();
+                let scale: Vec<f32> = s
+                    .rstd
+                    .iter()
+                    .zip(gamma)
+                    .map(|(&r, &g)| r as f32 * g)
                     .collect();
                 for (orow, irow) in out
-                    .chunks_mut(self.channels)
-                    .zip(item.chunks(self.channels))
+                    .chunks_exact_mut(self.channels)
+                    .zip(item.chunks_exact(self.channels))
                 {
                     for c in 0..self.channels {
                         orow[c] = (irow[c] - mean[c]) * scale[c] + beta[c];
@@ -96,49 +115,42 @@ impl GroupNorm {
         dx: &mut [f32],
     ) -> (Vec<f64>, Vec<f64>) {
         let s = self.stats(item);
-        let pg = self.per_group();
-        let n = (self.len * pg) as f64;
-        let xhat = |c: usize, v: f32| (f64::from(v) - s.mean[c / pg]) * s.rstd[c / pg];
-        let mut dgamma = vec![0f64; self.channels];
-        let mut dbeta = vec![0f64; self.channels];
-        for (xrow, grow) in item.chunks(self.channels).zip(dy.chunks(self.channels)) {
-            for c in 0..self.channels {
+        let n = (self.len * self.per_group()) as f64;
+        let channels = self.channels;
+        // Σ_l ∂y·(x − μ) and Σ_l ∂y per channel; x̂ = (x − μ)·rstd.
+        let mut dyx = vec![0f64; channels];
+        let mut dbeta = vec![0f64; channels];
+        for (xrow, grow) in item.chunks_exact(channels).zip(dy.chunks_exact(channels)) {
+            for c in 0..channels {
                 let g = f64::from(grow[c]);
-                dgamma[c] += g * xhat(c, xrow[c]);
+                dyx[c] += g * (f64::from(xrow[c]) - s.mean[c]);
                 dbeta[c] += g;
             }
         }
-        let m1: Vec<f64> = dbeta
-            .chunks(pg)
-            .zip(gamma.chunks(pg))
-            .map(|(db, ga)| {
-                db.iter()
-                    .zip(ga)
-                    .map(|(d, &g)| d * f64::from(g))
-                    .sum::<f64>()
-                    / n
-            })
-            .collect();
-        let m2: Vec<f64> = dgamma
-            .chunks(pg)
-            .zip(gamma.chunks(pg))
-            .map(|(dg, ga)| {
-                dg.iter()
-                    .zip(ga)
-                    .map(|(d, &g)| d * f64::from(g))
-                    .sum::<f64>()
-                    / n
-            })
-            .collect();
+        let dgamma: Vec<f64> = dyx.iter().zip(&s.rstd).map(|(d, r)| d * r).collect();
+        let gamma64: Vec<f64> = gamma.iter().map(|&g| f64::from(g)).collect();
+        let weighted = |v: &[f64]| -> Vec<f64> {
+            let prod: Vec<f64> = v.iter().zip(&gamma64).map(|(a, g)| a * g).collect();
+            self.per_channel_group_total(&prod)
+                .into_iter()
+                .map(|t| t / n)
+                .collect()
+        };
+        // mean(∂x̂) and mean(∂x̂·x̂) over the group, with ∂x̂ = ∂y·γ.
+        let m1 = weighted(&dbeta);
+        let m2 = weighted(&dgamma);
+        // ∂x = rstd·(∂y·γ − m1) − (x − μ)·rstd²·m2.
+        let a: Vec<f64> = s.rstd.iter().zip(&gamma64).map(|(r, g)| r * g).collect();
+        let b: Vec<f64> = s.rstd.iter().zip(&m1).map(|(r, m)| r * m).collect();
+        let k: Vec<f64> = s.rstd.iter().zip(&m2).map(|(r, m)| r * r * m).collect();
         for ((orow, xrow), grow) in dx
-            .chunks_mut(self.channels)
-            .zip(item.chunks(self.channels))
-            .zip(dy.chunks(self.channels))
+            .chunks_exact_mut(channels)
+            .zip(item.chunks_exact(channels))
+            .zip(dy.chunks_exact(channels))
         {
-            for c in 0..self.channels {
-                let g = c / pg;
-                let dxhat = f64::from(grow[c]) * f64::from(gamma[c]);
-                orow[c] = (s.rstd[g] * (dxhat - m1[g] - xhat(c, xrow[c]) * m2[g])) as f32;
+            for c in 0..channels {
+                let centred = f64::from(xrow[c]) - s.mean[c];
+                orow[c] = (a[c] * f64::from(grow[c]) - b[c] - centred * k[c]) as f32;
             }
         }
         (dgamma, dbeta)

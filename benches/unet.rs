@@ -1,0 +1,124 @@
+//! Denoiser micro-benchmark: one training step (forward, backward, Adam, EMA) of Diffuser's
+//! reference network (dim 32, mults (1, 2, 4), transition 6) at horizon 32 and batch 256, and a full
+//! 256-step reverse sampling run at batch 8, each on rayon pools of 1 and 2 threads. Prints the CPU
+//! model and the median of several runs. Inputs and weights are seeded; the timings are the only
+//! thing that varies between runs.
+//!
+//! Run with `cargo bench --bench unet`; `G2SD_BENCH_RUNS` sets the number of timed runs (default 5
+//! training steps, 3 sampling runs) and `G2SD_BENCH_THREADS` the thread counts (default `1,2`).
+
+use std::time::Instant;
+
+use candle_core::{Device, Tensor};
+use g2sd::diffusion::{Batch, Conditions, Sampler, Schedule, TrainConfig, Trainer};
+use g2sd::nn::UnetConfig;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+const HORIZON: usize = 32;
+const TRANSITION: usize = 6;
+const ACTION_DIM: usize = 2;
+
+fn cpu_model() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into())
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn windows(batch: usize, rng: &mut ChaCha8Rng) -> Tensor {
+    let data: Vec<f32> = (0..batch * HORIZON * TRANSITION)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    Tensor::from_vec(data, (batch, HORIZON, TRANSITION), &Device::Cpu).expect("windows")
+}
+
+fn train_step_ms(cfg: &UnetConfig, runs: usize) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let schedule = Schedule::cosine(256).expect("schedule");
+    let mut trainer =
+        Trainer::new(cfg, schedule, TrainConfig::default(), &mut rng).expect("trainer");
+    let x0 = windows(256, &mut rng);
+    let batch = Batch {
+        conditions: Conditions::endpoints(&x0, ACTION_DIM).expect("conditions"),
+        x0,
+    };
+    trainer
+        .step(std::slice::from_ref(&batch), &mut rng)
+        .expect("warm-up step");
+    let times = (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            trainer
+                .step(std::slice::from_ref(&batch), &mut rng)
+                .expect("step");
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    median(times)
+}
+
+fn sample_ms(cfg: &UnetConfig, runs: usize) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let schedule = Schedule::cosine(256).expect("schedule");
+    let trainer =
+        Trainer::new(cfg, schedule.clone(), TrainConfig::default(), &mut rng).expect("trainer");
+    let net = trainer.frozen_model().expect("frozen model");
+    let x0 = windows(8, &mut rng);
+    let conditions = Conditions::endpoints(&x0, ACTION_DIM).expect("conditions");
+    let sampler = Sampler::new(schedule);
+    let times = (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            sampler
+                .sample(&net, &conditions, &mut rng, None)
+                .expect("sample");
+            start.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    median(times)
+}
+
+fn main() {
+    let runs: usize = std::env::var("G2SD_BENCH_RUNS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(5);
+    let cfg = UnetConfig::diffuser(TRANSITION, 32, &[1, 2, 4]);
+    println!("machine: {}", cpu_model());
+    println!(
+        "network: dim 32, mults (1, 2, 4), transition {TRANSITION}, {} parameters",
+        cfg.num_params()
+    );
+    let thread_counts: Vec<usize> = std::env::var("G2SD_BENCH_THREADS")
+        .ok()
+        .map(|v| v.split(',').filter_map(|t| t.trim().parse().ok()).collect())
+        .unwrap_or_else(|| vec![1, 2]);
+    for threads in thread_counts {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("rayon pool");
+        let (train, sample) = pool.install(|| {
+            (
+                train_step_ms(&cfg, runs),
+                sample_ms(&cfg, runs.div_ceil(2).max(1)),
+            )
+        });
+        println!(
+            "threads {threads}: training step (batch 256, horizon {HORIZON}) median {train:.1} ms \
+             over {runs} runs; sampling (256 steps, batch 8) median {sample:.1} ms over {} runs",
+            runs.div_ceil(2).max(1)
+        );
+    }
+}
