@@ -348,7 +348,7 @@ pub fn one_step_monte_carlo<M: AnalyticManifold>(
     samples: u64,
     seed: u64,
 ) -> Result<(Moments, Moments)> {
-    check_point(manifold, x, g)?;
+    check_point(manifold, x, g, "drift g")?;
     error::positive("eta", eta)?;
     error::count_at_least("samples", samples, 2, "samples >= 2")?;
     let exact = manifold.exact_one_step_mean(x, g, eta);
@@ -458,8 +458,8 @@ pub fn evaluate_rupture<M: AnalyticManifold>(
     inputs: &RuptureInputs,
     reading: NormalForceReading,
 ) -> Result<RuptureReport> {
-    check_point(manifold, &inputs.point, &inputs.score)?;
-    check_point(manifold, &inputs.point, &inputs.force)?;
+    check_point(manifold, &inputs.point, &inputs.score, "score")?;
+    check_point(manifold, &inputs.point, &inputs.force, "force")?;
     let eta = error::positive("eta", inputs.eta)?;
     let tube = error::positive("tube_radius", inputs.tube_radius)?;
     let c_s = error::finite("score_bound", inputs.score_bound)?;
@@ -525,9 +525,14 @@ fn tangent_part<M: AnalyticManifold>(manifold: &M, x: &[f64], v: &[f64]) -> Vec<
     out
 }
 
-fn check_point<M: AnalyticManifold>(manifold: &M, x: &[f64], v: &[f64]) -> Result<()> {
+fn check_point<M: AnalyticManifold>(
+    manifold: &M,
+    x: &[f64],
+    v: &[f64],
+    v_name: &'static str,
+) -> Result<()> {
     let n = manifold.ambient_dim();
-    for (name, w) in [("point", x), ("vector", v)] {
+    for (name, w) in [("point", x), (v_name, v)] {
         if w.len() != n {
             return Err(TheoryError::DimensionMismatch {
                 name,

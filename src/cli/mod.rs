@@ -5,6 +5,8 @@
 
 mod dataset;
 mod env;
+mod mc;
+mod theory;
 
 use std::process::ExitCode;
 
@@ -27,6 +29,12 @@ enum Noun {
     /// The offline dataset: generate it as D4RL did, and summarise it.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
+    /// Exact values of the paper's theory: the Kolmogorov distribution, Theorem 2's bound.
+    #[command(subcommand)]
+    Theory(theory::TheoryCmd),
+    /// Monte-Carlo checks of the theory, each against its exact value with an interval.
+    #[command(subcommand)]
+    Mc(mc::McCmd),
 }
 
 /// Parses the command line, runs the command and turns errors into a one-line message.
@@ -35,6 +43,8 @@ pub fn run() -> ExitCode {
     let result = match cli.noun {
         Noun::Env(cmd) => env::run(cmd),
         Noun::Dataset(cmd) => dataset::run(cmd),
+        Noun::Theory(cmd) => theory::run(cmd),
+        Noun::Mc(cmd) => mc::run(cmd),
     };
     match result {
         Ok(code) => code,

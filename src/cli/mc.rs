@@ -1,0 +1,455 @@
+//! `g2sd mc ...`: Monte-Carlo estimates of the theory's quantities, each with a confidence
+//! interval and the exact value it should match. Same seed, same output, any thread count.
+use std::process::ExitCode;
+
+use anyhow::{Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use serde::Serialize;
+
+use g2sd_monte_carlo::bounds::SegmentModel;
+use g2sd_monte_carlo::bridge::{BridgeScale, grid_max_abs, rb_exit_probability};
+use g2sd_monte_carlo::kolmogorov;
+use g2sd_monte_carlo::manifold::{
+    AnalyticManifold, Circle3, FlatSubspace, NormalForceReading, RuptureInputs, RuptureVerdict,
+    Sphere, evaluate_rupture, one_step_monte_carlo,
+};
+use g2sd_monte_carlo::parallel::{self, Counts};
+use g2sd_monte_carlo::segments::count_by_segments;
+use g2sd_monte_carlo::stats::{Interval, clopper_pearson, z_threshold};
+
+use super::print_json;
+
+/// Monte-Carlo commands.
+#[derive(Debug, Subcommand)]
+pub enum McCmd {
+    /// Estimate P(sup|B°| > b) for a standard Brownian bridge, against the exact Q(b).
+    BridgeTail(BridgeTailArgs),
+    /// Estimate Theorem 2's violation probability for M anchored segments, against the exact
+    /// model probability and the paper's bound.
+    Segments(SegmentsArgs),
+    /// One Euler–Maruyama step near an analytic manifold: exact and Monte-Carlo change of
+    /// E[d²/2], the first-order prediction, and Theorem 1 evaluated at the point.
+    Rupture(RuptureArgs),
+}
+
+/// How `bridge-tail` estimates the tail.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum TailMethod {
+    /// Exact draws of sup|B| by inversion (unbiased).
+    Exact,
+    /// Raw maxima of a grid path (biased low: for demonstration).
+    Grid,
+    /// Grid path plus the exact between-grid no-exit probability (unbiased).
+    GridCorrected,
+}
+
+/// Arguments of `mc bridge-tail`.
+#[derive(Debug, Args)]
+pub struct BridgeTailArgs {
+    /// Threshold b (in units of σ√Δt), b > 0.
+    #[arg(long, allow_hyphen_values = true)]
+    b: f64,
+    /// Number of paths.
+    #[arg(long, default_value_t = 1_000_000)]
+    samples: u64,
+    /// Seed of the random streams.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Estimator.
+    #[arg(long, value_enum, default_value_t = TailMethod::Exact)]
+    method: TailMethod,
+    /// Grid steps for the grid methods.
+    #[arg(long, default_value_t = 64)]
+    grid_steps: usize,
+    /// Two-sided level of the interval.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1e-6)]
+    alpha: f64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `mc segments`.
+#[derive(Debug, Args)]
+pub struct SegmentsArgs {
+    /// a = δ/(σ√H) > 0.
+    #[arg(long, allow_hyphen_values = true)]
+    a: f64,
+    /// Number of segments M ≥ 1.
+    #[arg(long)]
+    segments: u64,
+    /// Number of paths.
+    #[arg(long, default_value_t = 1_000_000)]
+    samples: u64,
+    /// Seed of the random streams.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Two-sided level of the interval.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1e-6)]
+    alpha: f64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Which analytic manifold `mc rupture` uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ManifoldKind {
+    /// The span of the first k coordinate axes of R^n (n = length of --point).
+    Flat,
+    /// The sphere of radius --radius centred at 0 in R^n (n = length of --point).
+    Sphere,
+    /// The circle of radius --radius in the x1x2-plane of R^3 (codimension 2).
+    Circle3,
+}
+
+/// How to read ‖f⊥‖ in Theorem 1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Reading {
+    /// The paper's definition f⊥ = (nᵀf) n.
+    Projection,
+    /// The misreading ‖P_N f‖ (false in codimension ≥ 2).
+    NormalSpace,
+}
+
+/// Arguments of `mc rupture`.
+#[derive(Debug, Args)]
+pub struct RuptureArgs {
+    /// The manifold.
+    #[arg(long, value_enum)]
+    manifold: ManifoldKind,
+    /// Dimension k of the flat subspace.
+    #[arg(long, default_value_t = 1)]
+    k: usize,
+    /// Radius of the sphere or circle.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1.0)]
+    radius: f64,
+    /// The point τ, comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        required = true
+    )]
+    point: Vec<f64>,
+    /// The score s(τ), comma-separated (default 0).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
+    score: Vec<f64>,
+    /// The bound C_s ≥ ‖s‖ (default ‖s‖).
+    #[arg(long, allow_hyphen_values = true)]
+    score_bound: Option<f64>,
+    /// The safety force f(τ), comma-separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        allow_hyphen_values = true,
+        required = true
+    )]
+    force: Vec<f64>,
+    /// Step size η > 0.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1e-3)]
+    eta: f64,
+    /// Tube radius ρ' over which R is taken (must be below the reach for R to be finite).
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.5)]
+    tube_radius: f64,
+    /// Reading of ‖f⊥‖.
+    #[arg(long, value_enum, default_value_t = Reading::Projection)]
+    reading: Reading,
+    /// Number of Monte-Carlo steps.
+    #[arg(long, default_value_t = 1_000_000)]
+    samples: u64,
+    /// Seed of the random streams.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs a Monte-Carlo command.
+pub fn run(cmd: McCmd) -> Result<ExitCode> {
+    match cmd {
+        McCmd::BridgeTail(args) => bridge_tail(&args),
+        McCmd::Segments(args) => segments(&args),
+        McCmd::Rupture(args) => rupture(&args),
+    }
+    .map(|()| ExitCode::SUCCESS)
+}
+
+#[derive(Serialize)]
+struct TailOutput {
+    method: &'static str,
+    estimate: f64,
+    ci_low: f64,
+    ci_high: f64,
+    alpha: f64,
+    exact: f64,
+    consistent: bool,
+    samples: u64,
+    seed: u64,
+}
+
+fn check_samples(samples: u64) -> Result<()> {
+    if samples < 2 {
+        bail!("--samples = {samples} is too small; pass at least 2");
+    }
+    Ok(())
+}
+
+fn bridge_tail(args: &BridgeTailArgs) -> Result<()> {
+    if !(args.b.is_finite() && args.b > 0.0) {
+        bail!("--b = {} is out of range; pass a finite b > 0", args.b);
+    }
+    check_samples(args.samples)?;
+    if args.grid_steps == 0 {
+        bail!("--grid-steps must be at least 1");
+    }
+    let threshold = z_threshold(args.alpha)?;
+    let bridge = BridgeScale::new(1.0, 1.0)?;
+    let (b, n) = (args.b, args.grid_steps);
+    let (method, estimate, interval): (&'static str, f64, Interval) = match args.method {
+        TailMethod::Exact | TailMethod::Grid => {
+            let grid = args.method == TailMethod::Grid;
+            let counts: Counts = parallel::count_events(args.seed, args.samples, |rng| {
+                let sup = if grid {
+                    grid_max_abs(&bridge.grid_path(rng, n))
+                } else {
+                    bridge.sample_sup_abs(rng)
+                };
+                sup > b
+            });
+            let ci = clopper_pearson(counts.hits, counts.trials, args.alpha)?;
+            (if grid { "grid" } else { "exact" }, counts.proportion(), ci)
+        }
+        TailMethod::GridCorrected => {
+            let h = bridge.grid_step(n);
+            let m = parallel::moments_of(args.seed, args.samples, |rng| {
+                rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h)
+            });
+            let half = threshold * m.std_error();
+            let ci = Interval {
+                low: m.mean - half,
+                high: m.mean + half,
+            };
+            ("grid-corrected", m.mean, ci)
+        }
+    };
+    let exact = kolmogorov::sf(b);
+    let out = TailOutput {
+        method,
+        estimate,
+        ci_low: interval.low,
+        ci_high: interval.high,
+        alpha: args.alpha,
+        exact,
+        consistent: interval.contains(exact),
+        samples: args.samples,
+        seed: args.seed,
+    };
+    if args.json {
+        return print_json(&out);
+    }
+    println!(
+        "P(sup|B| > {b}) by {method}, {} paths, seed {}",
+        out.samples, out.seed
+    );
+    println!("estimate  {:.6e}", out.estimate);
+    println!(
+        "interval  [{:.6e}, {:.6e}] at alpha = {:e}",
+        out.ci_low, out.ci_high, out.alpha
+    );
+    println!(
+        "exact Q   {:.6e}  ({})",
+        exact,
+        verdict_word(out.consistent)
+    );
+    Ok(())
+}
+
+fn verdict_word(consistent: bool) -> &'static str {
+    if consistent {
+        "inside the interval"
+    } else {
+        "outside the interval"
+    }
+}
+
+#[derive(Serialize)]
+struct SegmentsOutput {
+    estimate: f64,
+    ci_low: f64,
+    ci_high: f64,
+    alpha: f64,
+    exact: f64,
+    union: f64,
+    bound: f64,
+    vacuous: bool,
+    consistent: bool,
+    segments: u64,
+    samples: u64,
+    seed: u64,
+}
+
+fn segments(args: &SegmentsArgs) -> Result<()> {
+    check_samples(args.samples)?;
+    let model = SegmentModel::from_a(args.a)?;
+    let report = model.report(args.segments)?;
+    let counts = count_by_segments(args.a, args.segments, args.samples, args.seed)?;
+    let ci = clopper_pearson(counts.hits, counts.trials, args.alpha)?;
+    let out = SegmentsOutput {
+        estimate: counts.proportion(),
+        ci_low: ci.low,
+        ci_high: ci.high,
+        alpha: args.alpha,
+        exact: report.exact,
+        union: report.union,
+        bound: report.bound,
+        vacuous: report.vacuous,
+        consistent: ci.contains(report.exact),
+        segments: args.segments,
+        samples: args.samples,
+        seed: args.seed,
+    };
+    if args.json {
+        return print_json(&out);
+    }
+    println!(
+        "violation in some of M = {} segments, a = {}, {} paths",
+        args.segments, args.a, args.samples
+    );
+    println!(
+        "estimate       {:.6e}  interval [{:.6e}, {:.6e}]",
+        out.estimate, ci.low, ci.high
+    );
+    println!(
+        "exact P_ex(M)  {:.6e}  ({})",
+        out.exact,
+        verdict_word(out.consistent)
+    );
+    println!("union bound    {:.6e}", out.union);
+    let note = if out.vacuous { "  (vacuous)" } else { "" };
+    println!("paper's bound  {:.6e}{note}", out.bound);
+    Ok(())
+}
+
+#[derive(Serialize)]
+struct RuptureOutput {
+    manifold: &'static str,
+    eta: f64,
+    distance: f64,
+    exact_change: f64,
+    mc_change: f64,
+    mc_std_error: f64,
+    first_order_change: f64,
+    claimed_change: f64,
+    dominance: f64,
+    normal_force: f64,
+    f_perp_norm: f64,
+    trace_hessian: f64,
+    curvature_bound: Option<f64>,
+    hypotheses_hold: bool,
+    conclusion_holds: bool,
+    verdict: RuptureVerdict,
+    reading: NormalForceReading,
+    samples: u64,
+    seed: u64,
+}
+
+fn rupture(args: &RuptureArgs) -> Result<()> {
+    check_samples(args.samples)?;
+    let n = args.point.len();
+    match args.manifold {
+        ManifoldKind::Flat => rupture_on(&FlatSubspace::new(n, args.k)?, "flat", args),
+        ManifoldKind::Sphere => {
+            if n < 2 {
+                bail!("--point must have at least 2 coordinates for a sphere");
+            }
+            rupture_on(&Sphere::new(n - 1, args.radius)?, "sphere", args)
+        }
+        ManifoldKind::Circle3 => rupture_on(&Circle3::new(args.radius)?, "circle3", args),
+    }
+}
+
+fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs) -> Result<()> {
+    let n = m.ambient_dim();
+    let score = if args.score.is_empty() {
+        vec![0.0; n]
+    } else {
+        args.score.clone()
+    };
+    let score_norm = score.iter().map(|c| c * c).sum::<f64>().sqrt();
+    let inputs = RuptureInputs {
+        point: args.point.clone(),
+        score: score.clone(),
+        score_bound: args.score_bound.unwrap_or(score_norm),
+        force: args.force.clone(),
+        eta: args.eta,
+        tube_radius: args.tube_radius,
+    };
+    let reading = match args.reading {
+        Reading::Projection => NormalForceReading::Projection,
+        Reading::NormalSpace => NormalForceReading::NormalSpaceNorm,
+    };
+    let report = evaluate_rupture(m, &inputs, reading)?;
+    let g: Vec<f64> = score.iter().zip(&args.force).map(|(s, f)| s + f).collect();
+    let (values, _) = one_step_monte_carlo(m, &args.point, &g, args.eta, args.samples, args.seed)?;
+    let r0 = m.r(&args.point);
+    let eta = args.eta;
+    let out = RuptureOutput {
+        manifold: name,
+        eta,
+        distance: report.distance,
+        exact_change: eta * report.exact_increment,
+        mc_change: values.mean - r0,
+        mc_std_error: values.std_error(),
+        first_order_change: eta * report.first_order_increment,
+        claimed_change: eta * report.claimed_increment,
+        dominance: report.dominance,
+        normal_force: report.normal_force,
+        f_perp_norm: report.f_perp_norm,
+        trace_hessian: report.trace_hessian,
+        curvature_bound: report
+            .curvature_bound
+            .is_finite()
+            .then_some(report.curvature_bound),
+        hypotheses_hold: report.hypotheses_hold,
+        conclusion_holds: report.conclusion_holds,
+        verdict: report.verdict,
+        reading,
+        samples: args.samples,
+        seed: args.seed,
+    };
+    if args.json {
+        return print_json(&out);
+    }
+    println!(
+        "one step near the {name} manifold, eta = {eta}, d = {}",
+        out.distance
+    );
+    println!("E[r'] - r exact          {:.6e}", out.exact_change);
+    println!(
+        "E[r'] - r Monte Carlo    {:.6e} +- {:.1e}",
+        out.mc_change, out.mc_std_error
+    );
+    println!(
+        "first order eta[d n.g + Tr/2]  {:.6e}",
+        out.first_order_change
+    );
+    println!(
+        "Theorem 1's claim eta[d(|f_perp| - C_s) - R/2]  {:.6e}",
+        out.claimed_change
+    );
+    println!(
+        "dominance {} ({:?} reading); hypotheses {}; conclusion {}; verdict {:?}",
+        out.dominance,
+        reading,
+        if out.hypotheses_hold { "hold" } else { "fail" },
+        if out.conclusion_holds {
+            "holds"
+        } else {
+            "fails"
+        },
+        out.verdict
+    );
+    Ok(())
+}
