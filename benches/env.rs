@@ -64,8 +64,10 @@ fn main() {
 
     // Contact-heavy: every pre-step state of the random-driving trace (41 % in contact), stepped
     // independently, repeated.
-    let table = Table::read(std::path::Path::new("tests/data/maze2d/maze2d_ref_random_pc_mj2.3.7.csv"))
-        .expect("run from the repository root");
+    let table = Table::read(std::path::Path::new(
+        "tests/data/maze2d/maze2d_ref_random_pc_mj2.3.7.csv",
+    ))
+    .expect("run from the repository root");
     let rows: Vec<(State, [f64; 2])> = (0..table.len())
         .map(|i| {
             let g = |n: &str| table.get(i, n);

@@ -8,3 +8,4 @@ pub mod env;
 pub mod graph;
 pub mod io;
 pub mod nn;
+pub mod vq;

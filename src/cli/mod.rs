@@ -5,8 +5,10 @@
 
 mod dataset;
 mod env;
+mod graph;
 mod mc;
 mod theory;
+mod train;
 
 use std::process::ExitCode;
 
@@ -29,6 +31,16 @@ enum Noun {
     /// The offline dataset: generate it as D4RL did, and summarise it.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
+    /// Train models: the VQ-VAE.
+    #[command(subcommand)]
+    Train(train::TrainCmd),
+    /// The latent transition graph: build it, annotate scenes.
+    #[command(subcommand)]
+    Graph(graph::GraphCmd),
+    /// Plan a safe route on the pruned latent graph, optionally writing its certificate.
+    Route(graph::RouteArgs),
+    /// Check a route certificate independently (exit 0 valid, 1 rejected).
+    Certify(graph::CertifyArgs),
     /// Exact values of the paper's theory: the Kolmogorov distribution, Theorem 2's bound.
     #[command(subcommand)]
     Theory(theory::TheoryCmd),
@@ -43,6 +55,10 @@ pub fn run() -> ExitCode {
     let result = match cli.noun {
         Noun::Env(cmd) => env::run(cmd),
         Noun::Dataset(cmd) => dataset::run(cmd),
+        Noun::Train(cmd) => train::run(cmd),
+        Noun::Graph(cmd) => graph::run(cmd),
+        Noun::Route(args) => graph::route(args),
+        Noun::Certify(args) => graph::certify(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
     };

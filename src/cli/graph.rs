@@ -1,0 +1,372 @@
+//! `g2sd graph ...`, `g2sd route` and `g2sd certify`: the latent graph, safe routes and their
+//! certificates.
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use serde::Serialize;
+
+use g2sd::certify::{RouteCertificate, Verdict, check_route};
+use g2sd::dataset::Dataset;
+use g2sd::env::{EnvError, Scene, check_position};
+use g2sd::graph::{
+    GraphConfig, LatentGraph, PruneConfig, PrunePolicy, Route, RouteQuery, SafeGraph,
+};
+use g2sd::io::write_atomic;
+use g2sd::vq::{VqVae, dataset_states};
+
+use super::env::{emit, parse_pair};
+use super::print_json;
+
+/// Graph commands.
+#[derive(Debug, Subcommand)]
+pub enum GraphCmd {
+    /// Encode a dataset with the VQ-VAE and build the latent transition graph.
+    Build(BuildArgs),
+    /// Add a scene's statistics (member and window margins) to a graph.
+    Annotate(AnnotateArgs),
+}
+
+/// Arguments of `graph build`.
+#[derive(Debug, Args)]
+pub struct BuildArgs {
+    /// Dataset (safetensors).
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// VQ-VAE checkpoint.
+    #[arg(long, default_value = "models/vqvae.safetensors")]
+    vqvae: PathBuf,
+    /// Output graph (JSON).
+    #[arg(long, default_value = "models/graph.json")]
+    out: PathBuf,
+    /// Edge horizon N.
+    #[arg(long, default_value_t = 32)]
+    horizon: usize,
+    /// λ_prob.
+    #[arg(long, default_value_t = 1.0)]
+    lambda_prob: f64,
+    /// λ_dist.
+    #[arg(long, default_value_t = 0.2)]
+    lambda_dist: f64,
+    /// Scenes to annotate (comma-separated names or TOML paths).
+    #[arg(long, default_value = "paper,paper-transposed,safediffuser,free")]
+    scenes: String,
+    /// Print the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `graph annotate`.
+#[derive(Debug, Args)]
+pub struct AnnotateArgs {
+    /// Graph to update in place.
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// The dataset it was built from.
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// The VQ-VAE it was built with.
+    #[arg(long, default_value = "models/vqvae.safetensors")]
+    vqvae: PathBuf,
+    /// Scene name or TOML file.
+    #[arg(long)]
+    scene: String,
+}
+
+/// Pruning flags shared by `route` and the planners.
+#[derive(Debug, Clone, Args)]
+pub struct PruneArgs {
+    /// Node rule: prototype (the paper) or members (every member state).
+    #[arg(long, default_value = "prototype")]
+    policy: String,
+    /// Keep edges whose supporting windows leave the safe set (the paper's rule).
+    #[arg(long)]
+    no_edge_pruning: bool,
+    /// Minimum safety margin of a node.
+    #[arg(long, default_value_t = 0.0)]
+    threshold: f64,
+}
+
+impl PruneArgs {
+    /// The pruning settings.
+    pub fn config(&self) -> anyhow::Result<PruneConfig> {
+        let policy = match self.policy.as_str() {
+            "prototype" => PrunePolicy::Prototype,
+            "members" => PrunePolicy::Members,
+            other => bail!("unknown pruning policy {other:?}; use prototype or members"),
+        };
+        if !self.threshold.is_finite() {
+            bail!("the pruning threshold must be a finite number");
+        }
+        Ok(PruneConfig {
+            policy,
+            prune_edges: !self.no_edge_pruning,
+            threshold: self.threshold,
+        })
+    }
+}
+
+/// Arguments of `route`.
+#[derive(Debug, Args)]
+pub struct RouteArgs {
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "paper")]
+    scene: String,
+    /// Start position `x,y` (at rest).
+    #[arg(long, value_parser = parse_pair)]
+    start: [f64; 2],
+    /// Goal position `x,y`.
+    #[arg(long, value_parser = parse_pair)]
+    goal: [f64; 2],
+    /// Number of routes (k shortest loopless).
+    #[arg(long, default_value_t = 1)]
+    k: usize,
+    /// Graph file.
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// VQ-VAE checkpoint the graph was built with.
+    #[arg(long, default_value = "models/vqvae.safetensors")]
+    vqvae: PathBuf,
+    #[command(flatten)]
+    prune: PruneArgs,
+    /// Write the certificate of the best route here.
+    #[arg(long)]
+    certificate: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `certify`.
+#[derive(Debug, Args)]
+pub struct CertifyArgs {
+    /// Certificate (JSON).
+    certificate: PathBuf,
+    /// Graph file (default: models/graph.json).
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// Scene name or TOML file (default: the certificate's scene).
+    #[arg(long)]
+    scene: Option<String>,
+}
+
+/// Loads a graph and the VQ-VAE it was built with, refusing a mismatched pair.
+pub fn load_graph_and_vqvae(graph: &Path, vqvae: &Path) -> anyhow::Result<(LatentGraph, VqVae)> {
+    let g = LatentGraph::load(graph)?;
+    let (vq, _) = VqVae::load(vqvae)?;
+    let hash = vq.content_hash()?;
+    if g.encoder_hash != hash {
+        bail!(
+            "{} was built with VQ-VAE {} but {} is {hash}; rebuild the graph with `g2sd graph build`",
+            graph.display(),
+            g.encoder_hash,
+            vqvae.display()
+        );
+    }
+    Ok((g, vq))
+}
+
+/// Checks a query point: inside the maze, clear of walls, and safe in the scene.
+pub fn check_query_point(scene: &Scene, what: &str, p: [f64; 2]) -> anyhow::Result<()> {
+    check_position(&scene.layout(), what, p)?;
+    let margin = scene.margin(p);
+    if margin < 0.0 {
+        return Err(EnvError::InUnsafeSet {
+            what: what.into(),
+            pos: p,
+            margin,
+            scene: scene.name.clone(),
+        }
+        .into());
+    }
+    Ok(())
+}
+
+fn scene_list(s: &str) -> anyhow::Result<Vec<Scene>> {
+    s.split(',')
+        .filter(|n| !n.trim().is_empty())
+        .map(|n| Scene::load(n.trim()).map_err(Into::into))
+        .collect()
+}
+
+fn encode_dataset(data: &Dataset, vq: &VqVae) -> anyhow::Result<Vec<u32>> {
+    if vq.dataset_hash != data.meta.content_hash {
+        eprintln!(
+            "note: the VQ-VAE was trained on dataset {}, encoding dataset {}",
+            vq.dataset_hash, data.meta.content_hash
+        );
+    }
+    Ok(vq.encode(&dataset_states(data))?)
+}
+
+/// Summary printed by `graph build`.
+#[derive(Debug, Serialize)]
+struct BuildSummary {
+    nodes: usize,
+    valid_nodes: usize,
+    edges: usize,
+    mean_out_degree: f64,
+    frac_rows_covered: f64,
+    scenes: Vec<String>,
+    content_hash: String,
+}
+
+/// Runs a graph command.
+pub fn run(cmd: GraphCmd) -> anyhow::Result<ExitCode> {
+    match cmd {
+        GraphCmd::Build(a) => {
+            let data = Dataset::load(&a.dataset)?;
+            let (vq, _) = VqVae::load(&a.vqvae)?;
+            let codes = encode_dataset(&data, &vq)?;
+            let config = GraphConfig {
+                horizon: a.horizon,
+                lambda_prob: a.lambda_prob,
+                lambda_dist: a.lambda_dist,
+            };
+            let mut g = LatentGraph::build(
+                &data,
+                &codes,
+                &vq.prototypes()?,
+                config,
+                &vq.content_hash()?,
+            )?;
+            for scene in scene_list(&a.scenes)? {
+                g.annotate(&data, &codes, &scene)?;
+            }
+            g.save(&a.out)?;
+            eprintln!("wrote {}", a.out.display());
+            let s = BuildSummary {
+                nodes: g.num_codes,
+                valid_nodes: g.valid_nodes(),
+                edges: g.edges.len(),
+                mean_out_degree: g.mean_out_degree(),
+                frac_rows_covered: g.frac_rows_covered,
+                scenes: g.annotations.keys().cloned().collect(),
+                content_hash: g.content_hash.clone(),
+            };
+            emit(a.json, &s, || {
+                format!(
+                    "{} codes, {} valid nodes, {} edges (mean out-degree {:.2}), {:.3} of rows covered; scenes {}",
+                    s.nodes,
+                    s.valid_nodes,
+                    s.edges,
+                    s.mean_out_degree,
+                    s.frac_rows_covered,
+                    s.scenes.join(", ")
+                )
+            })
+        }
+        GraphCmd::Annotate(a) => {
+            let (mut g, vq) = load_graph_and_vqvae(&a.graph, &a.vqvae)?;
+            let data = Dataset::load(&a.dataset)?;
+            let scene = Scene::load(&a.scene)?;
+            let codes = encode_dataset(&data, &vq)?;
+            g.annotate(&data, &codes, &scene)?;
+            g.save(&a.graph)?;
+            eprintln!("annotated {} with scene {}", a.graph.display(), scene.name);
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+/// Output of `route`.
+#[derive(Debug, Serialize)]
+struct RouteOut {
+    scene: String,
+    found: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    no_route: Option<g2sd::graph::NoRoute>,
+    routes: Vec<RouteWithStates>,
+    safe_nodes: usize,
+    kept_edges: usize,
+}
+
+#[derive(Debug, Serialize)]
+struct RouteWithStates {
+    #[serde(flatten)]
+    route: Route,
+    grounded_states: Vec<[f64; 4]>,
+}
+
+/// Runs `route`.
+pub fn route(a: RouteArgs) -> anyhow::Result<ExitCode> {
+    let scene = Scene::load(&a.scene)?;
+    check_query_point(&scene, "start", a.start)?;
+    check_query_point(&scene, "goal", a.goal)?;
+    let (graph, vq) = load_graph_and_vqvae(&a.graph, &a.vqvae)?;
+    let safe = SafeGraph::new(&graph, &scene, a.prune.config()?)?;
+    let codes = vq.encode(&[
+        [a.start[0], a.start[1], 0.0, 0.0],
+        [a.goal[0], a.goal[1], 0.0, 0.0],
+    ])?;
+    let query = RouteQuery {
+        start: a.start,
+        start_code: codes[0],
+        goal: a.goal,
+        goal_code: codes[1],
+    };
+    let mut out = RouteOut {
+        scene: scene.name.clone(),
+        found: false,
+        no_route: None,
+        routes: vec![],
+        safe_nodes: safe.safe_nodes(),
+        kept_edges: safe.kept_edges(),
+    };
+    match safe.k_routes(&query, a.k) {
+        Ok(routes) => {
+            out.found = true;
+            if let Some(path) = &a.certificate {
+                let cert = RouteCertificate::issue(&safe, &routes[0], a.start, a.goal);
+                write_atomic(path, serde_json::to_string_pretty(&cert)?.as_bytes())
+                    .with_context(|| format!("writing {}", path.display()))?;
+                eprintln!("wrote {}", path.display());
+            }
+            out.routes = routes
+                .into_iter()
+                .map(|r| RouteWithStates {
+                    grounded_states: r
+                        .nodes
+                        .iter()
+                        .map(|&n| graph.nodes[n as usize].prototype)
+                        .collect(),
+                    route: r,
+                })
+                .collect();
+        }
+        Err(no) => out.no_route = Some(no),
+    }
+    let code = if out.found {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(3)
+    };
+    if a.json {
+        print_json(&out)?;
+    } else if let Some(no) = &out.no_route {
+        println!("{no}");
+    } else {
+        for r in &out.routes {
+            println!("cost {:.4}: {:?}", r.route.cost, r.route.nodes);
+        }
+    }
+    Ok(code)
+}
+
+/// Runs `certify`: exit 0 when valid, 1 when a claim fails.
+pub fn certify(a: CertifyArgs) -> anyhow::Result<ExitCode> {
+    let text = std::fs::read_to_string(&a.certificate)
+        .with_context(|| format!("reading {}", a.certificate.display()))?;
+    let cert: RouteCertificate = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not a route certificate", a.certificate.display()))?;
+    let graph = LatentGraph::load(&a.graph)?;
+    let scene = Scene::load(a.scene.as_deref().unwrap_or(&cert.scene))?;
+    let verdict: Verdict = check_route(&cert, &graph, &scene);
+    print_json(&verdict)?;
+    Ok(if verdict.valid {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}

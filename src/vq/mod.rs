@@ -1,0 +1,49 @@
+//! The VQ-VAE that discretises states into graph nodes (paper §4.1, appendix D).
+//!
+//! States `(x, y, vx, vy)` are normalised per dimension to `[−1, 1]` by limits fitted on the dataset
+//! (Diffuser's `LimitsNormalizer`). The encoder is an MLP `4 → 128 → 128 → 16` (ReLU), the codebook
+//! `Z = 256` entries of dimension 16, the decoder `16 → 128 → 128 → 4`. The loss is
+//! `L = L_recon + L_codebook + α_commit·L_commit + α_usage·L_usage` with
+//! - `L_recon = mean ‖s − D(z_q)‖²` (mean over batch and dimensions, in normalised units),
+//! - `L_codebook = mean ‖z_q − sg[z_e]‖²`, `L_commit = mean ‖z_e − sg[z_q]‖²`, `α_commit = 0.25`,
+//! - `L_usage = KL(q̄ ‖ U) = Σ_z q̄_z ln(Z·q̄_z)`, `q̄` the batch mean of the soft assignment
+//!   `softmax(−‖z_e − e_z‖²/τ)`, `α_usage = 0.4`.
+//!
+//! The paper does not give the temperature τ; this project uses **τ = 0.05** (a choice, recorded in
+//! every checkpoint): at initialisation encoder outputs and code vectors are within about 0.1–1 of
+//! each other, so τ of order 0.1 makes the soft assignment neither uniform (which would make the
+//! usage loss vanish) nor one-hot (which would give it no gradient). The decoder is fed the
+//! straight-through estimate `z_e + sg[z_q − z_e]`. Adam (lr 1e-4), batch 256.
+
+mod model;
+mod normalizer;
+mod train;
+
+pub use model::{VQ_FORMAT, VqVae, VqVaeConfig};
+pub use normalizer::LimitsNormalizer;
+pub use train::{EpochLog, TrainReport, dataset_states, train};
+
+/// Errors of the VQ-VAE stage.
+#[derive(Debug, thiserror::Error)]
+pub enum VqError {
+    /// A tensor operation failed.
+    #[error("tensor operation failed: {0}")]
+    Candle(#[from] candle_core::Error),
+    /// Parameter store or file errors from the network layer.
+    #[error(transparent)]
+    Nn(#[from] crate::nn::NnError),
+    /// A file that is not a g2sd VQ-VAE checkpoint, or is damaged.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
+    /// An impossible setting.
+    #[error("invalid VQ-VAE setting: {0}")]
+    Config(String),
+    /// Optimiser failure.
+    #[error(transparent)]
+    Optim(#[from] crate::diffusion::DiffusionError),
+}

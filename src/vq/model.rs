@@ -1,0 +1,445 @@
+//! The VQ-VAE network, its losses, encoding and decoding, and its checkpoint.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use candle_core::{D, DType, Device, Tensor};
+use safetensors::{Dtype, SafeTensors, tensor::TensorView};
+use serde::{Deserialize, Serialize};
+
+use super::{LimitsNormalizer, VqError};
+use crate::io::{sha256_hex, write_atomic};
+use crate::nn::{ParamInit, ParamSpec, ParamStore};
+
+/// Value of the `format` metadata key of a checkpoint.
+pub const VQ_FORMAT: &str = "g2sd-vqvae/1";
+
+/// Architecture and training settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VqVaeConfig {
+    /// Width of the hidden layers (128).
+    pub hidden: usize,
+    /// Latent and code dimension (16).
+    pub latent_dim: usize,
+    /// Codebook size `Z` (256).
+    pub codebook_size: usize,
+    /// `α_commit` (0.25).
+    pub commitment: f64,
+    /// `α_usage` (0.4).
+    pub usage_weight: f64,
+    /// Temperature τ of the soft assignment in the usage loss (0.05, this project's choice).
+    pub usage_temperature: f64,
+    /// Adam learning rate (1e-4).
+    pub lr: f64,
+    /// Batch size (256).
+    pub batch_size: usize,
+    /// Epochs (paper: 50).
+    pub epochs: usize,
+    /// States drawn (without replacement) per epoch; the dataset size if smaller.
+    pub states_per_epoch: usize,
+    /// Seed of the initialisation and the shuffling.
+    pub seed: u64,
+}
+
+impl Default for VqVaeConfig {
+    fn default() -> Self {
+        Self {
+            hidden: 128,
+            latent_dim: 16,
+            codebook_size: 256,
+            commitment: 0.25,
+            usage_weight: 0.4,
+            usage_temperature: 0.05,
+            lr: 1e-4,
+            batch_size: 256,
+            epochs: 50,
+            states_per_epoch: 1_000_000,
+            seed: 0,
+        }
+    }
+}
+
+impl VqVaeConfig {
+    /// Checks every setting.
+    ///
+    /// # Errors
+    /// [`VqError::Config`] naming the first impossible value.
+    pub fn validate(&self) -> Result<(), VqError> {
+        let positive = [
+            ("hidden", self.hidden),
+            ("latent_dim", self.latent_dim),
+            ("codebook_size", self.codebook_size),
+            ("batch_size", self.batch_size),
+            ("states_per_epoch", self.states_per_epoch),
+        ];
+        if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
+            return Err(VqError::Config(format!("{name} must be at least 1")));
+        }
+        let reals = [
+            ("commitment", self.commitment, false),
+            ("usage_weight", self.usage_weight, false),
+            ("usage_temperature", self.usage_temperature, true),
+            ("lr", self.lr, true),
+        ];
+        for (name, v, strict) in reals {
+            if !(v.is_finite() && (v > 0.0 || (!strict && v == 0.0))) {
+                return Err(VqError::Config(format!(
+                    "{name} = {v} must be a {} finite number",
+                    if strict { "positive" } else { "non-negative" }
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Parameter names, shapes and initialisations (PyTorch's `nn.Linear` defaults; the codebook
+    /// `U(−1/Z, 1/Z)` as in the original VQ-VAE).
+    pub fn specs(&self) -> Vec<ParamSpec> {
+        let (h, l, z) = (self.hidden, self.latent_dim, self.codebook_size);
+        let mut specs = Vec::new();
+        let mut linear = |prefix: &str, fan_in: usize, fan_out: usize| {
+            let bound = 1.0 / (fan_in as f64).sqrt();
+            specs.push(ParamSpec {
+                name: format!("{prefix}.weight"),
+                shape: vec![fan_out, fan_in],
+                init: ParamInit::Uniform { bound },
+            });
+            specs.push(ParamSpec {
+                name: format!("{prefix}.bias"),
+                shape: vec![fan_out],
+                init: ParamInit::Uniform { bound },
+            });
+        };
+        linear("encoder.0", 4, h);
+        linear("encoder.2", h, h);
+        linear("encoder.4", h, l);
+        linear("decoder.0", l, h);
+        linear("decoder.2", h, h);
+        linear("decoder.4", h, 4);
+        specs.push(ParamSpec {
+            name: "codebook.weight".into(),
+            shape: vec![z, l],
+            init: ParamInit::Uniform {
+                bound: 1.0 / z as f64,
+            },
+        });
+        specs
+    }
+}
+
+/// The four loss terms and their weighted total for one batch.
+#[derive(Debug, Clone)]
+pub struct Losses {
+    /// Weighted total (a scalar tensor carrying the graph when built from tracked weights).
+    pub total: Tensor,
+    /// `L_recon`.
+    pub recon: f32,
+    /// `L_codebook`.
+    pub codebook: f32,
+    /// `L_commit`.
+    pub commit: f32,
+    /// `L_usage`.
+    pub usage: f32,
+}
+
+/// A VQ-VAE with its normaliser.
+pub struct VqVae {
+    /// Settings.
+    pub config: VqVaeConfig,
+    /// The state normaliser.
+    pub normalizer: LimitsNormalizer,
+    /// Parameters.
+    pub params: ParamStore,
+    /// Content hash of the dataset it was trained on.
+    pub dataset_hash: String,
+}
+
+fn mlp(x: &Tensor, layers: &[(Tensor, Tensor)]) -> candle_core::Result<Tensor> {
+    let mut h = x.clone();
+    for (i, (w, b)) in layers.iter().enumerate() {
+        h = h.matmul(&w.t()?)?.broadcast_add(b)?;
+        if i + 1 < layers.len() {
+            h = h.relu()?;
+        }
+    }
+    Ok(h)
+}
+
+impl VqVae {
+    /// A freshly initialised network.
+    ///
+    /// # Errors
+    /// [`VqError::Config`] for invalid settings.
+    pub fn new(
+        config: VqVaeConfig,
+        normalizer: LimitsNormalizer,
+        dataset_hash: &str,
+        rng: &mut impl rand::Rng,
+    ) -> Result<Self, VqError> {
+        config.validate()?;
+        let params = ParamStore::init(&config.specs(), rng)?;
+        Ok(Self {
+            config,
+            normalizer,
+            params,
+            dataset_hash: dataset_hash.into(),
+        })
+    }
+
+    fn tensor(&self, name: &str, tracked: bool) -> Tensor {
+        let var = self.params.get(name).expect("every spec has a parameter");
+        if tracked {
+            var.as_tensor().clone()
+        } else {
+            var.as_tensor().detach()
+        }
+    }
+
+    fn layers(&self, net: &str, tracked: bool) -> Vec<(Tensor, Tensor)> {
+        [0, 2, 4]
+            .iter()
+            .map(|i| {
+                (
+                    self.tensor(&format!("{net}.{i}.weight"), tracked),
+                    self.tensor(&format!("{net}.{i}.bias"), tracked),
+                )
+            })
+            .collect()
+    }
+
+    /// Normalised states as a `(B, 4)` tensor.
+    pub fn input(&self, states: &[[f64; 4]]) -> Result<Tensor, VqError> {
+        let flat: Vec<f32> = states
+            .iter()
+            .flat_map(|s| self.normalizer.normalize(*s).map(|v| v as f32))
+            .collect();
+        Ok(Tensor::from_vec(flat, (states.len(), 4), &Device::Cpu)?)
+    }
+
+    /// Squared distances `(B, Z)` between encoder outputs and code vectors.
+    fn distances(ze: &Tensor, codebook: &Tensor) -> candle_core::Result<Tensor> {
+        let a = ze.sqr()?.sum_keepdim(1)?;
+        let b = codebook.sqr()?.sum(1)?.unsqueeze(0)?;
+        let cross = ze.matmul(&codebook.t()?)?;
+        a.broadcast_add(&b)?.sub(&(cross * 2.0)?)
+    }
+
+    /// The four losses on a batch of normalised states, on the tracked weights.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn losses(&self, x: &Tensor) -> Result<Losses, VqError> {
+        let c = &self.config;
+        let ze = mlp(x, &self.layers("encoder", true))?;
+        let codebook = self.tensor("codebook.weight", true);
+        let dist = Self::distances(&ze, &codebook)?;
+        let codes = dist.detach().argmin(D::Minus1)?;
+        let zq = codebook.index_select(&codes, 0)?;
+        let codebook_loss = zq.sub(&ze.detach())?.sqr()?.mean_all()?;
+        let commit = ze.sub(&zq.detach())?.sqr()?.mean_all()?;
+        let straight_through = ze.add(&zq.sub(&ze)?.detach())?;
+        let recon = mlp(&straight_through, &self.layers("decoder", true))?
+            .sub(x)?
+            .sqr()?
+            .mean_all()?;
+        let logits = (dist.neg()? / c.usage_temperature)?;
+        let shift = logits.max_keepdim(1)?.detach();
+        let e = logits.broadcast_sub(&shift)?.exp()?;
+        let p = e.broadcast_div(&e.sum_keepdim(1)?)?;
+        let qbar = p.mean(0)?;
+        let usage = qbar
+            .mul(&(qbar.clamp(1e-30f32, 1.0f32)? * c.codebook_size as f64)?.log()?)?
+            .sum_all()?;
+        let total = recon
+            .add(&codebook_loss)?
+            .add(&(commit.clone() * c.commitment)?)?
+            .add(&(usage.clone() * c.usage_weight)?)?;
+        let scalar = |t: &Tensor| t.to_scalar::<f32>();
+        Ok(Losses {
+            recon: scalar(&recon)?,
+            codebook: scalar(&codebook_loss)?,
+            commit: scalar(&commit)?,
+            usage: scalar(&usage)?,
+            total,
+        })
+    }
+
+    /// The code of every state (nearest code vector to the encoder output), in batches.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn encode(&self, states: &[[f64; 4]]) -> Result<Vec<u32>, VqError> {
+        let enc = self.layers("encoder", false);
+        let codebook = self.tensor("codebook.weight", false);
+        let mut out = Vec::with_capacity(states.len());
+        for chunk in states.chunks(65_536) {
+            let ze = mlp(&self.input(chunk)?, &enc)?;
+            let codes = Self::distances(&ze, &codebook)?.argmin(D::Minus1)?;
+            out.extend(codes.to_vec1::<u32>()?);
+        }
+        Ok(out)
+    }
+
+    /// The decoded prototype `D(e_z)` of every code, in state units.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn prototypes(&self) -> Result<Vec<[f64; 4]>, VqError> {
+        let decoded = mlp(
+            &self.tensor("codebook.weight", false),
+            &self.layers("decoder", false),
+        )?
+        .to_dtype(DType::F64)?
+        .to_vec2::<f64>()?;
+        Ok(decoded
+            .into_iter()
+            .map(|r| self.normalizer.unnormalize([r[0], r[1], r[2], r[3]]))
+            .collect())
+    }
+
+    fn named_values(&self) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, VqError> {
+        self.params
+            .names()
+            .iter()
+            .zip(self.params.vars())
+            .map(|(n, v)| {
+                Ok((
+                    n.clone(),
+                    v.dims().to_vec(),
+                    v.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+                ))
+            })
+            .collect()
+    }
+
+    /// SHA-256 over the settings, the normaliser and every parameter.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn content_hash(&self) -> Result<String, VqError> {
+        let values = self.named_values()?;
+        let head = serde_json::to_vec(&(&self.config, &self.normalizer)).expect("serialises");
+        let bytes: Vec<Vec<u8>> = values
+            .iter()
+            .map(|(n, _, v)| {
+                let mut b = n.as_bytes().to_vec();
+                b.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+                b
+            })
+            .collect();
+        Ok(sha256_hex(
+            std::iter::once(head.as_slice()).chain(bytes.iter().map(Vec::as_slice)),
+        ))
+    }
+
+    /// Writes the checkpoint atomically: parameters plus metadata (format, settings, normaliser,
+    /// dataset hash, content hash, code version, and `extra` such as the training curve).
+    ///
+    /// # Errors
+    /// [`VqError::Format`] if serialisation or writing fails.
+    pub fn save(&self, path: &Path, extra: &[(&str, String)]) -> Result<String, VqError> {
+        let shown = path.display().to_string();
+        let fail = |message: String| VqError::Format {
+            path: shown.clone(),
+            message,
+        };
+        let values = self.named_values()?;
+        let bytes: Vec<Vec<u8>> = values
+            .iter()
+            .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
+            .collect();
+        let views = values
+            .iter()
+            .zip(&bytes)
+            .map(|((n, shape, _), b)| {
+                TensorView::new(Dtype::F32, shape.clone(), b).map(|v| (n.clone(), v))
+            })
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| fail(e.to_string()))?;
+        let hash = self.content_hash()?;
+        let mut meta: HashMap<String, String> = HashMap::new();
+        meta.insert("format".into(), VQ_FORMAT.into());
+        meta.insert(
+            "config".into(),
+            serde_json::to_string(&self.config).expect("serialises"),
+        );
+        meta.insert(
+            "normalizer".into(),
+            serde_json::to_string(&self.normalizer).expect("serialises"),
+        );
+        meta.insert("dataset_hash".into(), self.dataset_hash.clone());
+        meta.insert("content_hash".into(), hash.clone());
+        meta.insert("code_version".into(), crate::io::code_version());
+        for (k, v) in extra {
+            meta.insert((*k).into(), v.clone());
+        }
+        let out = safetensors::serialize(views, Some(meta)).map_err(|e| fail(e.to_string()))?;
+        write_atomic(path, &out).map_err(|e| fail(e.to_string()))?;
+        Ok(hash)
+    }
+
+    /// Reads a checkpoint, checking its format, parameters and content hash.
+    ///
+    /// # Errors
+    /// [`VqError::Format`] for a missing, truncated, foreign or modified file.
+    pub fn load(path: &Path) -> Result<(Self, HashMap<String, String>), VqError> {
+        let shown = path.display().to_string();
+        let fail = |message: String| VqError::Format {
+            path: shown.clone(),
+            message,
+        };
+        let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
+            fail(format!(
+                "not a readable safetensors file ({e}); it may be truncated: retrain with `g2sd train vqvae`"
+            ))
+        })?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        if meta.get("format").map(String::as_str) != Some(VQ_FORMAT) {
+            return Err(fail(format!(
+                "metadata format is {:?}, expected {VQ_FORMAT:?}: not a g2sd VQ-VAE checkpoint",
+                meta.get("format")
+            )));
+        }
+        let parse = |key: &str| {
+            meta.get(key)
+                .ok_or_else(|| fail(format!("metadata {key:?} is missing")))
+        };
+        let config: VqVaeConfig = serde_json::from_str(parse("config")?)
+            .map_err(|e| fail(format!("metadata \"config\": {e}")))?;
+        let normalizer: LimitsNormalizer = serde_json::from_str(parse("normalizer")?)
+            .map_err(|e| fail(format!("metadata \"normalizer\": {e}")))?;
+        let st = SafeTensors::deserialize(&bytes)
+            .map_err(|e| fail(format!("damaged tensor data ({e})")))?;
+        let mut tensors = HashMap::new();
+        for (name, view) in st.tensors() {
+            if view.dtype() != Dtype::F32 {
+                return Err(fail(format!(
+                    "tensor {name:?} is {:?}, expected F32",
+                    view.dtype()
+                )));
+            }
+            let data: Vec<f32> = view
+                .data()
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect();
+            tensors.insert(name, Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
+        }
+        let params = ParamStore::from_map(&config.specs(), tensors)?;
+        let model = Self {
+            config,
+            normalizer,
+            params,
+            dataset_hash: parse("dataset_hash")?.clone(),
+        };
+        let hash = model.content_hash()?;
+        if Some(&hash) != meta.get("content_hash") {
+            return Err(fail(format!(
+                "content hash {hash} does not match the recorded {:?}: the file was modified",
+                meta.get("content_hash")
+            )));
+        }
+        Ok((model, meta))
+    }
+}
