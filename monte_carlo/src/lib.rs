@@ -32,6 +32,8 @@
 //!
 //! Every stochastic function takes a seed or a `ChaCha8Rng`; nothing reads a global generator.
 
+#![warn(missing_docs)]
+
 pub mod bounds;
 pub mod bridge;
 pub mod diagnostics;

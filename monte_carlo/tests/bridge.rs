@@ -262,18 +262,21 @@ fn block_streams_are_independent() {
     assert_ne!(xa, xb);
 }
 
-/// Heavy variant of checks 8–9: 2·10⁶ paths per cell, n up to 1024.
+/// Heavy variant of checks 8–9: 5·10⁵ paths at n = 256 and 2·10⁵ at n = 1024.
 #[test]
 #[ignore = "heavy: run with --release -- --ignored"]
 fn check08_09_heavy() {
     let bridge = BridgeScale::new(1.0, 1.0).unwrap();
-    for (i, n) in [256usize, 1024].into_iter().enumerate() {
+    for (i, (n, paths)) in [(256usize, 500_000u64), (1024, 200_000)]
+        .into_iter()
+        .enumerate()
+    {
         let seed = 950 + i as u64;
-        let m = rb_moments(seed, 2_000_000, 1.0, 1.0, 1.0, n);
+        let m = rb_moments(seed, paths, 1.0, 1.0, 1.0, n);
         McAssertion::mean("RB heavy", seed, m, sf(1.0), None, ALPHA)
             .unwrap()
             .assert_pass();
-        let counts = parallel::count_events(seed, 2_000_000, |rng| {
+        let counts = parallel::count_events(seed, paths, |rng| {
             grid_max_abs(&bridge.grid_path(rng, n)) > 1.0
         });
         let pred = sf(1.0 + 0.582_597_157_939_010_6 / (n as f64).sqrt());

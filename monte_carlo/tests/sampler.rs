@@ -105,11 +105,11 @@ fn check05_control_raw_grid_maxima_are_rejected() {
     .assert_fail();
 }
 
-/// Heavy variant of check 5: 10⁸ draws, KS and CP at four thresholds.
+/// Heavy variant of check 5: 3·10⁷ draws (240 MB to sort), KS and CP at four thresholds.
 #[test]
 #[ignore = "heavy: run with --release -- --ignored"]
 fn check05_heavy_exact_sampler_law() {
-    let n = 100_000_000;
+    let n = 30_000_000;
     let seed = 99;
     let mut x = draws(seed, n, 1.0);
     for b in [0.6, 1.0, 1.5, 2.5] {

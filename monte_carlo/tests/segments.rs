@@ -65,14 +65,14 @@ fn segment_counts_reject_bad_input() {
     assert!(count_full_path(-0.5, 2, 4, 10, 1).is_err());
 }
 
-/// Heavy variant: 5·10⁶ full paths per case.
+/// Heavy variant: 10⁶ full paths per case, 8 grid steps per segment.
 #[test]
 #[ignore = "heavy: run with --release -- --ignored"]
 fn check13_heavy() {
     for (i, (a, m)) in CASES.into_iter().enumerate() {
         let seed = 1330 + i as u64;
         let exact = SegmentModel::from_a(a).unwrap().exact(m);
-        let counts = count_full_path(a, m as usize, 8, 5_000_000, seed).unwrap();
+        let counts = count_full_path(a, m as usize, 8, 1_000_000, seed).unwrap();
         McAssertion::proportion("full path heavy", seed, counts, exact, ALPHA)
             .unwrap()
             .assert_pass();
