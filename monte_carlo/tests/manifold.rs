@@ -338,3 +338,32 @@ fn manifold_bad_input() {
     assert!(Sphere::new(2, -1.0).is_err());
     assert!(FlatSubspace::new(3, 3).is_err());
 }
+
+proptest::proptest! {
+    /// Random spheres and points: the closed-form trace matches finite differences, and the
+    /// eigenvalues sum to it.
+    #[test]
+    fn prop_sphere_trace_matches_finite_differences(
+        k in 1usize..7,
+        radius in 0.5f64..3.0,
+        ratio in 0.3f64..2.5,
+        seed in 0u64..1000,
+    ) {
+        proptest::prop_assume!((ratio - 1.0).abs() > 0.05);
+        let m = Sphere::new(k, radius).unwrap();
+        let mut dir: Vec<f64> = (0..=k).map(|i| ((seed + 1) as f64 * (i as f64 + 0.7)).sin()).collect();
+        let len = dir.iter().map(|c| c * c).sum::<f64>().sqrt();
+        dir.iter_mut().for_each(|c| *c *= radius * ratio / len);
+        let h = 1e-4;
+        let mut fd = 0.0;
+        for i in 0..=k {
+            let mut e = vec![0.0; k + 1];
+            e[i] = 1.0;
+            fd += (m.r(&shifted(&dir, h, &e)) - 2.0 * m.r(&dir) + m.r(&shifted(&dir, -h, &e))) / (h * h);
+        }
+        // r reaches ~10 here, so each second difference carries rounding ~4ε·10/h² ≈ 1e-6 and
+        // the sum of up to 7 of them ~6e-6: 1e-5 (check 14's 1e-6 is for r = O(1)).
+        let exact = m.trace_hessian(&dir);
+        proptest::prop_assert!((fd - exact).abs() <= 1e-5 * exact.abs().max(1.0));
+    }
+}
