@@ -1,11 +1,11 @@
 //! Denoiser micro-benchmark: one training step (forward, backward, Adam, EMA) of Diffuser's
 //! reference network (dim 32, mults (1, 2, 4), transition 6) at horizon 32 and batch 256, and a full
-//! 256-step reverse sampling run at batch 8, each on rayon pools of 1 and 2 threads. Prints the CPU
-//! model and the median of several runs. Inputs and weights are seeded; the timings are the only
+//! 256-step reverse sampling run at batch 8, on as many threads as `RAYON_NUM_THREADS` allows.
+//! Prints the CPU model, the thread count and the median of several runs. Inputs and weights are seeded; the timings are the only
 //! thing that varies between runs.
 //!
-//! Run with `cargo bench --bench unet`; `G2SD_BENCH_RUNS` sets the number of timed runs (default 5
-//! training steps, 3 sampling runs) and `G2SD_BENCH_THREADS` the thread counts (default `1,2`).
+//! Run with `RAYON_NUM_THREADS=1 cargo bench --bench unet` (and `=2`); `G2SD_BENCH_RUNS` sets the
+//! number of timed runs (default 5 training steps, 3 sampling runs).
 
 use std::time::Instant;
 
@@ -100,25 +100,14 @@ fn main() {
         "network: dim 32, mults (1, 2, 4), transition {TRANSITION}, {} parameters",
         cfg.num_params()
     );
-    let thread_counts: Vec<usize> = std::env::var("G2SD_BENCH_THREADS")
-        .ok()
-        .map(|v| v.split(',').filter_map(|t| t.trim().parse().ok()).collect())
-        .unwrap_or_else(|| vec![1, 2]);
-    for threads in thread_counts {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .expect("rayon pool");
-        let (train, sample) = pool.install(|| {
-            (
-                train_step_ms(&cfg, runs),
-                sample_ms(&cfg, runs.div_ceil(2).max(1)),
-            )
-        });
-        println!(
-            "threads {threads}: training step (batch 256, horizon {HORIZON}) median {train:.1} ms \
-             over {runs} runs; sampling (256 steps, batch 8) median {sample:.1} ms over {} runs",
-            runs.div_ceil(2).max(1)
-        );
-    }
+    // candle sizes its own elementwise thread pool from RAYON_NUM_THREADS when it starts, so the
+    // thread count is set for the whole process from the environment, not per pool.
+    let threads = rayon::current_num_threads();
+    let sample_runs = runs.div_ceil(2).max(1);
+    let train = train_step_ms(&cfg, runs);
+    let sample = sample_ms(&cfg, sample_runs);
+    println!(
+        "threads {threads}: training step (batch 256, horizon {HORIZON}) median {train:.1} ms over \
+         {runs} runs; sampling (256 steps, batch 8) median {sample:.1} ms over {sample_runs} runs"
+    );
 }

@@ -476,7 +476,7 @@ impl CloneBatch for Batch {
 
 #[test]
 fn a_tiny_unet_learns_a_fixed_batch() {
-    // Measured: 0.468 -> 0.0133 after 600 steps, a factor of 35.3 (this seed; the result is the
+    // Measured: 0.468 -> 0.0158 after 600 steps, a factor of 29.7 (this seed; the result is the
     // same for any thread count). The assertion asks for a factor of 10, well below that.
     let (before, after, _) = train_tiny(&tiny_unet(), 600, 1);
     assert!(before / after > 10.0, "loss {before} -> {after}");

@@ -2,16 +2,15 @@
 //! Σ_{c, k} w[o, c, k] · x[b, l·stride + k − padding, c]`, PyTorch's `Conv1d` (dilation 1, one
 //! group, zero padding) on the transposed activation layout.
 //!
-//! Forward: the patch matrix of `x` (im2col) times the weight, permuted to `(out, k, in)` and viewed
-//! as a `(k·in, out)` matrix, one gemm call. Backward: `∂w = ∂yᵀ · patches`, `∂patches = ∂y · w` folded back onto the signal
+//! Forward: the patch matrix of `x` (im2col) times the weight viewed as a `(in·k, out)` matrix, one
+//! gemm call. Backward: `∂w = ∂yᵀ · patches`, `∂patches = ∂y · w` folded back onto the signal
 //! (col2im), `∂bias = Σ ∂y`. A 1×1 convolution skips the patch matrix.
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
 use super::NnError;
 use super::cpu::{
-    MatRef, Patches, column_sums, fill_rows, matmul, storage_slice, swap_inner, tensor_from,
-    with_slice,
+    MatRef, Patches, column_sums, fill_rows, matmul, storage_slice, tensor_from, with_slice,
 };
 
 /// The convolution as a candle op; the three inputs are `x`, `weight` and `bias`.
@@ -29,15 +28,8 @@ impl Conv1d {
         [self.patches.batch, self.patches.len_out, self.out_channels]
     }
 
-    /// The weight `(out, in, k)` permuted to the patch column order `(out, k, in)`.
-    fn tap_major(&self, w: &[f32]) -> Vec<f32> {
-        let p = &self.patches;
-        swap_inner(w, self.out_channels, p.channels, p.kernel)
-    }
-
     fn forward(&self, x: &[f32], w: &[f32], b: &[f32]) -> Result<Vec<f32>> {
         let p = &self.patches;
-        let w = self.tap_major(w);
         let mut y = vec![0f32; self.rows() * self.out_channels];
         fill_rows(&mut y, b);
         let cols;
@@ -54,7 +46,7 @@ impl Conv1d {
             &mut y,
             true,
             MatRef::row_major(lhs, p.width()),
-            MatRef::transposed(&w, p.width()),
+            MatRef::transposed(w, p.width()),
         )?;
         Ok(y)
     }
@@ -120,9 +112,8 @@ impl CustomOp3 for Conv1d {
                         &mut dcols,
                         false,
                         MatRef::row_major(dy, outc),
-                        MatRef::row_major(&self.tap_major(ws), width),
+                        MatRef::row_major(ws, width),
                     )?;
-                    let dw = swap_inner(&dw, outc, p.kernel, p.channels);
                     let dx = if p.is_identity() {
                         dcols
                     } else {

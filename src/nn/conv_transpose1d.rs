@@ -4,8 +4,7 @@
 //! with its `(in, out, k)` weight layout. The U-Net's upsampler is the case k = 4, stride 2,
 //! padding 1, which doubles the length.
 //!
-//! Forward: `x · w` (one gemm, `w` permuted to `(in, k, out)` and viewed as an `(in, k·out)` matrix)
-//! gives every tap's
+//! Forward: `x · w` (one gemm, `w` viewed as an `(in, out·k)` matrix) gives every tap's
 //! contribution, which col2im adds onto the output positions. Backward is the convolution read the
 //! other way: im2col of `∂y`, then `∂x = patches · wᵀ`, `∂w = xᵀ · patches`, `∂bias = Σ ∂y`.
 
@@ -13,9 +12,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{
-    MatRef, Patches, column_sums, matmul, storage_slice, swap_inner, tensor_from, with_slice,
-};
+use super::cpu::{MatRef, Patches, column_sums, matmul, storage_slice, tensor_from, with_slice};
 
 /// The transposed convolution as a candle op; inputs `x`, `weight`, `bias`. The patch geometry
 /// describes the *output* signal: `len_in` is the output length and `len_out` the input length.
@@ -34,15 +31,8 @@ impl ConvTranspose1d {
         [p.batch, p.len_in, p.channels]
     }
 
-    /// The weight `(in, out, k)` permuted to the patch column order `(in, k, out)`.
-    fn tap_major(&self, w: &[f32]) -> Vec<f32> {
-        let p = &self.patches;
-        swap_inner(w, self.in_channels, p.channels, p.kernel)
-    }
-
     fn forward(&self, x: &[f32], w: &[f32], b: &[f32]) -> Result<Vec<f32>> {
         let p = &self.patches;
-        let w = self.tap_major(w);
         let mut taps = vec![0f32; self.rows() * p.width()];
         matmul(
             self.rows(),
@@ -51,7 +41,7 @@ impl ConvTranspose1d {
             &mut taps,
             false,
             MatRef::row_major(x, self.in_channels),
-            MatRef::row_major(&w, p.width()),
+            MatRef::row_major(w, p.width()),
         )?;
         let mut y = p.scatter(&taps);
         y.par_chunks_mut(p.channels * 64).for_each(|block| {
@@ -109,7 +99,7 @@ impl CustomOp3 for ConvTranspose1d {
                         &mut dx,
                         false,
                         MatRef::row_major(&dtaps, width),
-                        MatRef::transposed(&self.tap_major(ws), width),
+                        MatRef::transposed(ws, width),
                     )?;
                     let mut dw = vec![0f32; cin * width];
                     matmul(
@@ -121,7 +111,6 @@ impl CustomOp3 for ConvTranspose1d {
                         MatRef::transposed(xs, cin),
                         MatRef::row_major(&dtaps, width),
                     )?;
-                    let dw = swap_inner(&dw, cin, p.kernel, p.channels);
                     let db = column_sums(dy, p.channels);
                     Ok((
                         Some(tensor_from(dx, x, x.dims())?),

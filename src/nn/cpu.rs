@@ -30,10 +30,11 @@ pub(crate) fn tensor_from(data: Vec<f32>, like: &Tensor, dims: &[usize]) -> Resu
 }
 
 /// Geometry of a patch matrix. `X` is a `(batch, len_in, channels)` signal; the patch matrix `P` has
-/// `batch · len_out` rows and `kernel · channels` columns, with
-/// `P[(b, l), k·channels + c] = X[b, l·stride + k − padding, c]` (zero where that index falls outside
-/// the signal). Tap-major columns make every tap of a row one contiguous copy of the signal; the
-/// weights are permuted to match ([`swap_inner`]).
+/// `batch · len_out` rows and `channels · kernel` columns, with
+/// `P[(b, l), c·kernel + k] = X[b, l·stride + k − padding, c]` (zero where that index falls outside
+/// the signal). The column order (channel major, tap minor) is that of PyTorch's weight layouts, so
+/// weights are used in place, never permuted: at small batches (sampling) a weight copy per call
+/// would cost more than the patch matrix itself.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct Patches {
     pub batch: usize,
@@ -65,7 +66,7 @@ impl Patches {
 
     /// im2col: builds the patch matrix of `x`.
     pub fn gather(&self, x: &[f32]) -> Vec<f32> {
-        let (width, ch) = (self.width(), self.channels);
+        let (width, ch, kernel) = (self.width(), self.channels, self.kernel);
         let n = self.batch * self.len_out * width;
         let mut out: Vec<f32> = Vec::with_capacity(n);
         out.spare_capacity_mut()[..n]
@@ -73,23 +74,25 @@ impl Patches {
             .zip(x.par_chunks(self.len_in * ch))
             .for_each(|(rows, signal)| {
                 for (l, row) in rows.chunks_exact_mut(width).enumerate() {
-                    for (k, tap) in row.chunks_exact_mut(ch).enumerate() {
+                    for k in 0..kernel {
                         match self.source(l, k) {
                             Some(j) => {
-                                for (d, &v) in tap.iter_mut().zip(&signal[j * ch..(j + 1) * ch]) {
-                                    d.write(v);
+                                let src = &signal[j * ch..(j + 1) * ch];
+                                for (c, &v) in src.iter().enumerate() {
+                                    row[c * kernel + k].write(v);
                                 }
                             }
                             None => {
-                                for d in tap {
-                                    d.write(0.0);
+                                for c in 0..ch {
+                                    row[c * kernel + k].write(0.0);
                                 }
                             }
                         }
                     }
                 }
             });
-        // SAFETY: the chunks cover the first `n` slots and every slot of every tap was written.
+        // SAFETY: the chunks cover the first `n` slots, and for every row the taps k = 0..kernel
+        // each write the `channels` slots c·kernel + k, so every slot was written.
         unsafe { out.set_len(n) };
         out
     }
@@ -97,39 +100,23 @@ impl Patches {
     /// col2im, the adjoint of [`Patches::gather`]: adds every patch entry back onto the signal
     /// position it was read from. Each batch item is summed by one thread, in row order.
     pub fn scatter(&self, patches: &[f32]) -> Vec<f32> {
-        let (width, ch) = (self.width(), self.channels);
+        let (width, ch, kernel) = (self.width(), self.channels, self.kernel);
         let mut out = vec![0f32; self.batch * self.len_in * ch];
         out.par_chunks_mut(self.len_in * ch)
             .zip(patches.par_chunks(self.len_out * width))
             .for_each(|(signal, rows)| {
                 for (l, row) in rows.chunks_exact(width).enumerate() {
-                    for (k, tap) in row.chunks_exact(ch).enumerate() {
+                    for k in 0..kernel {
                         let Some(j) = self.source(l, k) else { continue };
-                        for (d, &v) in signal[j * ch..(j + 1) * ch].iter_mut().zip(tap) {
-                            *d += v;
+                        let dst = &mut signal[j * ch..(j + 1) * ch];
+                        for (c, d) in dst.iter_mut().enumerate() {
+                            *d += row[c * kernel + k];
                         }
                     }
                 }
             });
         out
     }
-}
-
-/// Swaps the two inner axes of a row-major `(outer, a, b)` array, giving `(outer, b, a)`.
-pub(crate) fn swap_inner(data: &[f32], outer: usize, a: usize, b: usize) -> Vec<f32> {
-    let mut out = vec![0f32; data.len()];
-    for (src, dst) in data
-        .chunks_exact(a * b)
-        .zip(out.chunks_exact_mut(a * b))
-        .take(outer)
-    {
-        for i in 0..a {
-            for j in 0..b {
-                dst[j * a + i] = src[i * b + j];
-            }
-        }
-    }
-    out
 }
 
 /// A read-only matrix view: element `(i, j)` is `data[i·rs + j·cs]`.
