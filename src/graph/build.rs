@@ -168,12 +168,12 @@ impl LatentGraph {
             let node = &mut nodes[c as usize];
             node.count += 1;
             let o = data.observation(i);
-            for k in 0..4 {
-                node.mean[k] += f64::from(o[k]);
+            for (m, v) in node.mean.iter_mut().zip(o) {
+                *m += f64::from(v);
             }
-            for k in 0..2 {
-                node.bbox_min[k] = node.bbox_min[k].min(f64::from(o[k]));
-                node.bbox_max[k] = node.bbox_max[k].max(f64::from(o[k]));
+            for (k, v) in o.iter().take(2).enumerate() {
+                node.bbox_min[k] = node.bbox_min[k].min(f64::from(*v));
+                node.bbox_max[k] = node.bbox_max[k].max(f64::from(*v));
             }
         }
         for node in &mut nodes {

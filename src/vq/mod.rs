@@ -9,11 +9,14 @@
 //! - `L_usage = KL(q̄ ‖ U) = Σ_z q̄_z ln(Z·q̄_z)`, `q̄` the batch mean of the soft assignment
 //!   `softmax(−‖z_e − e_z‖²/τ)`, `α_usage = 0.4`.
 //!
-//! The paper does not give the temperature τ; this project uses **τ = 0.05** (a choice, recorded in
-//! every checkpoint): at initialisation encoder outputs and code vectors are within about 0.1–1 of
-//! each other, so τ of order 0.1 makes the soft assignment neither uniform (which would make the
-//! usage loss vanish) nor one-hot (which would give it no gradient). The decoder is fed the
-//! straight-through estimate `z_e + sg[z_q − z_e]`. Adam (lr 1e-4), batch 256.
+//! The paper does not give the temperature τ; this project uses **τ = 0.2** (a choice, recorded in
+//! every checkpoint), picked by a measured comparison on the 4M-row dataset (4 epochs of 1M states,
+//! seed 0): τ = 1 leaves the soft assignment nearly uniform, so the usage loss barely acts (18 codes
+//! in use after one 200k-state epoch); τ = 0.05 makes its gradient, which grows with the distance
+//! between encoder outputs and codes, overpower the commitment term (codebook loss 82 → 19, the
+//! encoder outputs drifting away from every code); τ = 0.2 trains stably (codebook loss 6.5 →
+//! 0.21, reconstruction 0.081 → 0.019, 217 codes in use). The decoder is fed the straight-through
+//! estimate `z_e + sg[z_q − z_e]`. Adam (lr 1e-4), batch 256.
 
 mod model;
 mod normalizer;

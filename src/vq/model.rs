@@ -27,7 +27,7 @@ pub struct VqVaeConfig {
     pub commitment: f64,
     /// `α_usage` (0.4).
     pub usage_weight: f64,
-    /// Temperature τ of the soft assignment in the usage loss (0.05, this project's choice).
+    /// Temperature τ of the soft assignment in the usage loss (0.2, this project's choice).
     pub usage_temperature: f64,
     /// Adam learning rate (1e-4).
     pub lr: f64,
@@ -49,7 +49,7 @@ impl Default for VqVaeConfig {
             codebook_size: 256,
             commitment: 0.25,
             usage_weight: 0.4,
-            usage_temperature: 0.05,
+            usage_temperature: 0.2,
             lr: 1e-4,
             batch_size: 256,
             epochs: 50,
@@ -153,6 +153,9 @@ pub struct VqVae {
     /// Content hash of the dataset it was trained on.
     pub dataset_hash: String,
 }
+
+/// A parameter's name, shape and flat values.
+type NamedValues = (String, Vec<usize>, Vec<f32>);
 
 fn mlp(x: &Tensor, layers: &[(Tensor, Tensor)]) -> candle_core::Result<Tensor> {
     let mut h = x.clone();
@@ -297,7 +300,7 @@ impl VqVae {
             .collect())
     }
 
-    fn named_values(&self) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, VqError> {
+    fn named_values(&self) -> Result<Vec<NamedValues>, VqError> {
         self.params
             .names()
             .iter()

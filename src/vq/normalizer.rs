@@ -25,9 +25,10 @@ impl LimitsNormalizer {
                 maxs[k] = maxs[k].max(f64::from(o[k]));
             }
         }
-        for k in 0..4 {
-            if !(maxs[k] > mins[k]) {
-                maxs[k] = mins[k] + 1.0;
+        for (hi, &lo) in maxs.iter_mut().zip(&mins) {
+            // Also catches NaN or infinite limits (an empty dataset): they compare as not greater.
+            if (*hi).partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
+                *hi = lo + 1.0;
             }
         }
         Self { mins, maxs }

@@ -1,0 +1,242 @@
+//! The shipped VQ-VAE and latent graph (`models/`): they belong together, and on the default
+//! scenes random valid queries get safe routes whose certificates the independent checker accepts.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use g2sd::certify::{RouteCertificate, check_route};
+use g2sd::env::{Layout, Scene, check_position};
+use g2sd::graph::{LatentGraph, NoRoute, PruneConfig, RouteQuery, SafeGraph};
+use g2sd::vq::VqVae;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn model(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(name)
+}
+
+fn load() -> (LatentGraph, VqVae) {
+    let graph = LatentGraph::load(&model("graph.json")).expect("models/graph.json is shipped");
+    let (vq, _) =
+        VqVae::load(&model("vqvae.safetensors")).expect("models/vqvae.safetensors is shipped");
+    (graph, vq)
+}
+
+/// A random start or goal: a free cell's integer point plus U(±0.25)², clear of walls and with a
+/// non-negative margin.
+fn random_point(rng: &mut ChaCha8Rng, layout: &Layout, scene: &Scene) -> [f64; 2] {
+    let cells = layout.reset_cells();
+    loop {
+        let (r, c) = cells[rng.random_range(0..cells.len())];
+        let p = [
+            r as f64 - 0.2 + rng.random_range(-0.25..0.25),
+            c as f64 - 0.2 + rng.random_range(-0.25..0.25),
+        ];
+        if check_position(layout, "point", p).is_ok() && scene.margin(p) >= 0.0 {
+            return p;
+        }
+    }
+}
+
+#[test]
+fn shipped_graph_was_built_with_the_shipped_vqvae() {
+    let (graph, vq) = load();
+    assert_eq!(graph.encoder_hash, vq.content_hash().unwrap());
+    assert_eq!(graph.num_codes, vq.config.codebook_size);
+    assert_eq!(graph.dataset_hash, vq.dataset_hash);
+    for scene in ["paper", "paper-transposed", "safediffuser", "free"] {
+        assert!(
+            graph.annotations.contains_key(scene),
+            "{scene} not annotated"
+        );
+    }
+}
+
+#[test]
+fn random_queries_get_certified_safe_routes() {
+    let (graph, vq) = load();
+    for name in ["paper", "paper-transposed"] {
+        let scene = Scene::load(name).unwrap();
+        let layout = scene.layout();
+        let safe = SafeGraph::new(&graph, &scene, PruneConfig::default()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (mut found, mut disconnected) = (0, 0);
+        for _ in 0..100 {
+            let (start, goal) = (
+                random_point(&mut rng, &layout, &scene),
+                random_point(&mut rng, &layout, &scene),
+            );
+            let codes = vq
+                .encode(&[[start[0], start[1], 0.0, 0.0], [goal[0], goal[1], 0.0, 0.0]])
+                .unwrap();
+            let q = RouteQuery {
+                start,
+                start_code: codes[0],
+                goal,
+                goal_code: codes[1],
+            };
+            match safe.route(&q) {
+                Ok(route) => {
+                    found += 1;
+                    for &n in &route.nodes {
+                        let p = graph.nodes[n as usize].prototype;
+                        assert!(
+                            scene.margin([p[0], p[1]]) >= 0.0,
+                            "{name}: node {n} at {p:?} is unsafe"
+                        );
+                    }
+                    let cert = RouteCertificate::issue(&safe, &route, start, goal);
+                    let v = check_route(&cert, &graph, &scene);
+                    assert!(v.valid, "{name}: {v:?}");
+                }
+                Err(NoRoute::Disconnected { .. }) => disconnected += 1,
+                Err(other) => panic!("{name}: {other}"),
+            }
+        }
+        // Every free cell of the large maze is reachable around the disc in both scenes, so a
+        // connected safe graph routes (almost) every query; a few may start in a pocket the disc
+        // cuts off.
+        assert!(
+            found >= 90,
+            "{name}: {found} routes, {disconnected} disconnected"
+        );
+    }
+}
+
+#[test]
+fn route_and_certify_commands_agree_and_refuse_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let cert = dir.path().join("c.json");
+    let bin = env!("CARGO_BIN_EXE_g2sd");
+    let graph = model("graph.json");
+    let vq = model("vqvae.safetensors");
+    let common = [
+        "--graph",
+        graph.to_str().unwrap(),
+        "--vqvae",
+        vq.to_str().unwrap(),
+    ];
+    let out = Command::new(bin)
+        .args([
+            "route",
+            "--scene",
+            "paper",
+            "--start",
+            "1,1",
+            "--goal",
+            "7,9",
+            "--json",
+            "--certificate",
+            cert.to_str().unwrap(),
+        ])
+        .args(common)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["found"], true);
+    let out = Command::new(bin)
+        .args([
+            "certify",
+            cert.to_str().unwrap(),
+            "--graph",
+            graph.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    assert_eq!(
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["valid"],
+        true
+    );
+    // A tampered certificate: exit 1 with the failed claim.
+    let text = std::fs::read_to_string(&cert).unwrap();
+    let mut c: RouteCertificate = serde_json::from_str(&text).unwrap();
+    c.cost *= 0.5;
+    std::fs::write(&cert, serde_json::to_string(&c).unwrap()).unwrap();
+    let out = Command::new(bin)
+        .args([
+            "certify",
+            cert.to_str().unwrap(),
+            "--graph",
+            graph.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["valid"], false);
+    assert_eq!(v["failed_claim"], "edges");
+    // Start inside a wall, goal in the unsafe disc, goal outside the maze.
+    for (start, goal, needle) in [
+        ("0,0", "7,9", "inside a wall"),
+        ("1,1", "6.5,1.5", "safety margin"),
+        ("1,1", "20,9", "outside the maze"),
+    ] {
+        let out = Command::new(bin)
+            .args([
+                "route", "--scene", "paper", "--start", start, "--goal", goal,
+            ])
+            .args(common)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{needle}: {err}");
+    }
+    // A graph and a VQ-VAE that do not belong together.
+    let other = dir.path().join("other.safetensors");
+    let (mut m, _) = VqVae::load(&vq).unwrap();
+    m.dataset_hash = "another dataset".into();
+    m.config.seed += 1;
+    m.save(&other, &[]).unwrap();
+    let out = Command::new(bin)
+        .args([
+            "route",
+            "--scene",
+            "paper",
+            "--start",
+            "1,1",
+            "--goal",
+            "7,9",
+            "--graph",
+            graph.to_str().unwrap(),
+            "--vqvae",
+            other.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("rebuild the graph"));
+    // A truncated checkpoint.
+    let bytes = std::fs::read(&vq).unwrap();
+    std::fs::write(&other, &bytes[..bytes.len() / 3]).unwrap();
+    let out = Command::new(bin)
+        .args([
+            "route",
+            "--scene",
+            "paper",
+            "--start",
+            "1,1",
+            "--goal",
+            "7,9",
+            "--graph",
+            graph.to_str().unwrap(),
+            "--vqvae",
+            other.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("truncated") || err.contains("damaged"),
+        "{err}"
+    );
+}
