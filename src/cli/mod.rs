@@ -4,6 +4,7 @@
 //! Errors print one line on stderr (`error: ...`) and exit with status 1 (2 for usage errors).
 
 mod dataset;
+mod diffusion;
 mod env;
 mod graph;
 mod mc;
@@ -31,9 +32,12 @@ enum Noun {
     /// The offline dataset: generate it as D4RL did, and summarise it.
     #[command(subcommand)]
     Dataset(dataset::DatasetCmd),
-    /// Train models: the VQ-VAE.
+    /// Train models: the VQ-VAE, the trajectory denoiser.
     #[command(subcommand)]
     Train(train::TrainCmd),
+    /// The trajectory denoiser: check a trained model.
+    #[command(subcommand)]
+    Diffusion(diffusion::DiffusionCmd),
     /// The latent transition graph: build it, annotate scenes.
     #[command(subcommand)]
     Graph(graph::GraphCmd),
@@ -56,6 +60,7 @@ pub fn run() -> ExitCode {
         Noun::Env(cmd) => env::run(cmd),
         Noun::Dataset(cmd) => dataset::run(cmd),
         Noun::Train(cmd) => train::run(cmd),
+        Noun::Diffusion(cmd) => diffusion::run(cmd),
         Noun::Graph(cmd) => graph::run(cmd),
         Noun::Route(args) => graph::route(args),
         Noun::Certify(args) => graph::certify(args),

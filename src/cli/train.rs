@@ -16,6 +16,8 @@ use super::progress_bar;
 pub enum TrainCmd {
     /// Train the VQ-VAE that discretises states into graph nodes.
     Vqvae(VqvaeArgs),
+    /// Train the trajectory denoiser (Diffuser's U-Net) with resumable checkpoints.
+    Diffusion(super::diffusion::TrainArgs),
 }
 
 /// Arguments of `train vqvae`.
@@ -47,6 +49,7 @@ pub struct VqvaeArgs {
 /// Runs a training command.
 pub fn run(cmd: TrainCmd) -> anyhow::Result<ExitCode> {
     match cmd {
+        TrainCmd::Diffusion(a) => super::diffusion::train(a),
         TrainCmd::Vqvae(a) => {
             let mut config = match &a.config {
                 Some(p) => {

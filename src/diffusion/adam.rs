@@ -44,6 +44,37 @@ impl Adam {
         self.step
     }
 
+    /// The first and second moments, flat, in parameter order (for checkpoints).
+    pub fn moments(&self) -> (&[Vec<f32>], &[Vec<f32>]) {
+        (&self.m, &self.v)
+    }
+
+    /// Adam resumed from a checkpoint: learning rate, updates taken and both moments (PyTorch's
+    /// defaults for β₁, β₂, ε).
+    ///
+    /// # Errors
+    /// [`DiffusionError::Shape`] when the two moment lists do not have the same sizes.
+    pub fn from_state(
+        lr: f64,
+        step: u64,
+        m: Vec<Vec<f32>>,
+        v: Vec<Vec<f32>>,
+    ) -> Result<Self, DiffusionError> {
+        let same = m.len() == v.len() && m.iter().zip(&v).all(|(a, b)| a.len() == b.len());
+        if !same {
+            return Err(DiffusionError::Shape(
+                "Adam: first and second moments have different sizes".into(),
+            ));
+        }
+        let sizes: Vec<usize> = m.iter().map(Vec::len).collect();
+        Ok(Self {
+            step,
+            m,
+            v,
+            ..Self::new(lr, &sizes)
+        })
+    }
+
     /// Updates `params` in place (flat `f32` values) with the gradients `grads`.
     ///
     /// # Errors

@@ -16,18 +16,26 @@
 //! prediction as the original does, so pinned entries compare the condition with the noise there.
 
 mod adam;
+mod checkpoint;
 mod conditions;
 mod ema;
+pub mod presets;
 mod sampler;
 mod schedule;
 mod trainer;
+pub mod training;
+pub mod windows;
 
 pub use adam::Adam;
 pub use conditions::Conditions;
 pub use ema::Ema;
 pub use sampler::{Denoiser, Prediction, Sampler, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
+pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
+pub use presets::{DiffusionPreset, HorizonBatch};
 pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss};
+pub use training::TrainingRun;
+pub use windows::{Split, TrajectoryNormalizer, WindowSampler};
 
 use crate::nn::NnError;
 
@@ -59,6 +67,14 @@ pub enum DiffusionError {
     /// A training option out of range.
     #[error("invalid training configuration: {0}")]
     Config(String),
+    /// A checkpoint that cannot be written or read: missing, truncated, foreign or modified.
+    #[error("{path}: {message}")]
+    Checkpoint {
+        /// The file.
+        path: String,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
     /// An error from the network.
     #[error(transparent)]
     Nn(#[from] NnError),

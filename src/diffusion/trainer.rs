@@ -288,4 +288,36 @@ impl Trainer {
             &self.ema_params()?.detached(),
         )?)
     }
+
+    /// The optimiser state (for checkpoints).
+    pub fn adam(&self) -> &Adam {
+        &self.adam
+    }
+
+    /// The weight average (for checkpoints).
+    pub fn ema(&self) -> &Ema {
+        &self.ema
+    }
+
+    /// Resumes from a checkpoint: replaces the optimiser state, the weight average and the step
+    /// counter (the parameters come in through [`Trainer::from_params`]).
+    ///
+    /// # Errors
+    /// [`DiffusionError::Shape`] when the optimiser moments or the average do not match the
+    /// parameter list.
+    pub fn restore(&mut self, step: usize, adam: Adam, ema: Ema) -> Result<(), DiffusionError> {
+        let sizes: Vec<usize> = self.params.vars().iter().map(|v| v.elem_count()).collect();
+        let fits = |lists: &[Vec<f32>]| {
+            lists.len() == sizes.len() && lists.iter().zip(&sizes).all(|(l, &n)| l.len() == n)
+        };
+        if !fits(adam.moments().0) || !fits(ema.values()) {
+            return Err(DiffusionError::Shape(
+                "resumed optimiser state or weight average does not match the network".into(),
+            ));
+        }
+        self.adam = adam;
+        self.ema = ema;
+        self.step = step;
+        Ok(())
+    }
 }

@@ -1,0 +1,399 @@
+//! `g2sd train diffusion` and `g2sd diffusion check`: train the trajectory denoiser with periodic,
+//! resumable checkpoints, and check a trained one on held-out data and on its own samples.
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use g2sd::dataset::Dataset;
+use g2sd::diffusion::training::{HorizonLoss, held_out_loss};
+use g2sd::diffusion::windows::{ACTION_DIM, OBS_DIM, TRANSITION_DIM};
+use g2sd::diffusion::{
+    Conditions, CurvePoint, DiffusionModel, DiffusionPreset, Split, TrainingRun, WindowSampler,
+};
+use g2sd::env::{Layout, LayoutName};
+
+use super::env::emit;
+use super::progress_bar;
+
+/// Ball radius of Maze2D: a waypoint closer than this to a wall box puts the ball inside it.
+const BALL_RADIUS: f64 = 0.1;
+/// Simulator time step: the data satisfy `p_{t+1} = p_t + DT·v_{t+1}` outside contacts.
+const DT: f64 = 0.01;
+
+/// Arguments of `train diffusion`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Built-in preset: smoke, default or paper.
+    #[arg(long, default_value = "default")]
+    preset: String,
+    /// A preset as TOML (e.g. models/diffusion-default.toml); replaces --preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Dataset (safetensors).
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// Output model (EMA weights, normaliser, curve), rewritten at every checkpoint.
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    out: PathBuf,
+    /// Full training state for --resume [default: runs/<out stem>.state.safetensors].
+    #[arg(long)]
+    state: Option<PathBuf>,
+    /// Continue from the training state instead of starting afresh.
+    #[arg(long)]
+    resume: bool,
+    /// Total optimiser steps to reach (default: the preset's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Print a summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The state file used when `--state` is not given.
+fn default_state(out: &Path) -> PathBuf {
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "diffusion".into());
+    PathBuf::from("runs").join(format!("{stem}.state.safetensors"))
+}
+
+#[derive(Serialize)]
+struct TrainSummary {
+    preset: String,
+    steps: usize,
+    steps_this_run: usize,
+    seconds: f64,
+    steps_per_second: f64,
+    last_curve_point: Option<CurvePoint>,
+    model: String,
+    model_hash: String,
+    state: String,
+}
+
+/// Runs `train diffusion`.
+pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
+    let data = Dataset::load(&a.dataset)?;
+    let state = a.state.clone().unwrap_or_else(|| default_state(&a.out));
+    let mut run = if a.resume {
+        TrainingRun::resume(&data, &state)?
+    } else {
+        let preset = match &a.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                DiffusionPreset::from_toml(&text).with_context(|| p.display().to_string())?
+            }
+            None => DiffusionPreset::named(&a.preset)?,
+        };
+        TrainingRun::new(&data, preset)?
+    };
+    let target = a.steps.unwrap_or(run.preset().steps);
+    let start_step = run.steps();
+    if start_step > target {
+        bail!("the training state is at step {start_step}, beyond the requested {target} steps");
+    }
+    let preset = run.preset().clone();
+    let params = run.trainer().params().num_params();
+    eprintln!(
+        "training preset {:?}: {params} parameters, steps {start_step} → {target}, horizons {:?}",
+        preset.name,
+        preset
+            .horizons
+            .iter()
+            .map(|h| (h.horizon, h.batch))
+            .collect::<Vec<_>>()
+    );
+    let bar = progress_bar((target - start_step) as u64, "steps");
+    let started = Instant::now();
+    let mut last_save = Instant::now();
+    let mut model_hash = String::new();
+    let save = |run: &TrainingRun<'_>| -> anyhow::Result<String> {
+        run.save_state(&state)?;
+        Ok(run.save_model(&a.out)?)
+    };
+    while run.steps() < target {
+        run.step()?;
+        bar.inc(1);
+        let s = run.steps();
+        if s % preset.curve_every == 0
+            && let Some(p) = run.curve().last()
+        {
+            let rate = (s - start_step) as f64 / started.elapsed().as_secs_f64();
+            bar.suspend(|| eprintln!("step {s:7}: loss {:.5} ({rate:.2} steps/s)", p.loss));
+        }
+        let by_time = preset.checkpoint_seconds > 0.0
+            && last_save.elapsed().as_secs_f64() >= preset.checkpoint_seconds;
+        if s % preset.checkpoint_every == 0 || by_time || s == target {
+            model_hash = save(&run)?;
+            last_save = Instant::now();
+            bar.suspend(|| {
+                eprintln!(
+                    "step {s:7}: wrote {} and {}",
+                    a.out.display(),
+                    state.display()
+                )
+            });
+        }
+    }
+    if model_hash.is_empty() {
+        model_hash = save(&run)?;
+    }
+    bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    let done = run.steps() - start_step;
+    let summary = TrainSummary {
+        preset: preset.name.clone(),
+        steps: run.steps(),
+        steps_this_run: done,
+        seconds,
+        steps_per_second: done as f64 / seconds.max(1e-9),
+        last_curve_point: run.curve().last().copied(),
+        model: a.out.display().to_string(),
+        model_hash,
+        state: state.display().to_string(),
+    };
+    emit(a.json, &summary, || {
+        format!(
+            "{} steps ({} in this run, {:.2} steps/s); wrote {} and {}",
+            summary.steps, done, summary.steps_per_second, summary.model, summary.state
+        )
+    })
+}
+
+/// Diffusion-model commands.
+#[derive(Debug, Subcommand)]
+pub enum DiffusionCmd {
+    /// Check a trained model: held-out loss, and the kinematics, wall contacts and endpoints of
+    /// conditioned samples at N = 32 and H = 384 against the data's own.
+    Check(CheckArgs),
+}
+
+/// Arguments of `diffusion check`.
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    /// Model file.
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    model: PathBuf,
+    /// Dataset (safetensors); its held-out stretches supply the windows.
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// Samples per horizon.
+    #[arg(long, default_value_t = 4)]
+    samples: usize,
+    /// Held-out windows per horizon for the loss.
+    #[arg(long, default_value_t = 256)]
+    eval_windows: usize,
+    /// Seed of windows, diffusion steps and noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the report as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Kinematic and geometric statistics of a set of trajectories (world units).
+#[derive(Debug, Serialize)]
+struct TrajStats {
+    /// Mean over steps of ‖p_{t+1} − p_t − DT·v_{t+1}‖.
+    kinematic_residual_mean: f64,
+    /// Largest such residual.
+    kinematic_residual_max: f64,
+    /// Fraction of waypoints within the ball radius of a wall (or inside one).
+    wall_fraction: f64,
+    /// Fraction of trajectories whose interior waypoints all keep the ball in free space.
+    interior_free_fraction: f64,
+    /// Largest distance between a trajectory's first or last position and its condition.
+    endpoint_error_max: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct HorizonCheck {
+    horizon: usize,
+    samples: usize,
+    seconds: f64,
+    model: TrajStats,
+    data: TrajStats,
+}
+
+#[derive(Debug, Serialize)]
+struct CheckReport {
+    model: String,
+    preset: String,
+    step: usize,
+    held_out_loss: Vec<HorizonLoss>,
+    samples: Vec<HorizonCheck>,
+}
+
+/// Statistics of trajectories given as `[x, y, vx, vy]` rows, with the conditioned endpoints.
+fn stats(layout: &Layout, trajs: &[Vec<[f64; 4]>], ends: &[([f64; 2], [f64; 2])]) -> TrajStats {
+    let (mut sum, mut n, mut max) = (0f64, 0usize, 0f64);
+    let (mut walls, mut points, mut free, mut end_err) = (0usize, 0usize, 0usize, 0f64);
+    for (traj, (start, goal)) in trajs.iter().zip(ends) {
+        for w in traj.windows(2) {
+            let r = ((w[1][0] - w[0][0] - DT * w[1][2]).powi(2)
+                + (w[1][1] - w[0][1] - DT * w[1][3]).powi(2))
+            .sqrt();
+            sum += r;
+            n += 1;
+            max = max.max(r);
+        }
+        let inside = |p: &[f64; 4]| layout.wall_distance([p[0], p[1]]) < BALL_RADIUS;
+        walls += traj.iter().filter(|p| inside(p)).count();
+        points += traj.len();
+        if !traj[1..traj.len() - 1].iter().any(inside) {
+            free += 1;
+        }
+        let dist =
+            |p: &[f64; 4], q: [f64; 2]| ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)).sqrt();
+        end_err = end_err
+            .max(dist(&traj[0], *start))
+            .max(dist(&traj[traj.len() - 1], *goal));
+    }
+    TrajStats {
+        kinematic_residual_mean: sum / n.max(1) as f64,
+        kinematic_residual_max: max,
+        wall_fraction: walls as f64 / points.max(1) as f64,
+        interior_free_fraction: free as f64 / trajs.len().max(1) as f64,
+        endpoint_error_max: end_err,
+    }
+}
+
+/// World-unit states of a `(batch, h, 6)` normalised tensor.
+fn states(model: &DiffusionModel, x: &candle_core::Tensor) -> anyhow::Result<Vec<Vec<[f64; 4]>>> {
+    let (b, h, w) = x.dims3()?;
+    anyhow::ensure!(w == TRANSITION_DIM, "trajectory width {w}");
+    let flat: Vec<f32> = x.flatten_all()?.to_vec1()?;
+    Ok((0..b)
+        .map(|i| {
+            (0..h)
+                .map(|t| {
+                    let o = &flat[(i * h + t) * w + ACTION_DIM..(i * h + t + 1) * w];
+                    let z: [f64; OBS_DIM] = std::array::from_fn(|k| f64::from(o[k]));
+                    model.normalizer.unnormalize_obs(z)
+                })
+                .collect()
+        })
+        .collect())
+}
+
+/// Runs a diffusion-model command.
+pub fn run(cmd: DiffusionCmd) -> anyhow::Result<ExitCode> {
+    match cmd {
+        DiffusionCmd::Check(a) => check(a),
+    }
+}
+
+fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
+    let model = DiffusionModel::load(&a.model)?;
+    let data = Dataset::load(&a.dataset)?;
+    if model.dataset_hash != data.meta.content_hash {
+        eprintln!(
+            "warning: the model was trained on dataset {}, not on {} ({})",
+            model.dataset_hash,
+            a.dataset.display(),
+            data.meta.content_hash
+        );
+    }
+    let layout_name: LayoutName =
+        serde_json::from_value(serde_json::Value::String(data.meta.layout.clone()))
+            .with_context(|| format!("dataset layout {:?}", data.meta.layout))?;
+    let layout = Layout::named(layout_name);
+    let net = model.network()?;
+    let schedule = model.schedule()?;
+    let divisor = model.unet().horizon_divisor();
+    let mut horizons: Vec<usize> = model.preset.horizons.iter().map(|h| h.horizon).collect();
+    for h in [32, 384] {
+        if !horizons.contains(&h) {
+            horizons.push(h);
+        }
+    }
+    horizons.retain(|h| h % divisor == 0);
+    horizons.sort_unstable();
+    let held_out = WindowSampler::new(&data, Split::HeldOut, divisor)?;
+    horizons.retain(|&h| held_out.count(h) > 0);
+    let losses = held_out_loss(
+        &net,
+        &schedule,
+        &data,
+        &model.normalizer,
+        divisor,
+        &horizons,
+        a.eval_windows,
+        a.seed,
+    )?;
+    let sampler = model.sampler()?;
+    let mut checks = Vec::new();
+    for h in [32usize, 384] {
+        if !horizons.contains(&h) || a.samples == 0 {
+            continue;
+        }
+        let started = Instant::now();
+        let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+        rng.set_stream((1u64 << 49) + h as u64);
+        let starts = held_out.starts(h, a.samples, &mut rng)?;
+        let real = WindowSampler::windows(&data, &model.normalizer, &starts, h)?;
+        let conditions = Conditions::endpoints(&real, ACTION_DIM)?;
+        let x = sampler.sample(&net, &conditions, &mut rng, None)?;
+        let real_states: Vec<Vec<[f64; 4]>> = starts
+            .iter()
+            .map(|&s| {
+                (s..s + h)
+                    .map(|i| data.observation(i).map(f64::from))
+                    .collect()
+            })
+            .collect();
+        let ends: Vec<([f64; 2], [f64; 2])> = real_states
+            .iter()
+            .map(|t| ([t[0][0], t[0][1]], [t[h - 1][0], t[h - 1][1]]))
+            .collect();
+        let sampled = states(&model, &x)?;
+        checks.push(HorizonCheck {
+            horizon: h,
+            samples: a.samples,
+            seconds: started.elapsed().as_secs_f64(),
+            model: stats(&layout, &sampled, &ends),
+            data: stats(&layout, &real_states, &ends),
+        });
+    }
+    let report = CheckReport {
+        model: a.model.display().to_string(),
+        preset: model.preset.name.clone(),
+        step: model.step,
+        held_out_loss: losses,
+        samples: checks,
+    };
+    emit(a.json, &report, || {
+        let mut lines = vec![format!(
+            "{} (preset {}, step {})",
+            report.model, report.preset, report.step
+        )];
+        for l in &report.held_out_loss {
+            lines.push(format!(
+                "held-out loss H={:3}: {:.5} ({} windows)",
+                l.horizon, l.loss, l.windows
+            ));
+        }
+        for c in &report.samples {
+            lines.push(format!(
+                "H={:3}: kinematic residual mean {:.4} (data {:.4}), wall fraction {:.3} (data {:.3}), \
+                 free interiors {:.2} (data {:.2}), endpoint error {:.2e}",
+                c.horizon,
+                c.model.kinematic_residual_mean,
+                c.data.kinematic_residual_mean,
+                c.model.wall_fraction,
+                c.data.wall_fraction,
+                c.model.interior_free_fraction,
+                c.data.interior_free_fraction,
+                c.model.endpoint_error_max
+            ));
+        }
+        lines.join("\n")
+    })
+}

@@ -1,0 +1,316 @@
+//! Checkpoints of the trajectory denoiser, in two files:
+//!
+//! - the **model** ([`MODEL_FORMAT`], what ships as `models/diffusion.safetensors`): the EMA weights
+//!   under their PyTorch state-dict names, and metadata with the preset, the normaliser, the dataset
+//!   hash, the step reached, the training curve, a content hash and the code version;
+//! - the **training state** ([`STATE_FORMAT`], kept under `runs/`): the trainable weights, the EMA
+//!   weights and both Adam moments (tensors prefixed `param/`, `ema/`, `adam_m/`, `adam_v/`), the
+//!   step counter, the running loss of the unfinished curve interval, and the same metadata. The
+//!   generator needs no state: every step re-derives its own from `(seed, step)`.
+//!
+//! Both are written atomically ([`crate::io::write_atomic`]). The content hash is SHA-256 over
+//! every metadata entry but the hash itself and the code version (sorted by key) and every tensor
+//! (by name), so a changed weight or setting is detected on load, while rebuilding the program
+//! does not change the hash of identical weights.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use candle_core::{Device, Tensor};
+use safetensors::tensor::TensorView;
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+
+use super::{DiffusionError, DiffusionPreset, Sampler, Schedule, TrajectoryNormalizer};
+use crate::io::{sha256_hex, write_atomic};
+use crate::nn::{ParamStore, TemporalUnet, UnetConfig};
+
+/// Value of the `format` metadata key of a shipped model.
+pub const MODEL_FORMAT: &str = "g2sd-diffusion-model-v1";
+/// Value of the `format` metadata key of a training-state file.
+pub const STATE_FORMAT: &str = "g2sd-diffusion-state-v1";
+
+/// One point of the training curve: the mean loss of the `curve_every` steps ending at `step`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Steps taken at the end of the interval.
+    pub step: usize,
+    /// Mean training loss over the interval.
+    pub loss: f64,
+}
+
+/// Named flat tensors: `(name, shape, values)`.
+pub(crate) type Named = Vec<(String, Vec<usize>, Vec<f32>)>;
+
+pub(crate) fn fail(path: &Path, message: impl Into<String>) -> DiffusionError {
+    DiffusionError::Checkpoint {
+        path: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+/// The content hash of metadata (minus `content_hash` and `code_version`) and tensors.
+fn content_hash(meta: &HashMap<String, String>, tensors: &Named) -> String {
+    let sorted: BTreeMap<&String, &String> = meta
+        .iter()
+        .filter(|(k, _)| k.as_str() != "content_hash" && k.as_str() != "code_version")
+        .collect();
+    let head = serde_json::to_vec(&sorted).expect("metadata serialises");
+    let mut order: Vec<&(String, Vec<usize>, Vec<f32>)> = tensors.iter().collect();
+    order.sort_by(|a, b| a.0.cmp(&b.0));
+    let bytes: Vec<Vec<u8>> = order
+        .iter()
+        .map(|(n, shape, v)| {
+            let mut b = n.as_bytes().to_vec();
+            b.extend(shape.iter().flat_map(|&d| (d as u64).to_le_bytes()));
+            b.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+            b
+        })
+        .collect();
+    sha256_hex(std::iter::once(head.as_slice()).chain(bytes.iter().map(Vec::as_slice)))
+}
+
+/// Writes tensors and metadata atomically, adding the content hash and code version; returns the
+/// hash.
+pub(crate) fn write_file(
+    path: &Path,
+    mut meta: HashMap<String, String>,
+    tensors: &Named,
+) -> Result<String, DiffusionError> {
+    let hash = content_hash(&meta, tensors);
+    meta.insert("content_hash".into(), hash.clone());
+    meta.insert("code_version".into(), crate::io::code_version());
+    let bytes: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        .collect();
+    let views = tensors
+        .iter()
+        .zip(&bytes)
+        .map(|((n, shape, _), b)| {
+            TensorView::new(Dtype::F32, shape.clone(), b).map(|v| (n.clone(), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| fail(path, e.to_string()))?;
+    let out = safetensors::serialize(views, Some(meta)).map_err(|e| fail(path, e.to_string()))?;
+    write_atomic(path, &out).map_err(|e| fail(path, format!("cannot write: {e}")))?;
+    Ok(hash)
+}
+
+/// Reads a file written by [`write_file`], checking its format and content hash.
+pub(crate) fn read_file(
+    path: &Path,
+    format: &str,
+    retrain: &str,
+) -> Result<(HashMap<String, String>, Named), DiffusionError> {
+    let bytes = std::fs::read(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
+        fail(
+            path,
+            format!("not a readable safetensors file ({e}); it may be truncated: {retrain}"),
+        )
+    })?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(format) {
+        return Err(fail(
+            path,
+            format!(
+                "metadata format is {:?}, expected {format:?}: not this kind of g2sd checkpoint",
+                meta.get("format")
+            ),
+        ));
+    }
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| {
+        fail(
+            path,
+            format!("damaged tensor data ({e}); it may be truncated: {retrain}"),
+        )
+    })?;
+    let mut tensors = Vec::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != Dtype::F32 {
+            return Err(fail(
+                path,
+                format!("tensor {name:?} is {:?}, expected F32", view.dtype()),
+            ));
+        }
+        let data: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        tensors.push((name, view.shape().to_vec(), data));
+    }
+    let hash = content_hash(&meta, &tensors);
+    if meta.get("content_hash") != Some(&hash) {
+        return Err(fail(
+            path,
+            format!(
+                "content hash {hash} does not match the recorded {:?}: the file was modified; {retrain}",
+                meta.get("content_hash")
+            ),
+        ));
+    }
+    Ok((meta, tensors))
+}
+
+/// A metadata entry parsed as JSON.
+pub(crate) fn meta_json<T: serde::de::DeserializeOwned>(
+    path: &Path,
+    meta: &HashMap<String, String>,
+    key: &str,
+) -> Result<T, DiffusionError> {
+    let text = meta
+        .get(key)
+        .ok_or_else(|| fail(path, format!("metadata {key:?} is missing")))?;
+    serde_json::from_str(text).map_err(|e| fail(path, format!("metadata {key:?}: {e}")))
+}
+
+/// Builds a parameter store for `unet` from named flat tensors (names without prefix).
+pub(crate) fn store_from(
+    path: &Path,
+    unet: &UnetConfig,
+    tensors: Vec<(String, Vec<usize>, Vec<f32>)>,
+) -> Result<ParamStore, DiffusionError> {
+    let map = tensors
+        .into_iter()
+        .map(|(n, shape, v)| Ok((n, Tensor::from_vec(v, shape.as_slice(), &Device::Cpu)?)))
+        .collect::<Result<HashMap<_, _>, DiffusionError>>()?;
+    ParamStore::from_map(&unet.param_specs(), map).map_err(|e| fail(path, e.to_string()))
+}
+
+/// Named flat copies of a parameter store's values.
+pub(crate) fn named_values(params: &ParamStore) -> Result<Named, DiffusionError> {
+    params
+        .names()
+        .iter()
+        .zip(params.vars())
+        .map(|(n, v)| {
+            Ok((
+                n.clone(),
+                v.dims().to_vec(),
+                v.as_tensor().flatten_all()?.to_vec1::<f32>()?,
+            ))
+        })
+        .collect()
+}
+
+/// The shipped denoiser: EMA weights, the preset they were trained with, the normaliser, and the
+/// training record.
+pub struct DiffusionModel {
+    /// The training preset (network shape, schedule length, horizons).
+    pub preset: DiffusionPreset,
+    /// The normaliser fitted on the training dataset.
+    pub normalizer: TrajectoryNormalizer,
+    /// The averaged weights.
+    pub params: ParamStore,
+    /// Optimiser steps behind the weights.
+    pub step: usize,
+    /// Content hash of the dataset trained on.
+    pub dataset_hash: String,
+    /// The training curve up to `step`.
+    pub curve: Vec<CurvePoint>,
+}
+
+impl DiffusionModel {
+    /// Common metadata of the model and state files.
+    pub(crate) fn meta(&self, format: &str) -> HashMap<String, String> {
+        let mut meta = HashMap::new();
+        meta.insert("format".into(), format.into());
+        meta.insert(
+            "preset".into(),
+            serde_json::to_string(&self.preset).expect("serialises"),
+        );
+        meta.insert(
+            "unet".into(),
+            serde_json::to_string(&(
+                &self.preset.dim,
+                &self.preset.dim_mults,
+                self.preset.n_diffusion_steps,
+            ))
+            .expect("serialises"),
+        );
+        meta.insert(
+            "normalizer".into(),
+            serde_json::to_string(&self.normalizer).expect("serialises"),
+        );
+        meta.insert("dataset_hash".into(), self.dataset_hash.clone());
+        meta.insert("step".into(), self.step.to_string());
+        meta.insert(
+            "curve".into(),
+            serde_json::to_string(&self.curve).expect("serialises"),
+        );
+        meta
+    }
+
+    /// Reads the metadata shared by both files and the preset's network shape.
+    pub(crate) fn from_meta(
+        path: &Path,
+        meta: &HashMap<String, String>,
+        params: ParamStore,
+    ) -> Result<Self, DiffusionError> {
+        Ok(Self {
+            preset: meta_json(path, meta, "preset")?,
+            normalizer: meta_json(path, meta, "normalizer")?,
+            params,
+            step: meta_json(path, meta, "step")?,
+            dataset_hash: meta
+                .get("dataset_hash")
+                .cloned()
+                .ok_or_else(|| fail(path, "metadata \"dataset_hash\" is missing"))?,
+            curve: meta_json(path, meta, "curve")?,
+        })
+    }
+
+    /// Writes the model file atomically; returns its content hash.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Checkpoint`] if writing fails.
+    pub fn save(&self, path: &Path) -> Result<String, DiffusionError> {
+        write_file(path, self.meta(MODEL_FORMAT), &named_values(&self.params)?)
+    }
+
+    /// Reads a model file, checking its format, parameters and content hash.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Checkpoint`] for a missing, truncated, foreign or modified file.
+    pub fn load(path: &Path) -> Result<Self, DiffusionError> {
+        let retrain = "retrain with `g2sd train diffusion`";
+        let (meta, tensors) = read_file(path, MODEL_FORMAT, retrain)?;
+        let preset: DiffusionPreset = meta_json(path, &meta, "preset")?;
+        preset
+            .validate()
+            .map_err(|e| fail(path, format!("recorded preset: {e}")))?;
+        let params = store_from(path, &preset.unet(), tensors)?;
+        Self::from_meta(path, &meta, params)
+    }
+
+    /// The U-Net configuration.
+    pub fn unet(&self) -> UnetConfig {
+        self.preset.unet()
+    }
+
+    /// A frozen network with these weights.
+    ///
+    /// # Errors
+    /// Network construction errors (none for a loaded model).
+    pub fn network(&self) -> Result<TemporalUnet, DiffusionError> {
+        Ok(TemporalUnet::new(&self.unet(), &self.params.detached())?)
+    }
+
+    /// The cosine schedule the model was trained with.
+    ///
+    /// # Errors
+    /// [`DiffusionError::NoSteps`] for a zero-step preset (rejected on load).
+    pub fn schedule(&self) -> Result<Schedule, DiffusionError> {
+        Schedule::cosine(self.preset.n_diffusion_steps)
+    }
+
+    /// Diffuser's sampler for this model (`x̂₀`-prediction, clamped).
+    ///
+    /// # Errors
+    /// As [`DiffusionModel::schedule`].
+    pub fn sampler(&self) -> Result<Sampler, DiffusionError> {
+        Ok(Sampler::new(self.schedule()?))
+    }
+}

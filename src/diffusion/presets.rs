@@ -1,0 +1,236 @@
+//! Training presets of the trajectory denoiser: `smoke` (seconds, for tests), `default` (what
+//! ships, sized for two CPU cores) and `paper` (Diffuser's network and step count, for a long run).
+//! Each is also a TOML file, `models/diffusion-<preset>.toml`; the built-in values and the files
+//! are the same (a test checks it).
+//!
+//! **Mixed horizons.** One checkpoint serves both G2SD's segments (`N = 32`) and Diffuser's long
+//! plans (`H = 384`): every optimiser step draws one entry of [`DiffusionPreset::horizons`]
+//! uniformly from the step's generator and trains on a batch of that horizon. The U-Net is
+//! fully convolutional, so the same weights apply at any horizon divisible by its divisor; what
+//! changes with the horizon is the receptive field the network must learn to use and the range of
+//! displacements between the pinned endpoints. Batch sizes are chosen so that every entry has
+//! about the same number of tokens (`horizon × batch`): the cost of a step, which is linear in the
+//! token count, then does not depend on the draw, and each horizon gets the same share of compute
+//! and of gradient signal per step. The intermediate horizons (64, 128) cover the segment lengths
+//! between the two that are used and make the long-range behaviour learnt at 384 consistent with
+//! the short one.
+
+use serde::{Deserialize, Serialize};
+
+use super::{DiffusionError, Prediction, TrainConfig};
+use crate::nn::UnetConfig;
+
+use super::windows::TRANSITION_DIM;
+
+/// One horizon of the mixture and the batch size used with it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct HorizonBatch {
+    /// Window length.
+    pub horizon: usize,
+    /// Windows per optimiser step.
+    pub batch: usize,
+}
+
+/// Everything that defines a training run (stored in every checkpoint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiffusionPreset {
+    /// Preset name.
+    pub name: String,
+    /// U-Net base width (Diffuser: 32).
+    pub dim: usize,
+    /// U-Net channel multipliers (Diffuser Maze2D: `[1, 4, 8]`).
+    pub dim_mults: Vec<usize>,
+    /// Diffusion steps `T` of the cosine schedule (Diffuser: 256).
+    pub n_diffusion_steps: usize,
+    /// The horizons drawn from, one per optimiser step, uniformly.
+    pub horizons: Vec<HorizonBatch>,
+    /// Micro-batches per step (gradient accumulation; each batch is split into this many parts).
+    pub micro_batches: usize,
+    /// Optimiser steps of a full run.
+    pub steps: usize,
+    /// Adam learning rate (2e−4).
+    pub lr: f64,
+    /// EMA decay (0.995).
+    pub ema_decay: f64,
+    /// EMA update period in steps (10).
+    pub ema_every: usize,
+    /// Step from which the EMA averages instead of copying (2000).
+    pub ema_start: usize,
+    /// Seed of the initialisation and of every step's generator.
+    pub seed: u64,
+    /// Write checkpoints every this many steps (and at the end).
+    pub checkpoint_every: usize,
+    /// Also write checkpoints when this many seconds of training have passed since the last one
+    /// (0: never by time). Affects only when files are written, never the trained weights.
+    pub checkpoint_seconds: f64,
+    /// Record the mean training loss every this many steps.
+    pub curve_every: usize,
+}
+
+/// Names of the built-in presets.
+pub const PRESET_NAMES: [&str; 3] = ["smoke", "default", "paper"];
+
+fn mixture(tokens: usize, horizons: &[usize]) -> Vec<HorizonBatch> {
+    horizons
+        .iter()
+        .map(|&horizon| HorizonBatch {
+            horizon,
+            batch: (tokens / horizon).max(1),
+        })
+        .collect()
+}
+
+impl DiffusionPreset {
+    /// `smoke`: a tiny network (dim 8, mults (1, 2)), 16 diffusion steps, horizons {8, 32} with
+    /// 64 tokens per step; a few hundred steps train in seconds.
+    pub fn smoke() -> Self {
+        Self {
+            name: "smoke".into(),
+            dim: 8,
+            dim_mults: vec![1, 2],
+            n_diffusion_steps: 16,
+            horizons: mixture(64, &[8, 32]),
+            micro_batches: 1,
+            steps: 400,
+            lr: 2e-3,
+            ema_decay: 0.995,
+            ema_every: 10,
+            ema_start: 100,
+            seed: 0,
+            checkpoint_every: 100,
+            checkpoint_seconds: 0.0,
+            curve_every: 50,
+        }
+    }
+
+    /// `default`: what ships; sized to train on two CPU cores in about 75 minutes (see the
+    /// project's benchmarks for the measured step rate).
+    pub fn default_preset() -> Self {
+        Self {
+            name: "default".into(),
+            dim: 32,
+            dim_mults: vec![1, 2, 4],
+            n_diffusion_steps: 256,
+            horizons: mixture(1536, &[32, 64, 128, 384]),
+            micro_batches: 1,
+            steps: 30_000,
+            lr: 2e-4,
+            ema_decay: 0.995,
+            ema_every: 10,
+            ema_start: 2000,
+            seed: 0,
+            checkpoint_every: 1000,
+            checkpoint_seconds: 300.0,
+            curve_every: 100,
+        }
+    }
+
+    /// `paper`: Diffuser's Maze2D network (dim 32, mults (1, 4, 8)), T = 256, 2·10⁶ steps of
+    /// 24 576 tokens (Diffuser's 2 × 32 windows of 384), mixed over {32, 64, 128, 384}.
+    pub fn paper() -> Self {
+        Self {
+            name: "paper".into(),
+            dim: 32,
+            dim_mults: vec![1, 4, 8],
+            n_diffusion_steps: 256,
+            horizons: mixture(24_576, &[32, 64, 128, 384]),
+            micro_batches: 2,
+            steps: 2_000_000,
+            lr: 2e-4,
+            ema_decay: 0.995,
+            ema_every: 10,
+            ema_start: 2000,
+            seed: 0,
+            checkpoint_every: 10_000,
+            checkpoint_seconds: 1800.0,
+            curve_every: 1000,
+        }
+    }
+
+    /// A built-in preset by name.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] listing the names for an unknown one.
+    pub fn named(name: &str) -> Result<Self, DiffusionError> {
+        match name {
+            "smoke" => Ok(Self::smoke()),
+            "default" => Ok(Self::default_preset()),
+            "paper" => Ok(Self::paper()),
+            _ => Err(DiffusionError::Config(format!(
+                "unknown preset {name:?}; choose one of {PRESET_NAMES:?} or pass a TOML file"
+            ))),
+        }
+    }
+
+    /// Parses a preset from TOML (the format of `models/diffusion-<preset>.toml`).
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for malformed TOML or invalid values.
+    pub fn from_toml(text: &str) -> Result<Self, DiffusionError> {
+        let p: Self = toml::from_str(text)
+            .map_err(|e| DiffusionError::Config(format!("not a diffusion preset: {e}")))?;
+        p.validate()?;
+        Ok(p)
+    }
+
+    /// The preset as TOML.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a preset serialises")
+    }
+
+    /// The U-Net of the preset.
+    pub fn unet(&self) -> UnetConfig {
+        UnetConfig::diffuser(TRANSITION_DIM, self.dim, &self.dim_mults)
+    }
+
+    /// The trainer options of the preset (`x̂₀`-prediction, as Diffuser on Maze2D).
+    pub fn train_config(&self) -> TrainConfig {
+        TrainConfig {
+            lr: self.lr,
+            ema_decay: self.ema_decay,
+            ema_every: self.ema_every,
+            ema_start: self.ema_start,
+            prediction: Prediction::Sample,
+        }
+    }
+
+    /// Checks the values.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] naming the first bad value.
+    pub fn validate(&self) -> Result<(), DiffusionError> {
+        let bad = |s: String| Err(DiffusionError::Config(s));
+        self.unet().validate()?;
+        let divisor = self.unet().horizon_divisor();
+        if self.n_diffusion_steps == 0 {
+            return bad("n_diffusion_steps must be at least 1".into());
+        }
+        if self.horizons.is_empty() {
+            return bad("horizons must list at least one horizon".into());
+        }
+        for hb in &self.horizons {
+            if hb.horizon == 0 || hb.horizon % divisor != 0 {
+                return bad(format!(
+                    "horizon {} must be a positive multiple of {divisor} for dim_mults {:?}",
+                    hb.horizon, self.dim_mults
+                ));
+            }
+            if hb.batch < self.micro_batches.max(1) {
+                return bad(format!(
+                    "batch {} of horizon {} is smaller than micro_batches {}",
+                    hb.batch, hb.horizon, self.micro_batches
+                ));
+            }
+        }
+        if self.micro_batches == 0 || self.checkpoint_every == 0 || self.curve_every == 0 {
+            return bad(
+                "micro_batches, checkpoint_every and curve_every must be at least 1".into(),
+            );
+        }
+        if self.checkpoint_seconds.is_nan() || self.checkpoint_seconds < 0.0 {
+            return bad("checkpoint_seconds must be non-negative".into());
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,320 @@
+//! A training run of the trajectory denoiser on a dataset: preset, normaliser, window sampler,
+//! trainer and curve, with checkpoints that resume bit for bit.
+//!
+//! **Generators.** The initial weights come from `ChaCha8(seed)`, stream 0. Optimiser step `s`
+//! (0-based) uses its own generator `ChaCha8(seed)`, stream `s + 1` ([`step_rng`]), from which it
+//! draws, in order: the horizon (uniform over the preset's list), the window starts, then the
+//! trainer's diffusion steps and noise. No generator state crosses a step, so a run resumed from a
+//! checkpoint at step `s` continues exactly as the uninterrupted run would.
+//!
+//! **Data.** Windows come from the training split only ([`Split::Train`]: every stretch before the
+//! held-out last 5 %), see [`crate::diffusion::windows`].
+
+use std::path::Path;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint::{Named, fail, meta_json, named_values, read_file, store_from, write_file};
+use super::windows::ACTION_DIM;
+use super::{
+    Adam, Batch, Conditions, CurvePoint, Denoiser, DiffusionError, DiffusionModel, DiffusionPreset,
+    Ema, Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer, WindowSampler,
+    diffusion_loss,
+};
+use crate::dataset::Dataset;
+
+/// The generator of optimiser step `step`: `ChaCha8(seed)` on stream `step + 1`.
+pub fn step_rng(seed: u64, step: usize) -> ChaCha8Rng {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(step as u64 + 1);
+    rng
+}
+
+/// A training run in progress.
+pub struct TrainingRun<'a> {
+    data: &'a Dataset,
+    preset: DiffusionPreset,
+    normalizer: TrajectoryNormalizer,
+    windows: WindowSampler,
+    trainer: Trainer,
+    curve: Vec<CurvePoint>,
+    interval_sum: f64,
+    interval_steps: usize,
+}
+
+fn split_batch(batch: Batch, parts: usize) -> Result<Vec<Batch>, DiffusionError> {
+    if parts <= 1 {
+        return Ok(vec![batch]);
+    }
+    let n = batch.x0.dim(0)?;
+    let size = n.div_ceil(parts);
+    let mut out = Vec::with_capacity(parts);
+    let mut start = 0;
+    while start < n {
+        let len = size.min(n - start);
+        let x0 = batch.x0.narrow(0, start, len)?;
+        let conditions = Conditions::endpoints(&x0, ACTION_DIM)?;
+        out.push(Batch { x0, conditions });
+        start += len;
+    }
+    Ok(out)
+}
+
+impl<'a> TrainingRun<'a> {
+    /// A fresh run: normaliser fitted on `data`, weights initialised from the preset's seed.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for an invalid preset, or a horizon with no training window.
+    pub fn new(data: &'a Dataset, preset: DiffusionPreset) -> Result<Self, DiffusionError> {
+        preset.validate()?;
+        let unet = preset.unet();
+        let windows = WindowSampler::new(data, Split::Train, unet.horizon_divisor())?;
+        for hb in &preset.horizons {
+            windows.check_horizon(hb.horizon)?;
+        }
+        let mut init = ChaCha8Rng::seed_from_u64(preset.seed);
+        let trainer = Trainer::new(
+            &unet,
+            Schedule::cosine(preset.n_diffusion_steps)?,
+            preset.train_config(),
+            &mut init,
+        )?;
+        Ok(Self {
+            data,
+            normalizer: TrajectoryNormalizer::fit(data),
+            windows,
+            trainer,
+            preset,
+            curve: Vec::new(),
+            interval_sum: 0.0,
+            interval_steps: 0,
+        })
+    }
+
+    /// Resumes from a training-state file written by [`TrainingRun::save_state`]; the dataset must
+    /// be the one it was trained on.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Checkpoint`] for a missing, truncated, foreign or modified file, or one
+    /// trained on another dataset.
+    pub fn resume(data: &'a Dataset, path: &Path) -> Result<Self, DiffusionError> {
+        let retrain = "start afresh without --resume";
+        let (meta, tensors) = read_file(path, STATE_FORMAT, retrain)?;
+        let preset: DiffusionPreset = meta_json(path, &meta, "preset")?;
+        preset
+            .validate()
+            .map_err(|e| fail(path, format!("recorded preset: {e}")))?;
+        let dataset_hash = meta.get("dataset_hash").cloned().unwrap_or_default();
+        if dataset_hash != data.meta.content_hash {
+            return Err(fail(
+                path,
+                format!(
+                    "trained on dataset {dataset_hash:?}, not on this one ({:?}); pass the \
+                     original dataset or start afresh",
+                    data.meta.content_hash
+                ),
+            ));
+        }
+        let unet = preset.unet();
+        let mut groups: [Named; 4] = Default::default();
+        let prefixes = ["param/", "ema/", "adam_m/", "adam_v/"];
+        for (name, shape, v) in tensors {
+            let Some(k) = prefixes.iter().position(|p| name.starts_with(p)) else {
+                return Err(fail(path, format!("unexpected tensor {name:?}")));
+            };
+            groups[k].push((name[prefixes[k].len()..].to_string(), shape, v));
+        }
+        let [params, ema, m, v] = groups;
+        let params = store_from(path, &unet, params)?;
+        let ordered = |group: Named| -> Result<Vec<Vec<f32>>, DiffusionError> {
+            let store = store_from(path, &unet, group)?;
+            Ok(named_values(&store)?.into_iter().map(|t| t.2).collect())
+        };
+        let (ema, m, v) = (ordered(ema)?, ordered(m)?, ordered(v)?);
+        let step: usize = meta_json(path, &meta, "step")?;
+        let adam_step: u64 = meta_json(path, &meta, "adam_step")?;
+        let mut trainer = Trainer::from_params(
+            &unet,
+            Schedule::cosine(preset.n_diffusion_steps)?,
+            preset.train_config(),
+            params,
+        )?;
+        let config = preset.train_config();
+        trainer.restore(
+            step,
+            Adam::from_state(config.lr, adam_step, m, v)?,
+            Ema::new(config.ema_decay, config.ema_every, config.ema_start, &ema),
+        )?;
+        let windows = WindowSampler::new(data, Split::Train, unet.horizon_divisor())?;
+        let (interval_sum, interval_steps): (f64, usize) = meta_json(path, &meta, "interval")?;
+        Ok(Self {
+            data,
+            normalizer: meta_json(path, &meta, "normalizer")?,
+            windows,
+            trainer,
+            curve: meta_json(path, &meta, "curve")?,
+            preset,
+            interval_sum,
+            interval_steps,
+        })
+    }
+
+    /// The preset.
+    pub fn preset(&self) -> &DiffusionPreset {
+        &self.preset
+    }
+
+    /// Optimiser steps taken.
+    pub fn steps(&self) -> usize {
+        self.trainer.steps()
+    }
+
+    /// The trainer.
+    pub fn trainer(&self) -> &Trainer {
+        &self.trainer
+    }
+
+    /// The normaliser.
+    pub fn normalizer(&self) -> &TrajectoryNormalizer {
+        &self.normalizer
+    }
+
+    /// The training curve so far.
+    pub fn curve(&self) -> &[CurvePoint] {
+        &self.curve
+    }
+
+    /// One optimiser step (see the module docs for the draws); returns the step's loss and the
+    /// horizon used.
+    ///
+    /// # Errors
+    /// Errors of the sampler or the network.
+    pub fn step(&mut self) -> Result<(f32, usize), DiffusionError> {
+        let mut rng = step_rng(self.preset.seed, self.trainer.steps());
+        let hb = self.preset.horizons[rng.random_range(0..self.preset.horizons.len())];
+        let batch =
+            self.windows
+                .sample(self.data, &self.normalizer, hb.horizon, hb.batch, &mut rng)?;
+        let micro = split_batch(batch, self.preset.micro_batches)?;
+        let loss = self.trainer.step(&micro, &mut rng)?;
+        self.interval_sum += f64::from(loss);
+        self.interval_steps += 1;
+        if self.trainer.steps() % self.preset.curve_every == 0 {
+            self.curve.push(CurvePoint {
+                step: self.trainer.steps(),
+                loss: self.interval_sum / self.interval_steps as f64,
+            });
+            self.interval_sum = 0.0;
+            self.interval_steps = 0;
+        }
+        Ok((loss, hb.horizon))
+    }
+
+    /// The shipped model: the EMA weights with the run's record.
+    ///
+    /// # Errors
+    /// Candle allocation errors.
+    pub fn model(&self) -> Result<DiffusionModel, DiffusionError> {
+        Ok(DiffusionModel {
+            preset: self.preset.clone(),
+            normalizer: self.normalizer,
+            params: self.trainer.ema_params()?,
+            step: self.trainer.steps(),
+            dataset_hash: self.data.meta.content_hash.clone(),
+            curve: self.curve.clone(),
+        })
+    }
+
+    /// Writes the shipped model (EMA weights) atomically; returns its content hash.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Checkpoint`] if writing fails.
+    pub fn save_model(&self, path: &Path) -> Result<String, DiffusionError> {
+        self.model()?.save(path)
+    }
+
+    /// Writes the full training state atomically; returns its content hash.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Checkpoint`] if writing fails.
+    pub fn save_state(&self, path: &Path) -> Result<String, DiffusionError> {
+        let model = self.model()?;
+        let mut meta = model.meta(STATE_FORMAT);
+        meta.insert("adam_step".into(), self.trainer.adam().steps().to_string());
+        meta.insert(
+            "interval".into(),
+            serde_json::to_string(&(self.interval_sum, self.interval_steps)).expect("serialises"),
+        );
+        let params = named_values(self.trainer.params())?;
+        let (m, v) = self.trainer.adam().moments();
+        let mut tensors: Named = Vec::with_capacity(4 * params.len());
+        for (k, (name, shape, values)) in params.iter().enumerate() {
+            tensors.push((format!("param/{name}"), shape.clone(), values.clone()));
+            tensors.push((
+                format!("ema/{name}"),
+                shape.clone(),
+                self.trainer.ema().values()[k].clone(),
+            ));
+            tensors.push((format!("adam_m/{name}"), shape.clone(), m[k].clone()));
+            tensors.push((format!("adam_v/{name}"), shape.clone(), v[k].clone()));
+        }
+        write_file(path, meta, &tensors)
+    }
+}
+
+/// Held-out loss at one horizon.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HorizonLoss {
+    /// Window length.
+    pub horizon: usize,
+    /// Windows evaluated.
+    pub windows: usize,
+    /// Mean denoising loss (normalised units, Diffuser's weighting).
+    pub loss: f64,
+}
+
+/// The denoising loss of `model` on `windows` held-out windows of each horizon, at most
+/// `max_tokens` tokens per forward pass. Windows, diffusion steps and noise come from
+/// `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments see
+/// the same windows, steps and noise.
+///
+/// # Errors
+/// [`DiffusionError::Config`] when the held-out split has no window of a horizon; network errors.
+#[allow(clippy::too_many_arguments)]
+pub fn held_out_loss(
+    model: &dyn Denoiser,
+    schedule: &Schedule,
+    data: &Dataset,
+    normalizer: &TrajectoryNormalizer,
+    divisor: usize,
+    horizons: &[usize],
+    windows: usize,
+    seed: u64,
+) -> Result<Vec<HorizonLoss>, DiffusionError> {
+    let sampler = WindowSampler::new(data, Split::HeldOut, divisor)?;
+    let max_tokens = 8192;
+    horizons
+        .iter()
+        .map(|&h| {
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            rng.set_stream((1u64 << 48) + h as u64);
+            let per_pass = (max_tokens / h).max(1);
+            let mut done = 0;
+            let mut sum = 0f64;
+            while done < windows {
+                let n = per_pass.min(windows - done);
+                let batch = sampler.sample(data, normalizer, h, n, &mut rng)?;
+                let loss = diffusion_loss(model, schedule, Prediction::Sample, &batch, &mut rng)?;
+                sum += f64::from(loss.to_scalar::<f32>()?) * n as f64;
+                done += n;
+            }
+            Ok(HorizonLoss {
+                horizon: h,
+                windows,
+                loss: sum / windows.max(1) as f64,
+            })
+        })
+        .collect()
+}

@@ -1,0 +1,331 @@
+//! The diffusion training pipeline: windows inside one stretch, the normaliser, presets, bit-exact
+//! resume, checkpoint refusal, and a smoke run that lowers the held-out loss.
+
+use std::sync::OnceLock;
+
+use g2sd::dataset::{Dataset, GeneratorConfig, generate};
+use g2sd::diffusion::training::{HorizonLoss, held_out_loss};
+use g2sd::diffusion::windows::{ACTION_DIM, TRANSITION_DIM, split_stretches};
+use g2sd::diffusion::{
+    DiffusionError, DiffusionModel, DiffusionPreset, Split, TrainingRun, TrajectoryNormalizer,
+    WindowSampler,
+};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// A small dataset (60k rows, a few hundred goal stretches), generated once per test binary.
+fn data() -> &'static Dataset {
+    static DATA: OnceLock<Dataset> = OnceLock::new();
+    DATA.get_or_init(|| {
+        let config = GeneratorConfig {
+            steps: 60_000,
+            ..GeneratorConfig::default()
+        };
+        generate(&config, |_| {}).unwrap()
+    })
+}
+
+fn flat(t: &candle_core::Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+#[test]
+fn windows_stay_inside_one_training_stretch_and_are_normalised() {
+    let d = data();
+    let norm = TrajectoryNormalizer::fit(d);
+    let (train, held) = split_stretches(d);
+    assert!(!held.is_empty() && train.len() > 20);
+    // The held-out stretches are the last ones and follow the training ones.
+    assert_eq!(train.last().unwrap().end, held[0].start);
+    assert_eq!(held.last().unwrap().end, d.len());
+    let sampler = WindowSampler::new(d, Split::Train, 4).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    for h in [8usize, 32, 128] {
+        let starts = sampler.starts(h, 3000, &mut rng).unwrap();
+        let mut at_last_start = false;
+        for &s in &starts {
+            let r = train
+                .iter()
+                .find(|r| r.contains(&s))
+                .expect("a window starts inside a training stretch");
+            assert!(
+                s + h <= r.end,
+                "window {s}..{} crosses the end of {r:?}",
+                s + h
+            );
+            assert!(r.len() >= h, "a stretch shorter than the horizon was used");
+            at_last_start |= s + h == r.end;
+        }
+        // Windows ending exactly at a stretch's end are drawn too (no off-by-one at the end).
+        assert!(at_last_start, "no window of {h} ended at a stretch end");
+        let expected: usize = train.iter().map(|r| (r.len() + 1).saturating_sub(h)).sum();
+        assert_eq!(sampler.count(h), expected);
+
+        let batch = sampler.sample(d, &norm, h, 64, &mut rng).unwrap();
+        assert_eq!(batch.x0.dims(), [64, h, TRANSITION_DIM]);
+        let x = flat(&batch.x0);
+        // The limits map the data's own extremes to ±1 exactly (computed in f64, rounded once).
+        assert!(x.iter().all(|v| (-1.0..=1.0).contains(v)));
+        for item in 0..64 {
+            for t in [0, h - 1] {
+                for f in 0..TRANSITION_DIM {
+                    let pinned = batch.conditions.is_pinned(item, t, f);
+                    assert_eq!(
+                        pinned,
+                        f >= ACTION_DIM,
+                        "only states of the endpoints are pinned"
+                    );
+                    if pinned {
+                        let v = x[(item * h + t) * TRANSITION_DIM + f];
+                        assert_eq!(batch.conditions.value(item, t, f), v);
+                    }
+                }
+            }
+        }
+    }
+    // A window's rows are the normalised dataset rows, actions first.
+    let starts = sampler.starts(16, 1, &mut rng).unwrap();
+    let w = flat(&WindowSampler::windows(d, &norm, &starts, 16).unwrap());
+    for t in 0..16 {
+        let row = norm.transition(d, starts[0] + t);
+        assert_eq!(&w[t * TRANSITION_DIM..(t + 1) * TRANSITION_DIM], &row);
+        let a = norm.normalize_action(d.action(starts[0] + t).map(f64::from));
+        assert_eq!(row[0], a[0] as f32);
+    }
+    // The held-out sampler never draws a training row.
+    let held_sampler = WindowSampler::new(d, Split::HeldOut, 4).unwrap();
+    for s in held_sampler.starts(8, 500, &mut rng).unwrap() {
+        assert!(s >= held[0].start);
+    }
+    // Horizons that the U-Net cannot take, or that no stretch holds, are refused.
+    assert!(sampler.check_horizon(6).is_err());
+    assert!(sampler.check_horizon(4 * d.len()).is_err());
+}
+
+#[test]
+fn normaliser_round_trips_and_maps_limits_to_unit_interval() {
+    let d = data();
+    let n = TrajectoryNormalizer::fit(d);
+    assert_eq!(n.normalize_obs(n.obs_mins), [-1.0; 4]);
+    assert_eq!(n.normalize_obs(n.obs_maxs), [1.0; 4]);
+    assert_eq!(n.normalize_action(n.act_maxs), [1.0; 2]);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for _ in 0..1000 {
+        let s: [f64; 4] = std::array::from_fn(|_| rng.random_range(-10.0..10.0));
+        let a: [f64; 2] = std::array::from_fn(|_| rng.random_range(-2.0..2.0));
+        let s2 = n.unnormalize_obs(n.normalize_obs(s));
+        let a2 = n.unnormalize_action(n.normalize_action(a));
+        // Two affine maps in f64 on values of order 10 with ranges of order 10: a few ulps.
+        for k in 0..4 {
+            assert!((s2[k] - s[k]).abs() <= 1e-13, "{s:?} → {s2:?}");
+        }
+        for k in 0..2 {
+            assert!((a2[k] - a[k]).abs() <= 1e-13);
+        }
+    }
+}
+
+#[test]
+fn preset_files_match_the_built_in_presets() {
+    for name in ["smoke", "default", "paper"] {
+        let path = format!(
+            "{}/models/diffusion-{name}.toml",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let text = std::fs::read_to_string(&path).unwrap();
+        let from_file = DiffusionPreset::from_toml(&text).unwrap();
+        assert_eq!(from_file, DiffusionPreset::named(name).unwrap(), "{path}");
+        // Round trip through the serialiser.
+        assert_eq!(
+            DiffusionPreset::from_toml(&from_file.to_toml()).unwrap(),
+            from_file
+        );
+    }
+    let paper = DiffusionPreset::paper();
+    assert_eq!((paper.dim, paper.dim_mults.clone()), (32, vec![1, 4, 8]));
+    assert_eq!(paper.unet().num_params(), 3_682_118);
+    assert!(
+        paper
+            .horizons
+            .iter()
+            .any(|h| h.horizon == 384 && h.batch == 64)
+    );
+    assert!(DiffusionPreset::named("huge").is_err());
+    let mut bad = DiffusionPreset::smoke();
+    bad.horizons[0].horizon = 7; // smoke's U-Net halves the horizon once: it must be even
+    assert!(matches!(bad.validate(), Err(DiffusionError::Config(_))));
+}
+
+fn smoke(steps: usize) -> DiffusionPreset {
+    DiffusionPreset {
+        steps,
+        ..DiffusionPreset::smoke()
+    }
+}
+
+fn model_bits(m: &DiffusionModel) -> Vec<Vec<u32>> {
+    m.params
+        .vars()
+        .iter()
+        .map(|v| flat(v.as_tensor()).iter().map(|x| x.to_bits()).collect())
+        .collect()
+}
+
+#[test]
+fn resumed_training_equals_straight_training_bit_for_bit() {
+    // 260 steps straight against 130 + resume + 130: the split falls after the EMA starts
+    // averaging (step 100) and inside a curve interval (every 50), so the average, the Adam
+    // moments and the running curve interval all cross the checkpoint. (Longer runs only repeat
+    // the same per-step code; this keeps the test at a few seconds.)
+    let d = data();
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state.safetensors");
+    let mut straight = TrainingRun::new(d, smoke(260)).unwrap();
+    while straight.steps() < 260 {
+        straight.step().unwrap();
+    }
+    let mut first = TrainingRun::new(d, smoke(260)).unwrap();
+    while first.steps() < 130 {
+        first.step().unwrap();
+    }
+    first.save_state(&state).unwrap();
+    drop(first);
+    let mut resumed = TrainingRun::resume(d, &state).unwrap();
+    assert_eq!(resumed.steps(), 130);
+    while resumed.steps() < 260 {
+        resumed.step().unwrap();
+    }
+    let (a, b) = (straight.model().unwrap(), resumed.model().unwrap());
+    assert_eq!(model_bits(&a), model_bits(&b), "EMA weights differ");
+    let raw = |r: &TrainingRun<'_>| -> Vec<Vec<u32>> {
+        r.trainer()
+            .params()
+            .vars()
+            .iter()
+            .map(|v| flat(v.as_tensor()).iter().map(|x| x.to_bits()).collect())
+            .collect()
+    };
+    assert_eq!(raw(&straight), raw(&resumed), "trainable weights differ");
+    assert_eq!(straight.curve(), resumed.curve());
+    assert_eq!(
+        straight.trainer().adam().moments(),
+        resumed.trainer().adam().moments()
+    );
+    // Control: the checkpoint really carries state: a run restarted from scratch at step 0 and
+    // trained for 130 steps differs from the 260-step run.
+    let mut short = TrainingRun::new(d, smoke(130)).unwrap();
+    while short.steps() < 130 {
+        short.step().unwrap();
+    }
+    assert_ne!(model_bits(&short.model().unwrap()), model_bits(&a));
+}
+
+#[test]
+fn damaged_foreign_and_mismatched_checkpoints_are_refused() {
+    let d = data();
+    let dir = tempfile::tempdir().unwrap();
+    let mut run = TrainingRun::new(d, smoke(10)).unwrap();
+    for _ in 0..3 {
+        run.step().unwrap();
+    }
+    let model = dir.path().join("model.safetensors");
+    let state = dir.path().join("state.safetensors");
+    run.save_model(&model).unwrap();
+    run.save_state(&state).unwrap();
+    let loaded = DiffusionModel::load(&model).unwrap();
+    assert_eq!(loaded.step, 3);
+    assert_eq!(loaded.normalizer, *run.normalizer());
+    assert_eq!(model_bits(&loaded), model_bits(&run.model().unwrap()));
+
+    let message = |r: Result<DiffusionModel, DiffusionError>| match r {
+        Err(e) => e.to_string(),
+        Ok(_) => panic!("a bad checkpoint was accepted"),
+    };
+    let bytes = std::fs::read(&model).unwrap();
+    // Truncated.
+    let cut = dir.path().join("cut.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let m = message(DiffusionModel::load(&cut));
+    assert!(
+        m.contains("truncated") && m.contains("cut.safetensors"),
+        "{m}"
+    );
+    // Foreign: the training-state file is not a model, and a model is not a training state.
+    let m = message(DiffusionModel::load(&state));
+    assert!(
+        m.contains("format") && m.contains("g2sd-diffusion-model-v1"),
+        "{m}"
+    );
+    let e = TrainingRun::resume(d, &model).err().expect("refused");
+    assert!(e.to_string().contains("g2sd-diffusion-state-v1"), "{e}");
+    // Modified: one weight byte flipped near the end of the file.
+    let mut flipped = bytes.clone();
+    let k = flipped.len() - 3;
+    flipped[k] ^= 0x40;
+    let modified = dir.path().join("modified.safetensors");
+    std::fs::write(&modified, &flipped).unwrap();
+    let m = message(DiffusionModel::load(&modified));
+    assert!(m.contains("modified"), "{m}");
+    // Missing.
+    let m = message(DiffusionModel::load(&dir.path().join("absent.safetensors")));
+    assert!(m.contains("cannot read"), "{m}");
+    // Resuming on another dataset.
+    let other = generate(
+        &GeneratorConfig {
+            steps: 20_000,
+            seed: 1,
+            ..GeneratorConfig::default()
+        },
+        |_| {},
+    )
+    .unwrap();
+    let e = TrainingRun::resume(&other, &state).err().expect("refused");
+    assert!(e.to_string().contains("dataset"), "{e}");
+}
+
+fn held_out(run: &TrainingRun<'_>) -> Vec<HorizonLoss> {
+    let m = run.model().unwrap();
+    held_out_loss(
+        &m.network().unwrap(),
+        &m.schedule().unwrap(),
+        data(),
+        &m.normalizer,
+        m.unet().horizon_divisor(),
+        &[8, 32],
+        256,
+        11,
+    )
+    .unwrap()
+}
+
+#[test]
+fn smoke_training_lowers_the_held_out_loss() {
+    // Measured (seed 0, this dataset): after 400 smoke steps the held-out loss of the EMA network
+    // is 0.517 / 0.527 of the initial network's at H = 8 / 32. The assertion asks for a ratio below
+    // 0.75, a wide margin over the measured values, and the same evaluation (windows, steps and
+    // noise fixed by the seed) on a run whose learning rate is 10⁻⁹ must not pass it (measured
+    // ratio 1.000).
+    let d = data();
+    let evaluate = |lr: f64| {
+        let mut run = TrainingRun::new(d, DiffusionPreset { lr, ..smoke(400) }).unwrap();
+        let before = held_out(&run);
+        while run.steps() < 400 {
+            run.step().unwrap();
+        }
+        let after = held_out(&run);
+        before
+            .iter()
+            .zip(&after)
+            .map(|(b, a)| {
+                assert_eq!(b.horizon, a.horizon);
+                a.loss / b.loss
+            })
+            .collect::<Vec<f64>>()
+    };
+    let trained = evaluate(2e-3);
+    eprintln!("held-out loss ratios (trained): {trained:?}");
+    assert!(trained.iter().all(|&r| r < 0.75), "{trained:?}");
+    let control = evaluate(1e-9);
+    eprintln!("held-out loss ratios (control, lr 1e-9): {control:?}");
+    assert!(control.iter().all(|&r| r >= 0.75), "{control:?}");
+}
