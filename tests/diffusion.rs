@@ -213,7 +213,12 @@ fn samples_are_bit_identical_across_thread_counts_and_keep_conditions() {
             .unwrap();
         pool.install(|| {
             let mut rng = ChaCha8Rng::seed_from_u64(42);
-            flat(&sampler.sample(&net, &c, &mut rng, None).unwrap())
+            let x = sampler.sample(&net, &c, &mut rng, None).unwrap();
+            assert!(
+                !x.track_op(),
+                "sampling from frozen weights records no graph"
+            );
+            flat(&x)
         })
     };
     let one = run(1);

@@ -122,6 +122,9 @@ fn forward_keeps_shape_and_frozen_copy_agrees() {
     let a = live.forward(&x, &[0, 5]).unwrap();
     let b = frozen.forward(&x, &[0, 5]).unwrap();
     assert_eq!(a.dims(), [2, 8, 3]);
+    // The trainable network records the autograd graph; the frozen copy records none.
+    assert!(a.track_op());
+    assert!(!b.track_op());
     let (va, vb): (Vec<f32>, Vec<f32>) = (
         a.flatten_all().unwrap().to_vec1().unwrap(),
         b.flatten_all().unwrap().to_vec1().unwrap(),
