@@ -156,9 +156,9 @@ fn training_lowers_the_loss_and_is_deterministic() {
     assert_eq!(a.content_hash().unwrap(), b.content_hash().unwrap());
     let first = &report.epochs[0];
     let last = report.epochs.last().unwrap();
-    // Measured (seed 0, 12 epochs × 32 batches at lr 1e-3): reconstruction falls from 0.252 to
-    // 0.098. Requiring it to fall below 60 % of the first epoch's leaves a 35 % margin and still
-    // fails a model that does not learn.
+    // Measured (seed 0, τ = 0.2, 12 epochs × 32 batches at lr 1e-3): reconstruction falls from
+    // 0.252 to 0.103. Requiring it to fall below 60 % of the first epoch's leaves a 30 % margin and
+    // still fails a model that does not learn.
     assert!(last.recon < 0.6 * first.recon, "{first:?} → {last:?}");
     assert!(last.valid_codes >= 2);
     let codes = a.encode(&dataset_states(&d)).unwrap();
