@@ -168,18 +168,27 @@ pub fn cdf_theta_series(b: f64) -> f64 {
 
 /// The sums of the theta form relative to their first term:
 /// `s = Σ_k u^{(2k−1)²−1}` and `t = Σ_k ((2k−1)²π²/(4b²) − 1) u^{(2k−1)²−1}`, `u = e^{−π²/(8b²)}`.
+///
+/// `u^{(2k−1)²−1} = u^{4k(k−1)}`, so consecutive terms differ by the factor `u^{8k}`, which is
+/// updated by one multiplication with `u⁸`: one exponential for the whole sum.
 fn theta_sums(b: f64) -> (f64, f64) {
     let a = PI * PI / (8.0 * b * b);
-    let mut s = 0.0;
-    let mut t = 0.0;
+    theta_sums_with(a, (-8.0 * a).exp())
+}
+
+/// [`theta_sums`] with the exponent `a = π²/(8b²)` and `u⁸` supplied.
+fn theta_sums_with(a: f64, u8: f64) -> (f64, f64) {
+    let (mut s, mut t) = (1.0, 2.0 * a - 1.0);
+    let (mut rel, mut ratio) = (1.0, u8);
     for k in 1..64u32 {
-        let j = f64::from(2 * k - 1);
-        let rel = (-(j * j - 1.0) * a).exp();
-        s += rel;
-        t += (2.0 * j * j * a - 1.0) * rel;
+        rel *= ratio;
+        ratio *= u8;
         if rel < 1e-18 {
             break;
         }
+        let j = f64::from(2 * k + 1);
+        s += rel;
+        t += (2.0 * j * j * a - 1.0) * rel;
     }
     (s, t)
 }
@@ -202,27 +211,38 @@ fn theta_exponent(b: f64) -> (f64, f64) {
 fn theta_cdf_pdf(b: f64) -> (f64, f64) {
     let (hi, lo) = theta_exponent(b);
     let u = (-hi).exp() * (1.0 - lo);
-    let (s, t) = theta_sums(b);
+    let u2 = u * u;
+    let u4 = u2 * u2;
+    let (s, t) = theta_sums_with(hi, u4 * u4);
     let w = SQRT_2PI / b;
     (w * u * s, (w / b * u * t).max(0.0))
 }
 
 /// The alternating sums relative to their first term:
 /// `(Σ_k (−1)^{k−1} v^{k²−1}, Σ_k (−1)^{k−1} k² v^{k²−1})`, `v = e^{−2b²}`.
+///
+/// Consecutive terms differ by `v^{2k+1}`, updated by one multiplication with `v²`, so the sum
+/// costs one exponential.
 fn alternating_tail_factor(b: f64) -> (f64, f64) {
-    let c = 2.0 * b * b;
-    let mut s = 0.0;
-    let mut t = 0.0;
+    alternating_sums((-2.0 * b * b).exp())
+}
+
+/// [`alternating_tail_factor`] with `v = e^{−2b²}` supplied.
+fn alternating_sums(v: f64) -> (f64, f64) {
+    let v2 = v * v;
+    let (mut s, mut t) = (1.0, 1.0);
+    let (mut rel, mut ratio) = (1.0, v2 * v);
     let mut sign = 1.0;
-    for k in 1..64u32 {
-        let k = f64::from(k);
-        let rel = (-(k * k - 1.0) * c).exp();
-        s += sign * rel;
-        t += sign * k * k * rel;
-        sign = -sign;
+    for k in 2..64u32 {
+        rel *= ratio;
+        ratio *= v2;
         if rel < 1e-18 {
             break;
         }
+        sign = -sign;
+        let k = f64::from(k);
+        s += sign * rel;
+        t += sign * k * k * rel;
     }
     (s, t)
 }
@@ -230,7 +250,7 @@ fn alternating_tail_factor(b: f64) -> (f64, f64) {
 /// `(Q(b), f(b))` from the alternating form.
 fn alternating_sf_pdf(b: f64) -> (f64, f64) {
     let v = (-2.0 * b * b).exp();
-    let (s, t) = alternating_tail_factor(b);
+    let (s, t) = alternating_sums(v);
     ((2.0 * v * s).clamp(0.0, 1.0), (8.0 * b * v * t).max(0.0))
 }
 
