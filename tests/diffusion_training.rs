@@ -329,3 +329,58 @@ fn smoke_training_lowers_the_held_out_loss() {
     eprintln!("held-out loss ratios (control, lr 1e-9): {control:?}");
     assert!(control.iter().all(|&r| r >= 0.75), "{control:?}");
 }
+
+/// Runs the `g2sd` binary and returns its JSON summary.
+fn g2sd_json(args: &[&str]) -> serde_json::Value {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .args(args)
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn cli_resume_continues_bit_identically() {
+    // Through the command line: 300 smoke steps straight against 150, then --resume to 300. The
+    // model's content hash covers every weight, the curve and the step, so equal hashes mean
+    // identical files up to the code version; a 150-step model must hash differently (control).
+    let dir = tempfile::tempdir().unwrap();
+    let dataset = dir.path().join("data.safetensors");
+    data().save(&dataset).unwrap();
+    let ds = dataset.to_str().unwrap();
+    let path = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let (a, a_state, b, b_state) = (path("a.st"), path("a.state"), path("b.st"), path("b.state"));
+    let base = [
+        "train",
+        "diffusion",
+        "--preset",
+        "smoke",
+        "--dataset",
+        ds,
+        "--json",
+    ];
+    let run = |out: &str, state: &str, extra: &[&str]| {
+        let mut args: Vec<&str> = base.to_vec();
+        args.extend(["--out", out, "--state", state]);
+        args.extend(extra);
+        g2sd_json(&args)
+    };
+    let straight = run(&a, &a_state, &["--steps", "300"]);
+    let half = run(&b, &b_state, &["--steps", "150"]);
+    let resumed = run(&b, &b_state, &["--steps", "300", "--resume"]);
+    assert_eq!(resumed["steps"], 300);
+    assert_eq!(resumed["steps_this_run"], 150);
+    assert_eq!(straight["model_hash"], resumed["model_hash"]);
+    assert_ne!(straight["model_hash"], half["model_hash"]);
+    let (ma, mb) = (
+        DiffusionModel::load(std::path::Path::new(&a)).unwrap(),
+        DiffusionModel::load(std::path::Path::new(&b)).unwrap(),
+    );
+    assert_eq!(model_bits(&ma), model_bits(&mb));
+}
