@@ -8,4 +8,5 @@ pub mod env;
 pub mod graph;
 pub mod io;
 pub mod nn;
+pub mod report;
 pub mod vq;

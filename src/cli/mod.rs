@@ -8,6 +8,7 @@ mod diffusion;
 mod env;
 mod graph;
 mod mc;
+mod report;
 mod theory;
 mod train;
 
@@ -51,6 +52,11 @@ enum Noun {
     /// Monte-Carlo checks of the theory, each against its exact value with an interval.
     #[command(subcommand)]
     Mc(mc::McCmd),
+    /// Write the report (markdown, PDF, figures) from a results directory.
+    Report(report::ReportArgs),
+    /// Run every stage from the shipped files (dataset, environment, graph, routes, theory),
+    /// then the report.
+    Reproduce(report::ReproduceArgs),
 }
 
 /// Parses the command line, runs the command and turns errors into a one-line message.
@@ -66,6 +72,8 @@ pub fn run() -> ExitCode {
         Noun::Certify(args) => graph::certify(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
+        Noun::Report(args) => report::report(args),
+        Noun::Reproduce(args) => report::reproduce(args),
     };
     match result {
         Ok(code) => code,

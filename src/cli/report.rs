@@ -1,0 +1,208 @@
+//! `g2sd report` (results → report) and `g2sd reproduce` (run every stage, then the report).
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use g2sd::env::Scene;
+use g2sd::graph::LatentGraph;
+use g2sd::report::results::Provenance;
+use g2sd::report::stages::{self, Discretiser, TheoryConfig};
+use g2sd::report::{Results, write_report};
+use g2sd::vq::{VqVae, VqVaeConfig};
+
+/// Arguments of `report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// Directory holding results.json (written by `g2sd reproduce`).
+    #[arg(long)]
+    results: PathBuf,
+    /// Report directory to write (report.md, report.pdf, figures/).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+/// Arguments of `reproduce`.
+#[derive(Debug, Args)]
+pub struct ReproduceArgs {
+    /// Random start/goal pairs per scene for the route stage.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Also regenerate the dataset, retrain the VQ-VAE and rebuild the graph (into OUT/models/).
+    #[arg(long)]
+    from_scratch: bool,
+    /// Results directory (results.json); the report goes to OUT/report/.
+    #[arg(long, default_value = "reports/latest")]
+    out: PathBuf,
+    /// Dataset file (generated with the default generator when absent).
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// Shipped graph.
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// Shipped VQ-VAE.
+    #[arg(long, default_value = "models/vqvae.safetensors")]
+    vqvae: PathBuf,
+    /// Directory of the reference traces.
+    #[arg(long, default_value = "tests/data/maze2d")]
+    traces: PathBuf,
+    /// Seed of the route and theory stages.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Runs `report`.
+pub fn report(a: ReportArgs) -> Result<ExitCode> {
+    let results = Results::load(&a.results)?;
+    let summary = write_report(&results, &a.out)?;
+    println!(
+        "wrote {} ({} pages, {} figures)",
+        summary.dir.join("report.pdf").display(),
+        summary.pages,
+        summary.figures.len()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+fn timed<T>(
+    times: &mut Vec<(String, f64)>,
+    name: &str,
+    f: impl FnOnce() -> Result<T>,
+) -> Result<T> {
+    let start = Instant::now();
+    eprintln!("{name} ...");
+    let out = f()?;
+    let s = start.elapsed().as_secs_f64();
+    eprintln!("{name}: {s:.1} s");
+    times.push((name.into(), s));
+    Ok(out)
+}
+
+/// Runs `reproduce`.
+pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
+    let total = Instant::now();
+    let mut times = Vec::new();
+    let mut hashes = Vec::new();
+    let models = a.out.join("models");
+    let dataset_path = if a.from_scratch {
+        models.join("maze2d-large.safetensors")
+    } else {
+        a.dataset.clone()
+    };
+    let (data, dataset) = timed(&mut times, "dataset", || {
+        Ok(stages::dataset_stage(&dataset_path, a.from_scratch)?)
+    })?;
+    hashes.push(("dataset".to_string(), data.meta.content_hash.clone()));
+    let env = timed(&mut times, "environment validation", || {
+        Ok(stages::env_stage(&a.traces)?)
+    })?;
+    let scenes = vec![Scene::load("paper")?, Scene::load("paper-transposed")?];
+    let (graph, discretiser, note) = timed(&mut times, "graph", || {
+        load_or_build_graph(&a, &data, &scenes, &models)
+    })?;
+    hashes.push(("graph".into(), graph.content_hash.clone()));
+    hashes.push(("discretiser".into(), graph.encoder_hash.clone()));
+    let routes = timed(&mut times, "routes and certificates", || {
+        Ok(stages::routes_stage(
+            &graph,
+            &discretiser,
+            &note,
+            &scenes,
+            a.episodes,
+            a.seed,
+        )?)
+    })?;
+    drop(data);
+    let theory = TheoryConfig {
+        seed: a.seed,
+        ..TheoryConfig::default()
+    };
+    let lemma = timed(&mut times, "lemma", || Ok(stages::lemma_stage(&theory)?))?;
+    let theorem2 = timed(&mut times, "theorem 2", || {
+        Ok(stages::theorem2_stage(&theory)?)
+    })?;
+    let theorem1 = timed(&mut times, "theorem 1", || {
+        Ok(stages::theorem1_stage(&theory)?)
+    })?;
+    let mut results = Results::new(Provenance {
+        code_version: g2sd::io::code_version(),
+        machine: stages::machine_name(),
+        threads: rayon::current_num_threads(),
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        seeds: vec![
+            ("dataset generator".into(), data_seed(&dataset)),
+            ("routes".into(), a.seed),
+            ("theory".into(), a.seed),
+        ],
+        hashes,
+        stage_seconds: Vec::new(),
+    });
+    results.dataset = Some(dataset);
+    results.env_validation = Some(env);
+    results.graph = Some(routes);
+    results.lemma = Some(lemma);
+    results.theorem2 = Some(theorem2);
+    results.theorem1 = Some(theorem1);
+    let report_dir = a.out.join("report");
+    times.push(("all stages".into(), total.elapsed().as_secs_f64()));
+    results.provenance.stage_seconds = times;
+    results.save(&a.out)?;
+    let summary = write_report(&results, &report_dir)?;
+    eprintln!("total {:.1} s", total.elapsed().as_secs_f64());
+    println!("{}", summary.dir.join("report.pdf").display());
+    Ok(ExitCode::SUCCESS)
+}
+
+fn data_seed(d: &g2sd::report::results::DatasetSection) -> u64 {
+    d.stats.seed
+}
+
+fn load_or_build_graph(
+    a: &ReproduceArgs,
+    data: &g2sd::dataset::Dataset,
+    scenes: &[Scene],
+    models: &Path,
+) -> Result<(LatentGraph, Discretiser, String)> {
+    if a.from_scratch {
+        let text =
+            std::fs::read_to_string("models/vqvae.toml").context("reading models/vqvae.toml")?;
+        let config: VqVaeConfig =
+            toml::from_str(&text).context("models/vqvae.toml: not a VQ-VAE config")?;
+        config.validate()?;
+        let (vq, report) = g2sd::vq::train(data, &config, |_, _, _| {})?;
+        let path = models.join("vqvae.safetensors");
+        vq.save(&path, &[("training", serde_json::to_string(&report)?)])?;
+        let codes = vq.encode(&g2sd::vq::dataset_states(data))?;
+        let mut g = LatentGraph::build(
+            data,
+            &codes,
+            &vq.prototypes()?,
+            g2sd::graph::GraphConfig::default(),
+            &vq.content_hash()?,
+        )?;
+        for s in scenes {
+            g.annotate(data, &codes, s)?;
+        }
+        g.save(&models.join("graph.json"))?;
+        let note = "retrained from scratch with models/vqvae.toml".to_string();
+        return Ok((g, Discretiser::VqVae(Box::new(vq)), note));
+    }
+    if a.graph.exists() && a.vqvae.exists() {
+        let g = LatentGraph::load(&a.graph)?;
+        let (vq, _) = VqVae::load(&a.vqvae)?;
+        stages::check_graph_inputs(&g, &data.meta.content_hash, &vq.content_hash()?)
+            .with_context(|| format!("refusing {}", a.graph.display()))?;
+        let note = format!("shipped {} and {}", a.graph.display(), a.vqvae.display());
+        return Ok((g, Discretiser::VqVae(Box::new(vq)), note));
+    }
+    let g = stages::cell_graph(data, scenes)?;
+    let note = format!(
+        "stand-in: {} or {} is not shipped yet, so each maze cell is one node",
+        a.graph.display(),
+        a.vqvae.display()
+    );
+    let layout = scenes[0].layout();
+    Ok((g, Discretiser::Cells(layout), note))
+}

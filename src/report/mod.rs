@@ -1,0 +1,510 @@
+//! Results → report: `report.md`, `report.pdf` and `figures/` (PNG and SVG), written offline with
+//! an embedded font and no TeX.
+//!
+//! The pipeline is [`Results`] (a versioned JSON file, see [`results`]) → [`claims::claims`]
+//! (verdicts computed from the numbers) and [`figures`] → a [`doc::Document`] → markdown and
+//! [`pdf::render_pdf`]. [`write_report`] writes the whole directory into a temporary sibling and
+//! renames it into place, so a report directory is either complete or absent. [`stages`] runs
+//! the measurements that fill a [`Results`].
+
+pub mod claims;
+pub mod doc;
+pub mod figures;
+pub mod pdf;
+pub mod results;
+pub mod stages;
+
+use std::path::{Path, PathBuf};
+
+pub use claims::{Claim, Verdict, claims};
+pub use results::{RESULTS_FORMAT, Results};
+
+use doc::{Block, Document, Table};
+
+/// Errors of the report stage.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// No results file where one was expected.
+    #[error(
+        "{0}: no results.json here; run `g2sd reproduce --out DIR` first, then `g2sd report --results DIR`"
+    )]
+    MissingResults(String),
+    /// A results file that does not parse.
+    #[error("{path}: not a g2sd results file: {message}")]
+    Parse {
+        /// The file.
+        path: String,
+        /// The parser's message.
+        message: String,
+    },
+    /// A results file of another schema version.
+    #[error("{path}: format {found:?}, expected {expected:?}; rerun `g2sd reproduce`", expected = RESULTS_FORMAT)]
+    Format {
+        /// The file.
+        path: String,
+        /// The format found.
+        found: String,
+    },
+    /// A results file whose numbers contradict each other.
+    #[error("inconsistent results: {0}")]
+    Inconsistent(String),
+    /// Inputs that do not belong together (e.g. a graph built from another dataset).
+    #[error("{0}")]
+    Mismatch(String),
+    /// Drawing or typesetting failed.
+    #[error("rendering failed: {0}")]
+    Render(String),
+    /// An I/O failure.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The cause.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A stage failed.
+    #[error("{stage}: {message}")]
+    Stage {
+        /// The stage.
+        stage: &'static str,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// What [`write_report`] wrote.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReportSummary {
+    /// The report directory.
+    pub dir: PathBuf,
+    /// PDF pages.
+    pub pages: usize,
+    /// Figures written (PNG names).
+    pub figures: Vec<String>,
+    /// The claims with their verdicts.
+    pub claims: Vec<Claim>,
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
+    move |e| ReportError::Io {
+        path: path.display().to_string(),
+        source: e,
+    }
+}
+
+/// Writes the report of `results` to `out` (`report.md`, `report.pdf`, `figures/`), replacing an
+/// existing report there only once the new one is complete.
+///
+/// # Errors
+/// [`ReportError::Inconsistent`] if the results fail validation; rendering and I/O errors.
+pub fn write_report(results: &Results, out: &Path) -> Result<ReportSummary, ReportError> {
+    results.validate()?;
+    let parent = match out.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&parent).map_err(io_err(&parent))?;
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "report".into());
+    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
+    }
+    let result = write_into(results, &tmp);
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(e);
+        }
+    };
+    if out.exists() {
+        let old = parent.join(format!(".{name}.old-{}", std::process::id()));
+        std::fs::rename(out, &old).map_err(io_err(out))?;
+        std::fs::rename(&tmp, out).map_err(io_err(out))?;
+        let _ = std::fs::remove_dir_all(&old);
+    } else {
+        std::fs::rename(&tmp, out).map_err(io_err(out))?;
+    }
+    Ok(ReportSummary {
+        dir: out.to_path_buf(),
+        ..summary
+    })
+}
+
+fn write_into(results: &Results, dir: &Path) -> Result<ReportSummary, ReportError> {
+    let fig_dir = dir.join("figures");
+    std::fs::create_dir_all(&fig_dir).map_err(io_err(&fig_dir))?;
+    let claims = claims(results);
+    let (doc, figures) = compose(results, &claims, &fig_dir)?;
+    let md = dir.join("report.md");
+    crate::io::write_atomic(&md, doc.to_markdown().as_bytes()).map_err(io_err(&md))?;
+    let (bytes, pdf) = pdf::render_pdf(&doc, "G2SD verification report")?;
+    let pdf_path = dir.join("report.pdf");
+    crate::io::write_atomic(&pdf_path, &bytes).map_err(io_err(&pdf_path))?;
+    results.save(dir)?;
+    Ok(ReportSummary {
+        dir: dir.to_path_buf(),
+        pages: pdf.pages,
+        figures,
+        claims,
+    })
+}
+
+fn table(header: &[&str], widths: &[f32], rows: Vec<Vec<String>>) -> Block {
+    Block::Table(Table {
+        header: header.iter().map(|s| s.to_string()).collect(),
+        rows,
+        widths: widths.to_vec(),
+    })
+}
+
+fn para(text: impl Into<String>) -> Block {
+    Block::Paragraph(text.into())
+}
+
+fn compose(
+    r: &Results,
+    claims: &[Claim],
+    fig_dir: &Path,
+) -> Result<(Document, Vec<String>), ReportError> {
+    let mut d = Document::default();
+    let mut figs = Vec::new();
+    d.push(Block::Heading(1, "G2SD: verification report".into()));
+    d.push(para(
+        "What this toolkit has checked of the Graph-Guided Safe Diffuser paper \
+         (g2sd-paper.tex): each claim, the precise statement checked, the numbers and the test or \
+         command that produced them. Verdicts are computed from the numbers in results.json; a \
+         claim whose stage has not run says \"not yet checked\".",
+    ));
+    d.push(Block::Heading(2, "Claims".into()));
+    d.push(table(
+        &[
+            "Claim (paper)",
+            "Verdict",
+            "Statement checked",
+            "Numbers",
+            "Produced by",
+        ],
+        &[2.2, 1.0, 2.6, 2.6, 1.6],
+        claims
+            .iter()
+            .map(|c| {
+                vec![
+                    c.claim.clone(),
+                    c.verdict.to_string(),
+                    c.statement.clone(),
+                    c.numbers.clone(),
+                    c.source.clone(),
+                ]
+            })
+            .collect(),
+    ));
+    d.push(Block::PageBreak);
+    d.push(Block::Heading(2, "Theory".into()));
+    let mut figure = |d: &mut Document, name: &str, caption: String, image| {
+        figs.push(format!("{name}.png"));
+        d.push(Block::Figure {
+            file: format!("figures/{name}.png"),
+            caption,
+            image,
+        });
+    };
+    match &r.lemma {
+        Some(l) => {
+            let img = figures::render(&figures::LemmaFigure(l), fig_dir, "lemma")?;
+            figure(
+                &mut d,
+                "lemma",
+                format!(
+                    "Lemma. Exact Q(b) (Kolmogorov survival function) against the bound 2exp(-2b²) \
+                     on {} grid points, with Monte-Carlo estimates from exact draws of sup|B°| \
+                     and two-sided Clopper–Pearson intervals at α = {:.0e}. The bound is vacuous \
+                     left of b = 0.5887 (shaded).",
+                    l.grid.len(),
+                    l.alpha
+                ),
+                img,
+            );
+        }
+        None => d.push(para("Lemma: not in these results.")),
+    }
+    match &r.theorem2 {
+        Some(t) => {
+            let img = figures::render(&figures::Theorem2Figure(t), fig_dir, "theorem2")?;
+            figure(
+                &mut d,
+                "theorem2",
+                "Theorem 2. The paper's bound 2M exp(-cM) (unclipped), the exact model probability \
+                 1 - (1 - Q(a√M))^M and Monte-Carlo estimates with Clopper–Pearson intervals. \
+                 Shaded: where the bound is at least 1 (vacuous); M* = 1/c is the bound's maximum, \
+                 not a minimum, and M+ is where it becomes informative."
+                    .into(),
+                img,
+            );
+            d.push(theorem2_table(t));
+        }
+        None => d.push(para("Theorem 2: not in these results.")),
+    }
+    match &r.theorem1 {
+        Some(t) => {
+            let img = figures::render(&figures::Theorem1Figure(t), fig_dir, "theorem1")?;
+            figure(
+                &mut d,
+                "theorem1",
+                format!(
+                    "Theorem 1, {}. Left: exact and Monte-Carlo (± 4.75 s.e., {} samples, seed {}) \
+                     increment (E[r'] - r)/η against the first-order prediction as η shrinks. \
+                     Right: the remainder falls like η (dashed: slope 1).",
+                    t.sphere.description, t.sphere.samples, t.sphere.seed
+                ),
+                img,
+            );
+            d.push(para(format!(
+                "Counterexample (codimension 2): {}. Under the ‖P_N f‖ reading the claimed \
+                 increment is {:.4} but the exact one is {:.4} ({}), so the theorem does not hold \
+                 under that reading; under the paper's definition f⊥ = (nᵀf) n the dominance \
+                 condition fails there ({}), so the theorem makes no claim.",
+                t.counterexample.description,
+                t.counterexample.claimed_normal_space,
+                t.counterexample.exact_increment,
+                t.counterexample.verdict_normal_space,
+                t.counterexample.verdict_projection
+            )));
+        }
+        None => d.push(para("Theorem 1: not in these results.")),
+    }
+    d.push(Block::PageBreak);
+    d.push(Block::Heading(2, "Planner".into()));
+    match &r.graph {
+        Some(g) => {
+            d.push(para(format!(
+                "Latent graph: {} codes, {} valid nodes, {} edges; discretiser {} ({}). The \
+                 paper's Figure 1 also shows G2SD's continuous plan and a SafeDiffuser plan: both \
+                 are pending until the planners are implemented; the figures show the graph, the \
+                 pruned nodes and one certified route.",
+                g.num_codes, g.valid_nodes, g.edges, g.discretiser, g.discretiser_note
+            )));
+            d.push(routes_table(g));
+            for s in &g.scenes {
+                let scene = crate::env::Scene::load(&s.scene).map_err(|e| ReportError::Stage {
+                    stage: "report",
+                    message: e.to_string(),
+                })?;
+                let name = format!("routes-{}", s.scene);
+                let img = figures::render(
+                    &figures::RouteMap {
+                        scene: &scene,
+                        routes: s,
+                    },
+                    fig_dir,
+                    &name,
+                )?;
+                figure(
+                    &mut d,
+                    &name,
+                    format!(
+                        "Figure 1 analogue, scene {}: walls, the unsafe set (red), the graph's valid \
+                         nodes at their prototypes (blue: kept by pruning, red crosses: pruned), \
+                         the {} best-supported kept edges between distinct nodes and one \
+                         certified route.",
+                        s.scene,
+                        s.figure.edges.len()
+                    ),
+                    img,
+                );
+            }
+        }
+        None => d.push(para("Graph and routes: not in these results.")),
+    }
+    d.push(Block::Heading(3, "Table 1 (Maze2D-large-v1)".into()));
+    d.push(para(
+        "Not yet checked: success rate, Safety-SPEC, steps and time per method need the \
+         planners. The paper reports G2SD 0.98 success and Safety-SPEC 0.770, SafeDiffuser 0.36 \
+         and 0.010, Diffuser 0.52 and -0.924 (g2sd-paper.tex, Table tab:maze2d).",
+    ));
+    validation(&mut d, r);
+    provenance(&mut d, r);
+    Ok((d, figs))
+}
+
+fn fmt_opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "none".into(), |v| format!("{v:.2}"))
+}
+
+fn theorem2_table(t: &results::Theorem2Section) -> Block {
+    let rows = t
+        .curves
+        .iter()
+        .flat_map(|c| {
+            c.monte_carlo.iter().map(move |m| {
+                let bound = 2.0 * m.x * (-c.c * m.x).exp();
+                vec![
+                    c.c.to_string(),
+                    format!("{:.0}", m.x),
+                    format!("{:.4e}", m.exact),
+                    format!("{:.4e}", m.hits as f64 / m.trials as f64),
+                    format!("[{:.3e}, {:.3e}]", m.ci_low, m.ci_high),
+                    format!("{bound:.3e}"),
+                    format!("{:.1} / {}", c.m_star, fmt_opt(c.m_plus)),
+                ]
+            })
+        })
+        .collect();
+    table(
+        &[
+            "c",
+            "M",
+            "P_ex(M)",
+            "MC",
+            "interval",
+            "2M e^{-cM}",
+            "M* / M+",
+        ],
+        &[0.6, 0.6, 1.2, 1.2, 2.0, 1.2, 1.2],
+        rows,
+    )
+}
+
+fn routes_table(g: &results::GraphSection) -> Block {
+    let rows = g
+        .scenes
+        .iter()
+        .map(|s| {
+            vec![
+                s.scene.clone(),
+                s.safe_nodes.to_string(),
+                s.kept_edges.to_string(),
+                s.episodes.to_string(),
+                s.found.to_string(),
+                s.no_route.to_string(),
+                s.valid_certificates.to_string(),
+                format!("{} / {}", s.route_nodes_unsafe, s.route_nodes),
+            ]
+        })
+        .collect();
+    table(
+        &[
+            "scene",
+            "safe nodes",
+            "kept edges",
+            "episodes",
+            "found",
+            "no route",
+            "certificates valid",
+            "route nodes unsafe",
+        ],
+        &[1.6, 1.0, 1.0, 1.0, 0.8, 0.8, 1.1, 1.1],
+        rows,
+    )
+}
+
+fn validation(d: &mut Document, r: &Results) {
+    d.push(Block::Heading(2, "Environment and dataset".into()));
+    if let Some(e) = &r.env_validation {
+        let mut rows: Vec<Vec<String>> = e
+            .replays
+            .iter()
+            .map(|t| {
+                let ok = t.report.max_pos_err <= e.replay_tolerance
+                    && t.report.max_vel_err <= e.replay_tolerance;
+                vec![
+                    format!("replay {}", t.name),
+                    format!(
+                        "{} rows, max position error {:.2e}, max velocity error {:.2e}",
+                        t.report.rows, t.report.max_pos_err, t.report.max_vel_err
+                    ),
+                    if ok { "pass" } else { "fail" }.into(),
+                ]
+            })
+            .collect();
+        rows.push(vec![
+            "Q-iteration plans against D4RL".into(),
+            format!("{} pairs, {} mismatches", e.plans.pairs, e.plans.mismatches),
+            if e.plans.mismatches == 0 {
+                "pass"
+            } else {
+                "fail"
+            }
+            .into(),
+        ]);
+        let c = &e.controller;
+        let ok = c.max_waypoint_err <= e.controller_tolerance
+            && c.max_action_err <= e.controller_tolerance
+            && c.index_mismatches == 0
+            && c.done_mismatches == 0;
+        rows.push(vec![
+            "PD controller against the generator trace".into(),
+            format!(
+                "{} rows, {} plans, max waypoint error {:.2e}, max action error {:.2e}",
+                c.rows, c.plans, c.max_waypoint_err, c.max_action_err
+            ),
+            if ok { "pass" } else { "fail" }.into(),
+        ]);
+        d.push(para(format!(
+            "Against the recorded MuJoCo 2.3.7 traces and D4RL plans in tests/data/maze2d/ \
+             (tolerance {:.0e} on replay errors, {:.0e} on controller errors).",
+            e.replay_tolerance, e.controller_tolerance
+        )));
+        d.push(table(
+            &["check", "numbers", "result"],
+            &[2.0, 4.0, 0.7],
+            rows,
+        ));
+    }
+    if let Some(ds) = &r.dataset {
+        let s = &ds.stats;
+        let generated = ds
+            .generate_seconds
+            .map_or_else(String::new, |t| format!(", generated in {t:.2} s"));
+        d.push(para(format!(
+            "Dataset: {} rows, {} goal segments (mean length {:.1}), {:.4} of actions saturated, \
+             {:.5} of steps in wall contact, mean speed {:.3}; seed {}, action noise {}, content \
+             hash {}{}{generated}.",
+            s.rows,
+            s.goal_segments,
+            s.mean_segment_length,
+            s.frac_actions_saturated,
+            s.frac_contact_steps,
+            s.mean_speed,
+            s.seed,
+            s.action_noise,
+            s.content_hash,
+            if ds.regenerated {
+                " (regenerated in this run)"
+            } else {
+                ""
+            }
+        )));
+    }
+}
+
+fn provenance(d: &mut Document, r: &Results) {
+    let p = &r.provenance;
+    d.push(Block::Heading(2, "Provenance".into()));
+    let mut rows = vec![
+        vec!["code version".into(), p.code_version.clone()],
+        vec!["machine".into(), p.machine.clone()],
+        vec!["threads".into(), p.threads.to_string()],
+        vec!["command".into(), p.command.clone()],
+    ];
+    rows.extend(
+        p.seeds
+            .iter()
+            .map(|(k, v)| vec![format!("seed: {k}"), v.to_string()]),
+    );
+    rows.extend(
+        p.hashes
+            .iter()
+            .map(|(k, v)| vec![format!("hash: {k}"), v.clone()]),
+    );
+    rows.extend(
+        p.stage_seconds
+            .iter()
+            .map(|(k, v)| vec![format!("time: {k}"), format!("{v:.2} s")]),
+    );
+    d.push(table(&["item", "value"], &[1.2, 4.0], rows));
+}

@@ -1,0 +1,188 @@
+//! `g2sd report`: a report from small synthetic results parses as PDF with the expected pages
+//! and table values; missing or inconsistent results directories are refused; a graph built from
+//! another dataset is refused.
+
+use std::path::Path;
+
+use g2sd::report::results::{Provenance, Results};
+use g2sd::report::stages::{self, TheoryConfig};
+use g2sd::report::{ReportError, Verdict, write_report};
+
+/// Small theory sections (seconds, not minutes) with fixed seeds.
+fn synthetic() -> Results {
+    let config = TheoryConfig {
+        lemma_samples: 20_000,
+        segment_samples: 5_000,
+        rupture_samples: 20_000,
+        max_segments: 120,
+        alpha: 1e-6,
+        seed: 7,
+    };
+    let mut r = Results::new(Provenance {
+        code_version: "test".into(),
+        machine: "test machine".into(),
+        threads: 1,
+        command: "synthetic".into(),
+        seeds: vec![("theory".into(), 7)],
+        hashes: vec![],
+        stage_seconds: vec![("lemma".into(), 0.5)],
+    });
+    r.lemma = Some(stages::lemma_stage(&config).unwrap());
+    r.theorem2 = Some(stages::theorem2_stage(&config).unwrap());
+    r.theorem1 = Some(stages::theorem1_stage(&config).unwrap());
+    r
+}
+
+fn page_text(doc: &lopdf::Document) -> Vec<String> {
+    let pages: Vec<u32> = doc.get_pages().keys().copied().collect();
+    pages
+        .iter()
+        .map(|&p| doc.extract_text(&[p]).unwrap())
+        .collect()
+}
+
+#[test]
+fn report_pdf_parses_with_expected_pages_and_values() {
+    let results = synthetic();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("reports/synthetic");
+    let summary = write_report(&results, &out).unwrap();
+    for f in [
+        "report.md",
+        "report.pdf",
+        "results.json",
+        "figures/lemma.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    assert!(out.join("figures/theorem2.svg").is_file());
+    // No temporary directory is left beside the report.
+    let siblings: Vec<_> = std::fs::read_dir(out.parent().unwrap())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(siblings.len(), 1, "{siblings:?}");
+
+    let doc = lopdf::Document::load(out.join("report.pdf")).unwrap();
+    let pages = doc.get_pages().len();
+    assert_eq!(pages, summary.pages);
+    // Claims (2 pages), theory figures (3 pages), planner section and provenance (1 page).
+    assert!((5..=8).contains(&pages), "{pages} pages");
+    let text = page_text(&doc);
+    assert!(
+        text.last()
+            .unwrap()
+            .contains(&format!("page {pages} of {pages}")),
+        "footer: {}",
+        text.last().unwrap()
+    );
+    // Wrapped cells put line breaks inside phrases: compare with whitespace collapsed.
+    let all = text
+        .join(" ")
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    // Values from the claims table, computed from the results.
+    let cp = &results.lemma.as_ref().unwrap().monte_carlo;
+    assert!(all.contains(&format!(
+        "{} of {} Monte-Carlo intervals",
+        cp.len(),
+        cp.len()
+    )));
+    assert!(all.contains("holds as corrected"));
+    assert!(all.contains("Refuted"));
+    assert!(all.contains("not yet checked"));
+    let c = &results.theorem2.as_ref().unwrap().curves[0];
+    assert!(all.contains(&format!(
+        "vacuous on [{:.2}, {:.1}]",
+        c.m_minus.unwrap(),
+        c.m_plus.unwrap()
+    )));
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("| Claim (paper) | Verdict |"));
+    assert!(md.contains("![Lemma."), "markdown links the figures");
+
+    let verdicts: Vec<Verdict> = summary.claims.iter().map(|c| c.verdict).collect();
+    assert_eq!(verdicts[0], Verdict::Holds, "Lemma bound");
+    assert_eq!(verdicts[2], Verdict::Holds, "Theorem 2 chain");
+    assert_eq!(verdicts[3], Verdict::HoldsAsCorrected, "Theorem 2 shape");
+
+    // Rewriting replaces the report whole.
+    let again = write_report(&results, &out).unwrap();
+    assert_eq!(again.pages, pages);
+}
+
+#[test]
+fn a_broken_bound_is_reported_as_not_holding() {
+    let mut results = synthetic();
+    let lemma = results.lemma.as_mut().unwrap();
+    lemma.grid[30].upper = lemma.grid[30].q * 0.5;
+    let claims = g2sd::report::claims(&results);
+    assert_eq!(claims[0].verdict, Verdict::DoesNotHold);
+}
+
+fn load_err(dir: &Path) -> String {
+    Results::load(dir).unwrap_err().to_string()
+}
+
+#[test]
+fn missing_or_inconsistent_results_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("nothing");
+    assert_eq!(
+        load_err(&missing),
+        format!(
+            "{}: no results.json here; run `g2sd reproduce --out DIR` first, then `g2sd report --results DIR`",
+            missing.display()
+        )
+    );
+    std::fs::write(
+        dir.path().join("results.json"),
+        "{\"format\": \"g2sd-results/0\"}",
+    )
+    .unwrap();
+    assert!(
+        load_err(dir.path()).contains("format \"g2sd-results/0\", expected \"g2sd-results/1\"")
+    );
+
+    let mut results = synthetic();
+    let mc = &mut results.lemma.as_mut().unwrap().monte_carlo[0];
+    mc.hits = mc.trials + 1;
+    results.save(dir.path()).unwrap();
+    let err = Results::load(dir.path()).unwrap_err();
+    assert!(matches!(err, ReportError::Inconsistent(_)), "{err}");
+    assert!(err.to_string().contains("hits in"), "{err}");
+    let out = dir.path().join("report");
+    assert!(write_report(&results, &out).is_err());
+    assert!(!out.exists(), "no half-written report");
+}
+
+#[test]
+fn a_graph_from_another_dataset_is_refused() {
+    use g2sd::dataset::{GeneratorConfig, generate};
+    let data = generate(
+        &GeneratorConfig {
+            steps: 5_000,
+            seed: 3,
+            ..GeneratorConfig::default()
+        },
+        |_| {},
+    )
+    .unwrap();
+    let scene = g2sd::env::Scene::load("paper").unwrap();
+    let graph = stages::cell_graph(&data, std::slice::from_ref(&scene)).unwrap();
+    stages::check_graph_inputs(&graph, &data.meta.content_hash, "cells").unwrap();
+    let err = stages::check_graph_inputs(&graph, "0123", "cells").unwrap_err();
+    assert_eq!(
+        err.to_string(),
+        format!(
+            "the graph was built from dataset {} but the dataset is 0123; rebuild it with `g2sd graph build` or pass the matching dataset",
+            data.meta.content_hash
+        )
+    );
+    let err = stages::check_graph_inputs(&graph, &data.meta.content_hash, "abc").unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("built with VQ-VAE cells but the VQ-VAE is abc")
+    );
+}
