@@ -384,3 +384,24 @@ fn cli_resume_continues_bit_identically() {
     );
     assert_eq!(model_bits(&ma), model_bits(&mb));
 }
+
+#[test]
+fn training_gives_the_same_bits_on_any_thread_count() {
+    // 60 smoke steps inside rayon pools of 1 and 3 threads: the kernels split work without
+    // changing any reduction order, and every draw comes from the step's own generator.
+    let d = data();
+    let train = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                let mut run = TrainingRun::new(d, smoke(60)).unwrap();
+                while run.steps() < 60 {
+                    run.step().unwrap();
+                }
+                model_bits(&run.model().unwrap())
+            })
+    };
+    assert_eq!(train(1), train(3));
+}

@@ -222,13 +222,67 @@ struct HorizonCheck {
     data: TrajStats,
 }
 
+/// How well the network recovers held-out windows from one noise level.
+#[derive(Debug, Serialize)]
+struct StepError {
+    horizon: usize,
+    t: usize,
+    /// RMS over windows, steps and both coordinates of the predicted minus the true position
+    /// (world units), with the endpoint states pinned.
+    position_rmse: f64,
+}
+
 #[derive(Debug, Serialize)]
 struct CheckReport {
     model: String,
     preset: String,
     step: usize,
     held_out_loss: Vec<HorizonLoss>,
+    denoising_error: Vec<StepError>,
     samples: Vec<HorizonCheck>,
+}
+
+/// Position error of `x̂₀ = net(x_t, t)` on `n` held-out windows of horizon `h`.
+#[allow(clippy::too_many_arguments)]
+fn denoising_error(
+    model: &DiffusionModel,
+    net: &g2sd::nn::TemporalUnet,
+    schedule: &g2sd::diffusion::Schedule,
+    data: &Dataset,
+    held_out: &WindowSampler,
+    h: usize,
+    t: usize,
+    n: usize,
+    seed: u64,
+) -> anyhow::Result<StepError> {
+    use rand_distr::{Distribution, StandardNormal};
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream((1u64 << 50) + (h as u64) * 1024 + t as u64);
+    let starts = held_out.starts(h, n, &mut rng)?;
+    let x0 = WindowSampler::windows(data, &model.normalizer, &starts, h)?;
+    let conditions = Conditions::endpoints(&x0, ACTION_DIM)?;
+    let dims = x0.dims3()?;
+    let noise: Vec<f32> = (0..dims.0 * dims.1 * dims.2)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
+    let noise = candle_core::Tensor::from_vec(noise, dims, &candle_core::Device::Cpu)?;
+    let a = f64::from(schedule.sqrt_alphas_cumprod()[t]);
+    let b = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]);
+    let x_t = conditions.inpaint(&(x0.affine(a, 0.0)? + noise.affine(b, 0.0)?)?)?;
+    let pred = conditions.inpaint(&net.forward(&x_t, &vec![t; n])?.clamp(-1f32, 1f32)?)?;
+    let (p, q) = (states(model, &pred)?, states(model, &x0)?);
+    let (mut sum, mut count) = (0f64, 0usize);
+    for (pi, qi) in p.iter().zip(&q) {
+        for (a, b) in pi.iter().zip(qi) {
+            sum += (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2);
+            count += 2;
+        }
+    }
+    Ok(StepError {
+        horizon: h,
+        t,
+        position_rmse: (sum / count.max(1) as f64).sqrt(),
+    })
 }
 
 /// Statistics of trajectories given as `[x, y, vx, vy]` rows, with the conditioned endpoints.
@@ -328,6 +382,18 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
         a.eval_windows,
         a.seed,
     )?;
+    let mut errors = Vec::new();
+    for h in [32usize, 384] {
+        if horizons.contains(&h) {
+            for t in [0usize, 8, 32, 128] {
+                if t < schedule.n_steps() {
+                    errors.push(denoising_error(
+                        &model, &net, &schedule, &data, &held_out, h, t, 16, a.seed,
+                    )?);
+                }
+            }
+        }
+    }
     let sampler = model.sampler()?;
     let mut checks = Vec::new();
     for h in [32usize, 384] {
@@ -367,6 +433,7 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
         preset: model.preset.name.clone(),
         step: model.step,
         held_out_loss: losses,
+        denoising_error: errors,
         samples: checks,
     };
     emit(a.json, &report, || {
@@ -378,6 +445,12 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
             lines.push(format!(
                 "held-out loss H={:3}: {:.5} ({} windows)",
                 l.horizon, l.loss, l.windows
+            ));
+        }
+        for e in &report.denoising_error {
+            lines.push(format!(
+                "denoising H={:3} t={:3}: position RMSE {:.4}",
+                e.horizon, e.t, e.position_rmse
             ));
         }
         for c in &report.samples {
