@@ -275,8 +275,8 @@ pub struct HorizonLoss {
     pub loss: f64,
 }
 
-/// The denoising loss of `model` on `windows` held-out windows of each horizon, at most
-/// `max_tokens` tokens per forward pass. Windows, diffusion steps and noise come from
+/// The denoising loss of `model` on `windows` held-out windows of each horizon, at most 8192
+/// tokens per forward pass. Windows, diffusion steps and noise come from
 /// `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments see
 /// the same windows, steps and noise.
 ///
