@@ -19,11 +19,16 @@ except ImportError:
 
 N = 1_000_000
 rng = np.random.default_rng(20240601)
-times = []
+wall, cpu = [], []
 for _ in range(5):
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     x = kstwobign.rvs(size=N, random_state=rng)
-    times.append(time.perf_counter() - t)
-rate = N / statistics.median(times) / 1e6
-print(f"scipy.stats.kstwobign.rvs: {rate:.2f} M samples/s (single thread, N = {N})")
+    wall.append(time.perf_counter() - t)
+    cpu.append(time.process_time() - c)
+rate = N / statistics.median(wall) / 1e6
+cpu_rate = N / statistics.median(cpu) / 1e6
+print(
+    f"scipy.stats.kstwobign.rvs: {rate:.2f} M samples/s wall, {cpu_rate:.2f} M per CPU-second"
+    f" (single thread, N = {N})"
+)
 print(f"  sample check: P(K > 1) = {np.mean(x > 1.0):.4f} (exact 0.2700)")

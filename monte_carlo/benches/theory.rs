@@ -24,17 +24,38 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "unknown CPU".to_owned())
 }
 
-/// Median wall time in seconds of `runs` calls of `f`.
-fn median_secs(runs: usize, mut f: impl FnMut()) -> f64 {
-    let mut times: Vec<f64> = (0..runs)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64()
-        })
+/// CPU time (user + system) of this process so far, in seconds, from `/proc/self/stat`
+/// (clock ticks of 10 ms; every measured run lasts about a second or more).
+fn process_cpu_secs() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // After the parenthesised command name come the state (field 3), ..., utime (14), stime (15).
+    let rest: Vec<&str> = stat
+        .rsplit(')')
+        .next()
+        .unwrap_or("")
+        .split_whitespace()
         .collect();
-    times.sort_by(f64::total_cmp);
-    times[runs / 2]
+    let field = |i: usize| rest.get(i).and_then(|x| x.parse::<f64>().ok());
+    match (field(11), field(12)) {
+        (Some(u), Some(s)) => (u + s) / 100.0,
+        _ => f64::NAN,
+    }
+}
+
+/// Median wall time and median CPU time in seconds of `runs` calls of `f`. On a machine shared
+/// with other jobs the wall time is inflated; the CPU time measures the work itself.
+fn median_secs(runs: usize, mut f: impl FnMut()) -> (f64, f64) {
+    let mut wall = Vec::with_capacity(runs);
+    let mut cpu = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let (t, c) = (Instant::now(), process_cpu_secs());
+        f();
+        wall.push(t.elapsed().as_secs_f64());
+        cpu.push(process_cpu_secs() - c);
+    }
+    wall.sort_by(f64::total_cmp);
+    cpu.sort_by(f64::total_cmp);
+    (wall[runs / 2], cpu[runs / 2])
 }
 
 fn pool(threads: usize) -> rayon::ThreadPool {
@@ -53,8 +74,8 @@ fn main() {
     println!("median of {runs} runs\n");
 
     // sf evaluation over b in [0.3, 3], both series.
-    let n_eval = 10_000_000u64;
-    let t = median_secs(runs, || {
+    let n_eval = 40_000_000u64;
+    let (t, c) = median_secs(runs, || {
         let mut acc = 0.0;
         for i in 0..n_eval {
             let b = 0.3 + 2.7 * (i % 1000) as f64 / 1000.0;
@@ -63,14 +84,15 @@ fn main() {
         black_box(acc);
     });
     println!(
-        "kolmogorov::sf, b in [0.3, 3]: {:.1} ns/eval",
-        t * 1e9 / n_eval as f64
+        "kolmogorov::sf, b in [0.3, 3]: {:.1} ns/eval wall, {:.1} ns/eval CPU",
+        t * 1e9 / n_eval as f64,
+        c * 1e9 / n_eval as f64
     );
 
     // The exact sampler on one thread, and the generator alone for reference.
     let sampler = KolmogorovSampler::global();
-    let n_draw = 20_000_000u64;
-    let t = median_secs(runs, || {
+    let n_draw = 40_000_000u64;
+    let (t, c) = median_secs(runs, || {
         let mut rng = parallel::block_rng(1, 0);
         let mut acc = 0.0;
         for _ in 0..n_draw {
@@ -79,10 +101,11 @@ fn main() {
         black_box(acc);
     });
     println!(
-        "exact sup|B| sampler: {:.1} M samples/s/core",
-        n_draw as f64 / t / 1e6
+        "exact sup|B| sampler: {:.1} M samples/s wall, {:.1} M per CPU-second",
+        n_draw as f64 / t / 1e6,
+        n_draw as f64 / c / 1e6
     );
-    let t = median_secs(runs, || {
+    let (_, c) = median_secs(runs, || {
         let mut rng = parallel::block_rng(1, 0);
         let mut acc = 0.0;
         for _ in 0..n_draw {
@@ -91,28 +114,32 @@ fn main() {
         black_box(acc);
     });
     println!(
-        "  (ChaCha8 uniforms alone: {:.1} M/s)",
-        n_draw as f64 / t / 1e6
+        "  (ChaCha8 uniforms alone: {:.1} M per CPU-second)",
+        n_draw as f64 / c / 1e6
     );
 
     // Theorem-2 Monte Carlo, one and two threads.
-    let (a, m, paths) = (0.45, 10u64, 2_000_000u64);
-    let mut per_thread = Vec::new();
+    let (a, m, paths) = (0.45, 10u64, 4_000_000u64);
+    let mut rates = Vec::new();
     for threads in [1usize, 2] {
         let p = pool(threads);
-        let t = median_secs(runs, || {
+        let (t, c) = median_secs(runs, || {
             black_box(p.install(|| count_by_segments(a, m, paths, 3).unwrap()));
         });
-        let rate = (paths * m) as f64 / t / 1e6;
-        per_thread.push(rate);
+        let draws = (paths * m) as f64;
+        rates.push((draws / t, draws / c));
         println!(
-            "Theorem-2 Monte Carlo (M = {m}), {threads} thread(s): {rate:.1} M segment draws/s"
+            "Theorem-2 Monte Carlo (M = {m}), {threads} thread(s): {:.1} M segment draws/s wall, \
+             {:.1} M per CPU-second",
+            draws / t / 1e6,
+            draws / c / 1e6
         );
     }
     println!(
-        "parallel efficiency on 2 threads: {:.0} % (speed-up {:.2})",
-        100.0 * per_thread[1] / (2.0 * per_thread[0]),
-        per_thread[1] / per_thread[0]
+        "2 threads: wall speed-up {:.2} (efficiency {:.0} %); work per CPU-second {:.0} % of 1 thread",
+        rates[1].0 / rates[0].0,
+        100.0 * rates[1].0 / (2.0 * rates[0].0),
+        100.0 * rates[1].1 / rates[0].1
     );
 }
 
