@@ -47,6 +47,17 @@ pub fn lemma_vacuity_threshold() -> f64 {
 }
 
 /// The segment model of Theorem 2, fixed by `c = 2δ²/(σ²H)` (equivalently `a = √(c/2)`).
+///
+/// ```
+/// use g2sd_monte_carlo::bounds::SegmentModel;
+/// let model = SegmentModel::from_c(0.05).unwrap();
+/// // The paper's bound rises up to M* = 1/c = 20 and is vacuous until M₊ ≈ 107.4 …
+/// assert!(model.raw_bound(20.0) > model.raw_bound(10.0));
+/// let (_, m_plus) = model.vacuous_interval().unwrap();
+/// assert!((m_plus - 107.4).abs() < 0.05);
+/// // … while the exact model probability only falls.
+/// assert!(model.exact(20) <= model.exact(10));
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SegmentModel {
     c: f64,

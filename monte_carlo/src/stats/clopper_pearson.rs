@@ -21,6 +21,15 @@ use super::binomial::{ln_lower_tail, ln_upper_tail};
 use crate::error::{self, Result, TheoryError};
 
 /// The two-sided Clopper–Pearson interval for `successes` out of `trials` at level `alpha`.
+///
+/// ```
+/// use g2sd_monte_carlo::stats::clopper_pearson;
+/// // No events in 10⁹ trials: the upper end is 1 − (α/2)^{1/n} ≈ ln(2/α)/n.
+/// let ci = clopper_pearson(0, 1_000_000_000, 1e-6).unwrap();
+/// assert_eq!(ci.low, 0.0);
+/// // The approximation ln(2/α)/n is off by a relative ln(2/α)/(2n) ≈ 7e-9; 1e-6 is loose.
+/// assert!((ci.high / (2e6_f64.ln() / 1e9) - 1.0).abs() < 1e-6);
+/// ```
 pub fn clopper_pearson(successes: u64, trials: u64, alpha: f64) -> Result<Interval> {
     error::count_at_least("trials", trials, 1, "trials >= 1")?;
     error::level("alpha", alpha)?;
