@@ -8,6 +8,7 @@ mod diffusion;
 mod env;
 mod graph;
 mod mc;
+mod plan;
 mod report;
 mod theory;
 mod train;
@@ -46,6 +47,10 @@ enum Noun {
     Route(graph::RouteArgs),
     /// Check a route certificate independently (exit 0 valid, 1 rejected).
     Certify(graph::CertifyArgs),
+    /// Plan one query with a planner (G2SD), track it, and report the outcome.
+    Plan(plan::PlanArgs),
+    /// The episode benchmark: every method on the same episodes, Table 1's columns.
+    Eval(plan::EvalArgs),
     /// Exact values of the paper's theory: the Kolmogorov distribution, Theorem 2's bound.
     #[command(subcommand)]
     Theory(theory::TheoryCmd),
@@ -70,6 +75,8 @@ pub fn run() -> ExitCode {
         Noun::Graph(cmd) => graph::run(cmd),
         Noun::Route(args) => graph::route(args),
         Noun::Certify(args) => graph::certify(args),
+        Noun::Plan(args) => plan::plan(args),
+        Noun::Eval(args) => plan::eval(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
         Noun::Report(args) => report::report(args),

@@ -1,0 +1,343 @@
+//! `g2sd plan` and `g2sd eval`: one plan for a query, and the episode benchmark.
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use g2sd::certify::RouteCertificate;
+use g2sd::diffusion::DiffusionModel;
+use g2sd::env::render::{RenderOptions, render_scene};
+use g2sd::env::{Scene, State};
+use g2sd::eval::{
+    Episode, EpisodeResult, Summary, make_episodes, no_route_result, rollout, summarize,
+};
+use g2sd::graph::{PruneConfig, SafeGraph};
+use g2sd::io::write_atomic;
+use g2sd::planners::{G2sdConfig, G2sdPlanner, PlanError, Planner, Query};
+
+use super::env::parse_pair;
+use super::graph::{PruneArgs, check_query_point, load_graph_and_vqvae};
+use super::{print_json, progress_bar};
+
+/// The shipped models a planner is assembled from.
+#[derive(Debug, Clone, Args)]
+pub struct ModelArgs {
+    /// Latent graph.
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// VQ-VAE the graph was built with.
+    #[arg(long, default_value = "models/vqvae.safetensors")]
+    vqvae: PathBuf,
+    /// Diffusion model.
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    model: PathBuf,
+    /// G2SD segment length N.
+    #[arg(long, default_value_t = 32)]
+    segment_len: usize,
+    #[command(flatten)]
+    prune: PruneArgs,
+}
+
+/// Arguments of `plan`.
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    /// Planner.
+    #[arg(long, default_value = "g2sd")]
+    method: String,
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "paper")]
+    scene: String,
+    /// Start position `x,y` (at rest).
+    #[arg(long, value_parser = parse_pair)]
+    start: [f64; 2],
+    /// Goal position `x,y`.
+    #[arg(long, value_parser = parse_pair)]
+    goal: [f64; 2],
+    /// Seed of the sampler.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[command(flatten)]
+    models: ModelArgs,
+    /// Write the route certificate here.
+    #[arg(long)]
+    certificate: Option<PathBuf>,
+    /// Draw the scene, route nodes, plan and executed trajectory.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Arguments of `eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Comma-separated planners.
+    #[arg(long, default_value = "g2sd")]
+    methods: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the episode set (and of each episode's sampler).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "paper")]
+    scene: String,
+    #[command(flatten)]
+    models: ModelArgs,
+    /// Write the results (episodes, per-episode rows, summaries) as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Also write the summary table as markdown here.
+    #[arg(long)]
+    markdown: Option<PathBuf>,
+}
+
+/// The planners `plan` and `eval` know.
+pub const METHODS: [&str; 1] = ["g2sd"];
+
+fn make_planner(method: &str, scene: &Scene, m: &ModelArgs) -> anyhow::Result<Box<dyn Planner>> {
+    match method {
+        "g2sd" => {
+            let (graph, vq) = load_graph_and_vqvae(&m.graph, &m.vqvae)?;
+            let model = DiffusionModel::load(&m.model)?;
+            let config = G2sdConfig {
+                segment_len: m.segment_len,
+                prune: m.prune.config()?,
+            };
+            Ok(Box::new(G2sdPlanner::new(
+                graph,
+                vq,
+                model,
+                scene.clone(),
+                config,
+            )?))
+        }
+        other => bail!(
+            "unknown method {other:?}; available: {}",
+            METHODS.join(", ")
+        ),
+    }
+}
+
+/// Output of `plan`.
+#[derive(Debug, Serialize)]
+struct PlanOut<'a> {
+    method: &'a str,
+    scene: &'a str,
+    result: &'a EpisodeResult,
+    route: Option<&'a Vec<u32>>,
+    anchors: &'a [[f64; 4]],
+    states: &'a [[f64; 4]],
+}
+
+/// Runs `plan`.
+pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
+    let scene = Scene::load(&a.scene)?;
+    check_query_point(&scene, "start", a.start)?;
+    check_query_point(&scene, "goal", a.goal)?;
+    let mut planner = make_planner(&a.method, &scene, &a.models)?;
+    let episode = Episode {
+        index: 0,
+        seed: a.seed,
+        start: a.start,
+        goal: a.goal,
+        grid_distance: 0,
+    };
+    let query = Query {
+        start: State::new(a.start, [0.0, 0.0]),
+        goal: a.goal,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let plan = match planner.plan(&query, &mut rng) {
+        Ok(p) => p,
+        Err(PlanError::NoRoute(no)) => {
+            if a.json {
+                print_json(&serde_json::json!({"method": a.method, "no_route": no}))?;
+            } else {
+                println!("{no}");
+            }
+            return Ok(ExitCode::from(3));
+        }
+        Err(e) => return Err(e.into()),
+    };
+    let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
+    let result = rollout(&scene, &episode, &plan, limit, true);
+    if let (Some(path), Some(route)) = (&a.certificate, &plan.route) {
+        let (graph, _) = load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?;
+        let safe = SafeGraph::new(&graph, &scene, a.models.prune.config()?)?;
+        let cert = RouteCertificate::issue(&safe, route, a.start, a.goal);
+        write_atomic(path, serde_json::to_string_pretty(&cert)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if let Some(path) = &a.png {
+        let options = RenderOptions {
+            title: Some(format!(
+                "{} on {}: {:?} after {} steps, plan Safety-SPEC {:.3}",
+                a.method,
+                scene.name,
+                result.outcome,
+                result.steps,
+                result.plan_spec.unwrap_or(f64::NAN)
+            )),
+            paths: vec![
+                (
+                    "plan".into(),
+                    plan.states.iter().map(|s| [s[0], s[1]]).collect(),
+                ),
+                ("executed".into(), result.trajectory.clone()),
+            ],
+            markers: plan
+                .anchors
+                .iter()
+                .enumerate()
+                .map(|(i, s)| (format!("{i}"), [s[0], s[1]]))
+                .collect(),
+            ..RenderOptions::default()
+        };
+        render_scene(&scene, &options, path)?;
+        eprintln!("wrote {}", path.display());
+    }
+    let out = PlanOut {
+        method: &a.method,
+        scene: &scene.name,
+        result: &result,
+        route: plan.route.as_ref().map(|r| &r.nodes),
+        anchors: &plan.anchors,
+        states: &plan.states,
+    };
+    if a.json {
+        print_json(&out)?;
+    } else {
+        println!(
+            "{:?} after {} steps; plan of {} states in {} segments, Safety-SPEC {:.3}, planned in {:.3} s",
+            result.outcome,
+            result.steps,
+            result.plan_len,
+            result.segments,
+            result.plan_spec.unwrap_or(f64::NAN),
+            plan.timings.total
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The results file of `eval`.
+#[derive(Debug, Serialize)]
+struct EvalOut {
+    format: &'static str,
+    scene: Scene,
+    seed: u64,
+    prune: PruneConfig,
+    code_version: String,
+    episodes: Vec<Episode>,
+    results: Vec<MethodResults>,
+}
+
+#[derive(Debug, Serialize)]
+struct MethodResults {
+    summary: Summary,
+    rows: Vec<EpisodeResult>,
+}
+
+/// The paper's Table 1 row format.
+pub fn table_row(s: &Summary) -> String {
+    let pct = |x: f64| format!("{:.0}", 100.0 * x);
+    let opt = |x: Option<f64>| x.map_or("—".into(), |v| format!("{v:.3}"));
+    format!(
+        "| {} | {} ({}/{}/{}; no route {}) | {} (mean {}) | {:.1} ± {:.1} | {:.3} |",
+        s.method,
+        pct(s.success),
+        pct(s.fail_wall),
+        pct(s.fail_obst),
+        pct(s.fail_time),
+        pct(s.no_route),
+        opt(s.plan_spec_min),
+        opt(s.plan_spec_mean),
+        s.plan_len_mean,
+        s.plan_len_std,
+        s.time_median
+    )
+}
+
+fn table(summaries: &[&Summary], scene: &str, episodes: usize) -> String {
+    let mut t = format!(
+        "Scene `{scene}`, {episodes} episodes.\n\n| method | success % (wall/obst/time) | Safety-SPEC min | steps μ ± σ | planning time median (s) |\n|---|---|---|---|---|\n"
+    );
+    for s in summaries {
+        t.push_str(&table_row(s));
+        t.push('\n');
+    }
+    t
+}
+
+/// Runs `eval`.
+pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    let scene = Scene::load(&a.scene)?;
+    if a.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    let episodes = make_episodes(&scene, a.episodes, a.seed);
+    let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
+    let mut all = Vec::new();
+    for method in a
+        .methods
+        .split(',')
+        .map(str::trim)
+        .filter(|m| !m.is_empty())
+    {
+        let mut planner = make_planner(method, &scene, &a.models)?;
+        let bar = progress_bar(episodes.len() as u64, "episodes");
+        let mut rows = Vec::with_capacity(episodes.len());
+        for e in &episodes {
+            let query = Query {
+                start: State::new(e.start, [0.0, 0.0]),
+                goal: e.goal,
+            };
+            let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
+            let row = match planner.plan(&query, &mut rng) {
+                Ok(plan) => rollout(&scene, e, &plan, limit, false),
+                Err(PlanError::NoRoute(_)) => no_route_result(e),
+                Err(err) => return Err(err).with_context(|| format!("episode {}", e.index)),
+            };
+            rows.push(row);
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        all.push(MethodResults {
+            summary: summarize(method, &scene.name, &rows),
+            rows,
+        });
+    }
+    let summaries: Vec<&Summary> = all.iter().map(|m| &m.summary).collect();
+    let md = table(&summaries, &scene.name, episodes.len());
+    println!("{md}");
+    if let Some(path) = &a.markdown {
+        write_atomic(path, md.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(path) = &a.json {
+        let out = EvalOut {
+            format: "g2sd-eval/1",
+            scene: scene.clone(),
+            seed: a.seed,
+            prune: a.models.prune.config()?,
+            code_version: g2sd::io::code_version(),
+            episodes,
+            results: all,
+        };
+        write_json(path, &out)?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
+    write_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}

@@ -1,0 +1,190 @@
+//! G2SD (paper §4): route on the safety-pruned latent graph, ground each route node to a state,
+//! sample every segment between consecutive grounded states **in one batch** with its own
+//! inpainted endpoints, and stitch the segments without repeating their shared endpoints.
+//!
+//! Grounding (a documented choice): the first anchor is the query's start state itself, the last
+//! is the goal with zero velocity, and the interior anchors are the decoded prototypes `D(z)` of
+//! the route's interior nodes. A route of `M + 1` nodes gives `M` segments of `N` states each and
+//! a plan of `M(N − 1) + 1` states; a one-node route (start and goal in the same node) gives one
+//! segment from the start to the goal.
+
+use std::time::Instant;
+
+use candle_core::IndexOp;
+use serde::{Deserialize, Serialize};
+
+use super::{PhaseTimings, Plan, PlanError, Planner, Query};
+use crate::diffusion::{Conditions, DiffusionModel, Sampler};
+use crate::env::Scene;
+use crate::graph::{LatentGraph, PruneConfig, RouteQuery, SafeGraph};
+use crate::nn::TemporalUnet;
+use crate::vq::VqVae;
+
+/// Settings of the G2SD planner.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct G2sdConfig {
+    /// States per segment `N` (paper: 32).
+    pub segment_len: usize,
+    /// Safety pruning.
+    pub prune: PruneConfig,
+}
+
+impl Default for G2sdConfig {
+    fn default() -> Self {
+        Self {
+            segment_len: 32,
+            prune: PruneConfig::default(),
+        }
+    }
+}
+
+/// The G2SD planner: graph, encoder, denoiser and scene.
+pub struct G2sdPlanner {
+    graph: LatentGraph,
+    vq: VqVae,
+    scene: Scene,
+    model: DiffusionModel,
+    network: TemporalUnet,
+    sampler: Sampler,
+    config: G2sdConfig,
+}
+
+impl G2sdPlanner {
+    /// Assembles a planner, checking that the graph was built with this VQ-VAE and that the
+    /// segment length suits the network.
+    ///
+    /// # Errors
+    /// [`PlanError::Mismatch`] for a graph/VQ-VAE pair that does not belong together, or a
+    /// segment length the U-Net cannot take.
+    pub fn new(
+        graph: LatentGraph,
+        vq: VqVae,
+        model: DiffusionModel,
+        scene: Scene,
+        config: G2sdConfig,
+    ) -> Result<Self, PlanError> {
+        let vq_hash = vq.content_hash()?;
+        if graph.encoder_hash != vq_hash {
+            return Err(PlanError::Mismatch(format!(
+                "the graph was built with VQ-VAE {} but the VQ-VAE given is {vq_hash}; rebuild the graph",
+                graph.encoder_hash
+            )));
+        }
+        model
+            .unet()
+            .check_horizon(config.segment_len)
+            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        if config.segment_len < 2 {
+            return Err(PlanError::Mismatch(
+                "a segment needs at least 2 states".into(),
+            ));
+        }
+        // Validate pruning once here so that `plan` cannot fail on it.
+        SafeGraph::new(&graph, &scene, config.prune)
+            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        let network = model.network()?;
+        let sampler = model.sampler()?;
+        Ok(Self {
+            graph,
+            vq,
+            scene,
+            model,
+            network,
+            sampler,
+            config,
+        })
+    }
+
+    /// The scene planned in.
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+
+    /// The latent graph.
+    pub fn graph(&self) -> &LatentGraph {
+        &self.graph
+    }
+}
+
+impl Planner for G2sdPlanner {
+    fn name(&self) -> &str {
+        "g2sd"
+    }
+
+    fn plan(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Plan, PlanError> {
+        let t0 = Instant::now();
+        let safe = SafeGraph::new(&self.graph, &self.scene, self.config.prune)
+            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        let s = query.start.to_array();
+        let goal = [query.goal[0], query.goal[1], 0.0, 0.0];
+        let codes = self.vq.encode(&[s, goal])?;
+        let route = safe
+            .route(&RouteQuery {
+                start: query.start.pos,
+                start_code: codes[0],
+                goal: query.goal,
+                goal_code: codes[1],
+            })
+            .map_err(PlanError::NoRoute)?;
+        let mut anchors = vec![s];
+        let interior = route.nodes.len().saturating_sub(2);
+        for &n in route.nodes.iter().skip(1).take(interior) {
+            anchors.push(self.graph.nodes[n as usize].prototype);
+        }
+        anchors.push(goal);
+        let routing = t0.elapsed().as_secs_f64();
+
+        let t1 = Instant::now();
+        let n = self.config.segment_len;
+        let m = anchors.len() - 1;
+        let norm = &self.model.normalizer;
+        let mut conditions = Conditions::new(m, n, 6, 2)?;
+        for k in 0..m {
+            let a = norm.normalize_obs(anchors[k]).map(|v| v as f32);
+            let b = norm.normalize_obs(anchors[k + 1]).map(|v| v as f32);
+            conditions.pin(k, 0, &a)?;
+            conditions.pin(k, n - 1, &b)?;
+        }
+        let x = self.sampler.sample(&self.network, &conditions, rng, None)?;
+        let sampling = t1.elapsed().as_secs_f64();
+
+        let t2 = Instant::now();
+        let obs: Vec<Vec<Vec<f32>>> = x
+            .i((.., .., 2..))
+            .map_err(crate::diffusion::DiffusionError::from)?
+            .to_vec3()
+            .map_err(crate::diffusion::DiffusionError::from)?;
+        let mut states = Vec::with_capacity(m * (n - 1) + 1);
+        let mut segment_starts = Vec::with_capacity(m);
+        for (k, seg) in obs.iter().enumerate() {
+            segment_starts.push(states.len());
+            let skip = usize::from(k > 0);
+            for row in seg.iter().skip(skip) {
+                let z = [row[0], row[1], row[2], row[3]].map(f64::from);
+                states.push(norm.unnormalize_obs(z));
+            }
+        }
+        // The pinned endpoints are exact in normalised space; unnormalising rounds them, so put the
+        // query's own start and goal back bit for bit.
+        states[0] = s;
+        let last = states.len() - 1;
+        states[last] = goal;
+        let stitching = t2.elapsed().as_secs_f64();
+        Ok(Plan {
+            states,
+            segment_starts,
+            anchors,
+            route: Some(route),
+            timings: PhaseTimings {
+                routing,
+                sampling,
+                stitching,
+                total: t0.elapsed().as_secs_f64(),
+            },
+        })
+    }
+}

@@ -1,0 +1,86 @@
+//! Planners: one trait for G2SD and every baseline, so that all run through the same episodes,
+//! tracking controller and metrics.
+//!
+//! A planner maps a [`Query`] (a start state and a goal position) to a [`Plan`]: a sequence of
+//! states `(x, y, vx, vy)` in qpos, its segment boundaries, the graph route when there is one, and
+//! the time spent in each phase. "No safe route" is reported as [`PlanError::NoRoute`], which the
+//! evaluation counts separately from failures.
+
+pub mod g2sd;
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::State;
+use crate::graph::{NoRoute, Route};
+
+pub use g2sd::{G2sdConfig, G2sdPlanner};
+
+/// A planning query.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Query {
+    /// The state the plan starts from.
+    pub start: State,
+    /// The goal position; plans end there with zero velocity.
+    pub goal: [f64; 2],
+}
+
+/// Seconds spent in each phase of one plan.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PhaseTimings {
+    /// Mapping the query onto the graph and searching it.
+    pub routing: f64,
+    /// Reverse diffusion.
+    pub sampling: f64,
+    /// Joining segments and unnormalising.
+    pub stitching: f64,
+    /// Everything, end to end.
+    pub total: f64,
+}
+
+/// A synthesised plan.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Plan {
+    /// States `(x, y, vx, vy)`, starting at the query's start.
+    pub states: Vec<[f64; 4]>,
+    /// Index in `states` where each segment starts (the first is 0).
+    pub segment_starts: Vec<usize>,
+    /// The states every segment was pinned to (start, grounded route nodes, goal).
+    pub anchors: Vec<[f64; 4]>,
+    /// The graph route, for graph-based planners.
+    pub route: Option<Route>,
+    /// Time per phase.
+    pub timings: PhaseTimings,
+}
+
+/// Why a planner produced no plan.
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    /// The safe graph has no route for this query: an outcome, counted as `no_route`.
+    #[error("{0}")]
+    NoRoute(NoRoute),
+    /// The query itself is invalid (start in a wall, goal in the unsafe set, ...).
+    #[error(transparent)]
+    Query(#[from] crate::env::EnvError),
+    /// The denoiser failed.
+    #[error(transparent)]
+    Diffusion(#[from] crate::diffusion::DiffusionError),
+    /// The VQ-VAE failed.
+    #[error(transparent)]
+    Vq(#[from] crate::vq::VqError),
+    /// Inputs that do not belong together.
+    #[error("{0}")]
+    Mismatch(String),
+}
+
+/// A planner.
+pub trait Planner {
+    /// Short name used in result tables (`g2sd`, `diffuser`, ...).
+    fn name(&self) -> &str;
+
+    /// Plans for a query; all randomness comes from `rng`.
+    ///
+    /// # Errors
+    /// [`PlanError::NoRoute`] as an outcome; other variants for bad input or failures.
+    fn plan(&mut self, query: &Query, rng: &mut rand_chacha::ChaCha8Rng)
+    -> Result<Plan, PlanError>;
+}

@@ -1,0 +1,259 @@
+//! The evaluation protocol and the G2SD planner's mechanics, with small models trained in the
+//! test (a tiny VQ-VAE, the smoke denoiser), so the structure of plans is checked independently of
+//! the quality of the shipped checkpoints.
+
+use g2sd::dataset::{Dataset, GeneratorConfig, generate};
+use g2sd::diffusion::{DiffusionPreset, TrainingRun};
+use g2sd::env::{Layout, LayoutName, MazeEnv, QIterationPlanner, Scene, State, WaypointController};
+use g2sd::eval::{CLEARANCE, Episode, Outcome, make_episodes, rollout, summarize};
+use g2sd::graph::{GraphConfig, LatentGraph, NoRoute, PruneConfig};
+use g2sd::planners::{G2sdConfig, G2sdPlanner, PhaseTimings, Plan, PlanError, Planner, Query};
+use g2sd::vq::{VqVaeConfig, dataset_states, train};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+fn plan_of(states: Vec<[f64; 4]>) -> Plan {
+    Plan {
+        segment_starts: vec![0],
+        anchors: vec![states[0], *states.last().unwrap()],
+        states,
+        route: None,
+        timings: PhaseTimings::default(),
+    }
+}
+
+fn episode(start: [f64; 2], goal: [f64; 2]) -> Episode {
+    Episode {
+        index: 0,
+        seed: 0,
+        start,
+        goal,
+        grid_distance: 0,
+    }
+}
+
+/// The positions and velocities the D4RL controller actually drives from `start` to `goal`: a
+/// dynamically feasible plan.
+fn expert_plan(start: [f64; 2], goal: [f64; 2]) -> Vec<[f64; 4]> {
+    let layout = Layout::named(LayoutName::Large);
+    let mut env = MazeEnv::new(&layout);
+    env.reset_to(State::new(start, [0.0, 0.0])).unwrap();
+    let mut ctrl = WaypointController::new(QIterationPlanner::new(&layout));
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut states = vec![env.state().to_array()];
+    for _ in 0..800 {
+        let s = env.state();
+        let out = ctrl.act(s.pos, s.vel, goal, &mut rng).unwrap();
+        states.push(env.step(out.action).unwrap().state.to_array());
+        if out.done {
+            break;
+        }
+    }
+    states
+}
+
+#[test]
+fn episodes_are_seeded_clear_and_spread_over_distance() {
+    let scene = Scene::load("paper").unwrap();
+    let a = make_episodes(&scene, 40, 5);
+    assert_eq!(a, make_episodes(&scene, 40, 5));
+    assert_ne!(a, make_episodes(&scene, 40, 6));
+    let layout = scene.layout();
+    for e in &a {
+        for p in [e.start, e.goal] {
+            assert!(layout.wall_distance(p) >= 0.1 + CLEARANCE && scene.margin(p) >= CLEARANCE);
+        }
+    }
+    let bands = [(1, 4), (5, 8), (9, 12), (13, 99)];
+    for (lo, hi) in bands {
+        assert_eq!(
+            a.iter()
+                .filter(|e| (lo..=hi).contains(&e.grid_distance))
+                .count(),
+            10
+        );
+    }
+}
+
+#[test]
+fn outcomes_are_classified_by_the_first_failure() {
+    let scene = Scene::load("paper").unwrap();
+    // A feasible expert trajectory reaches the goal.
+    let (start, goal) = ([1.0, 1.0], [3.0, 6.0]);
+    let r = rollout(
+        &scene,
+        &episode(start, goal),
+        &plan_of(expert_plan(start, goal)),
+        800,
+        true,
+    );
+    assert_eq!(r.outcome, Outcome::Success, "{r:?}");
+    assert!(r.plan_spec.unwrap() > 0.0 && r.exec_spec.unwrap() > 0.0);
+    // Standing still: time runs out.
+    let still = plan_of(vec![[1.0, 1.0, 0.0, 0.0]; 2]);
+    let r = rollout(&scene, &episode([1.0, 1.0], [3.0, 6.0]), &still, 800, false);
+    assert_eq!((r.outcome, r.steps), (Outcome::FailTime, 800));
+    // A plan that heads straight into the wall below (1, 1).
+    let wall: Vec<[f64; 4]> = (0..40)
+        .map(|t| [1.0 - 0.05 * t as f64, 1.0, -5.0, 0.0])
+        .collect();
+    let r = rollout(
+        &scene,
+        &episode([1.0, 1.0], [3.0, 6.0]),
+        &plan_of(wall),
+        800,
+        false,
+    );
+    assert_eq!(r.outcome, Outcome::FailWall);
+    // The expert route from (5, 2) to (7, 2) runs through the unsafe disc at (6.5, 1.5).
+    let (start, goal) = ([5.0, 2.0], [7.0, 2.0]);
+    let r = rollout(
+        &scene,
+        &episode(start, goal),
+        &plan_of(expert_plan(start, goal)),
+        800,
+        false,
+    );
+    assert_eq!(r.outcome, Outcome::FailObst, "{r:?}");
+    assert!(r.plan_spec.unwrap() < 0.0);
+    let s = summarize("x", "paper", &[r.clone(), r]);
+    assert_eq!((s.fail_obst, s.success), (1.0, 0.0));
+}
+
+struct Models {
+    data: Dataset,
+    graph: LatentGraph,
+    vq: g2sd::vq::VqVae,
+    model: g2sd::diffusion::DiffusionModel,
+}
+
+fn models() -> Models {
+    let data = generate(
+        &GeneratorConfig {
+            steps: 30_000,
+            seed: 8,
+            ..GeneratorConfig::default()
+        },
+        |_| {},
+    )
+    .unwrap();
+    let config = VqVaeConfig {
+        hidden: 32,
+        latent_dim: 4,
+        codebook_size: 32,
+        epochs: 4,
+        states_per_epoch: 30_000,
+        lr: 1e-3,
+        ..VqVaeConfig::default()
+    };
+    let (vq, _) = train(&data, &config, |_, _, _| {}).unwrap();
+    let codes = vq.encode(&dataset_states(&data)).unwrap();
+    let mut graph = LatentGraph::build(
+        &data,
+        &codes,
+        &vq.prototypes().unwrap(),
+        GraphConfig::default(),
+        &vq.content_hash().unwrap(),
+    )
+    .unwrap();
+    graph
+        .annotate(&data, &codes, &Scene::load("paper").unwrap())
+        .unwrap();
+    graph.content_hash = graph.compute_hash();
+    let mut preset = DiffusionPreset::smoke();
+    preset.steps = 30;
+    let mut run = TrainingRun::new(&data, preset).unwrap();
+    for _ in 0..30 {
+        run.step().unwrap();
+    }
+    let model = run.model().unwrap();
+    Models {
+        data,
+        graph,
+        vq,
+        model,
+    }
+}
+
+#[test]
+fn g2sd_plans_are_stitched_bridges_between_route_anchors() {
+    let m = models();
+    let scene = Scene::load("paper").unwrap();
+    let config = G2sdConfig {
+        segment_len: 8,
+        prune: PruneConfig::default(),
+    };
+    let mut planner =
+        G2sdPlanner::new(m.graph.clone(), m.vq, m.model, scene.clone(), config).unwrap();
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    let plan = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    let route = plan.route.clone().unwrap();
+    let m_segments = plan.anchors.len() - 1;
+    assert_eq!(plan.segment_starts.len(), m_segments);
+    assert_eq!(m_segments, (route.nodes.len() - 1).max(1));
+    assert_eq!(
+        plan.states.len(),
+        m_segments * (8 - 1) + 1,
+        "no duplicated endpoints"
+    );
+    assert_eq!(plan.states[0], q.start.to_array());
+    assert_eq!(*plan.states.last().unwrap(), [7.0, 9.0, 0.0, 0.0]);
+    for (k, &s) in plan.segment_starts.iter().enumerate().skip(1) {
+        // Interior anchors are inpainted in normalised f32 and unnormalised: f32 rounding of
+        // values ≤ 10 is ≤ 1e-5.
+        for d in 0..4 {
+            assert!(
+                (plan.states[s - 1][d] - plan.anchors[k][d]).abs() < 1e-5,
+                "anchor {k}"
+            );
+        }
+    }
+    for &n in &route.nodes[1..route.nodes.len() - 1] {
+        let p = m.graph.nodes[n as usize].prototype;
+        assert!(scene.margin([p[0], p[1]]) >= 0.0);
+    }
+    // Same seed, same plan; another seed, another plan.
+    let again = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    assert_eq!(again.states, plan.states);
+    let other = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
+    assert_ne!(other.states, plan.states);
+    let _ = &m.data;
+}
+
+#[test]
+fn g2sd_reports_no_route_and_refuses_mismatched_models() {
+    let m = models();
+    // A scene whose unsafe disc covers the whole maze: nothing survives pruning.
+    let scene = Scene::from_toml(
+        "name = 'all'\n[[unsafe]]\nkind = 'disc'\ncentre = [4.0, 5.0]\nradius = 20.0",
+    )
+    .unwrap();
+    let mut graph = m.graph.clone();
+    let codes = m.vq.encode(&dataset_states(&m.data)).unwrap();
+    graph.annotate(&m.data, &codes, &scene).unwrap();
+    let mut planner = G2sdPlanner::new(graph, m.vq, m.model, scene, G2sdConfig::default()).unwrap();
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    match planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(0)) {
+        Err(PlanError::NoRoute(NoRoute::StartUnmapped)) => {}
+        other => panic!("{:?}", other.map(|p| p.states.len())),
+    }
+    let m = models();
+    let mut wrong = m.graph.clone();
+    wrong.encoder_hash = "another encoder".into();
+    let err = G2sdPlanner::new(
+        wrong,
+        m.vq,
+        m.model,
+        Scene::load("paper").unwrap(),
+        G2sdConfig::default(),
+    )
+    .err()
+    .unwrap();
+    assert!(err.to_string().contains("rebuild the graph"), "{err}");
+}
