@@ -11,18 +11,6 @@ use g2sd::dataset::{GeneratorConfig, generate};
 use g2sd::env::trace::Table;
 use g2sd::env::{Layout, LayoutName, Physics, State};
 
-fn machine() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into())
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -43,7 +31,7 @@ fn time(runs: usize, mut f: impl FnMut()) -> f64 {
 
 fn main() {
     let physics = Physics::new(&Layout::named(LayoutName::Large));
-    println!("machine: {} (one thread)", machine());
+    println!("machine: {} (one thread)", g2sd::io::machine_name());
 
     // Free space: the ball oscillates inside cell (3, 6) under a square-wave action, a chained
     // trajectory that never comes within the contact margin of a wall.

@@ -62,14 +62,7 @@ fn grid_codes(data: &Dataset, layout: &Layout, side: usize) -> (Vec<u32>, Vec<[f
 }
 
 fn main() {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_default();
+    let cpu = g2sd::io::machine_name();
     println!("machine: {cpu} (one thread)");
     let path = Path::new("data/maze2d-large.safetensors");
     let data = Dataset::load(path).unwrap_or_else(|_| {

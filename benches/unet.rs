@@ -19,18 +19,6 @@ const HORIZON: usize = 32;
 const TRANSITION: usize = 6;
 const ACTION_DIM: usize = 2;
 
-fn cpu_model() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|m| m.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown CPU".into())
-}
-
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -95,7 +83,7 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
     let cfg = UnetConfig::diffuser(TRANSITION, 32, &[1, 2, 4]);
-    println!("machine: {}", cpu_model());
+    println!("machine: {}", g2sd::io::machine_name());
     println!(
         "network: dim 32, mults (1, 2, 4), transition {TRANSITION}, {} parameters",
         cfg.num_params()

@@ -59,6 +59,20 @@ pub fn code_version() -> String {
     }
 }
 
+/// The processor's name from `/proc/cpuinfo`, or `unknown`: recorded with every benchmark and
+/// report so figures name the machine that produced them.
+pub fn machine_name() -> String {
+    std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|s| s.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

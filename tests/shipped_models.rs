@@ -17,6 +17,14 @@ fn model(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// Runs the binary with `args`.
+fn g2sd(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .args(args)
+        .output()
+        .expect("the g2sd binary runs")
+}
+
 fn load() -> (LatentGraph, VqVae) {
     let graph = LatentGraph::load(&model("graph.json")).expect("models/graph.json is shipped");
     let (vq, _) =
@@ -108,131 +116,72 @@ fn random_queries_get_certified_safe_routes() {
 #[test]
 fn route_and_certify_commands_agree_and_refuse_bad_input() {
     let dir = tempfile::tempdir().unwrap();
-    let cert = dir.path().join("c.json");
-    let bin = env!("CARGO_BIN_EXE_g2sd");
+    let cert_path = dir.path().join("c.json");
+    let cert = cert_path.to_str().unwrap();
     let graph = model("graph.json");
     let vq = model("vqvae.safetensors");
-    let common = [
-        "--graph",
-        graph.to_str().unwrap(),
-        "--vqvae",
-        vq.to_str().unwrap(),
-    ];
-    let out = Command::new(bin)
-        .args([
-            "route",
-            "--scene",
-            "paper",
-            "--start",
-            "1,1",
-            "--goal",
-            "7,9",
-            "--json",
-            "--certificate",
-            cert.to_str().unwrap(),
-        ])
-        .args(common)
-        .output()
-        .unwrap();
+    let (graph, vq_path) = (graph.to_str().unwrap(), vq.to_str().unwrap());
+    let route = |start: &str, goal: &str, vqvae: &str, extra: &[&str]| {
+        let mut args = vec![
+            "route", "--scene", "paper", "--start", start, "--goal", goal,
+        ];
+        args.extend(["--graph", graph, "--vqvae", vqvae]);
+        args.extend(extra);
+        g2sd(&args)
+    };
+    let certify = || g2sd(&["certify", cert, "--graph", graph]);
+    let json = |out: &std::process::Output| -> serde_json::Value {
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+
+    let out = route("1,1", "7,9", vq_path, &["--json", "--certificate", cert]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["found"], true);
-    let out = Command::new(bin)
-        .args([
-            "certify",
-            cert.to_str().unwrap(),
-            "--graph",
-            graph.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    assert_eq!(json(&out)["found"], true);
+    let out = certify();
     assert!(out.status.success());
-    assert_eq!(
-        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()["valid"],
-        true
-    );
+    assert_eq!(json(&out)["valid"], true);
+
     // A tampered certificate: exit 1 with the failed claim.
-    let text = std::fs::read_to_string(&cert).unwrap();
-    let mut c: RouteCertificate = serde_json::from_str(&text).unwrap();
+    let mut c: RouteCertificate =
+        serde_json::from_str(&std::fs::read_to_string(&cert_path).unwrap()).unwrap();
     c.cost *= 0.5;
-    std::fs::write(&cert, serde_json::to_string(&c).unwrap()).unwrap();
-    let out = Command::new(bin)
-        .args([
-            "certify",
-            cert.to_str().unwrap(),
-            "--graph",
-            graph.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    std::fs::write(&cert_path, serde_json::to_string(&c).unwrap()).unwrap();
+    let out = certify();
     assert_eq!(out.status.code(), Some(1));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(v["valid"], false);
-    assert_eq!(v["failed_claim"], "edges");
+    assert_eq!(json(&out)["valid"], false);
+    assert_eq!(json(&out)["failed_claim"], "edges");
+
     // Start inside a wall, goal in the unsafe disc, goal outside the maze.
     for (start, goal, needle) in [
         ("0,0", "7,9", "inside a wall"),
         ("1,1", "6.5,1.5", "safety margin"),
         ("1,1", "20,9", "outside the maze"),
     ] {
-        let out = Command::new(bin)
-            .args([
-                "route", "--scene", "paper", "--start", start, "--goal", goal,
-            ])
-            .args(common)
-            .output()
-            .unwrap();
+        let out = route(start, goal, vq_path, &[]);
         assert!(!out.status.success());
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{needle}: {err}");
     }
+
     // A graph and a VQ-VAE that do not belong together.
-    let other = dir.path().join("other.safetensors");
+    let other_path = dir.path().join("other.safetensors");
+    let other = other_path.to_str().unwrap();
     let (mut m, _) = VqVae::load(&vq).unwrap();
     m.dataset_hash = "another dataset".into();
     m.config.seed += 1;
-    m.save(&other, &[]).unwrap();
-    let out = Command::new(bin)
-        .args([
-            "route",
-            "--scene",
-            "paper",
-            "--start",
-            "1,1",
-            "--goal",
-            "7,9",
-            "--graph",
-            graph.to_str().unwrap(),
-            "--vqvae",
-            other.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    m.save(&other_path, &[]).unwrap();
+    let out = route("1,1", "7,9", other, &[]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("rebuild the graph"));
+
     // A truncated checkpoint.
     let bytes = std::fs::read(&vq).unwrap();
-    std::fs::write(&other, &bytes[..bytes.len() / 3]).unwrap();
-    let out = Command::new(bin)
-        .args([
-            "route",
-            "--scene",
-            "paper",
-            "--start",
-            "1,1",
-            "--goal",
-            "7,9",
-            "--graph",
-            graph.to_str().unwrap(),
-            "--vqvae",
-            other.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
+    std::fs::write(&other_path, &bytes[..bytes.len() / 3]).unwrap();
+    let out = route("1,1", "7,9", other, &[]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(

@@ -119,23 +119,7 @@ pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Resul
 
 /// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
 fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
-    let (c, a, p) = match *set {
-        UnsafeSet::Disc { centre, radius } => (centre, [radius, radius], 2.0),
-        UnsafeSet::Superellipse {
-            centre,
-            half_axes,
-            power,
-        } => (centre, half_axes, power),
-    };
-    (0..=256)
-        .map(|i| {
-            let t = i as f64 / 256.0 * std::f64::consts::TAU;
-            let (co, si) = (t.cos(), t.sin());
-            let x = c[0] + a[0] * co.signum() * co.abs().powf(2.0 / p);
-            let y = c[1] + a[1] * si.signum() * si.abs().powf(2.0 / p);
-            (y, -x)
-        })
-        .collect()
+    set.boundary(256).into_iter().map(|p| (p[1], -p[0])).collect()
 }
 
 fn draw<DB: DrawingBackend>(

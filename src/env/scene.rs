@@ -46,6 +46,28 @@ impl UnsafeSet {
         }
     }
 
+    /// `n + 1` points around the boundary (the first repeated at the end), for drawing.
+    pub fn boundary(&self, n: usize) -> Vec<[f64; 2]> {
+        let (c, a, p) = match *self {
+            UnsafeSet::Disc { centre, radius } => (centre, [radius, radius], 2.0),
+            UnsafeSet::Superellipse {
+                centre,
+                half_axes,
+                power,
+            } => (centre, half_axes, power),
+        };
+        (0..=n)
+            .map(|i| {
+                let t = i as f64 / n.max(1) as f64 * std::f64::consts::TAU;
+                let (co, si) = (t.cos(), t.sin());
+                [
+                    c[0] + a[0] * co.signum() * co.abs().powf(2.0 / p),
+                    c[1] + a[1] * si.signum() * si.abs().powf(2.0 / p),
+                ]
+            })
+            .collect()
+    }
+
     /// SafeDiffuser's barrier value `h(p)`: negative inside, 0 on the boundary (not a distance).
     pub fn barrier(&self, p: [f64; 2]) -> f64 {
         match *self {

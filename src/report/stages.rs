@@ -35,18 +35,7 @@ fn stage_err(stage: &'static str) -> impl Fn(String) -> ReportError {
     move |message| ReportError::Stage { stage, message }
 }
 
-/// The processor's name from `/proc/cpuinfo`, or `unknown`.
-pub fn machine_name() -> String {
-    std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split(':').nth(1))
-                .map(|s| s.trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown".into())
-}
+pub use crate::io::machine_name;
 
 /// Loads the dataset at `path`, generating it with the default generator (4M rows, seed 0) when
 /// it is absent or `regenerate` is set.
