@@ -119,7 +119,10 @@ pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Resul
 
 /// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
 fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
-    set.boundary(256).into_iter().map(|p| (p[1], -p[0])).collect()
+    set.boundary(256)
+        .into_iter()
+        .map(|p| (p[1], -p[0]))
+        .collect()
 }
 
 fn draw<DB: DrawingBackend>(

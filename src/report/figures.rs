@@ -459,7 +459,10 @@ pub struct RouteMap<'a> {
 
 /// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
 fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
-    set.boundary(128).into_iter().map(|p| (p[1], -p[0])).collect()
+    set.boundary(128)
+        .into_iter()
+        .map(|p| (p[1], -p[0]))
+        .collect()
 }
 
 impl Figure for RouteMap<'_> {
