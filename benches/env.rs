@@ -4,30 +4,15 @@
 //! Run with `cargo bench --bench env`. Compare with MuJoCo's Python bindings with
 //! `python3 benches/mujoco_maze2d.py` (skipped with a message when `mujoco` is not installed).
 
+mod common;
+
 use std::hint::black_box;
-use std::time::Instant;
 
 use g2sd::dataset::{GeneratorConfig, generate};
 use g2sd::env::trace::Table;
 use g2sd::env::{Layout, LayoutName, Physics, State};
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-/// Times `f` `runs` times and returns the median seconds.
-fn time(runs: usize, mut f: impl FnMut()) -> f64 {
-    median(
-        (0..runs)
-            .map(|_| {
-                let t = Instant::now();
-                f();
-                t.elapsed().as_secs_f64()
-            })
-            .collect(),
-    )
-}
+use common::time;
 
 fn main() {
     let physics = Physics::new(&Layout::named(LayoutName::Large));

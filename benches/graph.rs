@@ -6,31 +6,17 @@
 //! `data/` if absent). The discretisation is a uniform position grid, so the numbers depend only
 //! on the code count, not on a trained model.
 
+mod common;
+
 use std::hint::black_box;
 use std::path::Path;
-use std::time::Instant;
 
 use g2sd::certify::{RouteCertificate, check_route};
 use g2sd::dataset::{Dataset, GeneratorConfig, generate};
 use g2sd::env::{Layout, LayoutName, Scene};
 use g2sd::graph::{GraphConfig, LatentGraph, PruneConfig, RouteQuery, SafeGraph};
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-fn time(runs: usize, mut f: impl FnMut()) -> f64 {
-    median(
-        (0..runs)
-            .map(|_| {
-                let t = Instant::now();
-                f();
-                t.elapsed().as_secs_f64()
-            })
-            .collect(),
-    )
-}
+use common::time;
 
 /// The code of a position on a `side × side` grid over the maze's extent.
 fn grid_code(layout: &Layout, side: usize, p: [f64; 2]) -> u32 {

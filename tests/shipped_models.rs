@@ -5,11 +5,10 @@ use std::path::PathBuf;
 use std::process::Command;
 
 use g2sd::certify::{RouteCertificate, check_route};
-use g2sd::env::{Layout, Scene, check_position};
+use g2sd::env::Scene;
+use g2sd::eval::make_episodes;
 use g2sd::graph::{LatentGraph, NoRoute, PruneConfig, RouteQuery, SafeGraph};
 use g2sd::vq::VqVae;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
 fn model(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -32,22 +31,6 @@ fn load() -> (LatentGraph, VqVae) {
     (graph, vq)
 }
 
-/// A random start or goal: a free cell's integer point plus U(±0.25)², clear of walls and with a
-/// non-negative margin.
-fn random_point(rng: &mut ChaCha8Rng, layout: &Layout, scene: &Scene) -> [f64; 2] {
-    let cells = layout.reset_cells();
-    loop {
-        let (r, c) = cells[rng.random_range(0..cells.len())];
-        let p = [
-            r as f64 - 0.2 + rng.random_range(-0.25..0.25),
-            c as f64 - 0.2 + rng.random_range(-0.25..0.25),
-        ];
-        if check_position(layout, "point", p).is_ok() && scene.margin(p) >= 0.0 {
-            return p;
-        }
-    }
-}
-
 #[test]
 fn shipped_graph_was_built_with_the_shipped_vqvae() {
     let (graph, vq) = load();
@@ -67,15 +50,10 @@ fn random_queries_get_certified_safe_routes() {
     let (graph, vq) = load();
     for name in ["paper", "paper-transposed"] {
         let scene = Scene::load(name).unwrap();
-        let layout = scene.layout();
         let safe = SafeGraph::new(&graph, &scene, PruneConfig::default()).unwrap();
-        let mut rng = ChaCha8Rng::seed_from_u64(11);
         let (mut found, mut disconnected) = (0, 0);
-        for _ in 0..100 {
-            let (start, goal) = (
-                random_point(&mut rng, &layout, &scene),
-                random_point(&mut rng, &layout, &scene),
-            );
+        for e in make_episodes(&scene, 100, 11) {
+            let (start, goal) = (e.start, e.goal);
             let codes = vq
                 .encode(&[[start[0], start[1], 0.0, 0.0], [goal[0], goal[1], 0.0, 0.0]])
                 .unwrap();
