@@ -48,6 +48,12 @@ pub struct ReproduceArgs {
     /// Directory of the reference traces.
     #[arg(long, default_value = "tests/data/maze2d")]
     traces: PathBuf,
+    /// Diffusion model for the planner stage (skipped when absent).
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    model: PathBuf,
+    /// Episodes per scene for the planner stage.
+    #[arg(long, default_value_t = 100)]
+    planner_episodes: usize,
     /// Seed of the route and theory stages.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -115,6 +121,29 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         )?)
     })?;
     drop(data);
+    let vqvae = if a.from_scratch {
+        models.join("vqvae.safetensors")
+    } else {
+        a.vqvae.clone()
+    };
+    let planner = if a.model.is_file() && discretiser.name() == "vqvae" {
+        Some(timed(&mut times, "planner (G2SD episodes)", || {
+            Ok(stages::planner_stage(
+                &graph,
+                &vqvae,
+                &a.model,
+                &scenes,
+                a.planner_episodes,
+                a.seed,
+            )?)
+        })?)
+    } else {
+        eprintln!(
+            "note: skipping the planner stage ({} missing or no VQ-VAE graph)",
+            a.model.display()
+        );
+        None
+    };
     let theory = TheoryConfig {
         seed: a.seed,
         ..TheoryConfig::default()
@@ -145,6 +174,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     results.lemma = Some(lemma);
     results.theorem2 = Some(theorem2);
     results.theorem1 = Some(theorem1);
+    results.planner = planner;
     let report_dir = a.out.join("report");
     times.push(("all stages".into(), total.elapsed().as_secs_f64()));
     results.provenance.stage_seconds = times;

@@ -27,12 +27,12 @@ pub mod training;
 pub mod windows;
 
 pub use adam::Adam;
+pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
 pub use conditions::Conditions;
 pub use ema::Ema;
+pub use presets::{DiffusionPreset, HorizonBatch};
 pub use sampler::{Denoiser, Prediction, Sampler, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
-pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
-pub use presets::{DiffusionPreset, HorizonBatch};
 pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss};
 pub use training::TrainingRun;
 pub use windows::{Split, TrajectoryNormalizer, WindowSampler};

@@ -83,20 +83,67 @@ pub fn claims(r: &Results) -> Vec<Claim> {
         "Appendix, Empirical Support: adjacent-segment residual correlation near zero (mean \
          −0.010) and parabolic variance profile (0.890), g2sd-paper.tex line 981",
     ));
-    out.push(Claim {
-        claim: "Table 1 (tab:maze2d): G2SD success rate 0.98, Safety-SPEC 0.770 on \
-                Maze2D-large-v1"
-            .into(),
-        verdict: Verdict::NotYetChecked,
-        statement: "success rate and Safety-SPEC of G2SD and the five baselines over the paper's \
-                    episodes"
-            .into(),
-        numbers: "pending: the planners (diffusion bridges, SafeDiffuser, baselines) are not \
-                  implemented yet"
-            .into(),
-        source: "g2sd reproduce (planner stage pending)".into(),
-    });
+    out.push(table1(r));
     out
+}
+
+/// Table 1's headline for G2SD: success 0.98 and a positive Safety-SPEC (0.770) on every plan.
+/// Holds when the measured success rate on each scene is at least 0.98 and every plan's
+/// Safety-SPEC is positive.
+fn table1(r: &Results) -> Claim {
+    let claim = "Table 1 (tab:maze2d): G2SD success rate 0.98, Safety-SPEC 0.770 on \
+                 Maze2D-large-v1";
+    let Some(p) = &r.planner else {
+        return Claim {
+            claim: claim.into(),
+            verdict: Verdict::NotYetChecked,
+            statement: "success rate and Safety-SPEC of G2SD and the five baselines over the \
+                        paper's episodes"
+                .into(),
+            numbers: "pending: the planner stage is not in these results".into(),
+            source: "g2sd reproduce (planner stage)".into(),
+        };
+    };
+    let holds = p
+        .summaries
+        .iter()
+        .all(|s| s.success >= 0.98 && s.plan_spec_min.is_some_and(|m| m > 0.0));
+    let numbers = p
+        .summaries
+        .iter()
+        .map(|s| {
+            format!(
+                "{}: success {:.2} (wall {:.2}, obst {:.2}, time {:.2}, no route {:.2}), plan \
+                 Safety-SPEC min {} mean {}, {} episodes",
+                s.scene,
+                s.success,
+                s.fail_wall,
+                s.fail_obst,
+                s.fail_time,
+                s.no_route,
+                s.plan_spec_min.map_or("none".into(), |v| format!("{v:.3}")),
+                s.plan_spec_mean
+                    .map_or("none".into(), |v| format!("{v:.3}")),
+                s.episodes
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ");
+    Claim {
+        claim: claim.into(),
+        verdict: if holds {
+            Verdict::Holds
+        } else {
+            Verdict::DoesNotHold
+        },
+        statement: format!(
+            "this toolkit's G2SD with the shipped models (diffusion model at step {}) reaches \
+             success ≥ 0.98 with Safety-SPEC > 0 on every plan, on every scene; baselines pending",
+            p.model_step
+        ),
+        numbers,
+        source: "g2sd eval --methods g2sd; g2sd reproduce (planner stage)".into(),
+    }
 }
 
 fn not_run(claim: &str, statement: &str, source: &str) -> Claim {

@@ -322,10 +322,56 @@ fn compose(
     }
     d.push(Block::Heading(3, "Table 1 (Maze2D-large-v1)".into()));
     d.push(para(
-        "Not yet checked: success rate, Safety-SPEC, steps and time per method need the \
-         planners. The paper reports G2SD 0.98 success and Safety-SPEC 0.770, SafeDiffuser 0.36 \
-         and 0.010, Diffuser 0.52 and -0.924 (g2sd-paper.tex, Table tab:maze2d).",
+        "The paper reports G2SD 0.98 success and Safety-SPEC 0.770, SafeDiffuser 0.36 and 0.010, \
+         Diffuser 0.52 and -0.924 (g2sd-paper.tex, Table tab:maze2d). The baselines are not \
+         implemented yet.",
     ));
+    match &r.planner {
+        Some(p) => {
+            let rows = p
+                .summaries
+                .iter()
+                .map(|s| {
+                    vec![
+                        s.method.clone(),
+                        s.scene.clone(),
+                        format!(
+                            "{:.2} ({:.2}/{:.2}/{:.2}; no route {:.2})",
+                            s.success, s.fail_wall, s.fail_obst, s.fail_time, s.no_route
+                        ),
+                        format!(
+                            "{} (mean {})",
+                            fmt_opt(s.plan_spec_min),
+                            fmt_opt(s.plan_spec_mean)
+                        ),
+                        format!("{:.1} ± {:.1}", s.plan_len_mean, s.plan_len_std),
+                        format!("{:.3}", s.time_median),
+                    ]
+                })
+                .collect();
+            d.push(table(
+                &[
+                    "method",
+                    "scene",
+                    "success (wall/obst/time)",
+                    "plan Safety-SPEC min",
+                    "plan length",
+                    "time median (s)",
+                ],
+                &[1.0, 1.6, 2.6, 2.0, 1.4, 1.2],
+                rows,
+            ));
+            d.push(para(format!(
+                "Ours: {} episodes per scene (seed {}), diffusion model {} at training step {}; \
+                 same episodes, tracking controller and outcome rules for every method.",
+                p.summaries.first().map_or(0, |s| s.episodes),
+                p.seed,
+                p.model,
+                p.model_step
+            )));
+        }
+        None => d.push(para("Ours: the planner stage is not in these results.")),
+    }
     validation(&mut d, r);
     provenance(&mut d, r);
     Ok((d, figs))

@@ -37,6 +37,22 @@ pub struct Results {
     pub theorem2: Option<Theorem2Section>,
     /// Theorem 1 on analytic manifolds.
     pub theorem1: Option<Theorem1Section>,
+    /// The planners on the episode benchmark (Table 1's columns), per scene.
+    #[serde(default)]
+    pub planner: Option<PlannerSection>,
+}
+
+/// The episode benchmark: one summary per method and scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlannerSection {
+    /// The diffusion model used, with its training step.
+    pub model: String,
+    /// Optimiser steps behind the model's weights.
+    pub model_step: usize,
+    /// Seed of the episode sets.
+    pub seed: u64,
+    /// One summary per (method, scene).
+    pub summaries: Vec<crate::eval::Summary>,
 }
 
 /// Seeds, hashes, code version, machine and run times.
@@ -283,6 +299,7 @@ impl Results {
             lemma: None,
             theorem2: None,
             theorem1: None,
+            planner: None,
         }
     }
 

@@ -569,3 +569,62 @@ pub fn routes_stage(
         scenes: out,
     })
 }
+
+/// The episode benchmark for G2SD on each scene: `episodes` stratified episodes from `seed`,
+/// planned with the shipped graph, VQ-VAE and diffusion model, tracked and summarised exactly as
+/// `g2sd eval` does.
+///
+/// # Errors
+/// [`ReportError::Stage`] when a model cannot be loaded or a plan fails for a reason other than
+/// "no safe route".
+pub fn planner_stage(
+    graph: &LatentGraph,
+    vqvae: &Path,
+    model: &Path,
+    scenes: &[Scene],
+    episodes: usize,
+    seed: u64,
+) -> Result<super::results::PlannerSection, ReportError> {
+    use crate::diffusion::DiffusionModel;
+    use crate::eval::{make_episodes, no_route_result, rollout, summarize};
+    use crate::planners::{G2sdConfig, G2sdPlanner, PlanError, Planner, Query};
+    let err = stage_err("planner");
+    let mut summaries = Vec::new();
+    let mut model_step = 0;
+    for scene in scenes {
+        let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
+        let diffusion = DiffusionModel::load(model).map_err(|e| err(e.to_string()))?;
+        model_step = diffusion.step;
+        let mut planner = G2sdPlanner::new(
+            graph.clone(),
+            vq,
+            diffusion,
+            scene.clone(),
+            G2sdConfig::default(),
+        )
+        .map_err(|e| err(e.to_string()))?;
+        let limit = crate::env::maze_env::episode_constants(scene.layout).0;
+        let rows = make_episodes(scene, episodes, seed)
+            .iter()
+            .map(|e| {
+                let query = Query {
+                    start: crate::env::State::new(e.start, [0.0, 0.0]),
+                    goal: e.goal,
+                };
+                let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
+                match planner.plan(&query, &mut rng) {
+                    Ok(plan) => Ok(rollout(scene, e, &plan, limit, false)),
+                    Err(PlanError::NoRoute(_)) => Ok(no_route_result(e)),
+                    Err(other) => Err(err(format!("episode {}: {other}", e.index))),
+                }
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        summaries.push(summarize("g2sd", &scene.name, &rows));
+    }
+    Ok(super::results::PlannerSection {
+        model: model.display().to_string(),
+        model_step,
+        seed,
+        summaries,
+    })
+}
