@@ -182,6 +182,7 @@ fn g2sd_plans_are_stitched_bridges_between_route_anchors() {
     let config = G2sdConfig {
         segment_len: 8,
         prune: PruneConfig::default(),
+        ..G2sdConfig::default()
     };
     let mut planner =
         G2sdPlanner::new(m.graph.clone(), m.vq, m.model, scene.clone(), config).unwrap();

@@ -17,7 +17,7 @@ use g2sd::eval::{
 };
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
-use g2sd::planners::{G2sdConfig, G2sdPlanner, PlanError, Planner, Query};
+use g2sd::planners::{G2sdConfig, G2sdPlanner, Grounding, PlanError, Planner, Query};
 
 use super::env::parse_pair;
 use super::graph::{PruneArgs, check_query_point, load_graph_and_vqvae};
@@ -38,6 +38,9 @@ pub struct ModelArgs {
     /// G2SD segment length N.
     #[arg(long, default_value_t = 32)]
     segment_len: usize,
+    /// How G2SD grounds interior route nodes: prototype (the paper's D(z)) or member-mean.
+    #[arg(long, default_value = "prototype")]
+    grounding: String,
     #[command(flatten)]
     prune: PruneArgs,
 }
@@ -106,9 +109,15 @@ fn make_planner(method: &str, scene: &Scene, m: &ModelArgs) -> anyhow::Result<Bo
         "g2sd" => {
             let (graph, vq) = load_graph_and_vqvae(&m.graph, &m.vqvae)?;
             let model = DiffusionModel::load(&m.model)?;
+            let grounding = match m.grounding.as_str() {
+                "prototype" => Grounding::Prototype,
+                "member-mean" => Grounding::MemberMean,
+                other => bail!("unknown grounding {other:?}; use prototype or member-mean"),
+            };
             let config = G2sdConfig {
                 segment_len: m.segment_len,
                 prune: m.prune.config()?,
+                grounding,
             };
             Ok(Box::new(G2sdPlanner::new(
                 graph,

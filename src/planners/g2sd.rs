@@ -4,7 +4,8 @@
 //!
 //! Grounding (a documented choice): the first anchor is the query's start state itself, the last
 //! is the goal with zero velocity, and the interior anchors are the decoded prototypes `D(z)` of
-//! the route's interior nodes. A route of `M + 1` nodes gives `M` segments of `N` states each and
+//! the route's interior nodes ([`Grounding::Prototype`], the default) or, as an ablation, the
+//! mean of each node's member states ([`Grounding::MemberMean`]). A route of `M + 1` nodes gives `M` segments of `N` states each and
 //! a plan of `M(N − 1) + 1` states; a one-node route (start and goal in the same node) gives one
 //! segment from the start to the goal.
 
@@ -20,6 +21,17 @@ use crate::graph::{LatentGraph, PruneConfig, RouteQuery, SafeGraph};
 use crate::nn::TemporalUnet;
 use crate::vq::VqVae;
 
+/// Which state represents an interior route node.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Grounding {
+    /// The decoded prototype `D(z)` (the paper's representative state).
+    #[default]
+    Prototype,
+    /// The mean of the node's member states in the dataset.
+    MemberMean,
+}
+
 /// Settings of the G2SD planner.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct G2sdConfig {
@@ -27,6 +39,8 @@ pub struct G2sdConfig {
     pub segment_len: usize,
     /// Safety pruning.
     pub prune: PruneConfig,
+    /// How interior route nodes are grounded.
+    pub grounding: Grounding,
 }
 
 impl Default for G2sdConfig {
@@ -34,6 +48,7 @@ impl Default for G2sdConfig {
         Self {
             segment_len: 32,
             prune: PruneConfig::default(),
+            grounding: Grounding::Prototype,
         }
     }
 }
@@ -133,7 +148,11 @@ impl Planner for G2sdPlanner {
         let mut anchors = vec![s];
         let interior = route.nodes.len().saturating_sub(2);
         for &n in route.nodes.iter().skip(1).take(interior) {
-            anchors.push(self.graph.nodes[n as usize].prototype);
+            let node = &self.graph.nodes[n as usize];
+            anchors.push(match self.config.grounding {
+                Grounding::Prototype => node.prototype,
+                Grounding::MemberMean => node.mean,
+            });
         }
         anchors.push(goal);
         let routing = t0.elapsed().as_secs_f64();

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::env::State;
 use crate::graph::{NoRoute, Route};
 
-pub use g2sd::{G2sdConfig, G2sdPlanner};
+pub use g2sd::{G2sdConfig, G2sdPlanner, Grounding};
 
 /// A planning query.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
