@@ -173,7 +173,8 @@ impl ParamStore {
             .collect()
     }
 
-    /// Writes the parameters to a safetensors file under their names, with `metadata` in the header.
+    /// Writes the parameters to a safetensors file under their names, with `metadata` in the header,
+    /// atomically (a temporary file renamed into place).
     ///
     /// # Errors
     /// [`NnError::Io`] if the file cannot be written.
@@ -184,10 +185,13 @@ impl ParamStore {
             .cloned()
             .zip(self.vars.iter().map(|v| v.as_tensor().detach()))
             .collect();
-        safetensors::serialize_to_file(tensors, Some(metadata), path).map_err(|e| NnError::Io {
+        let io = |message: String| NnError::Io {
             path: path.display().to_string(),
-            message: e.to_string(),
-        })
+            message,
+        };
+        let bytes =
+            safetensors::serialize(tensors, Some(metadata)).map_err(|e| io(e.to_string()))?;
+        crate::io::write_atomic(path, &bytes).map_err(|e| io(e.to_string()))
     }
 
     /// Reads a checkpoint written by [`ParamStore::save`] (or a PyTorch state dict exported to
