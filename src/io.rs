@@ -59,6 +59,75 @@ pub fn code_version() -> String {
     }
 }
 
+/// Named flat `f32` tensors: `(name, shape, values)`, the content of every g2sd checkpoint.
+pub type NamedF32 = Vec<(String, Vec<usize>, Vec<f32>)>;
+
+/// Serialises named `f32` tensors and string metadata into safetensors bytes.
+///
+/// # Errors
+/// A message when a shape does not match its values.
+pub fn f32_safetensors(
+    tensors: &NamedF32,
+    meta: std::collections::HashMap<String, String>,
+) -> Result<Vec<u8>, String> {
+    use safetensors::{Dtype, tensor::TensorView};
+    let bytes: Vec<Vec<u8>> = tensors
+        .iter()
+        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
+        .collect();
+    let views = tensors
+        .iter()
+        .zip(&bytes)
+        .map(|((n, shape, _), b)| {
+            TensorView::new(Dtype::F32, shape.clone(), b).map(|v| (n.clone(), v))
+        })
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| e.to_string())?;
+    safetensors::serialize(views, Some(meta)).map_err(|e| e.to_string())
+}
+
+/// Parses safetensors bytes holding only `f32` tensors, checking that the metadata's `format` is
+/// `format`; returns the metadata and the tensors in file order. `retrain` ends the messages about
+/// truncated files (how to make the file again).
+///
+/// # Errors
+/// A message for a truncated or damaged file, another format, or a non-`f32` tensor.
+pub fn read_f32_safetensors(
+    bytes: &[u8],
+    format: &str,
+    retrain: &str,
+) -> Result<(std::collections::HashMap<String, String>, NamedF32), String> {
+    use safetensors::{Dtype, SafeTensors};
+    let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| {
+        format!("not a readable safetensors file ({e}); it may be truncated: {retrain}")
+    })?;
+    let meta = header.metadata().clone().unwrap_or_default();
+    if meta.get("format").map(String::as_str) != Some(format) {
+        return Err(format!(
+            "metadata format is {:?}, expected {format:?}: not this kind of g2sd file",
+            meta.get("format")
+        ));
+    }
+    let st = SafeTensors::deserialize(bytes)
+        .map_err(|e| format!("damaged tensor data ({e}); it may be truncated: {retrain}"))?;
+    let mut tensors = Vec::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != Dtype::F32 {
+            return Err(format!(
+                "tensor {name:?} is {:?}, expected F32",
+                view.dtype()
+            ));
+        }
+        let data: Vec<f32> = view
+            .data()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        tensors.push((name, view.shape().to_vec(), data));
+    }
+    Ok((meta, tensors))
+}
+
 /// The processor's name from `/proc/cpuinfo`, or `unknown`: recorded with every benchmark and
 /// report so figures name the machine that produced them.
 pub fn machine_name() -> String {

@@ -17,8 +17,6 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
-use safetensors::tensor::TensorView;
-use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
 
 use super::{DiffusionError, DiffusionPreset, Sampler, Schedule, TrajectoryNormalizer};
@@ -40,7 +38,7 @@ pub struct CurvePoint {
 }
 
 /// Named flat tensors: `(name, shape, values)`.
-pub(crate) type Named = Vec<(String, Vec<usize>, Vec<f32>)>;
+pub(crate) type Named = crate::io::NamedF32;
 
 pub(crate) fn fail(path: &Path, message: impl Into<String>) -> DiffusionError {
     DiffusionError::Checkpoint {
@@ -80,19 +78,7 @@ pub(crate) fn write_file(
     let hash = content_hash(&meta, tensors);
     meta.insert("content_hash".into(), hash.clone());
     meta.insert("code_version".into(), crate::io::code_version());
-    let bytes: Vec<Vec<u8>> = tensors
-        .iter()
-        .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-        .collect();
-    let views = tensors
-        .iter()
-        .zip(&bytes)
-        .map(|((n, shape, _), b)| {
-            TensorView::new(Dtype::F32, shape.clone(), b).map(|v| (n.clone(), v))
-        })
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| fail(path, e.to_string()))?;
-    let out = safetensors::serialize(views, Some(meta)).map_err(|e| fail(path, e.to_string()))?;
+    let out = crate::io::f32_safetensors(tensors, meta).map_err(|e| fail(path, e))?;
     write_atomic(path, &out).map_err(|e| fail(path, format!("cannot write: {e}")))?;
     Ok(hash)
 }
@@ -104,43 +90,8 @@ pub(crate) fn read_file(
     retrain: &str,
 ) -> Result<(HashMap<String, String>, Named), DiffusionError> {
     let bytes = std::fs::read(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
-        fail(
-            path,
-            format!("not a readable safetensors file ({e}); it may be truncated: {retrain}"),
-        )
-    })?;
-    let meta = header.metadata().clone().unwrap_or_default();
-    if meta.get("format").map(String::as_str) != Some(format) {
-        return Err(fail(
-            path,
-            format!(
-                "metadata format is {:?}, expected {format:?}: not this kind of g2sd checkpoint",
-                meta.get("format")
-            ),
-        ));
-    }
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| {
-        fail(
-            path,
-            format!("damaged tensor data ({e}); it may be truncated: {retrain}"),
-        )
-    })?;
-    let mut tensors = Vec::new();
-    for (name, view) in st.tensors() {
-        if view.dtype() != Dtype::F32 {
-            return Err(fail(
-                path,
-                format!("tensor {name:?} is {:?}, expected F32", view.dtype()),
-            ));
-        }
-        let data: Vec<f32> = view
-            .data()
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        tensors.push((name, view.shape().to_vec(), data));
-    }
+    let (meta, tensors) =
+        crate::io::read_f32_safetensors(&bytes, format, retrain).map_err(|e| fail(path, e))?;
     let hash = content_hash(&meta, &tensors);
     if meta.get("content_hash") != Some(&hash) {
         return Err(fail(

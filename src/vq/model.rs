@@ -4,7 +4,6 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{D, DType, Device, Tensor};
-use safetensors::{Dtype, SafeTensors, tensor::TensorView};
 use serde::{Deserialize, Serialize};
 
 use super::{LimitsNormalizer, VqError};
@@ -347,18 +346,6 @@ impl VqVae {
             message,
         };
         let values = self.named_values()?;
-        let bytes: Vec<Vec<u8>> = values
-            .iter()
-            .map(|(_, _, v)| v.iter().flat_map(|x| x.to_le_bytes()).collect())
-            .collect();
-        let views = values
-            .iter()
-            .zip(&bytes)
-            .map(|((n, shape, _), b)| {
-                TensorView::new(Dtype::F32, shape.clone(), b).map(|v| (n.clone(), v))
-            })
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| fail(e.to_string()))?;
         let hash = self.content_hash()?;
         let mut meta: HashMap<String, String> = HashMap::new();
         meta.insert("format".into(), VQ_FORMAT.into());
@@ -376,7 +363,7 @@ impl VqVae {
         for (k, v) in extra {
             meta.insert((*k).into(), v.clone());
         }
-        let out = safetensors::serialize(views, Some(meta)).map_err(|e| fail(e.to_string()))?;
+        let out = crate::io::f32_safetensors(&values, meta).map_err(fail)?;
         write_atomic(path, &out).map_err(|e| fail(e.to_string()))?;
         Ok(hash)
     }
@@ -392,18 +379,9 @@ impl VqVae {
             message,
         };
         let bytes = std::fs::read(path).map_err(|e| fail(e.to_string()))?;
-        let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| {
-            fail(format!(
-                "not a readable safetensors file ({e}); it may be truncated: retrain with `g2sd train vqvae`"
-            ))
-        })?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        if meta.get("format").map(String::as_str) != Some(VQ_FORMAT) {
-            return Err(fail(format!(
-                "metadata format is {:?}, expected {VQ_FORMAT:?}: not a g2sd VQ-VAE checkpoint",
-                meta.get("format")
-            )));
-        }
+        let (meta, named) =
+            crate::io::read_f32_safetensors(&bytes, VQ_FORMAT, "retrain with `g2sd train vqvae`")
+                .map_err(fail)?;
         let parse = |key: &str| {
             meta.get(key)
                 .ok_or_else(|| fail(format!("metadata {key:?} is missing")))
@@ -412,22 +390,9 @@ impl VqVae {
             .map_err(|e| fail(format!("metadata \"config\": {e}")))?;
         let normalizer: LimitsNormalizer = serde_json::from_str(parse("normalizer")?)
             .map_err(|e| fail(format!("metadata \"normalizer\": {e}")))?;
-        let st = SafeTensors::deserialize(&bytes)
-            .map_err(|e| fail(format!("damaged tensor data ({e})")))?;
         let mut tensors = HashMap::new();
-        for (name, view) in st.tensors() {
-            if view.dtype() != Dtype::F32 {
-                return Err(fail(format!(
-                    "tensor {name:?} is {:?}, expected F32",
-                    view.dtype()
-                )));
-            }
-            let data: Vec<f32> = view
-                .data()
-                .chunks_exact(4)
-                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-                .collect();
-            tensors.insert(name, Tensor::from_vec(data, view.shape(), &Device::Cpu)?);
+        for (name, shape, data) in named {
+            tensors.insert(name, Tensor::from_vec(data, shape, &Device::Cpu)?);
         }
         let params = ParamStore::from_map(&config.specs(), tensors)?;
         let model = Self {
