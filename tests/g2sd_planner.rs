@@ -19,6 +19,7 @@ fn plan_of(states: Vec<[f64; 4]>) -> Plan {
         states,
         route: None,
         timings: PhaseTimings::default(),
+        safety: None,
     }
 }
 

@@ -17,7 +17,10 @@ use g2sd::eval::{
 };
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
-use g2sd::planners::{G2sdConfig, G2sdPlanner, Grounding, PlanError, Planner, Query};
+use g2sd::planners::{
+    DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, Grounding, PlanError, Planner,
+    Query, SafetyMethod,
+};
 
 use super::env::parse_pair;
 use super::graph::{PruneArgs, check_query_point, load_graph_and_vqvae};
@@ -38,6 +41,9 @@ pub struct ModelArgs {
     /// G2SD segment length N.
     #[arg(long, default_value_t = 32)]
     segment_len: usize,
+    /// Plan horizon H of Diffuser and its safety variants.
+    #[arg(long, default_value_t = DIFFUSER_HORIZON)]
+    horizon: usize,
     /// How G2SD grounds interior route nodes: prototype (the paper's D(z)) or member-mean.
     #[arg(long, default_value = "prototype")]
     grounding: String,
@@ -79,7 +85,8 @@ pub struct PlanArgs {
 /// Arguments of `eval`.
 #[derive(Debug, Args)]
 pub struct EvalArgs {
-    /// Comma-separated planners.
+    /// Comma-separated planners, or `all` (Diffuser, Truncated, CG, SafeDiffuser RoS and ReS,
+    /// G2SD).
     #[arg(long, default_value = "g2sd")]
     methods: String,
     /// Episodes.
@@ -102,7 +109,51 @@ pub struct EvalArgs {
 }
 
 /// The planners `plan` and `eval` know.
-pub const METHODS: [&str; 1] = ["g2sd"];
+pub const METHODS: [&str; 9] = [
+    "g2sd",
+    "diffuser",
+    "truncated",
+    "truncated-all",
+    "cg",
+    "safediffuser",
+    "safediffuser-qp",
+    "safediffuser-res",
+    "safediffuser-res-qp",
+];
+
+/// What `--methods all` runs: the paper's Table 1 rows (and SafeDiffuser's ReS variant).
+pub const ALL_METHODS: [&str; 6] = [
+    "diffuser",
+    "truncated",
+    "cg",
+    "safediffuser",
+    "safediffuser-res",
+    "g2sd",
+];
+
+/// The method list of `--methods`, with `all` expanded.
+fn method_list(spec: &str) -> anyhow::Result<Vec<String>> {
+    let mut out = Vec::new();
+    for m in spec.split(',').map(str::trim).filter(|m| !m.is_empty()) {
+        if m == "all" {
+            out.extend(ALL_METHODS.iter().map(|s| s.to_string()));
+        } else if METHODS.contains(&m) {
+            out.push(m.to_string());
+        } else {
+            bail!(
+                "unknown method {m:?}; available: all, {}",
+                METHODS.join(", ")
+            );
+        }
+    }
+    if out.is_empty() {
+        bail!(
+            "--methods names no method; use all or some of {}",
+            METHODS.join(", ")
+        );
+    }
+    Ok(out)
+}
 
 fn make_planner(method: &str, scene: &Scene, m: &ModelArgs) -> anyhow::Result<Box<dyn Planner>> {
     match method {
@@ -127,10 +178,18 @@ fn make_planner(method: &str, scene: &Scene, m: &ModelArgs) -> anyhow::Result<Bo
                 config,
             )?))
         }
-        other => bail!(
-            "unknown method {other:?}; available: {}",
-            METHODS.join(", ")
-        ),
+        other => match SafetyMethod::from_name(other) {
+            Some(safety) => {
+                let model = DiffusionModel::load(&m.model)?;
+                Ok(Box::new(DiffuserPlanner::new(
+                    model, scene, safety, m.horizon,
+                )?))
+            }
+            None => bail!(
+                "unknown method {other:?}; available: {}",
+                METHODS.join(", ")
+            ),
+        },
     }
 }
 
@@ -295,12 +354,8 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
     let episodes = make_episodes(&scene, a.episodes, a.seed);
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
     let mut all = Vec::new();
-    for method in a
-        .methods
-        .split(',')
-        .map(str::trim)
-        .filter(|m| !m.is_empty())
-    {
+    for method in method_list(&a.methods)? {
+        let method = method.as_str();
         let mut planner = make_planner(method, &scene, &a.models)?;
         let bar = progress_bar(episodes.len() as u64, "episodes");
         let mut rows = Vec::with_capacity(episodes.len());

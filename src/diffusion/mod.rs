@@ -75,6 +75,9 @@ pub enum DiffusionError {
         /// What is wrong and how to fix it.
         message: String,
     },
+    /// A sampler step hook (a safety operation) failed.
+    #[error("{0}")]
+    Hook(String),
     /// An error from the network.
     #[error(transparent)]
     Nn(#[from] NnError),

@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Episode;
 use crate::env::{MazeEnv, Scene, State};
-use crate::planners::{PhaseTimings, Plan};
+use crate::planners::{PhaseTimings, Plan, SafetyStats};
 
 /// How an episode ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -41,6 +41,9 @@ pub struct EpisodeResult {
     pub exec_spec: Option<f64>,
     /// Planning time per phase.
     pub timings: PhaseTimings,
+    /// Counts of the planner's per-step safety operation, if it has one.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub safety: Option<SafetyStats>,
     /// The executed positions, for pictures.
     #[serde(skip_serializing_if = "Vec::is_empty", default)]
     pub trajectory: Vec<[f64; 2]>,
@@ -123,6 +126,7 @@ pub fn rollout(
         plan_spec: Some(plan_spec),
         exec_spec: Some(exec_spec),
         timings: plan.timings,
+        safety: plan.safety,
         trajectory: if keep_trajectory {
             trajectory
         } else {
@@ -170,6 +174,9 @@ pub struct Summary {
     pub time_mean: f64,
     /// Mean routing / sampling / stitching time (s).
     pub phase_means: PhaseTimings,
+    /// The safety operation's counts summed over all plans (planners with one).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub safety_total: Option<SafetyStats>,
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -221,6 +228,10 @@ pub fn summarize(method: &str, scene: &str, results: &[EpisodeResult]) -> Summar
             stitching: phase(|t| t.stitching),
             total: phase(|t| t.total),
         },
+        safety_total: planned.iter().filter_map(|r| r.safety).reduce(|mut a, b| {
+            a.add(&b);
+            a
+        }),
     }
 }
 
@@ -235,6 +246,7 @@ pub fn no_route_result(episode: &Episode) -> EpisodeResult {
         plan_spec: None,
         exec_spec: None,
         timings: PhaseTimings::default(),
+        safety: None,
         trajectory: Vec::new(),
     }
 }

@@ -204,6 +204,7 @@ impl Planner for G2sdPlanner {
                 stitching,
                 total: t0.elapsed().as_secs_f64(),
             },
+            safety: None,
         })
     }
 }

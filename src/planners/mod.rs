@@ -6,14 +6,26 @@
 //! the time spent in each phase. "No safe route" is reported as [`PlanError::NoRoute`], which the
 //! evaluation counts separately from failures.
 
+pub mod barrier;
+pub mod diffuser;
 pub mod g2sd;
+pub mod guidance;
+pub mod safediffuser;
+pub mod safety;
+pub mod truncated;
 
 use serde::{Deserialize, Serialize};
 
 use crate::env::State;
 use crate::graph::{NoRoute, Route};
 
+pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
+pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
 pub use g2sd::{G2sdConfig, G2sdPlanner, Grounding};
+pub use safediffuser::{
+    Invariance, InvarianceFilter, ProjectionQp, QpFailure, QpSolution, QpSolver,
+};
+pub use safety::{SafetyFilter, SafetyStats};
 
 /// A planning query.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -50,6 +62,8 @@ pub struct Plan {
     pub route: Option<Route>,
     /// Time per phase.
     pub timings: PhaseTimings,
+    /// Counts of the per-step safety operation, for planners that have one.
+    pub safety: Option<SafetyStats>,
 }
 
 /// Why a planner produced no plan.

@@ -1,0 +1,417 @@
+//! SafeDiffuser's invariance filters (baselines spec §3.3–3.4): at every denoising step, each
+//! waypoint's position increment is replaced by the solution of a small QP that keeps the
+//! linearised, robust barrier condition of every unsafe set.
+//!
+//! With `z` the waypoint's normalised position in the step **input** `x_t`, `ū` the sampler's
+//! increment `z(x_{t−1}) − z(x_t)`, and per set `i` the robust barrier `h̃_i = h_i(z) − 0.01`:
+//!
+//! - **RoS** (robust-safe, the default): `min ½‖u − ū‖²` subject to `∇h_i(z)·u + h̃_i ≥ 0`;
+//! - **ReS** (relaxed-safe): decision `(u, r)`, `min ½‖u − ū‖² + ½‖r‖²` subject to
+//!   `∇h_i(z)·u + h̃_i − w(t)·r_i ≥ 0`, with `w(t) = 100` for `t ≥ 10` and 0 after, so the
+//!   constraints are nearly free early and hard for the last ten steps.
+//!
+//! The new position is `z + u*`; the other columns are the sampler's. Both are QPs of the form
+//! `min ½‖x − x̄‖²` s.t. `G x ≤ b` ([`ProjectionQp`]), solved either exactly by the closed form of
+//! the original code (KKT case analysis, at most two constraints: [`QpSolver::ClosedForm`]) or by
+//! clarabel's interior-point method, which takes any number of constraints
+//! ([`QpSolver::Clarabel`]). Where the reference increment already satisfies every constraint it is
+//! the optimum, and both solvers return it without further work. Clarabel's status is never
+//! ignored: reduced accuracy is counted, infeasibility or an iteration limit aborts the plan with
+//! the step and waypoint named.
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, SolverStatus, SupportedConeT,
+};
+use serde::{Deserialize, Serialize};
+
+use super::barrier::NormalizedBarrier;
+use super::safety::{SafetyFilter, SafetyStats, Waypoints};
+use crate::diffusion::{DiffusionError, StepHook, StepView};
+
+/// The robust term subtracted from every barrier ("robust term 09/25" of the original).
+pub const ROBUST_MARGIN: f64 = 0.01;
+/// ReS's relaxation weight while `t ≥ RELAX_UNTIL`.
+pub const RELAX_WEIGHT: f64 = 100.0;
+/// ReS relaxes the constraints for `t ≥ RELAX_UNTIL` and enforces them below.
+pub const RELAX_UNTIL: usize = 10;
+
+/// Which SafeDiffuser variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Invariance {
+    /// RoS, the robust-safe diffuser (the original's default, `invariance_cf`).
+    Robust,
+    /// ReS, the relaxed-safe diffuser (`invariance_relax_cf`).
+    Relaxed,
+}
+
+/// How the per-waypoint QP is solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QpSolver {
+    /// The original's exact closed form (at most two constraints).
+    ClosedForm,
+    /// Clarabel's interior-point method (any number of constraints).
+    Clarabel,
+}
+
+/// `min ½‖x − x̄‖²` subject to `G x ≤ b`: the Euclidean projection of `x̄` onto a polyhedron.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ProjectionQp {
+    /// The point projected, `x̄`.
+    pub reference: Vec<f64>,
+    /// The constraint rows `g_i` of `G`.
+    pub rows: Vec<Vec<f64>>,
+    /// The bounds `b_i`.
+    pub bounds: Vec<f64>,
+}
+
+/// A QP solution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QpSolution {
+    /// The minimiser.
+    pub x: Vec<f64>,
+    /// Whether some constraint is active at the solution (a non-zero multiplier).
+    pub active: bool,
+    /// The solver accepted a solution of reduced accuracy.
+    pub reduced_accuracy: bool,
+    /// The numerical solver ran (false when the reference point was already feasible).
+    pub solver_called: bool,
+}
+
+/// Why a QP has no usable solution.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum QpFailure {
+    /// The constraints cannot all hold (for instance a zero gradient at a set's centre with a
+    /// violated barrier: SafeDiffuser's "local trap").
+    #[error("the QP is infeasible: {0}")]
+    Infeasible(String),
+    /// The solver stopped without a solution.
+    #[error("the QP solver stopped with status {0}")]
+    Solver(String),
+    /// The problem is outside what the solver handles.
+    #[error("{0}")]
+    Unsupported(String),
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+impl ProjectionQp {
+    /// The slacks `b_i − g_i·x̄` at the reference point (negative where it violates).
+    pub fn reference_slacks(&self) -> Vec<f64> {
+        self.rows
+            .iter()
+            .zip(&self.bounds)
+            .map(|(g, b)| b - dot(g, &self.reference))
+            .collect()
+    }
+
+    fn unchanged(&self) -> QpSolution {
+        QpSolution {
+            x: self.reference.clone(),
+            active: false,
+            reduced_accuracy: false,
+            solver_called: false,
+        }
+    }
+
+    fn step(&self, multipliers: &[f64]) -> QpSolution {
+        let mut x = self.reference.clone();
+        for (g, &l) in self.rows.iter().zip(multipliers) {
+            for (xi, gi) in x.iter_mut().zip(g) {
+                *xi += l * gi;
+            }
+        }
+        QpSolution {
+            x,
+            active: multipliers.iter().any(|&l| l != 0.0),
+            reduced_accuracy: false,
+            solver_called: true,
+        }
+    }
+
+    /// Solves with the selected solver, returning the reference point untouched when it is
+    /// feasible.
+    ///
+    /// # Errors
+    /// See [`ProjectionQp::solve_closed_form`] and [`ProjectionQp::solve_clarabel`].
+    pub fn solve(&self, solver: QpSolver) -> Result<QpSolution, QpFailure> {
+        if self.reference_slacks().iter().all(|&q| q >= 0.0) {
+            return Ok(self.unchanged());
+        }
+        match solver {
+            QpSolver::ClosedForm => self.solve_closed_form(),
+            QpSolver::Clarabel => self.solve_clarabel(),
+        }
+    }
+
+    /// The original code's closed form: with `q_i` the reference slacks, `G_ij = g_i·g_j`,
+    /// `w_i = min(q_i, 0)`: if `G₁₂w₂ < G₂₂q₁`, only constraint 2 may be active
+    /// (`λ = (0, w₂/G₂₂)`); else if `G₁₂w₁ < G₁₁q₂`, only constraint 1 (`λ = (w₁/G₁₁, 0)`); else both,
+    /// `λ₁ = min(G₂₂q₁ − G₁₂q₂, 0)/det`, `λ₂ = min(G₁₁q₂ − G₁₂q₁, 0)/det`; then `x = x̄ + Σλ_i g_i`.
+    /// One constraint is the first branch with `G₁₂ = 0`. A constraint with a zero row is
+    /// dropped when it holds.
+    ///
+    /// # Errors
+    /// [`QpFailure::Unsupported`] for more than two constraints; [`QpFailure::Infeasible`] for a
+    /// violated constraint with a zero row, or two parallel active constraints that cannot both
+    /// hold.
+    pub fn solve_closed_form(&self) -> Result<QpSolution, QpFailure> {
+        let q = self.reference_slacks();
+        // Rows that are identically zero: the constraint is 0 ≤ b_i.
+        let mut live = Vec::new();
+        for (i, g) in self.rows.iter().enumerate() {
+            if g.iter().all(|&v| v == 0.0) {
+                if self.bounds[i] < 0.0 {
+                    return Err(QpFailure::Infeasible(format!(
+                        "constraint {i} has a zero gradient and bound {}",
+                        self.bounds[i]
+                    )));
+                }
+            } else {
+                live.push(i);
+            }
+        }
+        let mut lambda = vec![0.0; self.rows.len()];
+        match live.as_slice() {
+            [] => {}
+            &[i] => {
+                lambda[i] = q[i].min(0.0) / dot(&self.rows[i], &self.rows[i]);
+            }
+            &[i, j] => {
+                let (g1, g2) = (&self.rows[i], &self.rows[j]);
+                let (q1, q2) = (q[i], q[j]);
+                let g11 = dot(g1, g1);
+                let g12 = dot(g1, g2);
+                let g22 = dot(g2, g2);
+                let (w1, w2) = (q1.min(0.0), q2.min(0.0));
+                if g12 * w2 < g22 * q1 {
+                    lambda[j] = w2 / g22;
+                } else if g12 * w1 < g11 * q2 {
+                    lambda[i] = w1 / g11;
+                } else {
+                    let det = g11 * g22 - g12 * g12;
+                    if det <= 1e-14 * g11 * g22 {
+                        return Err(QpFailure::Infeasible(format!(
+                            "constraints {i} and {j} are parallel and both active"
+                        )));
+                    }
+                    lambda[i] = (g22 * q1 - g12 * q2).min(0.0) / det;
+                    lambda[j] = (g11 * q2 - g12 * q1).min(0.0) / det;
+                }
+            }
+            _ => {
+                return Err(QpFailure::Unsupported(format!(
+                    "the closed form handles at most two constraints, this QP has {}; use the \
+                     clarabel solver",
+                    live.len()
+                )));
+            }
+        }
+        Ok(self.step(&lambda))
+    }
+
+    /// Clarabel: `min ½xᵀIx − x̄ᵀx` s.t. `Gx + s = b`, `s ≥ 0` (rows scaled to unit norm), with
+    /// tolerances 1e-11.
+    ///
+    /// # Errors
+    /// [`QpFailure::Infeasible`] when clarabel certifies infeasibility, [`QpFailure::Solver`] for
+    /// any other status but `Solved` and `AlmostSolved` (the latter is accepted and flagged).
+    pub fn solve_clarabel(&self) -> Result<QpSolution, QpFailure> {
+        let n = self.reference.len();
+        let m = self.rows.len();
+        let p = CscMatrix::identity(n);
+        let q: Vec<f64> = self.reference.iter().map(|v| -v).collect();
+        // Each row and its bound scaled to a unit row: the same feasible set, far better
+        // conditioned (barrier gradients far from a set reach 1e3).
+        let scales: Vec<f64> = self
+            .rows
+            .iter()
+            .map(|g| {
+                let norm = dot(g, g).sqrt();
+                if norm > 0.0 { 1.0 / norm } else { 1.0 }
+            })
+            .collect();
+        let bounds: Vec<f64> = self
+            .bounds
+            .iter()
+            .zip(&scales)
+            .map(|(b, s)| b * s)
+            .collect();
+        let mut colptr = vec![0usize];
+        let mut rowval = Vec::new();
+        let mut nzval = Vec::new();
+        for c in 0..n {
+            for (r, g) in self.rows.iter().enumerate() {
+                if g[c] != 0.0 {
+                    rowval.push(r);
+                    nzval.push(g[c] * scales[r]);
+                }
+            }
+            colptr.push(rowval.len());
+        }
+        let a = CscMatrix::new(m, n, colptr, rowval, nzval);
+        let cones = [SupportedConeT::NonnegativeConeT(m)];
+        let settings = DefaultSettingsBuilder::default()
+            .verbose(false)
+            .tol_gap_abs(1e-13)
+            .tol_gap_rel(1e-13)
+            .tol_feas(1e-13)
+            .max_iter(100)
+            .build()
+            .map_err(|e| QpFailure::Solver(format!("settings: {e:?}")))?;
+        let mut solver = DefaultSolver::new(&p, &q, &a, &bounds, &cones, settings)
+            .map_err(|e| QpFailure::Solver(format!("setup: {e}")))?;
+        solver.solve();
+        let s = &solver.solution;
+        let reduced_accuracy = match s.status {
+            SolverStatus::Solved => false,
+            SolverStatus::AlmostSolved => true,
+            SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
+                return Err(QpFailure::Infeasible(format!(
+                    "clarabel certified infeasibility ({:?})",
+                    s.status
+                )));
+            }
+            other => return Err(QpFailure::Solver(format!("{other:?}"))),
+        };
+        let scale = 1.0 + bounds.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+        Ok(QpSolution {
+            x: s.x.clone(),
+            active: s.z.iter().any(|&z| z > 1e-7 * scale),
+            reduced_accuracy,
+            solver_called: true,
+        })
+    }
+}
+
+/// The waypoint QP of a SafeDiffuser variant at position `z` with reference increment `ū`, for
+/// the given barriers and step `t`.
+pub fn waypoint_qp(
+    barriers: &[NormalizedBarrier],
+    variant: Invariance,
+    t: usize,
+    z: [f64; 2],
+    reference: [f64; 2],
+) -> ProjectionQp {
+    let m = barriers.len();
+    let relax = match variant {
+        Invariance::Robust => None,
+        Invariance::Relaxed => Some(if t >= RELAX_UNTIL { RELAX_WEIGHT } else { 0.0 }),
+    };
+    let n = 2 + relax.map_or(0, |_| m);
+    let mut x_ref = vec![0.0; n];
+    x_ref[..2].copy_from_slice(&reference);
+    let mut rows = Vec::with_capacity(m);
+    let mut bounds = Vec::with_capacity(m);
+    for (i, b) in barriers.iter().enumerate() {
+        let grad = b.gradient(z);
+        // ∇h·u + h̃ − w r ≥ 0  ⇔  (−∇h)·u + w r ≤ h̃.
+        let mut row = vec![0.0; n];
+        row[0] = -grad[0];
+        row[1] = -grad[1];
+        if let Some(w) = relax {
+            row[2 + i] = w;
+        }
+        rows.push(row);
+        bounds.push(b.value(z) - ROBUST_MARGIN);
+    }
+    ProjectionQp {
+        reference: x_ref,
+        rows,
+        bounds,
+    }
+}
+
+/// The SafeDiffuser safety operation (RoS or ReS) with a chosen QP solver.
+#[derive(Debug, Clone)]
+pub struct InvarianceFilter {
+    barriers: Vec<NormalizedBarrier>,
+    variant: Invariance,
+    solver: QpSolver,
+    action_dim: usize,
+    stats: SafetyStats,
+}
+
+impl InvarianceFilter {
+    /// The filter for `barriers`.
+    ///
+    /// # Errors
+    /// [`QpFailure::Unsupported`] when the closed form is asked for more than two sets.
+    pub fn new(
+        barriers: &[NormalizedBarrier],
+        variant: Invariance,
+        solver: QpSolver,
+        action_dim: usize,
+    ) -> Result<Self, QpFailure> {
+        if solver == QpSolver::ClosedForm && barriers.len() > 2 {
+            return Err(QpFailure::Unsupported(format!(
+                "SafeDiffuser's closed form handles at most two unsafe sets and the scene has {}; \
+                 use the clarabel solver (method safediffuser-qp)",
+                barriers.len()
+            )));
+        }
+        Ok(Self {
+            barriers: barriers.to_vec(),
+            variant,
+            solver,
+            action_dim,
+            stats: SafetyStats::default(),
+        })
+    }
+}
+
+impl StepHook for InvarianceFilter {
+    fn on_step(
+        &mut self,
+        view: &StepView<'_>,
+    ) -> Result<Option<candle_core::Tensor>, DiffusionError> {
+        self.stats.steps += 1;
+        if self.barriers.is_empty() {
+            return Ok(None);
+        }
+        let input = Waypoints::read(view.x_t, self.action_dim)?;
+        let mut out = Waypoints::read(view.proposal, self.action_dim)?;
+        for k in 0..input.len() {
+            self.stats.checked += 1;
+            self.stats.qps += 1;
+            let z = input.position(k);
+            let p = out.position(k);
+            let qp = waypoint_qp(
+                &self.barriers,
+                self.variant,
+                view.t,
+                z,
+                [p[0] - z[0], p[1] - z[1]],
+            );
+            let sol = qp.solve(self.solver).map_err(|e| {
+                DiffusionError::Hook(format!(
+                    "SafeDiffuser QP at denoising step {}, waypoint {k} (normalised position \
+                     {z:?}): {e}",
+                    view.t
+                ))
+            })?;
+            self.stats.solver_calls += u64::from(sol.solver_called);
+            self.stats.reduced_accuracy += u64::from(sol.reduced_accuracy);
+            if sol.solver_called {
+                self.stats.active += u64::from(sol.active);
+                out.set_position(k, [z[0] + sol.x[0], z[1] + sol.x[1]]);
+                self.stats.modified += 1;
+            }
+        }
+        out.into_replacement()
+    }
+}
+
+impl SafetyFilter for InvarianceFilter {
+    fn stats(&self) -> SafetyStats {
+        self.stats
+    }
+
+    fn reset(&mut self) {
+        self.stats = SafetyStats::default();
+    }
+}
