@@ -37,10 +37,10 @@ fn train_step_ms(cfg: &UnetConfig, runs: usize) -> f64 {
     let mut trainer =
         Trainer::new(cfg, schedule, TrainConfig::default(), &mut rng).expect("trainer");
     let x0 = windows(256, &mut rng);
-    let batch = Batch {
-        conditions: Conditions::endpoints(&x0, ACTION_DIM).expect("conditions"),
-        x0,
-    };
+    let batch = Batch::new(
+        x0.clone(),
+        Conditions::endpoints(&x0, ACTION_DIM).expect("conditions"),
+    );
     trainer
         .step(std::slice::from_ref(&batch), &mut rng)
         .expect("warm-up step");

@@ -430,10 +430,7 @@ fn train_tiny(cfg: &UnetConfig, steps: usize, threads: usize) -> (f32, f32, Vec<
         .unwrap();
     pool.install(|| {
         let x0 = synthetic(16, 16, 7);
-        let batch = Batch {
-            conditions: Conditions::endpoints(&x0, 1).unwrap(),
-            x0,
-        };
+        let batch = Batch::new(x0.clone(), Conditions::endpoints(&x0, 1).unwrap());
         let config = TrainConfig {
             lr: 2e-3,
             ..TrainConfig::default()
@@ -447,14 +444,14 @@ fn train_tiny(cfg: &UnetConfig, steps: usize, threads: usize) -> (f32, f32, Vec<
             (0..4).map(|_| t.loss(&batch, &mut r).unwrap()).sum::<f32>() / 4.0
         };
         let before = eval(&trainer);
-        let half = Batch {
-            x0: batch.x0.narrow(0, 0, 8).unwrap(),
-            conditions: Conditions::endpoints(&batch.x0.narrow(0, 0, 8).unwrap(), 1).unwrap(),
-        };
-        let rest = Batch {
-            x0: batch.x0.narrow(0, 8, 8).unwrap(),
-            conditions: Conditions::endpoints(&batch.x0.narrow(0, 8, 8).unwrap(), 1).unwrap(),
-        };
+        let half = Batch::new(
+            batch.x0.narrow(0, 0, 8).unwrap(),
+            Conditions::endpoints(&batch.x0.narrow(0, 0, 8).unwrap(), 1).unwrap(),
+        );
+        let rest = Batch::new(
+            batch.x0.narrow(0, 8, 8).unwrap(),
+            Conditions::endpoints(&batch.x0.narrow(0, 8, 8).unwrap(), 1).unwrap(),
+        );
         for _ in 0..steps {
             trainer
                 .step(&[half.clone_batch(), rest.clone_batch()], &mut rng)
@@ -472,10 +469,7 @@ trait CloneBatch {
 
 impl CloneBatch for Batch {
     fn clone_batch(&self) -> Batch {
-        Batch {
-            x0: self.x0.clone(),
-            conditions: self.conditions.clone(),
-        }
+        Batch::new(self.x0.clone(), self.conditions.clone())
     }
 }
 

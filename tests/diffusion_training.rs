@@ -127,7 +127,7 @@ fn normaliser_round_trips_and_maps_limits_to_unit_interval() {
 
 #[test]
 fn preset_files_match_the_built_in_presets() {
-    for name in ["smoke", "default", "paper"] {
+    for name in ["smoke", "default", "paper", "hd-high", "hd-low"] {
         let path = format!(
             "{}/models/diffusion-{name}.toml",
             env!("CARGO_MANIFEST_DIR")

@@ -29,7 +29,7 @@ const DT: f64 = 0.01;
 /// Arguments of `train diffusion`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Built-in preset: smoke, default or paper.
+    /// Built-in preset: smoke, default, paper, hd-high or hd-low.
     #[arg(long, default_value = "default")]
     preset: String,
     /// A preset as TOML (e.g. models/diffusion-default.toml); replaces --preset.

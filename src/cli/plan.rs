@@ -13,13 +13,13 @@ use g2sd::diffusion::DiffusionModel;
 use g2sd::env::render::{RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
 use g2sd::eval::{
-    Episode, EpisodeResult, Summary, make_episodes, no_route_result, rollout, summarize,
+    Episode, EpisodeResult, Summary, make_episodes, no_route_result, paper_row, rollout, summarize,
 };
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
 use g2sd::planners::{
-    DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, Grounding, PlanError, Planner,
-    Query, SafetyMethod,
+    DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, Grounding, HierarchicalPlanner,
+    PlanError, Planner, Query, SafetyMethod,
 };
 
 use super::env::parse_pair;
@@ -41,6 +41,12 @@ pub struct ModelArgs {
     /// G2SD segment length N.
     #[arg(long, default_value_t = 32)]
     segment_len: usize,
+    /// Hierarchical Diffuser's high-level (subgoal) model.
+    #[arg(long, default_value = "models/hd-high.safetensors")]
+    hd_high: PathBuf,
+    /// Hierarchical Diffuser's low-level (segment) model.
+    #[arg(long, default_value = "models/hd-low.safetensors")]
+    hd_low: PathBuf,
     /// Plan horizon H of Diffuser and its safety variants.
     #[arg(long, default_value_t = DIFFUSER_HORIZON)]
     horizon: usize,
@@ -106,11 +112,16 @@ pub struct EvalArgs {
     /// Also write the summary table as markdown here.
     #[arg(long)]
     markdown: Option<PathBuf>,
+    /// Plan nothing: re-render the table of these `--json` results files (comma-separated, same
+    /// scene and episodes), merging their methods in order.
+    #[arg(long, value_delimiter = ',')]
+    render: Vec<PathBuf>,
 }
 
 /// The planners `plan` and `eval` know.
-pub const METHODS: [&str; 9] = [
+pub const METHODS: [&str; 10] = [
     "g2sd",
+    "hd",
     "diffuser",
     "truncated",
     "truncated-all",
@@ -122,12 +133,13 @@ pub const METHODS: [&str; 9] = [
 ];
 
 /// What `--methods all` runs: the paper's Table 1 rows (and SafeDiffuser's ReS variant).
-pub const ALL_METHODS: [&str; 6] = [
+pub const ALL_METHODS: [&str; 7] = [
     "diffuser",
     "truncated",
     "cg",
     "safediffuser",
     "safediffuser-res",
+    "hd",
     "g2sd",
 ];
 
@@ -178,6 +190,10 @@ fn make_planner(method: &str, scene: &Scene, m: &ModelArgs) -> anyhow::Result<Bo
                 config,
             )?))
         }
+        "hd" => Ok(Box::new(HierarchicalPlanner::new(
+            DiffusionModel::load(&m.hd_high)?,
+            DiffusionModel::load(&m.hd_low)?,
+        )?)),
         other => match SafetyMethod::from_name(other) {
             Some(safety) => {
                 let model = DiffusionModel::load(&m.model)?;
@@ -316,10 +332,10 @@ struct MethodResults {
 
 /// The paper's Table 1 row format.
 pub fn table_row(s: &Summary) -> String {
-    let pct = |x: f64| format!("{:.0}", 100.0 * x);
+    let pct = |x: f64| format!("{:.2}", x);
     let opt = |x: Option<f64>| x.map_or("—".into(), |v| format!("{v:.3}"));
     format!(
-        "| {} | {} ({}/{}/{}; no route {}) | {} (mean {}) | {:.1} ± {:.1} | {:.3} |",
+        "| {} | ours | {} ({} / {} / {}; no route {}) | {} (mean {}) | {:.1} ± {:.1} | {:.3} |",
         s.method,
         pct(s.success),
         pct(s.fail_wall),
@@ -334,19 +350,124 @@ pub fn table_row(s: &Summary) -> String {
     )
 }
 
+/// The paper's row for a method, in the same columns.
+fn paper_table_row(method: &str) -> Option<String> {
+    let p = paper_row(method)?;
+    Some(format!(
+        "| | paper ({}) | {:.2} ({:.2} / {:.2} / {:.2}) | {} | {:.1} ± {:.1} | {:.2} (GPU) |",
+        p.method,
+        p.success,
+        p.fail_wall,
+        p.fail_obst,
+        p.fail_time,
+        p.safety_spec,
+        p.steps_mean,
+        p.steps_std,
+        p.time
+    ))
+}
+
 fn table(summaries: &[&Summary], scene: &str, episodes: usize) -> String {
     let mut t = format!(
-        "Scene `{scene}`, {episodes} episodes.\n\n| method | success % (wall/obst/time) | Safety-SPEC min | steps μ ± σ | planning time median (s) |\n|---|---|---|---|---|\n"
+        "Scene `{scene}`, {episodes} episodes. Success and failures are fractions of all \
+         episodes (first failure in time); Safety-SPEC is the minimum over plans of each plan's \
+         minimum margin (ball radius included), with the mean over plans; steps are plan lengths; \
+         time is the median planning time per plan on this machine's CPU, the paper's on its GPU. \
+         The paper does not say which scene frame its numbers use; they are repeated on every \
+         scene.\n\n| method | source | success (wall / obst / time) | Safety-SPEC min (mean) | \
+         steps μ ± σ | time (s) |\n|---|---|---|---|---|---|\n"
     );
     for s in summaries {
         t.push_str(&table_row(s));
         t.push('\n');
+        if let Some(p) = paper_table_row(&s.method) {
+            t.push_str(&p);
+            t.push('\n');
+        }
+    }
+    let ops: Vec<&&Summary> = summaries
+        .iter()
+        .filter(|s| s.safety_total.is_some())
+        .collect();
+    if !ops.is_empty() {
+        t.push_str(
+            "\nPer-step safety operations, summed over all plans (one count per waypoint and \
+             denoising step):\n\n| method | steps | waypoints examined | changed | QPs | QPs \
+             with an active constraint | solver calls | reduced accuracy | degenerate |\n\
+             |---|---|---|---|---|---|---|---|---|\n",
+        );
+        for s in ops {
+            let o = s.safety_total.expect("filtered");
+            t.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                s.method,
+                o.steps,
+                o.checked,
+                o.modified,
+                o.qps,
+                o.active,
+                o.solver_calls,
+                o.reduced_accuracy,
+                o.degenerate
+            ));
+        }
     }
     t
 }
 
+/// Re-renders the table of one or more `eval --json` files of the same scene and episodes.
+fn render(files: &[PathBuf], markdown: Option<&Path>) -> anyhow::Result<ExitCode> {
+    let mut summaries = Vec::new();
+    let mut reference: Option<(serde_json::Value, serde_json::Value, PathBuf)> = None;
+    for f in files {
+        let text =
+            std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", f.display()))?;
+        if v["format"] != "g2sd-eval/1" {
+            bail!("{} is not an `eval --json` results file", f.display());
+        }
+        let key = (v["scene"].clone(), v["episodes"].clone());
+        match &reference {
+            None => reference = Some((key.0, key.1, f.clone())),
+            Some((scene, episodes, first)) => {
+                if *scene != key.0 || *episodes != key.1 {
+                    bail!(
+                        "{} and {} were run on different scenes or episode sets; merge only runs \
+                         of the same `--scene`, `--episodes` and `--seed`",
+                        first.display(),
+                        f.display()
+                    );
+                }
+            }
+        }
+        for r in v["results"].as_array().into_iter().flatten() {
+            let s: Summary = serde_json::from_value(r["summary"].clone())
+                .with_context(|| format!("a summary in {}", f.display()))?;
+            summaries.push(s);
+        }
+    }
+    let Some((scene, episodes, _)) = reference else {
+        bail!("--render needs at least one results file");
+    };
+    let refs: Vec<&Summary> = summaries.iter().collect();
+    let md = table(
+        &refs,
+        scene["name"].as_str().unwrap_or("?"),
+        episodes.as_array().map_or(0, Vec::len),
+    );
+    println!("{md}");
+    if let Some(path) = markdown {
+        write_atomic(path, md.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 /// Runs `eval`.
 pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    if !a.render.is_empty() {
+        return render(&a.render, a.markdown.as_deref());
+    }
     let scene = Scene::load(&a.scene)?;
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");

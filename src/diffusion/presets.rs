@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::{DiffusionError, Prediction, TrainConfig};
 use crate::nn::UnetConfig;
 
-use super::windows::TRANSITION_DIM;
+use super::windows::{ACTION_DIM, TRANSITION_DIM};
 
 /// One horizon of the mixture and the batch size used with it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -66,10 +66,47 @@ pub struct DiffusionPreset {
     pub checkpoint_seconds: f64,
     /// Record the mean training loss every this many steps.
     pub curve_every: usize,
+    /// Keep every `jump`-th state of a window of `(horizon − 1)·jump + 1` dataset rows
+    /// (Hierarchical Diffuser's high level: 15; 1 for every other model).
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub jump: usize,
+    /// Model states only, without actions (Hierarchical Diffuser's high level).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub states_only: bool,
+    /// Loss weight of the first step's action (Hierarchical Diffuser's low level: 10; 1 means
+    /// unweighted, Diffuser's setting).
+    #[serde(default = "unit", skip_serializing_if = "is_unit")]
+    pub first_action_weight: f64,
+    /// Downsampler kernels, one per level but the last (default: 3 each).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub down_kernels: Option<Vec<usize>>,
+    /// Upsampler kernels in the order applied (default: 4 each).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up_kernels: Option<Vec<usize>>,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(v: &usize) -> bool {
+    *v == 1
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
+}
+
+fn unit() -> f64 {
+    1.0
+}
+
+fn is_unit(v: &f64) -> bool {
+    *v == 1.0
 }
 
 /// Names of the built-in presets.
-pub const PRESET_NAMES: [&str; 3] = ["smoke", "default", "paper"];
+pub const PRESET_NAMES: [&str; 5] = ["smoke", "default", "paper", "hd-high", "hd-low"];
 
 fn mixture(tokens: usize, horizons: &[usize]) -> Vec<HorizonBatch> {
     horizons
@@ -82,6 +119,73 @@ fn mixture(tokens: usize, horizons: &[usize]) -> Vec<HorizonBatch> {
 }
 
 impl DiffusionPreset {
+    /// The fields that only hierarchical levels change, at their plain values (jump 1, actions
+    /// included, unweighted loss, Diffuser's resampling kernels); the remaining fields are the
+    /// `default` preset's.
+    fn plain_windows() -> Self {
+        Self {
+            name: String::new(),
+            dim: 32,
+            dim_mults: vec![1, 2, 4],
+            n_diffusion_steps: 256,
+            horizons: Vec::new(),
+            micro_batches: 1,
+            steps: 0,
+            lr: 2e-4,
+            ema_decay: 0.995,
+            ema_every: 10,
+            ema_start: 2000,
+            seed: 0,
+            checkpoint_every: 1000,
+            checkpoint_seconds: 300.0,
+            curve_every: 100,
+            jump: 1,
+            states_only: false,
+            first_action_weight: 1.0,
+            down_kernels: None,
+            up_kernels: None,
+        }
+    }
+
+    /// `hd-high`: Hierarchical Diffuser's high level (baselines spec §4.1) on the shipped network
+    /// size: 26 subgoal states 15 steps apart (a 376-row window), states only, T = 256, down
+    /// kernels (4, 3) and up kernels (3, 4) (the corrected pair; the published (3, 3) returns 25
+    /// states), batch 64 (the original's 32 × 2).
+    pub fn hd_high() -> Self {
+        Self {
+            name: "hd-high".into(),
+            horizons: vec![HorizonBatch {
+                horizon: 26,
+                batch: 64,
+            }],
+            steps: 12_000,
+            jump: 15,
+            states_only: true,
+            down_kernels: Some(vec![4, 3]),
+            up_kernels: Some(vec![3, 4]),
+            ..Self::plain_windows()
+        }
+    }
+
+    /// `hd-low`: Hierarchical Diffuser's low level (§4.3) on the shipped network size: windows of
+    /// 16 steps with actions, T = 128, first-action loss weight 10, kernels (4, 4) both ways,
+    /// batch 64.
+    pub fn hd_low() -> Self {
+        Self {
+            name: "hd-low".into(),
+            n_diffusion_steps: 128,
+            horizons: vec![HorizonBatch {
+                horizon: 16,
+                batch: 64,
+            }],
+            steps: 12_000,
+            first_action_weight: 10.0,
+            down_kernels: Some(vec![4, 4]),
+            up_kernels: Some(vec![4, 4]),
+            ..Self::plain_windows()
+        }
+    }
+
     /// `smoke`: a tiny network (dim 8, mults (1, 2)), 16 diffusion steps, horizons {8, 32} with
     /// 64 tokens per step; a few hundred steps train in seconds.
     pub fn smoke() -> Self {
@@ -101,6 +205,7 @@ impl DiffusionPreset {
             checkpoint_every: 100,
             checkpoint_seconds: 0.0,
             curve_every: 50,
+            ..Self::plain_windows()
         }
     }
 
@@ -123,6 +228,7 @@ impl DiffusionPreset {
             checkpoint_every: 1000,
             checkpoint_seconds: 300.0,
             curve_every: 100,
+            ..Self::plain_windows()
         }
     }
 
@@ -145,6 +251,7 @@ impl DiffusionPreset {
             checkpoint_every: 10_000,
             checkpoint_seconds: 1800.0,
             curve_every: 1000,
+            ..Self::plain_windows()
         }
     }
 
@@ -157,6 +264,8 @@ impl DiffusionPreset {
             "smoke" => Ok(Self::smoke()),
             "default" => Ok(Self::default_preset()),
             "paper" => Ok(Self::paper()),
+            "hd-high" => Ok(Self::hd_high()),
+            "hd-low" => Ok(Self::hd_low()),
             _ => Err(DiffusionError::Config(format!(
                 "unknown preset {name:?}; choose one of {PRESET_NAMES:?} or pass a TOML file"
             ))),
@@ -181,7 +290,29 @@ impl DiffusionPreset {
 
     /// The U-Net of the preset.
     pub fn unet(&self) -> UnetConfig {
-        UnetConfig::diffuser(TRANSITION_DIM, self.dim, &self.dim_mults)
+        let transition = if self.states_only {
+            TRANSITION_DIM - ACTION_DIM
+        } else {
+            TRANSITION_DIM
+        };
+        let mut unet = UnetConfig::diffuser(transition, self.dim, &self.dim_mults);
+        if let Some(k) = &self.down_kernels {
+            unet.down_kernels = k.clone();
+        }
+        if let Some(k) = &self.up_kernels {
+            unet.up_kernels = k.clone();
+        }
+        unet
+    }
+
+    /// Action features per trajectory step (0 for a states-only model).
+    pub fn action_dim(&self) -> usize {
+        if self.states_only { 0 } else { ACTION_DIM }
+    }
+
+    /// Dataset rows a window of `horizon` states spans.
+    pub fn span(&self, horizon: usize) -> usize {
+        (horizon.max(1) - 1) * self.jump + 1
     }
 
     /// The trainer options of the preset (`x̂₀`-prediction, as Diffuser on Maze2D).
@@ -201,8 +332,20 @@ impl DiffusionPreset {
     /// [`DiffusionError::Config`] naming the first bad value.
     pub fn validate(&self) -> Result<(), DiffusionError> {
         let bad = |s: String| Err(DiffusionError::Config(s));
-        self.unet().validate()?;
-        let divisor = self.unet().horizon_divisor();
+        let unet = self.unet();
+        unet.validate()?;
+        if self.jump == 0 {
+            return bad("jump must be at least 1".into());
+        }
+        if !(self.first_action_weight.is_finite() && self.first_action_weight > 0.0) {
+            return bad(format!(
+                "first_action_weight {} must be positive",
+                self.first_action_weight
+            ));
+        }
+        if self.states_only && self.first_action_weight != 1.0 {
+            return bad("a states-only model has no action to weight".into());
+        }
         if self.n_diffusion_steps == 0 {
             return bad("n_diffusion_steps must be at least 1".into());
         }
@@ -210,11 +353,8 @@ impl DiffusionPreset {
             return bad("horizons must list at least one horizon".into());
         }
         for hb in &self.horizons {
-            if hb.horizon == 0 || hb.horizon % divisor != 0 {
-                return bad(format!(
-                    "horizon {} must be a positive multiple of {divisor} for dim_mults {:?}",
-                    hb.horizon, self.dim_mults
-                ));
+            if let Err(e) = unet.check_horizon(hb.horizon) {
+                return bad(format!("horizon {}: {e}", hb.horizon));
             }
             if hb.batch < self.micro_batches.max(1) {
                 return bad(format!(

@@ -4,7 +4,8 @@
 //! Loss for a batch of clean windows `x₀`: `t ~ U{0, …, T−1}` per item and `ε ~ N(0, I)` (drawn in
 //! that order from the caller's generator), `x_t = √ᾱ_t·x₀ + √(1 − ᾱ_t)·ε`, inpainted; the network
 //! output at `(x_t, t)` is inpainted too, and the loss is its mean squared difference from `x₀` (or
-//! from `ε` under [`Prediction::Noise`]) over batch × horizon × transition, every weight 1. Pinned
+//! from `ε` under [`Prediction::Noise`]) over batch × horizon × transition, every weight 1 unless the
+//! batch carries [`Batch::weights`] (the mean of the weighted squares, as Diffuser's `WeightedL2`). Pinned
 //! state entries therefore contribute nothing in the `x̂₀` setting; the actions at those steps
 //! still count.
 //!
@@ -52,6 +53,38 @@ pub struct Batch {
     pub x0: Tensor,
     /// Inpainting conditions for those windows.
     pub conditions: Conditions,
+    /// Per-entry loss weights broadcast over the batch, `(1, horizon, transition)`; `None` for
+    /// every weight 1 (Diffuser). Hierarchical Diffuser's low level weights its first action.
+    pub weights: Option<Tensor>,
+}
+
+impl Batch {
+    /// A batch with every loss weight 1.
+    pub fn new(x0: Tensor, conditions: Conditions) -> Self {
+        Self {
+            x0,
+            conditions,
+            weights: None,
+        }
+    }
+}
+
+/// Loss weights `(1, horizon, transition)` that are 1 except `weight` on the first step's
+/// `action_dim` action entries (Diffuser's `action_weight`).
+///
+/// # Errors
+/// Candle allocation errors.
+pub fn first_action_weights(
+    horizon: usize,
+    transition: usize,
+    action_dim: usize,
+    weight: f64,
+) -> Result<Tensor, DiffusionError> {
+    let mut w = vec![1f32; horizon * transition];
+    for v in w.iter_mut().take(action_dim.min(transition)) {
+        *v = weight as f32;
+    }
+    Ok(Tensor::from_vec(w, (1, horizon, transition), &Device::Cpu)?)
 }
 
 /// The per-item coefficient `coef[t_i]` as a `(batch, 1, 1)` tensor.
@@ -93,7 +126,11 @@ pub fn diffusion_loss<R: Rng + ?Sized>(
         Prediction::Sample => &batch.x0,
         Prediction::Noise => &noise,
     };
-    Ok((output - target)?.sqr()?.mean_all()?)
+    let sq = (output - target)?.sqr()?;
+    Ok(match &batch.weights {
+        Some(w) => sq.broadcast_mul(w)?.mean_all()?,
+        None => sq.mean_all()?,
+    })
 }
 
 /// Trains a [`TemporalUnet`]: parameters, Adam state, weight average and step counter.

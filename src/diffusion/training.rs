@@ -17,7 +17,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{Named, fail, meta_json, named_values, read_file, store_from, write_file};
-use super::windows::ACTION_DIM;
+use super::trainer::first_action_weights;
 use super::{
     Adam, Batch, Conditions, CurvePoint, Denoiser, DiffusionError, DiffusionModel, DiffusionPreset,
     Ema, Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer, WindowSampler,
@@ -44,7 +44,11 @@ pub struct TrainingRun<'a> {
     interval_steps: usize,
 }
 
-fn split_batch(batch: Batch, parts: usize) -> Result<Vec<Batch>, DiffusionError> {
+fn split_batch(
+    batch: Batch,
+    parts: usize,
+    action_dim: usize,
+) -> Result<Vec<Batch>, DiffusionError> {
     if parts <= 1 {
         return Ok(vec![batch]);
     }
@@ -55,8 +59,12 @@ fn split_batch(batch: Batch, parts: usize) -> Result<Vec<Batch>, DiffusionError>
     while start < n {
         let len = size.min(n - start);
         let x0 = batch.x0.narrow(0, start, len)?;
-        let conditions = Conditions::endpoints(&x0, ACTION_DIM)?;
-        out.push(Batch { x0, conditions });
+        let conditions = Conditions::endpoints(&x0, action_dim)?;
+        out.push(Batch {
+            x0,
+            conditions,
+            weights: batch.weights.clone(),
+        });
         start += len;
     }
     Ok(out)
@@ -70,9 +78,11 @@ impl<'a> TrainingRun<'a> {
     pub fn new(data: &'a Dataset, preset: DiffusionPreset) -> Result<Self, DiffusionError> {
         preset.validate()?;
         let unet = preset.unet();
-        let windows = WindowSampler::new(data, Split::Train, unet.horizon_divisor())?;
+        // The preset's validation checked every horizon against the network; the sampler only
+        // needs windows of each span to exist.
+        let windows = WindowSampler::new(data, Split::Train, 1)?;
         for hb in &preset.horizons {
-            windows.check_horizon(hb.horizon)?;
+            windows.check_horizon(preset.span(hb.horizon))?;
         }
         let mut init = ChaCha8Rng::seed_from_u64(preset.seed);
         let trainer = Trainer::new(
@@ -147,7 +157,7 @@ impl<'a> TrainingRun<'a> {
             Adam::from_state(config.lr, adam_step, m, v)?,
             Ema::new(config.ema_decay, config.ema_every, config.ema_start, &ema),
         )?;
-        let windows = WindowSampler::new(data, Split::Train, unet.horizon_divisor())?;
+        let windows = WindowSampler::new(data, Split::Train, 1)?;
         let (interval_sum, interval_steps): (f64, usize) = meta_json(path, &meta, "interval")?;
         Ok(Self {
             data,
@@ -194,10 +204,35 @@ impl<'a> TrainingRun<'a> {
     pub fn step(&mut self) -> Result<(f32, usize), DiffusionError> {
         let mut rng = step_rng(self.preset.seed, self.trainer.steps());
         let hb = self.preset.horizons[rng.random_range(0..self.preset.horizons.len())];
-        let batch =
-            self.windows
-                .sample(self.data, &self.normalizer, hb.horizon, hb.batch, &mut rng)?;
-        let micro = split_batch(batch, self.preset.micro_batches)?;
+        let p = &self.preset;
+        let starts = self
+            .windows
+            .starts(p.span(hb.horizon), hb.batch, &mut rng)?;
+        let x0 = WindowSampler::strided_windows(
+            self.data,
+            &self.normalizer,
+            &starts,
+            hb.horizon,
+            p.jump,
+            p.states_only,
+        )?;
+        let conditions = Conditions::endpoints(&x0, p.action_dim())?;
+        let weights = (p.first_action_weight != 1.0)
+            .then(|| {
+                first_action_weights(
+                    hb.horizon,
+                    x0.dim(2)?,
+                    p.action_dim(),
+                    p.first_action_weight,
+                )
+            })
+            .transpose()?;
+        let batch = Batch {
+            x0,
+            conditions,
+            weights,
+        };
+        let micro = split_batch(batch, self.preset.micro_batches, self.preset.action_dim())?;
         let loss = self.trainer.step(&micro, &mut rng)?;
         self.interval_sum += f64::from(loss);
         self.interval_steps += 1;

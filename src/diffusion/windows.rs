@@ -283,6 +283,42 @@ impl WindowSampler {
         )?)
     }
 
+    /// The normalised windows of `h` states `jump` rows apart starting at `starts`, as a
+    /// `(batch, h, 6)` tensor, or `(batch, h, 4)` without the actions when `states_only`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Shape`] for a window that runs past the dataset.
+    pub fn strided_windows(
+        data: &Dataset,
+        normalizer: &TrajectoryNormalizer,
+        starts: &[usize],
+        h: usize,
+        jump: usize,
+        states_only: bool,
+    ) -> Result<Tensor, DiffusionError> {
+        let width = if states_only { OBS_DIM } else { TRANSITION_DIM };
+        let span = (h.max(1) - 1) * jump + 1;
+        let mut flat = Vec::with_capacity(starts.len() * h * width);
+        for &s in starts {
+            if s + span > data.len() {
+                return Err(DiffusionError::Shape(format!(
+                    "window {s}..{} runs past the dataset's {} rows",
+                    s + span,
+                    data.len()
+                )));
+            }
+            for k in 0..h {
+                let row = normalizer.transition(data, s + k * jump);
+                flat.extend_from_slice(&row[TRANSITION_DIM - width..]);
+            }
+        }
+        Ok(Tensor::from_vec(
+            flat,
+            (starts.len(), h, width),
+            &Device::Cpu,
+        )?)
+    }
+
     /// A training batch: `batch` windows of horizon `h` with Diffuser's endpoint conditions.
     ///
     /// # Errors
@@ -298,6 +334,6 @@ impl WindowSampler {
         let starts = self.starts(h, batch, rng)?;
         let x0 = Self::windows(data, normalizer, &starts, h)?;
         let conditions = Conditions::endpoints(&x0, ACTION_DIM)?;
-        Ok(Batch { x0, conditions })
+        Ok(Batch::new(x0, conditions))
     }
 }

@@ -42,6 +42,12 @@ pub struct UnetConfig {
     pub kernel: usize,
     /// Groups of every GroupNorm (Diffuser: 8).
     pub groups: usize,
+    /// Kernel of each downsampler `Conv1d(C, C, k, stride 2, padding 1)`, one per level but the
+    /// last (Diffuser: 3 everywhere; Hierarchical Diffuser's high level: 4, 3).
+    pub down_kernels: Vec<usize>,
+    /// Kernel of each upsampler `ConvTranspose1d(C, C, k, stride 2, padding 1)`, in the order the
+    /// up path applies them (Diffuser: 4 everywhere; Hierarchical Diffuser's high level: 3, 4).
+    pub up_kernels: Vec<usize>,
 }
 
 impl UnetConfig {
@@ -54,7 +60,44 @@ impl UnetConfig {
             dim_mults: dim_mults.to_vec(),
             kernel: 5,
             groups: 8,
+            down_kernels: vec![3; dim_mults.len().saturating_sub(1)],
+            up_kernels: vec![4; dim_mults.len().saturating_sub(1)],
         }
+    }
+
+    /// The same network with other resampling kernels.
+    pub fn with_resampling(mut self, down_kernels: &[usize], up_kernels: &[usize]) -> Self {
+        self.down_kernels = down_kernels.to_vec();
+        self.up_kernels = up_kernels.to_vec();
+        self
+    }
+
+    /// Whether the resampling kernels are Diffuser's (3 down, 4 up), for which any multiple of
+    /// [`UnetConfig::horizon_divisor`] fits.
+    fn standard_resampling(&self) -> bool {
+        self.down_kernels.iter().all(|&k| k == 3) && self.up_kernels.iter().all(|&k| k == 4)
+    }
+
+    /// The sequence lengths of the levels for `horizon`, or `None` when a resampler cannot take
+    /// its input or the up path does not return to each skip's length.
+    fn level_lengths(&self, horizon: usize) -> Option<Vec<usize>> {
+        let mut lengths = vec![horizon];
+        for &k in &self.down_kernels {
+            let l = *lengths.last().expect("non-empty");
+            if l + 2 < k {
+                return None;
+            }
+            lengths.push((l + 2 - k) / 2 + 1);
+        }
+        // Up j maps level (n − 1 − j) back to level (n − 2 − j).
+        let n = lengths.len();
+        for (j, &k) in self.up_kernels.iter().enumerate() {
+            let l = lengths[n - 1 - j];
+            if l == 0 || 2 * (l - 1) + k < 2 || 2 * (l - 1) + k - 2 != lengths[n - 2 - j] {
+                return None;
+            }
+        }
+        Some(lengths)
     }
 
     /// Checks the configuration.
@@ -82,6 +125,23 @@ impl UnetConfig {
         }
         if self.transition_dim == 0 {
             return bad("transition_dim must be positive".into());
+        }
+        let resamplers = self.dim_mults.len() - 1;
+        if self.down_kernels.len() != resamplers || self.up_kernels.len() != resamplers {
+            return bad(format!(
+                "{} levels need {resamplers} down and {resamplers} up kernels, got {:?} and {:?}",
+                self.dim_mults.len(),
+                self.down_kernels,
+                self.up_kernels
+            ));
+        }
+        if self
+            .down_kernels
+            .iter()
+            .chain(&self.up_kernels)
+            .any(|&k| k == 0)
+        {
+            return bad("resampling kernels must be positive".into());
         }
         if let Some(w) = self
             .widths()
@@ -114,6 +174,16 @@ impl UnetConfig {
     /// # Errors
     /// [`NnError::Horizon`] when it is not a positive multiple of [`UnetConfig::horizon_divisor`].
     pub fn check_horizon(&self, horizon: usize) -> Result<(), NnError> {
+        if !self.standard_resampling() {
+            return match self.level_lengths(horizon) {
+                Some(_) if horizon > 0 => Ok(()),
+                _ => Err(NnError::Config(format!(
+                    "horizon {horizon} does not pass through down kernels {:?} and up kernels {:?} \
+                     (stride 2, padding 1) back to its own length",
+                    self.down_kernels, self.up_kernels
+                ))),
+            };
+        }
         let divisor = self.horizon_divisor();
         if horizon == 0 || horizon % divisor != 0 {
             return Err(NnError::Horizon {
@@ -140,7 +210,12 @@ impl UnetConfig {
             s.rtb(&format!("downs.{i}.0"), cin, cout, dim, self.kernel);
             s.rtb(&format!("downs.{i}.1"), cout, cout, dim, self.kernel);
             if i + 1 < levels {
-                s.conv(&format!("downs.{i}.2.conv"), cout, cout, 3);
+                s.conv(
+                    &format!("downs.{i}.2.conv"),
+                    cout,
+                    cout,
+                    self.down_kernels[i],
+                );
             }
         }
         let mid = widths[levels];
@@ -150,7 +225,7 @@ impl UnetConfig {
             let (cin, cout) = (widths[i], widths[i + 1]);
             s.rtb(&format!("ups.{j}.0"), 2 * cout, cin, dim, self.kernel);
             s.rtb(&format!("ups.{j}.1"), cin, cin, dim, self.kernel);
-            s.conv_transpose(&format!("ups.{j}.2.conv"), cin, cin, 4);
+            s.conv_transpose(&format!("ups.{j}.2.conv"), cin, cin, self.up_kernels[j]);
         }
         s.conv_block("final_conv.0", dim, dim, self.kernel);
         s.conv("final_conv.1", dim, self.transition_dim, 1);

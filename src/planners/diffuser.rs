@@ -138,6 +138,7 @@ impl DiffuserPlanner {
         method: SafetyMethod,
         horizon: usize,
     ) -> Result<Self, PlanError> {
+        super::require_flat_model(&model)?;
         model
             .unet()
             .check_horizon(horizon)

@@ -85,6 +85,7 @@ impl G2sdPlanner {
                 graph.encoder_hash
             )));
         }
+        super::require_flat_model(&model)?;
         model
             .unet()
             .check_horizon(config.segment_len)

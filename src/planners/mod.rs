@@ -10,6 +10,7 @@ pub mod barrier;
 pub mod diffuser;
 pub mod g2sd;
 pub mod guidance;
+pub mod hierarchical;
 pub mod safediffuser;
 pub mod safety;
 pub mod truncated;
@@ -22,6 +23,7 @@ use crate::graph::{NoRoute, Route};
 pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
 pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
 pub use g2sd::{G2sdConfig, G2sdPlanner, Grounding};
+pub use hierarchical::HierarchicalPlanner;
 pub use safediffuser::{
     Invariance, InvarianceFilter, ProjectionQp, QpFailure, QpSolution, QpSolver,
 };
@@ -64,6 +66,21 @@ pub struct Plan {
     pub timings: PhaseTimings,
     /// Counts of the per-step safety operation, for planners that have one.
     pub safety: Option<SafetyStats>,
+}
+
+/// Refuses a hierarchical level's checkpoint where a flat trajectory model is needed.
+pub(crate) fn require_flat_model(
+    model: &crate::diffusion::DiffusionModel,
+) -> Result<(), PlanError> {
+    let p = &model.preset;
+    if p.states_only || p.jump != 1 {
+        return Err(PlanError::Mismatch(format!(
+            "checkpoint preset {:?} is a hierarchical level (states only: {}, jump {}); pass the \
+             trajectory model, models/diffusion.safetensors",
+            p.name, p.states_only, p.jump
+        )));
+    }
+    Ok(())
 }
 
 /// Why a planner produced no plan.
