@@ -3,6 +3,7 @@
 //! Commands that report numbers take `--json` and then print exactly one JSON object on stdout.
 //! Errors print one line on stderr (`error: ...`) and exit with status 1 (2 for usage errors).
 
+mod analyze;
 mod dataset;
 mod diffusion;
 mod env;
@@ -47,7 +48,7 @@ enum Noun {
     Route(graph::RouteArgs),
     /// Check a route certificate independently (exit 0 valid, 1 rejected).
     Certify(graph::CertifyArgs),
-    /// Plan one query with a planner (G2SD), track it, and report the outcome.
+    /// Plan one query with a planner (G2SD or a baseline), track it, and report the outcome.
     Plan(plan::PlanArgs),
     /// The episode benchmark: every method on the same episodes, Table 1's columns.
     Eval(plan::EvalArgs),
@@ -57,6 +58,9 @@ enum Noun {
     /// Monte-Carlo checks of the theory, each against its exact value with an interval.
     #[command(subcommand)]
     Mc(mc::McCmd),
+    /// Empirical checks of the theory on the shipped models (rupture dominance).
+    #[command(subcommand)]
+    Analyze(analyze::AnalyzeCmd),
     /// Write the report (markdown, PDF, figures) from a results directory.
     Report(report::ReportArgs),
     /// Run every stage from the shipped files (dataset, environment, graph, routes, theory),
@@ -79,6 +83,7 @@ pub fn run() -> ExitCode {
         Noun::Eval(args) => plan::eval(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
+        Noun::Analyze(cmd) => analyze::run(cmd),
         Noun::Report(args) => report::report(args),
         Noun::Reproduce(args) => report::reproduce(args),
     };

@@ -30,7 +30,9 @@ use super::safediffuser::{Invariance, InvarianceFilter, QpSolver};
 use super::safety::SafetyFilter;
 use super::truncated::TruncatedFilter;
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
-use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler};
+use crate::analysis::{RuptureRecorder, StepForce};
+use crate::diffusion::windows::ACTION_DIM;
+use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler, StepHook};
 use crate::env::Scene;
 use crate::nn::TemporalUnet;
 
@@ -147,7 +149,7 @@ impl DiffuserPlanner {
             return Err(PlanError::Mismatch("a plan needs at least 2 states".into()));
         }
         let barriers = scene_barriers(scene, &model.normalizer);
-        let action_dim = crate::diffusion::windows::ACTION_DIM;
+        let action_dim = ACTION_DIM;
         let filter: Option<Box<dyn SafetyFilter>> = match method {
             SafetyMethod::None => None,
             SafetyMethod::Truncated { all_sets: false } => {
@@ -180,15 +182,20 @@ impl DiffuserPlanner {
     }
 }
 
-impl Planner for DiffuserPlanner {
-    fn name(&self) -> &str {
-        self.method.name()
-    }
+struct Parts<'a> {
+    model: &'a DiffusionModel,
+    network: &'a TemporalUnet,
+    sampler: &'a Sampler,
+    horizon: usize,
+}
 
+impl Parts<'_> {
+    /// One plan with `hook` at every step.
     fn plan(
-        &mut self,
+        &self,
         query: &Query,
         rng: &mut rand_chacha::ChaCha8Rng,
+        hook: Option<&mut dyn StepHook>,
     ) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
         let s = query.start.to_array();
@@ -198,14 +205,7 @@ impl Planner for DiffuserPlanner {
         let mut conditions = Conditions::new(1, h, 6, 2)?;
         conditions.pin(0, 0, &norm.normalize_obs(s).map(|v| v as f32))?;
         conditions.pin(0, h - 1, &norm.normalize_obs(goal).map(|v| v as f32))?;
-        if let Some(f) = self.filter.as_mut() {
-            f.reset();
-        }
-        let hook = self
-            .filter
-            .as_mut()
-            .map(|f| &mut **f as &mut dyn crate::diffusion::StepHook);
-        let x = self.sampler.sample(&self.network, &conditions, rng, hook)?;
+        let x = self.sampler.sample(self.network, &conditions, rng, hook)?;
         let sampling = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
@@ -232,7 +232,63 @@ impl Planner for DiffuserPlanner {
                 stitching,
                 total: t0.elapsed().as_secs_f64(),
             },
-            safety: self.filter.as_ref().map(|f| f.stats()),
+            safety: None,
         })
+    }
+}
+
+impl DiffuserPlanner {
+    /// Plans like [`Planner::plan`] (the same plan for the same generator) and also records, at
+    /// every constraint-active state, the force of the safety operation against the learned score
+    /// ([`crate::analysis::rupture`]). Plain Diffuser records nothing.
+    ///
+    /// # Errors
+    /// As [`Planner::plan`].
+    pub fn plan_recording_forces(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<(Plan, Vec<StepForce>), PlanError> {
+        let parts = Parts {
+            model: &self.model,
+            network: &self.network,
+            sampler: &self.sampler,
+            horizon: self.horizon,
+        };
+        let Some(filter) = self.filter.as_mut() else {
+            return Ok((parts.plan(query, rng, None)?, Vec::new()));
+        };
+        filter.reset();
+        let mut recorder = RuptureRecorder::new(&mut **filter, ACTION_DIM);
+        let mut plan = parts.plan(query, rng, Some(&mut recorder))?;
+        let records = std::mem::take(&mut recorder.records);
+        plan.safety = Some(filter.stats());
+        Ok((plan, records))
+    }
+}
+
+impl Planner for DiffuserPlanner {
+    fn name(&self) -> &str {
+        self.method.name()
+    }
+
+    fn plan(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+    ) -> Result<Plan, PlanError> {
+        if let Some(f) = self.filter.as_mut() {
+            f.reset();
+        }
+        let hook = self.filter.as_mut().map(|f| &mut **f as &mut dyn StepHook);
+        let parts = Parts {
+            model: &self.model,
+            network: &self.network,
+            sampler: &self.sampler,
+            horizon: self.horizon,
+        };
+        let mut plan = parts.plan(query, rng, hook)?;
+        plan.safety = self.filter.as_ref().map(|f| f.stats());
+        Ok(plan)
     }
 }
