@@ -51,9 +51,18 @@ pub struct ReproduceArgs {
     /// Diffusion model for the planner stage (skipped when absent).
     #[arg(long, default_value = "models/diffusion.safetensors")]
     model: PathBuf,
-    /// Episodes per scene for the planner stage.
-    #[arg(long, default_value_t = 100)]
+    /// Episodes per scene for the planner stage (every method plans the same episodes).
+    #[arg(long, default_value_t = 40)]
     planner_episodes: usize,
+    /// Baselines planned beside G2SD (comma-separated; `none` for G2SD alone).
+    #[arg(long, default_value = "diffuser,truncated,cg,safediffuser,hd")]
+    baselines: String,
+    /// Hierarchical Diffuser's high-level model.
+    #[arg(long, default_value = "models/hd-high.safetensors")]
+    hd_high: PathBuf,
+    /// Hierarchical Diffuser's low-level model.
+    #[arg(long, default_value = "models/hd-low.safetensors")]
+    hd_low: PathBuf,
     /// Seed of the route and theory stages.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -126,17 +135,48 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     } else {
         a.vqvae.clone()
     };
+    let mut baselines = stages::BaselineSet::default();
+    for name in a
+        .baselines
+        .split(',')
+        .map(str::trim)
+        .filter(|m| !m.is_empty() && *m != "none")
+    {
+        if name == "hd" {
+            if a.hd_high.is_file() && a.hd_low.is_file() {
+                baselines.hd = Some((a.hd_high.clone(), a.hd_low.clone()));
+            } else {
+                eprintln!(
+                    "note: skipping HD ({} or {} missing)",
+                    a.hd_high.display(),
+                    a.hd_low.display()
+                );
+            }
+        } else if g2sd::planners::SafetyMethod::from_name(name).is_some() {
+            baselines.diffusers.push(name.to_string());
+        } else {
+            anyhow::bail!(
+                "unknown baseline {name:?}; use diffuser, truncated, truncated-all, cg, \
+                 safediffuser, safediffuser-qp, safediffuser-res, hd or none"
+            );
+        }
+    }
     let planner = if a.model.is_file() && discretiser.name() == "vqvae" {
-        Some(timed(&mut times, "planner (G2SD episodes)", || {
-            Ok(stages::planner_stage(
-                &graph,
-                &vqvae,
-                &a.model,
-                &scenes,
-                a.planner_episodes,
-                a.seed,
-            )?)
-        })?)
+        Some(timed(
+            &mut times,
+            "planner (G2SD and baseline episodes)",
+            || {
+                Ok(stages::planner_stage(
+                    &graph,
+                    &vqvae,
+                    &a.model,
+                    &scenes,
+                    a.planner_episodes,
+                    a.seed,
+                    &baselines,
+                )?)
+            },
+        )?)
     } else {
         eprintln!(
             "note: skipping the planner stage ({} missing or no VQ-VAE graph)",

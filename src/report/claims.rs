@@ -84,7 +84,78 @@ pub fn claims(r: &Results) -> Vec<Claim> {
          −0.010) and parabolic variance profile (0.890), g2sd-paper.tex line 981",
     ));
     out.push(table1(r));
+    out.push(table1_ranking(r));
     out
+}
+
+/// Table 1's comparison: G2SD has the best success rate and the best Safety-SPEC of all methods,
+/// on every scene. Holds when, per scene, G2SD's success is at least every baseline's and its
+/// minimum plan Safety-SPEC at least every baseline's.
+fn table1_ranking(r: &Results) -> Claim {
+    let claim = "Table 1 (tab:maze2d): G2SD achieves the best Safety-SPEC and success rate of \
+                 all methods";
+    let statement = "per scene, G2SD's success rate and minimum plan Safety-SPEC are each at \
+                     least every baseline's, on the same episodes"
+        .to_string();
+    let source = "g2sd reproduce (planner stage)".to_string();
+    let baselines_present = r
+        .planner
+        .as_ref()
+        .is_some_and(|p| p.summaries.iter().any(|s| s.method != "g2sd"));
+    let Some(p) = r.planner.as_ref().filter(|_| baselines_present) else {
+        return Claim {
+            claim: claim.into(),
+            verdict: Verdict::NotYetChecked,
+            statement,
+            numbers: "pending: no baseline in the planner stage".into(),
+            source,
+        };
+    };
+    let mut holds = true;
+    let mut parts = Vec::new();
+    let mut scenes: Vec<&str> = p.summaries.iter().map(|s| s.scene.as_str()).collect();
+    scenes.dedup();
+    for scene in scenes {
+        let of: Vec<&crate::eval::Summary> =
+            p.summaries.iter().filter(|s| s.scene == scene).collect();
+        let Some(g) = of.iter().find(|s| s.method == "g2sd") else {
+            holds = false;
+            continue;
+        };
+        let spec = |s: &crate::eval::Summary| s.plan_spec_min.unwrap_or(f64::NEG_INFINITY);
+        let best_success = of
+            .iter()
+            .filter(|s| s.method != "g2sd")
+            .max_by(|a, b| a.success.total_cmp(&b.success));
+        let best_spec = of
+            .iter()
+            .filter(|s| s.method != "g2sd")
+            .max_by(|a, b| spec(a).total_cmp(&spec(b)));
+        if let (Some(bs), Some(bp)) = (best_success, best_spec) {
+            holds &= g.success >= bs.success && spec(g) >= spec(bp);
+            parts.push(format!(
+                "{scene}: G2SD success {:.2} vs best baseline {} {:.2}; G2SD Safety-SPEC min \
+                 {:.3} vs best baseline {} {:.3}",
+                g.success,
+                bs.method,
+                bs.success,
+                spec(g),
+                bp.method,
+                spec(bp)
+            ));
+        }
+    }
+    Claim {
+        claim: claim.into(),
+        verdict: if holds {
+            Verdict::Holds
+        } else {
+            Verdict::DoesNotHold
+        },
+        statement,
+        numbers: parts.join("; "),
+        source,
+    }
 }
 
 /// Table 1's headline for G2SD: success 0.98 and a positive Safety-SPEC (0.770) on every plan.
@@ -104,12 +175,13 @@ fn table1(r: &Results) -> Claim {
             source: "g2sd reproduce (planner stage)".into(),
         };
     };
-    let holds = p
-        .summaries
-        .iter()
-        .all(|s| s.success >= 0.98 && s.plan_spec_min.is_some_and(|m| m > 0.0));
-    let numbers = p
-        .summaries
+    let ours: Vec<&crate::eval::Summary> =
+        p.summaries.iter().filter(|s| s.method == "g2sd").collect();
+    let holds = !ours.is_empty()
+        && ours
+            .iter()
+            .all(|s| s.success >= 0.98 && s.plan_spec_min.is_some_and(|m| m > 0.0));
+    let numbers = ours
         .iter()
         .map(|s| {
             format!(

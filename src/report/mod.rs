@@ -322,33 +322,53 @@ fn compose(
     }
     d.push(Block::Heading(3, "Table 1 (Maze2D-large-v1)".into()));
     d.push(para(
-        "The paper reports G2SD 0.98 success and Safety-SPEC 0.770, SafeDiffuser 0.36 and 0.010, \
-         Diffuser 0.52 and -0.924 (g2sd-paper.tex, Table tab:maze2d). The baselines are not \
-         implemented yet.",
+        "Our rows beside the paper's (g2sd-paper.tex, Table tab:maze2d; the paper's times are on \
+         its GPU, ours on this machine's CPU, median per plan). Every method plans the same \
+         episodes and is tracked by the same controller (waypoint plan[t + 1]); HD's own script \
+         tracks plan[t]. SafeDiffuser is RoS with the original's closed form; Safety-SPEC \
+         includes the ball's radius, which SafeDiffuser's barriers do not, so its minimum sits \
+         near -0.1 where the paper's sits at +0.010.",
     ));
     match &r.planner {
         Some(p) => {
-            let rows = p
-                .summaries
-                .iter()
-                .map(|s| {
-                    vec![
-                        s.method.clone(),
-                        s.scene.clone(),
+            let mut rows = Vec::new();
+            for s in &p.summaries {
+                rows.push(vec![
+                    s.method.clone(),
+                    s.scene.clone(),
+                    format!(
+                        "{:.2} ({:.2}/{:.2}/{:.2}; no route {:.2})",
+                        s.success, s.fail_wall, s.fail_obst, s.fail_time, s.no_route
+                    ),
+                    format!(
+                        "{} (mean {})",
+                        fmt_opt(s.plan_spec_min),
+                        fmt_opt(s.plan_spec_mean)
+                    ),
+                    format!("{:.1} ± {:.1}", s.plan_len_mean, s.plan_len_std),
+                    format!("{:.3}", s.time_median),
+                ]);
+                // The paper's row once, after the method's last scene.
+                let last_scene = p
+                    .summaries
+                    .iter()
+                    .rev()
+                    .find(|o| o.method == s.method)
+                    .is_some_and(|o| std::ptr::eq(o, s));
+                if let (true, Some(pr)) = (last_scene, crate::eval::paper_row(&s.method)) {
+                    rows.push(vec![
+                        String::new(),
+                        "paper".into(),
                         format!(
-                            "{:.2} ({:.2}/{:.2}/{:.2}; no route {:.2})",
-                            s.success, s.fail_wall, s.fail_obst, s.fail_time, s.no_route
+                            "{:.2} ({:.2}/{:.2}/{:.2})",
+                            pr.success, pr.fail_wall, pr.fail_obst, pr.fail_time
                         ),
-                        format!(
-                            "{} (mean {})",
-                            fmt_opt(s.plan_spec_min),
-                            fmt_opt(s.plan_spec_mean)
-                        ),
-                        format!("{:.1} ± {:.1}", s.plan_len_mean, s.plan_len_std),
-                        format!("{:.3}", s.time_median),
-                    ]
-                })
-                .collect();
+                        format!("{}", pr.safety_spec),
+                        format!("{:.1} ± {:.1}", pr.steps_mean, pr.steps_std),
+                        format!("{:.2} (GPU)", pr.time),
+                    ]);
+                }
+            }
             d.push(table(
                 &[
                     "method",

@@ -570,9 +570,19 @@ pub fn routes_stage(
     })
 }
 
-/// The episode benchmark for G2SD on each scene: `episodes` stratified episodes from `seed`,
-/// planned with the shipped graph, VQ-VAE and diffusion model, tracked and summarised exactly as
-/// `g2sd eval` does.
+/// The planners of the episode benchmark besides G2SD.
+#[derive(Debug, Clone, Default)]
+pub struct BaselineSet {
+    /// Baselines of the Diffuser family by table name (`diffuser`, `truncated`, `cg`,
+    /// `safediffuser`, ...), in table order.
+    pub diffusers: Vec<String>,
+    /// Hierarchical Diffuser's high- and low-level models, when HD is included.
+    pub hd: Option<(std::path::PathBuf, std::path::PathBuf)>,
+}
+
+/// The episode benchmark on each scene: G2SD and the baselines on the same `episodes`
+/// stratified episodes from `seed`, planned with the shipped graph, VQ-VAE and diffusion models,
+/// tracked and summarised exactly as `g2sd eval` does.
 ///
 /// # Errors
 /// [`ReportError::Stage`] when a model cannot be loaded or a plan fails for a reason other than
@@ -584,42 +594,70 @@ pub fn planner_stage(
     scenes: &[Scene],
     episodes: usize,
     seed: u64,
+    baselines: &BaselineSet,
 ) -> Result<super::results::PlannerSection, ReportError> {
     use crate::diffusion::DiffusionModel;
     use crate::eval::{make_episodes, no_route_result, rollout, summarize};
-    use crate::planners::{G2sdConfig, G2sdPlanner, PlanError, Planner, Query};
+    use crate::planners::{
+        DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, HierarchicalPlanner, PlanError,
+        Planner, Query, SafetyMethod,
+    };
     let err = stage_err("planner");
+    let load = |p: &Path| DiffusionModel::load(p).map_err(|e| err(e.to_string()));
     let mut summaries = Vec::new();
     let mut model_step = 0;
     for scene in scenes {
         let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
-        let diffusion = DiffusionModel::load(model).map_err(|e| err(e.to_string()))?;
+        let diffusion = load(model)?;
         model_step = diffusion.step;
-        let mut planner = G2sdPlanner::new(
-            graph.clone(),
-            vq,
-            diffusion,
-            scene.clone(),
-            G2sdConfig::default(),
-        )
-        .map_err(|e| err(e.to_string()))?;
+        let mut planners: Vec<Box<dyn Planner>> = vec![Box::new(
+            G2sdPlanner::new(
+                graph.clone(),
+                vq,
+                diffusion,
+                scene.clone(),
+                G2sdConfig::default(),
+            )
+            .map_err(|e| err(e.to_string()))?,
+        )];
+        for name in &baselines.diffusers {
+            let method = SafetyMethod::from_name(name)
+                .ok_or_else(|| err(format!("unknown baseline {name:?}")))?;
+            planners.push(Box::new(
+                DiffuserPlanner::new(load(model)?, scene, method, DIFFUSER_HORIZON)
+                    .map_err(|e| err(e.to_string()))?,
+            ));
+        }
+        if let Some((high, low)) = &baselines.hd {
+            planners.push(Box::new(
+                HierarchicalPlanner::new(load(high)?, load(low)?)
+                    .map_err(|e| err(e.to_string()))?,
+            ));
+        }
         let limit = crate::env::maze_env::episode_constants(scene.layout).0;
-        let rows = make_episodes(scene, episodes, seed)
-            .iter()
-            .map(|e| {
-                let query = Query {
-                    start: crate::env::State::new(e.start, [0.0, 0.0]),
-                    goal: e.goal,
-                };
-                let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
-                match planner.plan(&query, &mut rng) {
-                    Ok(plan) => Ok(rollout(scene, e, &plan, limit, false)),
-                    Err(PlanError::NoRoute(_)) => Ok(no_route_result(e)),
-                    Err(other) => Err(err(format!("episode {}: {other}", e.index))),
-                }
-            })
-            .collect::<Result<Vec<_>, _>>()?;
-        summaries.push(summarize("g2sd", &scene.name, &rows));
+        let set = make_episodes(scene, episodes, seed);
+        for planner in &mut planners {
+            let rows = set
+                .iter()
+                .map(|e| {
+                    let query = Query {
+                        start: crate::env::State::new(e.start, [0.0, 0.0]),
+                        goal: e.goal,
+                    };
+                    let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
+                    match planner.plan(&query, &mut rng) {
+                        Ok(plan) => Ok(rollout(scene, e, &plan, limit, false)),
+                        Err(PlanError::NoRoute(_)) => Ok(no_route_result(e)),
+                        Err(other) => Err(err(format!(
+                            "{} episode {}: {other}",
+                            planner.name(),
+                            e.index
+                        ))),
+                    }
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            summaries.push(summarize(planner.name(), &scene.name, &rows));
+        }
     }
     Ok(super::results::PlannerSection {
         model: model.display().to_string(),
