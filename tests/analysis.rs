@@ -86,3 +86,118 @@ fn a_known_force_to_score_ratio_is_measured() {
     assert_eq!(s.fraction_dominated, 0.5);
     assert_eq!(s.episodes_active, 2);
 }
+
+mod bridges {
+    use g2sd::analysis::{SegmentPair, bridge_report};
+    use g2sd_monte_carlo::bridge::BridgeScale;
+    use g2sd_monte_carlo::gp_bridge::{Kernel, PinnedProcess};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    const PAIRS: usize = 40;
+    const SAMPLES: usize = 50;
+    const N: usize = 32;
+
+    /// Independent exact bridges on both sides of the anchor (what Theorem 2 assumes), with a
+    /// per-pair offset mean that the residuals remove.
+    fn brownian(seed: u64) -> Vec<SegmentPair> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let scale = BridgeScale::new(0.05, (N - 1) as f64).unwrap();
+        (0..PAIRS)
+            .map(|k| {
+                let drift = |t: usize| 0.01 * k as f64 * t as f64;
+                let mut draw = || -> Vec<Vec<f64>> {
+                    (0..SAMPLES)
+                        .map(|_| {
+                            scale
+                                .grid_path(&mut rng, N - 1)
+                                .iter()
+                                .enumerate()
+                                .map(|(t, x)| x + drift(t))
+                                .collect()
+                        })
+                        .collect()
+                };
+                SegmentPair {
+                    left: draw(),
+                    right: draw(),
+                }
+            })
+            .collect()
+    }
+
+    /// One smooth squared-exponential process pinned at 0, the shared anchor and the end, cut
+    /// into the two segments: the kind of sample a smooth denoiser produces.
+    fn smooth(seed: u64) -> Vec<SegmentPair> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let times: Vec<f64> = (0..2 * N - 1).map(|i| i as f64 / (N - 1) as f64).collect();
+        let gp = PinnedProcess::new(
+            Kernel::SquaredExponential {
+                length: 0.2,
+                variance: 0.01,
+            },
+            &times,
+            &[0.0, 1.0, 2.0],
+        )
+        .unwrap();
+        (0..PAIRS)
+            .map(|_| {
+                let draws: Vec<Vec<f64>> = (0..SAMPLES).map(|_| gp.sample(&mut rng)).collect();
+                SegmentPair {
+                    left: draws.iter().map(|d| d[..N].to_vec()).collect(),
+                    right: draws.iter().map(|d| d[N - 1..].to_vec()).collect(),
+                }
+            })
+            .collect()
+    }
+
+    /// False-failure probability of the pass assertions on exact bridges, from the tests' own
+    /// sizes: TOST on the pooled Fisher z (se 1/√(40·47) = 0.023) fails with probability below
+    /// 1e-2; the QV/profile ratio leaves [0.8, 1.25] with probability below 1e-6 (the median of
+    /// 40 ratios of relative sd ≈ 0.1); more than 15 % bootstrap rejections at a 5 % level among
+    /// 40 pairs has probability 0.014 (binomial); the KS test at 1 % fails with probability
+    /// 0.01. Total below 0.04, for this fixed seed a deterministic outcome.
+    #[test]
+    fn exact_brownian_bridges_pass_every_diagnostic() {
+        let r = bridge_report(&brownian(1), 99, &mut ChaCha8Rng::seed_from_u64(2));
+        assert!(r.anchor_correlation_equivalent_to_zero, "{:?}", r.verdicts);
+        assert!(
+            (0.8..=1.25).contains(&r.median_qv_to_profile_ratio),
+            "{:?}",
+            r.verdicts
+        );
+        assert!(r.fraction_profile_rejected <= 0.15, "{:?}", r.verdicts);
+        assert!(r.ks_statistic <= r.ks_critical, "{:?}", r.verdicts);
+        assert!(
+            (r.median_sigma2 / 0.0025 - 1.0).abs() < 0.2,
+            "σ² {}",
+            r.median_sigma2
+        );
+        assert!(r.mean_abs_correlation < 0.2);
+    }
+
+    /// Must-fail control: a smooth pinned process looks fine to the paper's checks (a high
+    /// profile correlation, small mid-segment correlations) but fails the anchor, roughness and
+    /// maxima diagnostics.
+    #[test]
+    fn smooth_pinned_processes_fail_the_brownian_diagnostics() {
+        let r = bridge_report(&smooth(3), 99, &mut ChaCha8Rng::seed_from_u64(4));
+        assert!(
+            r.mean_profile_correlation > 0.9,
+            "the paper's check passes: {}",
+            r.mean_profile_correlation
+        );
+        assert!(!r.anchor_correlation_equivalent_to_zero);
+        assert!(
+            r.pooled_fisher_z < -1.0,
+            "near-anchor z {}",
+            r.pooled_fisher_z
+        );
+        assert!(
+            r.median_qv_to_profile_ratio < 0.2,
+            "{}",
+            r.median_qv_to_profile_ratio
+        );
+        assert!(r.ks_statistic > r.ks_critical);
+    }
+}

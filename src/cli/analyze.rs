@@ -23,6 +23,161 @@ pub enum AnalyzeCmd {
     /// Rupture dominance: the safety force against the learned score at every constraint-active
     /// state of guided sampling (Truncated, CG, SafeDiffuser) on the evaluation episodes.
     Rupture(RuptureArgs),
+    /// Bridge diagnostics: repeated samples of consecutive G2SD segments on graph edges, tested
+    /// against the Brownian-bridge assumptions of Theorem 2.
+    Bridges(BridgesArgs),
+}
+
+/// Arguments of `analyze bridges`.
+#[derive(Debug, Args)]
+pub struct BridgesArgs {
+    /// Pairs of consecutive graph edges `u → v → w`.
+    #[arg(long, default_value_t = 50)]
+    pairs: usize,
+    /// Samples of each segment.
+    #[arg(long, default_value_t = 50)]
+    samples: usize,
+    /// States per segment.
+    #[arg(long, default_value_t = 32)]
+    segment_len: usize,
+    /// Parametric-bootstrap sets per pair for the variance-profile test.
+    #[arg(long, default_value_t = 199)]
+    bootstrap: usize,
+    /// Seed of the pair choice, the sampler and the tests.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Latent graph (its decoded prototypes are the anchors).
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// Diffusion model.
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    model: PathBuf,
+    /// Write the report here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct BridgesOut {
+    format: &'static str,
+    seed: u64,
+    model_step: usize,
+    paper: serde_json::Value,
+    triples: Vec<[u32; 3]>,
+    report: g2sd::analysis::BridgeReport,
+}
+
+fn bridges(a: BridgesArgs) -> anyhow::Result<ExitCode> {
+    use g2sd::analysis::{SegmentPair, bridge_report};
+    use g2sd::diffusion::Conditions;
+    use rand::Rng;
+    if a.pairs == 0 || a.samples < 4 || a.segment_len < 4 {
+        bail!("need --pairs ≥ 1, --samples ≥ 4 and --segment-len ≥ 4");
+    }
+    let graph = g2sd::graph::LatentGraph::load(&a.graph)?;
+    let model = DiffusionModel::load(&a.model)?;
+    model.unet().check_horizon(a.segment_len)?;
+    let layout = g2sd::env::Layout::named(g2sd::env::LayoutName::Large);
+    let free = |n: u32| {
+        let p = graph.nodes[n as usize].prototype;
+        graph.nodes[n as usize].count > 0 && layout.wall_distance([p[0], p[1]]) > 0.1
+    };
+    let mut triples = Vec::new();
+    for e in &graph.edges {
+        if e.from == e.to || !free(e.from) || !free(e.to) {
+            continue;
+        }
+        for f in graph.edges.iter().filter(|f| f.from == e.to) {
+            if f.to != e.from && f.to != e.to && free(f.to) {
+                triples.push([e.from, e.to, f.to]);
+            }
+        }
+    }
+    if triples.is_empty() {
+        bail!("the graph has no two consecutive edges between free prototypes");
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let chosen: Vec<[u32; 3]> = (0..a.pairs)
+        .map(|_| triples[rng.random_range(0..triples.len())])
+        .collect();
+    let network = model.network()?;
+    let sampler = model.sampler()?;
+    let norm = model.normalizer;
+    let (s, n) = (a.samples, a.segment_len);
+    let bar = progress_bar(chosen.len() as u64, "pairs");
+    let mut pairs = Vec::with_capacity(2 * chosen.len());
+    for t in &chosen {
+        let anchor = |k: usize| {
+            norm.normalize_obs(graph.nodes[t[k] as usize].prototype)
+                .map(|v| v as f32)
+        };
+        let mut c = Conditions::new(2 * s, n, 6, 2)?;
+        for i in 0..s {
+            c.pin(i, 0, &anchor(0))?;
+            c.pin(i, n - 1, &anchor(1))?;
+            c.pin(s + i, 0, &anchor(1))?;
+            c.pin(s + i, n - 1, &anchor(2))?;
+        }
+        let x = sampler.sample(&network, &c, &mut rng, None)?;
+        let v = x.to_vec3::<f32>()?;
+        for j in [2usize, 3] {
+            let path = |i: usize| -> Vec<f64> { v[i].iter().map(|r| f64::from(r[j])).collect() };
+            pairs.push(SegmentPair {
+                left: (0..s).map(path).collect(),
+                right: (s..2 * s).map(path).collect(),
+            });
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let report = bridge_report(&pairs, a.bootstrap, &mut rng);
+    let out = BridgesOut {
+        format: "g2sd-bridges/1",
+        seed: a.seed,
+        model_step: model.step,
+        paper: serde_json::json!({
+            "mean_correlation": -0.010,
+            "mean_abs_correlation": 0.054,
+            "fraction_below_0_1": 0.839,
+            "mean_profile_correlation": 0.890,
+            "fraction_profile_above_0_8": 0.92
+        }),
+        triples: chosen,
+        report,
+    };
+    if let Some(path) = &a.out {
+        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if a.json {
+        print_json(&out)?;
+    } else {
+        let r = &out.report;
+        println!(
+            "{} segment pairs × {} samples × {} states (both coordinates)",
+            r.pairs, r.samples, r.segment_len
+        );
+        println!(
+            "adjacent-segment r: mean {:.3} (paper −0.010), mean |r| {:.3} (paper 0.054; permuted {:.3}), |r| < 0.1: {:.1} % (paper 83.9 %)",
+            r.mean_correlation,
+            r.mean_abs_correlation,
+            r.permuted_mean_abs_correlation,
+            100.0 * r.fraction_below_0_1
+        );
+        println!(
+            "parabolic profile agreement: mean {:.3} (paper 0.890), above 0.8: {:.0} % (paper 92 %)",
+            r.mean_profile_correlation,
+            100.0 * r.fraction_profile_above_0_8
+        );
+        for v in &r.verdicts {
+            println!("- {v}");
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Arguments of `analyze rupture`.
@@ -83,6 +238,7 @@ struct PaperRupture {
 pub fn run(cmd: AnalyzeCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         AnalyzeCmd::Rupture(a) => rupture(a),
+        AnalyzeCmd::Bridges(a) => bridges(a),
     }
 }
 
