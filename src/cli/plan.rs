@@ -13,7 +13,8 @@ use g2sd::diffusion::DiffusionModel;
 use g2sd::env::render::{RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
 use g2sd::eval::{
-    Episode, EpisodeResult, Summary, make_episodes, no_route_result, paper_row, rollout, summarize,
+    Episode, EpisodeResult, Summary, format_spec, make_episodes, no_route_result, paper_row,
+    rollout, summarize,
 };
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
@@ -360,7 +361,7 @@ fn paper_table_row(method: &str) -> Option<String> {
         p.fail_wall,
         p.fail_obst,
         p.fail_time,
-        p.safety_spec,
+        format_spec(p.safety_spec),
         p.steps_mean,
         p.steps_std,
         p.time

@@ -99,3 +99,13 @@ pub fn paper_row(method: &str) -> Option<&'static PaperRow> {
     };
     PAPER_TABLE1.iter().find(|r| r.method == name)
 }
+
+/// A Safety-SPEC value as the paper prints it: three decimals, or scientific notation for
+/// values below 10⁻³ in magnitude (Truncated's −8.941e−7).
+pub fn format_spec(v: f64) -> String {
+    if v != 0.0 && v.abs() < 1e-3 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.3}")
+    }
+}

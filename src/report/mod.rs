@@ -363,7 +363,7 @@ fn compose(
                             "{:.2} ({:.2}/{:.2}/{:.2})",
                             pr.success, pr.fail_wall, pr.fail_obst, pr.fail_time
                         ),
-                        format!("{}", pr.safety_spec),
+                        crate::eval::format_spec(pr.safety_spec),
                         format!("{:.1} ± {:.1}", pr.steps_mean, pr.steps_std),
                         format!("{:.2} (GPU)", pr.time),
                     ]);
