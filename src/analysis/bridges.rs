@@ -344,3 +344,81 @@ pub fn bridge_report<R: Rng + ?Sized>(
         verdicts,
     }
 }
+
+/// Chooses `pairs` pairs of consecutive graph edges `u → v → w` between prototypes clear of the
+/// walls (uniformly among all such pairs, with replacement) and samples `samples` copies of both
+/// segments of `segment_len` states in one batch, anchored at the decoded prototypes, as G2SD
+/// samples a route. Returns the node triples and two [`SegmentPair`]s per triple (the two
+/// normalised position coordinates).
+///
+/// # Errors
+/// A graph without such a pair, a segment length the network cannot take, or sampler errors.
+pub fn sample_segment_pairs<R: Rng + ?Sized>(
+    graph: &crate::graph::LatentGraph,
+    model: &crate::diffusion::DiffusionModel,
+    pairs: usize,
+    samples: usize,
+    segment_len: usize,
+    rng: &mut R,
+) -> Result<(Vec<[u32; 3]>, Vec<SegmentPair>), crate::diffusion::DiffusionError> {
+    use crate::diffusion::{Conditions, DiffusionError};
+    let bad = |m: String| DiffusionError::Config(m);
+    if pairs == 0 || samples < 4 || segment_len < 4 {
+        return Err(bad(
+            "need at least 1 pair, 4 samples and segments of 4 states".into(),
+        ));
+    }
+    model.unet().check_horizon(segment_len)?;
+    let layout = crate::env::Layout::named(crate::env::LayoutName::Large);
+    let free = |n: u32| {
+        let node = &graph.nodes[n as usize];
+        node.count > 0 && layout.wall_distance([node.prototype[0], node.prototype[1]]) > 0.1
+    };
+    let mut triples = Vec::new();
+    for e in &graph.edges {
+        if e.from == e.to || !free(e.from) || !free(e.to) {
+            continue;
+        }
+        for f in graph.edges.iter().filter(|f| f.from == e.to) {
+            if f.to != e.from && f.to != e.to && free(f.to) {
+                triples.push([e.from, e.to, f.to]);
+            }
+        }
+    }
+    if triples.is_empty() {
+        return Err(bad(
+            "the graph has no two consecutive edges between free prototypes".into(),
+        ));
+    }
+    let chosen: Vec<[u32; 3]> = (0..pairs)
+        .map(|_| triples[rng.random_range(0..triples.len())])
+        .collect();
+    let network = model.network()?;
+    let sampler = model.sampler()?;
+    let norm = model.normalizer;
+    let (s, n) = (samples, segment_len);
+    let mut out = Vec::with_capacity(2 * chosen.len());
+    for t in &chosen {
+        let anchor = |k: usize| {
+            norm.normalize_obs(graph.nodes[t[k] as usize].prototype)
+                .map(|v| v as f32)
+        };
+        let mut c = Conditions::new(2 * s, n, 6, 2)?;
+        for i in 0..s {
+            c.pin(i, 0, &anchor(0))?;
+            c.pin(i, n - 1, &anchor(1))?;
+            c.pin(s + i, 0, &anchor(1))?;
+            c.pin(s + i, n - 1, &anchor(2))?;
+        }
+        let x = sampler.sample(&network, &c, rng, None)?;
+        let v = x.to_vec3::<f32>()?;
+        for j in [2usize, 3] {
+            let path = |i: usize| -> Vec<f64> { v[i].iter().map(|r| f64::from(r[j])).collect() };
+            out.push(SegmentPair {
+                left: (0..s).map(path).collect(),
+                right: (s..2 * s).map(path).collect(),
+            });
+        }
+    }
+    Ok((chosen, out))
+}

@@ -7,5 +7,9 @@
 pub mod bridges;
 pub mod rupture;
 
-pub use bridges::{BridgeReport, PairDiagnostics, SegmentPair, bridge_report};
-pub use rupture::{EpisodeRupture, RuptureRecorder, RuptureSummary, StepForce, summarize_rupture};
+pub use bridges::{
+    BridgeReport, PairDiagnostics, SegmentPair, bridge_report, sample_segment_pairs,
+};
+pub use rupture::{
+    EpisodeRupture, RuptureRecorder, RuptureSummary, StepForce, measure_rupture, summarize_rupture,
+};

@@ -186,3 +186,29 @@ pub fn summarize_rupture(per_episode: &[EpisodeRupture], all: &[StepForce]) -> R
         median_longest_run: runs.get(runs.len() / 2).copied(),
     }
 }
+
+/// Plans every episode with a guided planner, recording its forces; per-episode statistics and
+/// the summary.
+///
+/// # Errors
+/// Planner errors, with the episode named.
+pub fn measure_rupture(
+    planner: &mut crate::planners::DiffuserPlanner,
+    episodes: &[crate::eval::Episode],
+) -> Result<(Vec<EpisodeRupture>, RuptureSummary), crate::planners::PlanError> {
+    use rand::SeedableRng;
+    let mut per_episode = Vec::with_capacity(episodes.len());
+    let mut all = Vec::new();
+    for e in episodes {
+        let query = crate::planners::Query {
+            start: crate::env::State::new(e.start, [0.0, 0.0]),
+            goal: e.goal,
+        };
+        let (_, records) = planner
+            .plan_recording_forces(&query, &mut rand_chacha::ChaCha8Rng::seed_from_u64(e.seed))?;
+        per_episode.push(EpisodeRupture::from_records(&records));
+        all.extend(records);
+    }
+    let summary = summarize_rupture(&per_episode, &all);
+    Ok((per_episode, summary))
+}

@@ -8,14 +8,14 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use g2sd::analysis::{EpisodeRupture, RuptureSummary, summarize_rupture};
+use g2sd::analysis::{EpisodeRupture, RuptureSummary, measure_rupture};
 use g2sd::diffusion::DiffusionModel;
-use g2sd::env::{Scene, State};
+use g2sd::env::Scene;
 use g2sd::eval::make_episodes;
 use g2sd::io::write_atomic;
-use g2sd::planners::{DIFFUSER_HORIZON, DiffuserPlanner, Query, SafetyMethod};
+use g2sd::planners::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
 
-use super::{print_json, progress_bar};
+use super::print_json;
 
 /// `analyze` subcommands.
 #[derive(Debug, Subcommand)]
@@ -71,68 +71,12 @@ struct BridgesOut {
 }
 
 fn bridges(a: BridgesArgs) -> anyhow::Result<ExitCode> {
-    use g2sd::analysis::{SegmentPair, bridge_report};
-    use g2sd::diffusion::Conditions;
-    use rand::Rng;
-    if a.pairs == 0 || a.samples < 4 || a.segment_len < 4 {
-        bail!("need --pairs ≥ 1, --samples ≥ 4 and --segment-len ≥ 4");
-    }
+    use g2sd::analysis::{bridge_report, sample_segment_pairs};
     let graph = g2sd::graph::LatentGraph::load(&a.graph)?;
     let model = DiffusionModel::load(&a.model)?;
-    model.unet().check_horizon(a.segment_len)?;
-    let layout = g2sd::env::Layout::named(g2sd::env::LayoutName::Large);
-    let free = |n: u32| {
-        let p = graph.nodes[n as usize].prototype;
-        graph.nodes[n as usize].count > 0 && layout.wall_distance([p[0], p[1]]) > 0.1
-    };
-    let mut triples = Vec::new();
-    for e in &graph.edges {
-        if e.from == e.to || !free(e.from) || !free(e.to) {
-            continue;
-        }
-        for f in graph.edges.iter().filter(|f| f.from == e.to) {
-            if f.to != e.from && f.to != e.to && free(f.to) {
-                triples.push([e.from, e.to, f.to]);
-            }
-        }
-    }
-    if triples.is_empty() {
-        bail!("the graph has no two consecutive edges between free prototypes");
-    }
     let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
-    let chosen: Vec<[u32; 3]> = (0..a.pairs)
-        .map(|_| triples[rng.random_range(0..triples.len())])
-        .collect();
-    let network = model.network()?;
-    let sampler = model.sampler()?;
-    let norm = model.normalizer;
-    let (s, n) = (a.samples, a.segment_len);
-    let bar = progress_bar(chosen.len() as u64, "pairs");
-    let mut pairs = Vec::with_capacity(2 * chosen.len());
-    for t in &chosen {
-        let anchor = |k: usize| {
-            norm.normalize_obs(graph.nodes[t[k] as usize].prototype)
-                .map(|v| v as f32)
-        };
-        let mut c = Conditions::new(2 * s, n, 6, 2)?;
-        for i in 0..s {
-            c.pin(i, 0, &anchor(0))?;
-            c.pin(i, n - 1, &anchor(1))?;
-            c.pin(s + i, 0, &anchor(1))?;
-            c.pin(s + i, n - 1, &anchor(2))?;
-        }
-        let x = sampler.sample(&network, &c, &mut rng, None)?;
-        let v = x.to_vec3::<f32>()?;
-        for j in [2usize, 3] {
-            let path = |i: usize| -> Vec<f64> { v[i].iter().map(|r| f64::from(r[j])).collect() };
-            pairs.push(SegmentPair {
-                left: (0..s).map(path).collect(),
-                right: (s..2 * s).map(path).collect(),
-            });
-        }
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
+    let (chosen, pairs) =
+        sample_segment_pairs(&graph, &model, a.pairs, a.samples, a.segment_len, &mut rng)?;
     let report = bridge_report(&pairs, a.bootstrap, &mut rng);
     let out = BridgesOut {
         format: "g2sd-bridges/1",
@@ -271,25 +215,10 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
             })?;
         let model = DiffusionModel::load(&a.model)?;
         let mut planner = DiffuserPlanner::new(model, &scene, method, a.horizon)?;
-        let bar = progress_bar(episodes.len() as u64, "episodes");
-        let mut per_episode = Vec::with_capacity(episodes.len());
-        let mut all = Vec::new();
-        for e in &episodes {
-            let query = Query {
-                start: State::new(e.start, [0.0, 0.0]),
-                goal: e.goal,
-            };
-            let (_, records) = planner
-                .plan_recording_forces(&query, &mut ChaCha8Rng::seed_from_u64(e.seed))
-                .with_context(|| format!("episode {}", e.index))?;
-            per_episode.push(EpisodeRupture::from_records(&records));
-            all.extend(records);
-            bar.inc(1);
-        }
-        bar.finish_and_clear();
+        let (per_episode, summary) = measure_rupture(&mut planner, &episodes)?;
         methods.push(MethodRupture {
             method: name.to_string(),
-            summary: summarize_rupture(&per_episode, &all),
+            summary,
             episodes: per_episode,
         });
     }

@@ -57,6 +57,15 @@ pub struct ReproduceArgs {
     /// Baselines planned beside G2SD (comma-separated; `none` for G2SD alone).
     #[arg(long, default_value = "diffuser,truncated,cg,safediffuser,hd")]
     baselines: String,
+    /// Episodes per guided method for the rupture measurement (0 skips the analysis stage).
+    #[arg(long, default_value_t = 20)]
+    analysis_episodes: usize,
+    /// Pairs of consecutive segments for the bridge diagnostics.
+    #[arg(long, default_value_t = 20)]
+    bridge_pairs: usize,
+    /// Samples of each segment for the bridge diagnostics.
+    #[arg(long, default_value_t = 50)]
+    bridge_samples: usize,
     /// Hierarchical Diffuser's high-level model.
     #[arg(long, default_value = "models/hd-high.safetensors")]
     hd_high: PathBuf,
@@ -184,6 +193,26 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         );
         None
     };
+    let analysis = if a.model.is_file() && a.analysis_episodes > 0 && discretiser.name() == "vqvae"
+    {
+        let scene = scenes
+            .iter()
+            .find(|s| !s.unsafe_sets.is_empty())
+            .context("no scene with an unsafe set for the rupture measurement")?;
+        Some(timed(&mut times, "analysis (rupture, bridges)", || {
+            Ok(stages::analysis_stage(
+                &graph,
+                &a.model,
+                scene,
+                a.analysis_episodes,
+                a.bridge_pairs,
+                a.bridge_samples,
+                a.seed,
+            )?)
+        })?)
+    } else {
+        None
+    };
     let theory = TheoryConfig {
         seed: a.seed,
         ..TheoryConfig::default()
@@ -215,6 +244,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     results.theorem2 = Some(theorem2);
     results.theorem1 = Some(theorem1);
     results.planner = planner;
+    results.analysis = analysis;
     let report_dir = a.out.join("report");
     times.push(("all stages".into(), total.elapsed().as_secs_f64()));
     results.provenance.stage_seconds = times;

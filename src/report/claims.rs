@@ -75,14 +75,8 @@ pub fn claims(r: &Results) -> Vec<Claim> {
     out.extend(theorem1(r));
     out.push(routes(r));
     out.push(valid_nodes(r));
-    out.push(empirical(
-        "Appendix, Empirical Support: safety force dominates the score (median ratio 78.7×, \
-         g2sd-paper.tex line 976)",
-    ));
-    out.push(empirical(
-        "Appendix, Empirical Support: adjacent-segment residual correlation near zero (mean \
-         −0.010) and parabolic variance profile (0.890), g2sd-paper.tex line 981",
-    ));
+    out.push(rupture_claim(r));
+    out.push(bridges_claim(r));
     out.push(table1(r));
     out.push(table1_ranking(r));
     out
@@ -589,15 +583,111 @@ fn valid_nodes(r: &Results) -> Claim {
     }
 }
 
-fn empirical(claim: &str) -> Claim {
+const RUPTURE_CLAIM: &str = "Appendix, Empirical Support: in every episode the safety force \
+     dominates the score at some constraint-active state (median ratio 78.7×, max > 4000×), \
+     g2sd-paper.tex line 976";
+const BRIDGES_CLAIM: &str = "Appendix, Empirical Support: adjacent-segment residual correlation \
+     near zero (mean −0.010) and parabolic variance profile (0.890), g2sd-paper.tex line 981";
+
+/// Rupture dominance: holds when, for SafeDiffuser-RoS, every episode with a constraint-active
+/// state has one where the force exceeds the score.
+fn rupture_claim(r: &Results) -> Claim {
+    let source = "g2sd analyze rupture; g2sd reproduce (analysis stage); tests/analysis.rs \
+                  (known-ratio control)"
+        .to_string();
+    let statement = "for SafeDiffuser-RoS on the evaluation episodes, every episode has a \
+                     constraint-active state with ‖Δ‖/(β_t‖ŝ‖) > 1 (force per unit step against \
+                     the network's Tweedie score, same two coordinates)"
+        .to_string();
+    let Some(a) = &r.analysis else {
+        return Claim {
+            claim: RUPTURE_CLAIM.into(),
+            verdict: Verdict::NotYetChecked,
+            statement,
+            numbers: "pending: the analysis stage is not in these results".into(),
+            source,
+        };
+    };
+    let fmt = |x: Option<f64>| x.map_or("none".to_string(), |v| format!("{v:.1}"));
+    let numbers = a
+        .rupture
+        .iter()
+        .map(|(m, s)| {
+            format!(
+                "{m}: dominated in {:.0} % of {} episodes, median ratio {}, max {}",
+                100.0 * s.fraction_dominated,
+                s.episodes,
+                fmt(s.median_ratio),
+                fmt(s.max_ratio)
+            )
+        })
+        .collect::<Vec<_>>()
+        .join("; ");
+    let holds = a
+        .rupture
+        .iter()
+        .find(|(m, _)| m == "safediffuser")
+        .is_some_and(|(_, s)| s.episodes_active > 0 && s.fraction_dominated >= 1.0);
     Claim {
-        claim: claim.into(),
-        verdict: Verdict::NotYetChecked,
-        statement: "measured on the planner's constraint-active states and bridge residuals; the \
-                    toolkit's diagnostics show the paper's measures cannot tell a smooth process \
-                    from a Brownian bridge (proofs/empirical-claims.md)"
-            .into(),
-        numbers: "pending: needs the diffusion planner".into(),
-        source: "tests: monte_carlo/tests/diagnostics.rs (checks 20, 21)".into(),
+        claim: RUPTURE_CLAIM.into(),
+        verdict: if holds {
+            Verdict::Holds
+        } else {
+            Verdict::DoesNotHold
+        },
+        statement,
+        numbers: format!(
+            "{numbers} (scene {}, model step {}; the paper's 78.7× and 4000× are magnitudes of \
+             its own model, reported beside ours)",
+            a.scene, a.model_step
+        ),
+        source,
+    }
+}
+
+/// The paper's two bridge checks: holds when the near-anchor correlation is equivalent to 0
+/// (TOST, ±0.1) and the mean parabolic agreement is at least 0.8. The stronger Brownian
+/// diagnostics are reported with it; they decide whether the samples *are* bridges.
+fn bridges_claim(r: &Results) -> Claim {
+    let source = "g2sd analyze bridges; g2sd reproduce (analysis stage); tests/analysis.rs \
+                  (Brownian pass, smooth-GP must-fail)"
+        .to_string();
+    let statement = "pooled near-anchor correlation equivalent to 0 within ±0.1 (TOST, 5 % per \
+                     side) and mean parabolic-profile agreement ≥ 0.8; stronger diagnostics \
+                     listed"
+        .to_string();
+    let Some(a) = &r.analysis else {
+        return Claim {
+            claim: BRIDGES_CLAIM.into(),
+            verdict: Verdict::NotYetChecked,
+            statement,
+            numbers: "pending: the analysis stage is not in these results".into(),
+            source,
+        };
+    };
+    let b = &a.bridges;
+    let holds = b.anchor_correlation_equivalent_to_zero && b.mean_profile_correlation >= 0.8;
+    Claim {
+        claim: BRIDGES_CLAIM.into(),
+        verdict: if holds {
+            Verdict::Holds
+        } else {
+            Verdict::DoesNotHold
+        },
+        statement,
+        numbers: format!(
+            "{} segment pairs × {} samples: mean r {:.3}, mean |r| {:.3} (permuted {:.3}), \
+             |r| < 0.1 in {:.0} %; profile agreement {:.3} (above 0.8 in {:.0} %). {}",
+            b.pairs,
+            b.samples,
+            b.mean_correlation,
+            b.mean_abs_correlation,
+            b.permuted_mean_abs_correlation,
+            100.0 * b.fraction_below_0_1,
+            b.mean_profile_correlation,
+            100.0 * b.fraction_profile_above_0_8,
+            b.verdicts.join("; ")
+        ),
+        source,
     }
 }

@@ -392,6 +392,7 @@ fn compose(
         }
         None => d.push(para("Ours: the planner stage is not in these results.")),
     }
+    analysis(&mut d, r);
     validation(&mut d, r);
     provenance(&mut d, r);
     Ok((d, figs))
@@ -466,6 +467,68 @@ fn routes_table(g: &results::GraphSection) -> Block {
         &[1.6, 1.0, 1.0, 1.0, 0.8, 0.8, 1.1, 1.1],
         rows,
     )
+}
+
+fn analysis(d: &mut Document, r: &Results) {
+    d.push(Block::Heading(3, "Empirical checks on the planner".into()));
+    let Some(a) = &r.analysis else {
+        d.push(para("The analysis stage is not in these results."));
+        return;
+    };
+    d.push(para(format!(
+        "Rupture dominance during guided sampling on {} episodes of scene {} (model step {}): \
+         at every waypoint the safety operation changed, the force per unit step ‖Δ‖/β_t \
+         against the network's Tweedie score on the same two coordinates. The paper reports \
+         dominance in every episode, median ratio 78.7, maximum above 4000.",
+        a.episodes, a.scene, a.model_step
+    )));
+    let fmt = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{v:.1}"));
+    d.push(table(
+        &[
+            "method",
+            "episodes dominated",
+            "median ratio",
+            "max ratio",
+            "dominated share",
+            "longest run (median)",
+        ],
+        &[1.4, 1.4, 1.2, 1.2, 1.4, 1.6],
+        a.rupture
+            .iter()
+            .map(|(m, s)| {
+                vec![
+                    m.clone(),
+                    format!("{:.2}", s.fraction_dominated),
+                    fmt(s.median_ratio),
+                    fmt(s.max_ratio),
+                    s.dominated_state_fraction
+                        .map_or("—".into(), |v| format!("{v:.3}")),
+                    s.median_longest_run.map_or("—".into(), |v| v.to_string()),
+                ]
+            })
+            .collect(),
+    ));
+    let b = &a.bridges;
+    d.push(para(format!(
+        "Bridge diagnostics on {} segment pairs (both coordinates) × {} samples of {} states: \
+         adjacent-segment correlation mean {:.3} (paper −0.010), mean |r| {:.3} (paper 0.054; \
+         permutation baseline {:.3}), |r| < 0.1 in {:.0} % (paper 83.9 %); parabolic-profile \
+         agreement {:.3} (paper 0.890), above 0.8 in {:.0} % (paper 92 %). Median fitted σ² \
+         {:.2e} per step (normalised units).",
+        b.pairs,
+        b.samples,
+        b.segment_len,
+        b.mean_correlation,
+        b.mean_abs_correlation,
+        b.permuted_mean_abs_correlation,
+        100.0 * b.fraction_below_0_1,
+        b.mean_profile_correlation,
+        100.0 * b.fraction_profile_above_0_8,
+        b.median_sigma2
+    )));
+    for v in &b.verdicts {
+        d.push(para(format!("- {v}")));
+    }
 }
 
 fn validation(d: &mut Document, r: &Results) {

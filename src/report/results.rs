@@ -40,6 +40,24 @@ pub struct Results {
     /// The planners on the episode benchmark (Table 1's columns), per scene.
     #[serde(default)]
     pub planner: Option<PlannerSection>,
+    /// The empirical checks of the theory on the planner (rupture dominance, bridge diagnostics).
+    #[serde(default)]
+    pub analysis: Option<AnalysisSection>,
+}
+
+/// Rupture dominance in guided sampling and the bridge diagnostics of G2SD's segments.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AnalysisSection {
+    /// Optimiser steps behind the diffusion model.
+    pub model_step: usize,
+    /// Scene of the rupture measurement.
+    pub scene: String,
+    /// Episodes per guided method.
+    pub episodes: usize,
+    /// Per guided method.
+    pub rupture: Vec<(String, crate::analysis::RuptureSummary)>,
+    /// The bridge diagnostics (per-pair rows dropped).
+    pub bridges: crate::analysis::BridgeReport,
 }
 
 /// The episode benchmark: one summary per method and scene.
@@ -300,6 +318,7 @@ impl Results {
             theorem2: None,
             theorem1: None,
             planner: None,
+            analysis: None,
         }
     }
 

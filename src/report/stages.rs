@@ -666,3 +666,47 @@ pub fn planner_stage(
         summaries,
     })
 }
+
+/// The empirical checks on the planner: rupture dominance of Truncated, CG and SafeDiffuser-RoS
+/// on `episodes` evaluation episodes of `scene`, and the bridge diagnostics of `pairs` pairs of
+/// consecutive G2SD segments (`samples` each, `N = 32`, 199 bootstrap sets).
+///
+/// # Errors
+/// [`ReportError::Stage`] when the model cannot be loaded or sampling fails.
+pub fn analysis_stage(
+    graph: &LatentGraph,
+    model: &Path,
+    scene: &Scene,
+    episodes: usize,
+    pairs: usize,
+    samples: usize,
+    seed: u64,
+) -> Result<super::results::AnalysisSection, ReportError> {
+    use crate::analysis::{bridge_report, measure_rupture, sample_segment_pairs};
+    use crate::diffusion::DiffusionModel;
+    use crate::planners::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
+    let err = stage_err("analysis");
+    let load = || DiffusionModel::load(model).map_err(|e| err(e.to_string()));
+    let set = crate::eval::make_episodes(scene, episodes, seed);
+    let mut rupture = Vec::new();
+    for name in ["truncated", "cg", "safediffuser"] {
+        let method = SafetyMethod::from_name(name).expect("known method");
+        let mut planner = DiffuserPlanner::new(load()?, scene, method, DIFFUSER_HORIZON)
+            .map_err(|e| err(e.to_string()))?;
+        let (_, summary) = measure_rupture(&mut planner, &set).map_err(|e| err(e.to_string()))?;
+        rupture.push((name.to_string(), summary));
+    }
+    let diffusion = load()?;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let (_, segment_pairs) = sample_segment_pairs(graph, &diffusion, pairs, samples, 32, &mut rng)
+        .map_err(|e| err(e.to_string()))?;
+    let mut bridges = bridge_report(&segment_pairs, 199, &mut rng);
+    bridges.per_pair.clear();
+    Ok(super::results::AnalysisSection {
+        model_step: diffusion.step,
+        scene: scene.name.clone(),
+        episodes,
+        rupture,
+        bridges,
+    })
+}
