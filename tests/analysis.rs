@@ -201,3 +201,85 @@ mod bridges {
         assert!(r.ks_statistic > r.ks_critical);
     }
 }
+
+mod segments {
+    use g2sd::analysis::segment_row;
+    use g2sd_monte_carlo::bridge::BridgeScale;
+    use g2sd_monte_carlo::gp_bridge::{Kernel, PinnedProcess};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    const M: usize = 4;
+    const N: usize = 64;
+    const PLANS: usize = 3000;
+
+    /// Plans whose segments are exact Brownian bridges of σ per step on both coordinates, around
+    /// chords between random anchors.
+    fn brownian(sigma: f64, seed: u64) -> Vec<Vec<Vec<[f64; 2]>>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let scale = BridgeScale::new(sigma, (N - 1) as f64).unwrap();
+        (0..PLANS)
+            .map(|_| {
+                (0..M)
+                    .map(|k| {
+                        let x = scale.grid_path(&mut rng, N - 1);
+                        let y = scale.grid_path(&mut rng, N - 1);
+                        (0..N)
+                            .map(|t| [k as f64 + x[t] + 0.01 * t as f64, y[t] - 0.02 * t as f64])
+                            .collect()
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// False-failure probability: the fitted σ from 3000·4·2 segments of 63 steps has relative
+    /// sd below 0.2 %, so a 3 % tolerance fails with probability < 1e-12; the frequency's 95 %
+    /// interval misses by chance with probability 0.05 on the upper side, and the grid
+    /// maximum only lowers the frequency, so the lower assertion (frequency ≥ 0.75 × model, the
+    /// grid bias at 63 steps being about 10 % of the probability here) fails with probability
+    /// below 1e-4 (binomial tail, 3000 plans).
+    #[test]
+    fn exact_bridges_match_the_model_and_the_bound_covers_them() {
+        let sigma = 0.06;
+        let row = segment_row(&brownian(sigma, 1), 0.5);
+        for s in row.sigma {
+            assert!((s / sigma - 1.0).abs() < 0.03, "fitted σ {s}");
+        }
+        assert!(row.model_probability > 0.05 && row.model_probability < 0.9);
+        assert!(row.frequency <= row.model_probability.max(row.interval.1) + 1e-12);
+        assert!(row.frequency >= 0.75 * row.model_probability, "{row:?}");
+        assert!(row.bound >= row.model_probability);
+    }
+
+    /// Must-fail control: a smooth pinned process has little quadratic variation for its spread,
+    /// so the Brownian model fitted to it underpredicts how often plans leave the tube.
+    #[test]
+    fn smooth_plans_break_the_model() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let times: Vec<f64> = (0..N).map(|i| i as f64 / (N - 1) as f64).collect();
+        let gp = PinnedProcess::new(
+            Kernel::SquaredExponential {
+                length: 0.2,
+                variance: 0.5,
+            },
+            &times,
+            &[0.0, 1.0],
+        )
+        .unwrap();
+        let plans: Vec<Vec<Vec<[f64; 2]>>> = (0..300)
+            .map(|_| {
+                (0..M)
+                    .map(|_| {
+                        let x = gp.sample(&mut rng);
+                        let y = gp.sample(&mut rng);
+                        (0..N).map(|t| [x[t], y[t]]).collect()
+                    })
+                    .collect()
+            })
+            .collect();
+        let row = segment_row(&plans, 0.5);
+        // The whole 95 % interval lies far above the model's prediction.
+        assert!(row.interval.0 > row.model_probability + 0.2, "{row:?}");
+    }
+}

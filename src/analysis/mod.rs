@@ -1,11 +1,13 @@
 //! Empirical checks of the paper's theory on the project's own models (paper appendix F and §5).
 //!
 //! - [`bridges`]: whether the denoiser's pinned segments behave like Brownian bridges.
+//! - [`segments`]: Theorem 2's violation probability against the planner's, across `M`.
 //! - [`rupture`]: the manifold-rupture dominance condition of Theorem 1 measured inside guided
 //!   sampling: the force a safety operation applies against the learned score at the same state.
 
 pub mod bridges;
 pub mod rupture;
+pub mod segments;
 
 pub use bridges::{
     BridgeReport, PairDiagnostics, SegmentPair, bridge_report, sample_segment_pairs,
@@ -13,3 +15,4 @@ pub use bridges::{
 pub use rupture::{
     EpisodeRupture, RuptureRecorder, RuptureSummary, StepForce, measure_rupture, summarize_rupture,
 };
+pub use segments::{SegmentRow, expert_reference, sample_anchored_plans, segment_row};

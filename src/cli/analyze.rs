@@ -26,6 +26,105 @@ pub enum AnalyzeCmd {
     /// Bridge diagnostics: repeated samples of consecutive G2SD segments on graph edges, tested
     /// against the Brownian-bridge assumptions of Theorem 2.
     Bridges(BridgesArgs),
+    /// Theorem 2 on the planner: tube-violation frequency of anchored plans against the bound and
+    /// the exact model probability, for several segment lengths on the same queries.
+    Segments(SegmentsArgs),
+}
+
+/// Arguments of `analyze segments`.
+#[derive(Debug, Args)]
+pub struct SegmentsArgs {
+    /// Queries (the evaluation's episodes on the `free` scene).
+    #[arg(long, default_value_t = 25)]
+    queries: usize,
+    /// Plans per query and segment length.
+    #[arg(long, default_value_t = 4)]
+    samples: usize,
+    /// Segment lengths N (states); M = 256 / N.
+    #[arg(long, value_delimiter = ',', default_value = "8,16,32,64")]
+    lens: Vec<usize>,
+    /// Tube half-width δ (world units, per coordinate).
+    #[arg(long, default_value_t = 0.5)]
+    delta: f64,
+    /// Seed of the queries and the sampler.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Diffusion model.
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    model: PathBuf,
+    /// Write the rows here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn segments(a: SegmentsArgs) -> anyhow::Result<ExitCode> {
+    use g2sd::analysis::{expert_reference, sample_anchored_plans, segment_row};
+    if a.queries == 0 || a.samples == 0 || a.lens.is_empty() {
+        bail!("need --queries ≥ 1, --samples ≥ 1 and at least one --lens value");
+    }
+    if !(a.delta.is_finite() && a.delta > 0.0) {
+        bail!("--delta must be positive, got {}", a.delta);
+    }
+    const STATES: usize = 256;
+    let model = DiffusionModel::load(&a.model)?;
+    let scene = Scene::load("free")?;
+    let layout = scene.layout();
+    let episodes = make_episodes(&scene, a.queries, a.seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let references = episodes
+        .iter()
+        .map(|e| expert_reference(&layout, e.start, e.goal, STATES, &mut rng))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut rows = Vec::new();
+    for &n in &a.lens {
+        let mut plans = Vec::new();
+        for r in &references {
+            plans.extend(sample_anchored_plans(&model, r, n, a.samples, &mut rng)?);
+        }
+        rows.push(segment_row(&plans, a.delta));
+    }
+    let out = serde_json::json!({
+        "format": "g2sd-segments/1",
+        "seed": a.seed,
+        "delta": a.delta,
+        "states": STATES,
+        "model_step": model.step,
+        "rows": rows,
+    });
+    if let Some(path) = &a.out {
+        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if a.json {
+        print_json(&out)?;
+    } else {
+        println!(
+            "| N | M | H | plans | violations | frequency (95 % CI) | fitted σ (x, y) | model P_ex | bound | vacuous |\n|---|---|---|---|---|---|---|---|---|---|"
+        );
+        for r in &rows {
+            println!(
+                "| {} | {} | {} | {} | {} | {:.3} ({:.3}–{:.3}) | {:.3}, {:.3} | {:.3e} | {:.3e} | {} |",
+                r.segment_len,
+                r.segments,
+                r.horizon,
+                r.plans,
+                r.violations,
+                r.frequency,
+                r.interval.0,
+                r.interval.1,
+                r.sigma[0],
+                r.sigma[1],
+                r.model_probability,
+                r.bound,
+                r.vacuous
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Arguments of `analyze bridges`.
@@ -183,6 +282,7 @@ pub fn run(cmd: AnalyzeCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         AnalyzeCmd::Rupture(a) => rupture(a),
         AnalyzeCmd::Bridges(a) => bridges(a),
+        AnalyzeCmd::Segments(a) => segments(a),
     }
 }
 
