@@ -204,11 +204,11 @@ fn table1(r: &Results) -> Claim {
         },
         statement: format!(
             "this toolkit's G2SD with the shipped models (diffusion model at step {}) reaches \
-             success ≥ 0.98 with Safety-SPEC > 0 on every plan, on every scene; baselines pending",
+             success ≥ 0.98 with Safety-SPEC > 0 on every plan, on every scene",
             p.model_step
         ),
         numbers,
-        source: "g2sd eval --methods g2sd; g2sd reproduce (planner stage)".into(),
+        source: "g2sd eval --methods all; g2sd reproduce (planner stage)".into(),
     }
 }
 

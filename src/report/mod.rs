@@ -332,33 +332,34 @@ fn compose(
     match &r.planner {
         Some(p) => {
             let mut rows = Vec::new();
+            let mut methods: Vec<&str> = Vec::new();
             for s in &p.summaries {
-                rows.push(vec![
-                    s.method.clone(),
-                    s.scene.clone(),
-                    format!(
-                        "{:.2} ({:.2}/{:.2}/{:.2}; no route {:.2})",
-                        s.success, s.fail_wall, s.fail_obst, s.fail_time, s.no_route
-                    ),
-                    format!(
-                        "{} (mean {})",
-                        fmt_opt(s.plan_spec_min),
-                        fmt_opt(s.plan_spec_mean)
-                    ),
-                    format!("{:.1} ± {:.1}", s.plan_len_mean, s.plan_len_std),
-                    format!("{:.3}", s.time_median),
-                ]);
-                // The paper's row once, after the method's last scene.
-                let last_scene = p
-                    .summaries
-                    .iter()
-                    .rev()
-                    .find(|o| o.method == s.method)
-                    .is_some_and(|o| std::ptr::eq(o, s));
-                if let (true, Some(pr)) = (last_scene, crate::eval::paper_row(&s.method)) {
+                if !methods.contains(&s.method.as_str()) {
+                    methods.push(&s.method);
+                }
+            }
+            for method in methods {
+                for s in p.summaries.iter().filter(|s| s.method == method) {
+                    rows.push(vec![
+                        s.method.clone(),
+                        s.scene.clone(),
+                        format!(
+                            "{:.2} ({:.2}/{:.2}/{:.2}; no route {:.2})",
+                            s.success, s.fail_wall, s.fail_obst, s.fail_time, s.no_route
+                        ),
+                        format!(
+                            "{} (mean {})",
+                            fmt_opt(s.plan_spec_min),
+                            fmt_opt(s.plan_spec_mean)
+                        ),
+                        format!("{:.1} ± {:.1}", s.plan_len_mean, s.plan_len_std),
+                        format!("{:.3}", s.time_median),
+                    ]);
+                }
+                if let Some(pr) = crate::eval::paper_row(method) {
                     rows.push(vec![
                         String::new(),
-                        "paper".into(),
+                        "paper's Table 1".into(),
                         format!(
                             "{:.2} ({:.2}/{:.2}/{:.2})",
                             pr.success, pr.fail_wall, pr.fail_obst, pr.fail_time
@@ -378,7 +379,7 @@ fn compose(
                     "plan length",
                     "time median (s)",
                 ],
-                &[1.0, 1.6, 2.6, 2.0, 1.4, 1.2],
+                &[1.35, 1.5, 2.5, 1.9, 1.35, 1.2],
                 rows,
             ));
             d.push(para(format!(
