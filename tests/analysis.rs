@@ -283,3 +283,59 @@ mod segments {
         assert!(row.interval.0 > row.model_probability + 0.2, "{row:?}");
     }
 }
+
+mod manifold {
+    use g2sd::analysis::{WindowBank, kinematic_residuals, manifold_stats};
+    use g2sd::dataset::{GeneratorConfig, generate};
+    use g2sd::diffusion::{Split, TrajectoryNormalizer};
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn data_sits_on_the_manifold_and_perturbed_plans_do_not() {
+        let data = generate(
+            &GeneratorConfig {
+                steps: 40_000,
+                ..GeneratorConfig::default()
+            },
+            |_| {},
+        )
+        .unwrap();
+        let norm = TrajectoryNormalizer::fit(&data);
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let bank = WindowBank::sample(&data, norm, Split::Train, 8, 500, &mut rng).unwrap();
+        let state = |i: usize| {
+            let o = &data.observations[4 * i..4 * i + 4];
+            [o[0], o[1], o[2], o[3]].map(f64::from)
+        };
+        // A stretch of the data (the first rows are in the training split): residual ≈ 0 away
+        // from contacts (f32 storage), and some window of it may be in the bank.
+        let traj: Vec<[f64; 4]> = (100..164).map(state).collect();
+        let r = kinematic_residuals(&traj);
+        let small = r.iter().filter(|&&x| x < 1e-5).count();
+        assert!(small as f64 >= 0.95 * r.len() as f64, "{r:?}");
+        // Jitter of 0.05 on the positions: the residual sees it, and the distance grows.
+        let mut jitter = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let noisy: Vec<[f64; 4]> = traj
+            .iter()
+            .map(|s| {
+                use rand::Rng;
+                [
+                    s[0] + jitter.random_range(-0.05..0.05),
+                    s[1] + jitter.random_range(-0.05..0.05),
+                    s[2],
+                    s[3],
+                ]
+            })
+            .collect();
+        let clean = manifold_stats(std::slice::from_ref(&traj), &bank);
+        let dirty = manifold_stats(std::slice::from_ref(&noisy), &bank);
+        // Uniform ±0.05 jitter on both ends of a step: about 0.04 per step on average.
+        assert!(
+            dirty.kinematic_residual_mean > clean.kinematic_residual_mean + 0.02,
+            "{clean:?} {dirty:?}"
+        );
+        assert!(dirty.window_distance_mean > clean.window_distance_mean);
+        assert_eq!(bank.plan_distances(&traj).len(), 8);
+    }
+}

@@ -2,16 +2,19 @@
 //!
 //! - [`bridges`]: whether the denoiser's pinned segments behave like Brownian bridges.
 //! - [`segments`]: Theorem 2's violation probability against the planner's, across `M`.
+//! - [`manifold`]: kinematic residual and nearest-training-window distance of plans.
 //! - [`rupture`]: the manifold-rupture dominance condition of Theorem 1 measured inside guided
 //!   sampling: the force a safety operation applies against the learned score at the same state.
 
 pub mod bridges;
+pub mod manifold;
 pub mod rupture;
 pub mod segments;
 
 pub use bridges::{
     BridgeReport, PairDiagnostics, SegmentPair, bridge_report, sample_segment_pairs,
 };
+pub use manifold::{ManifoldStats, WindowBank, kinematic_residuals, manifold_stats};
 pub use rupture::{
     EpisodeRupture, RuptureRecorder, RuptureSummary, StepForce, measure_rupture, summarize_rupture,
 };

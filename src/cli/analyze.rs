@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use g2sd::analysis::{EpisodeRupture, RuptureSummary, measure_rupture};
-use g2sd::diffusion::DiffusionModel;
+use g2sd::diffusion::{DiffusionModel, WindowSampler};
 use g2sd::env::Scene;
 use g2sd::eval::make_episodes;
 use g2sd::io::write_atomic;
@@ -29,6 +29,133 @@ pub enum AnalyzeCmd {
     /// Theorem 2 on the planner: tube-violation frequency of anchored plans against the bound and
     /// the exact model probability, for several segment lengths on the same queries.
     Segments(SegmentsArgs),
+    /// Distance of plans to the data: kinematic residual and nearest-training-window distance,
+    /// per method, with the held-out data as baseline.
+    Manifold(ManifoldArgs),
+}
+
+/// Arguments of `analyze manifold`.
+#[derive(Debug, Args)]
+pub struct ManifoldArgs {
+    /// Comma-separated planners, or `all`.
+    #[arg(long, default_value = "all")]
+    methods: String,
+    /// Episodes (the evaluation's).
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    /// Seed of the episodes and the window sample.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "paper")]
+    scene: String,
+    /// Dataset the model was trained on (its training windows are the reference).
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// Window length L.
+    #[arg(long, default_value_t = 16)]
+    window: usize,
+    /// Training windows in the reference sample.
+    #[arg(long, default_value_t = 20_000)]
+    bank: usize,
+    #[command(flatten)]
+    models: super::plan::ModelArgs,
+    /// Write the statistics here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
+    use g2sd::analysis::{WindowBank, manifold_stats};
+    use g2sd::diffusion::Split;
+    use g2sd::env::State;
+    use g2sd::planners::{PlanError, Query};
+    if a.episodes == 0 || a.window < 2 || a.bank == 0 {
+        bail!("need --episodes ≥ 1, --window ≥ 2 and --bank ≥ 1");
+    }
+    let data = g2sd::dataset::Dataset::load(&a.dataset).with_context(|| {
+        format!(
+            "{} is needed as the reference; make it with `g2sd dataset generate --out {}`",
+            a.dataset.display(),
+            a.dataset.display()
+        )
+    })?;
+    let model = DiffusionModel::load(&a.models.model_path())?;
+    let norm = model.normalizer;
+    let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+    let bank = WindowBank::sample(&data, norm, Split::Train, a.window, a.bank, &mut rng)?;
+    // Baseline: held-out dataset stretches of Diffuser's horizon, as if they were plans.
+    let held = WindowSampler::new(&data, Split::HeldOut, 1)?;
+    let starts = held.starts(DIFFUSER_HORIZON, 50, &mut rng)?;
+    let data_plans: Vec<Vec<[f64; 4]>> = starts
+        .iter()
+        .map(|&s| {
+            (s..s + DIFFUSER_HORIZON)
+                .map(|i| {
+                    let o = &data.observations[4 * i..4 * i + 4];
+                    [o[0], o[1], o[2], o[3]].map(f64::from)
+                })
+                .collect()
+        })
+        .collect();
+    let mut rows = vec![(
+        "held-out data".to_string(),
+        manifold_stats(&data_plans, &bank),
+    )];
+    let scene = Scene::load(&a.scene)?;
+    let episodes = make_episodes(&scene, a.episodes, a.seed);
+    for method in super::plan::method_list(&a.methods)? {
+        let mut planner = super::plan::make_planner(&method, &scene, &a.models)?;
+        let mut plans = Vec::new();
+        for e in &episodes {
+            let query = Query {
+                start: State::new(e.start, [0.0, 0.0]),
+                goal: e.goal,
+            };
+            match planner.plan(&query, &mut ChaCha8Rng::seed_from_u64(e.seed)) {
+                Ok(p) => plans.push(p.states),
+                Err(PlanError::NoRoute(_)) => {}
+                Err(err) => return Err(err).with_context(|| format!("episode {}", e.index)),
+            }
+        }
+        rows.push((method, manifold_stats(&plans, &bank)));
+    }
+    let out = serde_json::json!({
+        "format": "g2sd-manifold/1",
+        "scene": scene.name,
+        "seed": a.seed,
+        "window": a.window,
+        "bank": a.bank,
+        "model_step": model.step,
+        "rows": rows,
+    });
+    if let Some(path) = &a.out {
+        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if a.json {
+        print_json(&out)?;
+    } else {
+        println!(
+            "| plans from | plans | kinematic residual mean (max) | nearest-window distance median (mean, p90) |\n|---|---|---|---|"
+        );
+        for (name, s) in &rows {
+            println!(
+                "| {name} | {} | {:.4} ({:.3}) | {:.4} ({:.4}, {:.4}) |",
+                s.plans,
+                s.kinematic_residual_mean,
+                s.kinematic_residual_max,
+                s.window_distance_median,
+                s.window_distance_mean,
+                s.window_distance_p90
+            );
+        }
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Arguments of `analyze segments`.
@@ -283,6 +410,7 @@ pub fn run(cmd: AnalyzeCmd) -> anyhow::Result<ExitCode> {
         AnalyzeCmd::Rupture(a) => rupture(a),
         AnalyzeCmd::Bridges(a) => bridges(a),
         AnalyzeCmd::Segments(a) => segments(a),
+        AnalyzeCmd::Manifold(a) => manifold(a),
     }
 }
 

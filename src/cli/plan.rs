@@ -119,6 +119,13 @@ pub struct EvalArgs {
     render: Vec<PathBuf>,
 }
 
+impl ModelArgs {
+    /// The diffusion model's path.
+    pub(crate) fn model_path(&self) -> PathBuf {
+        self.model.clone()
+    }
+}
+
 /// The planners `plan` and `eval` know.
 pub const METHODS: [&str; 10] = [
     "g2sd",
@@ -145,7 +152,7 @@ pub const ALL_METHODS: [&str; 7] = [
 ];
 
 /// The method list of `--methods`, with `all` expanded.
-fn method_list(spec: &str) -> anyhow::Result<Vec<String>> {
+pub(crate) fn method_list(spec: &str) -> anyhow::Result<Vec<String>> {
     let mut out = Vec::new();
     for m in spec.split(',').map(str::trim).filter(|m| !m.is_empty()) {
         if m == "all" {
@@ -168,7 +175,12 @@ fn method_list(spec: &str) -> anyhow::Result<Vec<String>> {
     Ok(out)
 }
 
-fn make_planner(method: &str, scene: &Scene, m: &ModelArgs) -> anyhow::Result<Box<dyn Planner>> {
+/// Assembles the planner named `method` from the model files.
+pub(crate) fn make_planner(
+    method: &str,
+    scene: &Scene,
+    m: &ModelArgs,
+) -> anyhow::Result<Box<dyn Planner>> {
     match method {
         "g2sd" => {
             let (graph, vq) = load_graph_and_vqvae(&m.graph, &m.vqvae)?;
