@@ -31,7 +31,7 @@ pub enum AnalyzeCmd {
     Segments(SegmentsArgs),
     /// Distance of plans to the data: kinematic residual and nearest-training-window distance,
     /// per method, with the held-out data as baseline.
-    Manifold(ManifoldArgs),
+    Manifold(Box<ManifoldArgs>),
 }
 
 /// Arguments of `analyze manifold`.
@@ -410,7 +410,7 @@ pub fn run(cmd: AnalyzeCmd) -> anyhow::Result<ExitCode> {
         AnalyzeCmd::Rupture(a) => rupture(a),
         AnalyzeCmd::Bridges(a) => bridges(a),
         AnalyzeCmd::Segments(a) => segments(a),
-        AnalyzeCmd::Manifold(a) => manifold(a),
+        AnalyzeCmd::Manifold(a) => manifold(*a),
     }
 }
 
