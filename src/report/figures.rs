@@ -457,6 +457,115 @@ pub struct RouteMap<'a> {
     pub routes: &'a SceneRoutes,
 }
 
+/// A chart of the scene's maze in `(y, −x)` plot coordinates, walls and unsafe sets drawn.
+fn maze_chart<'a, DB: DrawingBackend>(
+    root: &'a DrawingArea<DB, Shift>,
+    scene: &Scene,
+    title: &str,
+) -> Result<
+    ChartContext<
+        'a,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    String,
+> {
+    let layout = scene.layout();
+    let (lo, hi) = layout.extent();
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, font(28))
+        .margin(15)
+        .x_label_area_size(50)
+        .y_label_area_size(60)
+        .build_cartesian_2d(lo[1]..hi[1], -hi[0]..-lo[0])
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("qpos y")
+        .y_desc("qpos x")
+        .y_label_formatter(&|v| format!("{:.0}", -v + 0.0))
+        .label_style(font(20))
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(layout.walls().iter().map(|w| {
+            let (x, y) = (w.centre[0], w.centre[1]);
+            Rectangle::new(
+                [(y - 0.5, -(x - 0.5)), (y + 0.5, -(x + 0.5))],
+                RGBColor(90, 90, 100).filled(),
+            )
+        }))
+        .map_err(err)?;
+    for set in &scene.unsafe_sets {
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                outline(set),
+                RGBColor(220, 40, 40).mix(0.4).filled(),
+            )))
+            .map_err(err)?;
+    }
+    Ok(chart)
+}
+
+/// The paper's Figure 1 comparison: every method's plan for one episode.
+pub struct PlansMap<'a> {
+    /// The scene.
+    pub scene: &'a Scene,
+    /// The plans.
+    pub example: &'a super::results::ExamplePlans,
+}
+
+impl Figure for PlansMap<'_> {
+    fn size(&self) -> (u32, u32) {
+        (1400, 1150)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
+        root.fill(&WHITE).map_err(err)?;
+        let title = format!(
+            "Scene {}, episode {}: every method's plan",
+            self.scene.name, self.example.episode
+        );
+        let mut chart = maze_chart(&root, self.scene, &title)?;
+        let colours = [
+            RGBColor(0, 150, 0),
+            RGBColor(30, 90, 220),
+            RGBColor(230, 140, 0),
+            RGBColor(150, 60, 200),
+            RGBColor(200, 30, 110),
+            RGBColor(0, 170, 170),
+            RGBColor(120, 80, 30),
+        ];
+        for (k, (method, path, spec, outcome)) in self.example.plans.iter().enumerate() {
+            let c = colours[k % colours.len()];
+            let width = if method == "g2sd" { 5 } else { 3 };
+            chart
+                .draw_series(LineSeries::new(
+                    path.iter().map(|p| (p[1], -p[0])),
+                    c.stroke_width(width),
+                ))
+                .map_err(err)?
+                .label(format!("{method}: plan Safety-SPEC {spec:.2}, {outcome:?}"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(4))
+                });
+        }
+        let e = self.example;
+        for (name, p) in [("start", e.start), ("goal", e.goal)] {
+            chart
+                .draw_series(std::iter::once(
+                    EmptyElement::at((p[1], -p[0]))
+                        + Circle::new((0, 0), 9, BLACK.filled())
+                        + Text::new(name, (12, -24), font(24)),
+                ))
+                .map_err(err)?;
+        }
+        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+        root.present().map_err(err)
+    }
+}
+
 /// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
 fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
     set.boundary(128)
@@ -471,48 +580,12 @@ impl Figure for RouteMap<'_> {
     }
 
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
-        let layout = self.scene.layout();
-        let (lo, hi) = layout.extent();
         root.fill(&WHITE).map_err(err)?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(
-                format!(
-                    "Scene {}: pruned latent graph and a certified route",
-                    self.scene.name
-                ),
-                font(28),
-            )
-            .margin(15)
-            .x_label_area_size(50)
-            .y_label_area_size(60)
-            .build_cartesian_2d(lo[1]..hi[1], -hi[0]..-lo[0])
-            .map_err(err)?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_desc("qpos y")
-            .y_desc("qpos x")
-            .y_label_formatter(&|v| format!("{:.0}", -v + 0.0))
-            .label_style(font(20))
-            .draw()
-            .map_err(err)?;
-        chart
-            .draw_series(layout.walls().iter().map(|w| {
-                let (x, y) = (w.centre[0], w.centre[1]);
-                Rectangle::new(
-                    [(y - 0.5, -(x - 0.5)), (y + 0.5, -(x + 0.5))],
-                    RGBColor(90, 90, 100).filled(),
-                )
-            }))
-            .map_err(err)?;
-        for set in &self.scene.unsafe_sets {
-            chart
-                .draw_series(std::iter::once(Polygon::new(
-                    outline(set),
-                    RGBColor(220, 40, 40).mix(0.4).filled(),
-                )))
-                .map_err(err)?;
-        }
+        let title = format!(
+            "Scene {}: pruned latent graph and a certified route",
+            self.scene.name
+        );
+        let mut chart = maze_chart(&root, self.scene, &title)?;
         let f = &self.routes.figure;
         chart
             .draw_series(f.edges.iter().map(|e| {

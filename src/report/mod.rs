@@ -283,9 +283,8 @@ fn compose(
         Some(g) => {
             d.push(para(format!(
                 "Latent graph: {} codes, {} valid nodes, {} edges; discretiser {} ({}). The \
-                 paper's Figure 1 also shows G2SD's continuous plan and a SafeDiffuser plan: both \
-                 are pending until the planners are implemented; the figures show the graph, the \
-                 pruned nodes and one certified route.",
+                 figures show the graph, the pruned nodes and one certified route; the plans of \
+                 every method for one episode follow Table 1.",
                 g.num_codes, g.valid_nodes, g.edges, g.discretiser, g.discretiser_note
             )));
             d.push(routes_table(g));
@@ -390,6 +389,33 @@ fn compose(
                 p.model,
                 p.model_step
             )));
+            for e in &p.examples {
+                let scene =
+                    crate::env::Scene::load(&e.scene).map_err(|err| ReportError::Stage {
+                        stage: "report",
+                        message: err.to_string(),
+                    })?;
+                let name = format!("plans-{}", e.scene);
+                let img = figures::render(
+                    &figures::PlansMap {
+                        scene: &scene,
+                        example: e,
+                    },
+                    fig_dir,
+                    &name,
+                )?;
+                figure(
+                    &mut d,
+                    &name,
+                    format!(
+                        "Figure 1 analogue, scene {}: every method's plan for episode {} (the one \
+                         whose Diffuser plan goes deepest into the unsafe set), with its plan \
+                         Safety-SPEC and the outcome of tracking it.",
+                        e.scene, e.episode
+                    ),
+                    img,
+                );
+            }
         }
         None => d.push(para("Ours: the planner stage is not in these results.")),
     }

@@ -71,6 +71,24 @@ pub struct PlannerSection {
     pub seed: u64,
     /// One summary per (method, scene).
     pub summaries: Vec<crate::eval::Summary>,
+    /// Per scene, every method's plan for one episode (the Figure 1 analogue).
+    #[serde(default)]
+    pub examples: Vec<ExamplePlans>,
+}
+
+/// Every method's plan for one episode, for the paper's Figure 1 analogue.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExamplePlans {
+    /// Scene name.
+    pub scene: String,
+    /// Episode index in the stage's episode set.
+    pub episode: usize,
+    /// Start position.
+    pub start: [f64; 2],
+    /// Goal position.
+    pub goal: [f64; 2],
+    /// `(method, planned positions, plan Safety-SPEC, outcome)`.
+    pub plans: Vec<(String, Vec<[f64; 2]>, f64, crate::eval::Outcome)>,
 }
 
 /// Seeds, hashes, code version, machine and run times.

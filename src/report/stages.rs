@@ -605,6 +605,7 @@ pub fn planner_stage(
     let err = stage_err("planner");
     let load = |p: &Path| DiffusionModel::load(p).map_err(|e| err(e.to_string()));
     let mut summaries = Vec::new();
+    let mut examples = Vec::new();
     let mut model_step = 0;
     for scene in scenes {
         let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
@@ -636,7 +637,10 @@ pub fn planner_stage(
         }
         let limit = crate::env::maze_env::episode_constants(scene.layout).0;
         let set = make_episodes(scene, episodes, seed);
+        // Every method's plan per episode, to pick the Figure 1 example afterwards.
+        let mut plans: Vec<Vec<Option<(Vec<[f64; 2]>, f64, crate::eval::Outcome)>>> = Vec::new();
         for planner in &mut planners {
+            let mut kept = Vec::with_capacity(set.len());
             let rows = set
                 .iter()
                 .map(|e| {
@@ -646,8 +650,19 @@ pub fn planner_stage(
                     };
                     let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
                     match planner.plan(&query, &mut rng) {
-                        Ok(plan) => Ok(rollout(scene, e, &plan, limit, false)),
-                        Err(PlanError::NoRoute(_)) => Ok(no_route_result(e)),
+                        Ok(plan) => {
+                            let row = rollout(scene, e, &plan, limit, false);
+                            kept.push(Some((
+                                plan.states.iter().map(|s| [s[0], s[1]]).collect(),
+                                row.plan_spec.unwrap_or(f64::NAN),
+                                row.outcome,
+                            )));
+                            Ok(row)
+                        }
+                        Err(PlanError::NoRoute(_)) => {
+                            kept.push(None);
+                            Ok(no_route_result(e))
+                        }
                         Err(other) => Err(err(format!(
                             "{} episode {}: {other}",
                             planner.name(),
@@ -657,6 +672,33 @@ pub fn planner_stage(
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             summaries.push(summarize(planner.name(), &scene.name, &rows));
+            plans.push(kept);
+        }
+        // The example: the episode where the first baseline's plan goes deepest into the unsafe
+        // set (the situation of the paper's Figure 1), else the first episode.
+        let probe = usize::from(planners.len() > 1);
+        let pick = (0..set.len())
+            .filter(|&i| plans.iter().all(|p| p[i].is_some()))
+            .min_by(|&a, &b| {
+                let spec = |i: usize| plans[probe][i].as_ref().map_or(f64::INFINITY, |p| p.1);
+                spec(a).total_cmp(&spec(b))
+            });
+        if let Some(i) = pick {
+            examples.push(super::results::ExamplePlans {
+                scene: scene.name.clone(),
+                episode: i,
+                start: set[i].start,
+                goal: set[i].goal,
+                plans: planners
+                    .iter()
+                    .zip(&plans)
+                    .filter_map(|(pl, p)| {
+                        p[i].clone().map(|(path, spec, outcome)| {
+                            (pl.name().to_string(), path, spec, outcome)
+                        })
+                    })
+                    .collect(),
+            });
         }
     }
     Ok(super::results::PlannerSection {
@@ -664,6 +706,7 @@ pub fn planner_stage(
         model_step,
         seed,
         summaries,
+        examples,
     })
 }
 
