@@ -570,6 +570,9 @@ pub fn routes_stage(
     })
 }
 
+/// A plan kept for the Figure 1 example: positions, plan Safety-SPEC, outcome.
+type KeptPlan = (Vec<[f64; 2]>, f64, crate::eval::Outcome);
+
 /// The planners of the episode benchmark besides G2SD.
 #[derive(Debug, Clone, Default)]
 pub struct BaselineSet {
@@ -638,7 +641,7 @@ pub fn planner_stage(
         let limit = crate::env::maze_env::episode_constants(scene.layout).0;
         let set = make_episodes(scene, episodes, seed);
         // Every method's plan per episode, to pick the Figure 1 example afterwards.
-        let mut plans: Vec<Vec<Option<(Vec<[f64; 2]>, f64, crate::eval::Outcome)>>> = Vec::new();
+        let mut plans: Vec<Vec<Option<KeptPlan>>> = Vec::new();
         for planner in &mut planners {
             let mut kept = Vec::with_capacity(set.len());
             let rows = set
