@@ -10,7 +10,8 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
 use super::NnError;
 use super::cpu::{
-    MatRef, Patches, column_sums, fill_rows, matmul, storage_slice, tensor_from, with_slice,
+    ConvDims, MatRef, Patches, column_sums, conv_dims, fill_rows, matmul, storage_slice,
+    tensor_from, with_slice,
 };
 
 /// The convolution as a candle op; the three inputs are `x`, `weight` and `bias`.
@@ -152,25 +153,13 @@ pub fn conv1d(
     stride: usize,
     padding: usize,
 ) -> std::result::Result<Tensor, NnError> {
-    let (batch, len, cin) = x.dims3().map_err(|_| {
-        shape_error(format!(
-            "input must be (batch, length, channels), got {:?}",
-            x.dims()
-        ))
-    })?;
-    let (cout, win, k) = weight.dims3().map_err(|_| {
-        shape_error(format!(
-            "weight must be (out, in, k), got {:?}",
-            weight.dims()
-        ))
-    })?;
-    if win != cin || bias.dims() != [cout] {
-        return Err(shape_error(format!(
-            "input has {cin} channels, weight is {:?}, bias is {:?}: expected weight (out, {cin}, k) and bias (out)",
-            weight.dims(),
-            bias.dims()
-        )));
-    }
+    let ConvDims {
+        batch,
+        len,
+        cin,
+        cout,
+        k,
+    } = conv_dims("conv1d", x, weight, bias, false)?;
     if stride == 0 || len + 2 * padding < k || cout == 0 || cin == 0 || k == 0 {
         return Err(shape_error(format!(
             "length {len} with padding {padding} cannot hold kernel {k} at stride {stride}"

@@ -12,7 +12,10 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{MatRef, Patches, column_sums, matmul, storage_slice, tensor_from, with_slice};
+use super::cpu::{
+    ConvDims, MatRef, Patches, column_sums, conv_dims, matmul, storage_slice, tensor_from,
+    with_slice,
+};
 
 /// The transposed convolution as a candle op; inputs `x`, `weight`, `bias`. The patch geometry
 /// describes the *output* signal: `len_in` is the output length and `len_out` the input length.
@@ -144,25 +147,13 @@ pub fn conv_transpose1d(
     stride: usize,
     padding: usize,
 ) -> std::result::Result<Tensor, NnError> {
-    let (batch, len, cin) = x.dims3().map_err(|_| {
-        shape_error(format!(
-            "input must be (batch, length, channels), got {:?}",
-            x.dims()
-        ))
-    })?;
-    let (win, cout, k) = weight.dims3().map_err(|_| {
-        shape_error(format!(
-            "weight must be (in, out, k), got {:?}",
-            weight.dims()
-        ))
-    })?;
-    if win != cin || bias.dims() != [cout] {
-        return Err(shape_error(format!(
-            "input has {cin} channels, weight is {:?}, bias is {:?}: expected weight ({cin}, out, k) and bias (out)",
-            weight.dims(),
-            bias.dims()
-        )));
-    }
+    let ConvDims {
+        batch,
+        len,
+        cin,
+        cout,
+        k,
+    } = conv_dims("conv_transpose1d", x, weight, bias, true)?;
     let full = len.saturating_sub(1) * stride + k;
     if stride == 0 || len == 0 || full <= 2 * padding || cout == 0 || cin == 0 {
         return Err(shape_error(format!(

@@ -228,3 +228,59 @@ pub(crate) fn fill_rows(dst: &mut [f32], bias: &[f32]) {
             }
         });
 }
+
+/// The checked dimensions of a convolution's operands.
+pub(crate) struct ConvDims {
+    pub batch: usize,
+    pub len: usize,
+    pub cin: usize,
+    pub cout: usize,
+    pub k: usize,
+}
+
+/// Checks a `(batch, length, in)` signal, a PyTorch-layout weight (`(out, in, k)` for a
+/// convolution, `(in, out, k)` for a transposed one) and an `(out)` bias, naming `op` in errors.
+pub(crate) fn conv_dims(
+    op: &'static str,
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    transposed: bool,
+) -> std::result::Result<ConvDims, super::NnError> {
+    let fail = |problem: String| super::NnError::Shape { op, problem };
+    let (batch, len, cin) = x.dims3().map_err(|_| {
+        fail(format!(
+            "input must be (batch, length, channels), got {:?}",
+            x.dims()
+        ))
+    })?;
+    let layout = if transposed {
+        "(in, out, k)"
+    } else {
+        "(out, in, k)"
+    };
+    let (a, b, k) = weight
+        .dims3()
+        .map_err(|_| fail(format!("weight must be {layout}, got {:?}", weight.dims())))?;
+    let (win, cout) = if transposed { (a, b) } else { (b, a) };
+    if win != cin || bias.dims() != [cout] {
+        let expected = if transposed {
+            format!("({cin}, out, k)")
+        } else {
+            format!("(out, {cin}, k)")
+        };
+        return Err(fail(format!(
+            "input has {cin} channels, weight is {:?}, bias is {:?}: expected weight {expected} \
+             and bias (out)",
+            weight.dims(),
+            bias.dims()
+        )));
+    }
+    Ok(ConvDims {
+        batch,
+        len,
+        cin,
+        cout,
+        k,
+    })
+}

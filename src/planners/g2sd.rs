@@ -11,7 +11,6 @@
 
 use std::time::Instant;
 
-use candle_core::IndexOp;
 use serde::{Deserialize, Serialize};
 
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
@@ -173,26 +172,7 @@ impl Planner for G2sdPlanner {
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
-        let obs: Vec<Vec<Vec<f32>>> = x
-            .i((.., .., 2..))
-            .map_err(crate::diffusion::DiffusionError::from)?
-            .to_vec3()
-            .map_err(crate::diffusion::DiffusionError::from)?;
-        let mut states = Vec::with_capacity(m * (n - 1) + 1);
-        let mut segment_starts = Vec::with_capacity(m);
-        for (k, seg) in obs.iter().enumerate() {
-            segment_starts.push(states.len());
-            let skip = usize::from(k > 0);
-            for row in seg.iter().skip(skip) {
-                let z = [row[0], row[1], row[2], row[3]].map(f64::from);
-                states.push(norm.unnormalize_obs(z));
-            }
-        }
-        // The pinned endpoints are exact in normalised space; unnormalising rounds them, so put the
-        // query's own start and goal back bit for bit.
-        states[0] = s;
-        let last = states.len() - 1;
-        states[last] = goal;
+        let (states, segment_starts) = super::stitch_segments(&x, norm, s, goal)?;
         let stitching = t2.elapsed().as_secs_f64();
         Ok(Plan {
             states,

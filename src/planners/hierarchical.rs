@@ -146,26 +146,7 @@ impl Planner for HierarchicalPlanner {
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
-        let obs: Vec<Vec<Vec<f32>>> = x
-            .i((.., .., 2..))
-            .map_err(DiffusionError::from)?
-            .to_vec3()
-            .map_err(DiffusionError::from)?;
-        let mut states = Vec::with_capacity(m * (n - 1) + 1);
-        let mut segment_starts = Vec::with_capacity(m);
-        for (i, seg) in obs.iter().enumerate() {
-            segment_starts.push(states.len());
-            for row in seg.iter().skip(usize::from(i > 0)) {
-                states.push(
-                    self.low
-                        .normalizer
-                        .unnormalize_obs([row[0], row[1], row[2], row[3]].map(f64::from)),
-                );
-            }
-        }
-        states[0] = s;
-        let last = states.len() - 1;
-        states[last] = goal;
+        let (states, segment_starts) = super::stitch_segments(&x, &self.low.normalizer, s, goal)?;
         let stitching = t2.elapsed().as_secs_f64();
         Ok(Plan {
             states,

@@ -68,6 +68,40 @@ pub struct Plan {
     pub safety: Option<SafetyStats>,
 }
 
+/// Joins a `(segments, N, 6)` batch of normalised segments whose ends coincide into one plan of
+/// `M(N − 1) + 1` unnormalised states, with the index where each segment starts, and puts the
+/// query's own `start` and `goal` back bit for bit (unnormalising rounds the pinned endpoints).
+pub(crate) fn stitch_segments(
+    x: &candle_core::Tensor,
+    norm: &crate::diffusion::TrajectoryNormalizer,
+    start: [f64; 4],
+    goal: [f64; 4],
+) -> Result<(Vec<[f64; 4]>, Vec<usize>), PlanError> {
+    use crate::diffusion::DiffusionError;
+    use candle_core::IndexOp;
+    let obs: Vec<Vec<Vec<f32>>> = x
+        .i((.., .., 2..))
+        .map_err(DiffusionError::from)?
+        .to_vec3()
+        .map_err(DiffusionError::from)?;
+    let n = obs.first().map_or(0, Vec::len);
+    let mut states = Vec::with_capacity(obs.len() * n.saturating_sub(1) + 1);
+    let mut segment_starts = Vec::with_capacity(obs.len());
+    for (k, seg) in obs.iter().enumerate() {
+        segment_starts.push(states.len());
+        for row in seg.iter().skip(usize::from(k > 0)) {
+            states.push(norm.unnormalize_obs([row[0], row[1], row[2], row[3]].map(f64::from)));
+        }
+    }
+    if let Some(first) = states.first_mut() {
+        *first = start;
+    }
+    if let Some(last) = states.last_mut() {
+        *last = goal;
+    }
+    Ok((states, segment_starts))
+}
+
 /// Refuses a hierarchical level's checkpoint where a flat trajectory model is needed.
 pub(crate) fn require_flat_model(
     model: &crate::diffusion::DiffusionModel,
