@@ -186,3 +186,125 @@ fn a_graph_from_another_dataset_is_refused() {
             .contains("built with VQ-VAE cells but the VQ-VAE is abc")
     );
 }
+
+/// A summary of `n` episodes for `method` with the given success rate and Safety-SPEC minimum.
+fn summary(method: &str, scene: &str, success: f64, spec_min: f64) -> g2sd::eval::Summary {
+    g2sd::eval::Summary {
+        method: method.into(),
+        scene: scene.into(),
+        episodes: 10,
+        success,
+        fail_wall: 1.0 - success,
+        fail_obst: 0.0,
+        fail_time: 0.0,
+        no_route: 0.0,
+        plan_spec_min: Some(spec_min),
+        plan_spec_mean: Some(spec_min + 1.0),
+        exec_spec_min: Some(spec_min),
+        exec_spec_mean: Some(spec_min + 1.0),
+        plan_spec_positive: 1.0,
+        plan_len_mean: 384.0,
+        plan_len_std: 0.0,
+        time_median: 1.0,
+        time_mean: 1.0,
+        phase_means: Default::default(),
+        safety_total: None,
+    }
+}
+
+#[test]
+fn the_planner_and_analysis_sections_compute_their_verdicts_and_draw_the_plans() {
+    use g2sd::analysis::{RuptureSummary, SegmentPair, bridge_report};
+    use g2sd::report::results::{AnalysisSection, ExamplePlans, PlannerSection};
+    use rand::SeedableRng;
+    let mut r = synthetic();
+    let line: Vec<[f64; 2]> = (0..50).map(|i| [1.0 + 0.1 * i as f64, 1.0]).collect();
+    r.planner = Some(PlannerSection {
+        model: "synthetic".into(),
+        model_step: 1,
+        seed: 0,
+        // G2SD better on success, worse on Safety-SPEC than SafeDiffuser: the ranking fails.
+        summaries: vec![
+            summary("g2sd", "paper", 0.5, -0.2),
+            summary("safediffuser", "paper", 0.1, -0.1),
+        ],
+        examples: vec![ExamplePlans {
+            scene: "paper".into(),
+            episode: 0,
+            start: [1.0, 1.0],
+            goal: [5.9, 1.0],
+            plans: vec![
+                (
+                    "g2sd".into(),
+                    line.clone(),
+                    0.3,
+                    g2sd::eval::Outcome::Success,
+                ),
+                (
+                    "safediffuser".into(),
+                    line,
+                    0.2,
+                    g2sd::eval::Outcome::FailWall,
+                ),
+            ],
+        }],
+    });
+    // Exact bridges on both sides of the anchor.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+    let scale = g2sd_monte_carlo::bridge::BridgeScale::new(0.1, 31.0).unwrap();
+    let pairs: Vec<SegmentPair> = (0..4)
+        .map(|_| SegmentPair {
+            left: (0..20).map(|_| scale.grid_path(&mut rng, 31)).collect(),
+            right: (0..20).map(|_| scale.grid_path(&mut rng, 31)).collect(),
+        })
+        .collect();
+    let rupture = RuptureSummary {
+        episodes: 3,
+        episodes_active: 3,
+        fraction_dominated: 1.0,
+        median_ratio: Some(2.0),
+        max_ratio: Some(50.0),
+        dominated_state_fraction: Some(0.6),
+        median_longest_run: Some(10),
+    };
+    r.analysis = Some(AnalysisSection {
+        model_step: 1,
+        scene: "paper".into(),
+        episodes: 3,
+        rupture: vec![("safediffuser".into(), rupture)],
+        bridges: bridge_report(&pairs, 19, &mut rng),
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("planner");
+    let summary = write_report(&r, &out).unwrap();
+    assert!(out.join("figures/plans-paper.png").is_file());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        md.contains("paper's Table 1"),
+        "the paper's row beside ours"
+    );
+    assert!(md.contains("Empirical checks on the planner"));
+    let verdict = |prefix: &str| {
+        summary
+            .claims
+            .iter()
+            .find(|c| c.claim.contains(prefix))
+            .unwrap_or_else(|| panic!("{prefix}"))
+            .verdict
+    };
+    assert_eq!(
+        verdict("best Safety-SPEC and success rate"),
+        Verdict::DoesNotHold
+    );
+    assert_eq!(verdict("safety force"), Verdict::Holds);
+    assert_eq!(verdict("G2SD success rate 0.98"), Verdict::DoesNotHold);
+    // The same ranking with G2SD ahead on both columns holds.
+    if let Some(p) = r.planner.as_mut() {
+        p.summaries[0].plan_spec_min = Some(-0.05);
+    }
+    let ranked = g2sd::report::claims(&r)
+        .into_iter()
+        .find(|c| c.claim.contains("best Safety-SPEC"))
+        .unwrap();
+    assert_eq!(ranked.verdict, Verdict::Holds, "{}", ranked.numbers);
+}
