@@ -8,6 +8,7 @@ use std::path::Path;
 use std::sync::Once;
 
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
@@ -117,6 +118,71 @@ pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Resul
     }
 }
 
+/// Text sizes and margins of a maze chart.
+#[derive(Debug, Clone, Copy)]
+pub struct MazeStyle {
+    /// Caption font size.
+    pub caption: u32,
+    /// Axis label font size.
+    pub labels: u32,
+    /// Margin around the chart.
+    pub margin: u32,
+    /// Height of the x-label area.
+    pub x_area: u32,
+    /// Width of the y-label area.
+    pub y_area: u32,
+}
+
+/// The chart every picture of a scene starts from: axes in `(qpos y, −qpos x)` coordinates (the
+/// layout string's orientation), the walls and the unsafe sets drawn.
+///
+/// # Errors
+/// The message of a plotters failure.
+pub fn maze_chart<'a, DB: DrawingBackend>(
+    root: &'a DrawingArea<DB, Shift>,
+    scene: &Scene,
+    title: &str,
+    style: &MazeStyle,
+) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    let layout = scene.layout();
+    let (lo, hi) = layout.extent();
+    let mut chart = ChartBuilder::on(root)
+        .caption(title, ("sans-serif", style.caption))
+        .margin(style.margin)
+        .x_label_area_size(style.x_area)
+        .y_label_area_size(style.y_area)
+        .build_cartesian_2d(lo[1]..hi[1], -hi[0]..-lo[0])
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("qpos y")
+        .y_desc("qpos x")
+        .y_label_formatter(&|v| format!("{:.0}", -v + 0.0))
+        .label_style(("sans-serif", style.labels))
+        .draw()
+        .map_err(err)?;
+    chart
+        .draw_series(layout.walls().iter().map(|w| {
+            let (x, y) = (w.centre[0], w.centre[1]);
+            Rectangle::new(
+                [(y - 0.5, -(x - 0.5)), (y + 0.5, -(x + 0.5))],
+                RGBColor(90, 90, 100).filled(),
+            )
+        }))
+        .map_err(err)?;
+    for set in &scene.unsafe_sets {
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                outline(set),
+                RGBColor(220, 40, 40).mix(0.45).filled(),
+            )))
+            .map_err(err)?;
+    }
+    Ok(chart)
+}
+
 /// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
 fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
     set.boundary(256)
@@ -131,47 +197,23 @@ fn draw<DB: DrawingBackend>(
     options: &RenderOptions,
 ) -> Result<(), String> {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
-    let layout = scene.layout();
-    let (lo, hi) = layout.extent();
     root.fill(&WHITE).map_err(err)?;
     let title = options
         .title
         .clone()
         .unwrap_or_else(|| format!("{}: {}", scene.name, scene.description));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(40)
-        .build_cartesian_2d(lo[1]..hi[1], -hi[0]..-lo[0])
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .disable_mesh()
-        .x_desc("qpos y")
-        .y_desc("qpos x")
-        .y_label_formatter(&|v| format!("{:.0}", -v + 0.0))
-        .label_style(("sans-serif", 13))
-        .draw()
-        .map_err(err)?;
-    let wall_colour = RGBColor(90, 90, 100);
-    chart
-        .draw_series(layout.walls().iter().map(|w| {
-            let (x, y) = (w.centre[0], w.centre[1]);
-            Rectangle::new(
-                [(y - 0.5, -(x - 0.5)), (y + 0.5, -(x + 0.5))],
-                wall_colour.filled(),
-            )
-        }))
-        .map_err(err)?;
-    for set in &scene.unsafe_sets {
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                outline(set),
-                RGBColor(220, 40, 40).mix(0.45).filled(),
-            )))
-            .map_err(err)?;
-    }
+    let mut chart = maze_chart(
+        &root,
+        scene,
+        &title,
+        &MazeStyle {
+            caption: 18,
+            labels: 13,
+            margin: 10,
+            x_area: 30,
+            y_area: 40,
+        },
+    )?;
     if !options.points.is_empty() {
         chart
             .draw_series(

@@ -9,7 +9,7 @@ use plotters::prelude::*;
 use super::ReportError;
 use super::doc::RgbImage;
 use super::results::{LemmaSection, SceneRoutes, Theorem1Section, Theorem2Section};
-use crate::env::{Scene, UnsafeSet};
+use crate::env::Scene;
 
 /// A figure that can be drawn on any plotters backend.
 pub trait Figure {
@@ -457,7 +457,7 @@ pub struct RouteMap<'a> {
     pub routes: &'a SceneRoutes,
 }
 
-/// A chart of the scene's maze in `(y, −x)` plot coordinates, walls and unsafe sets drawn.
+/// The report's maze chart: the environment's, with the report's text sizes.
 fn maze_chart<'a, DB: DrawingBackend>(
     root: &'a DrawingArea<DB, Shift>,
     scene: &Scene,
@@ -470,42 +470,18 @@ fn maze_chart<'a, DB: DrawingBackend>(
     >,
     String,
 > {
-    let layout = scene.layout();
-    let (lo, hi) = layout.extent();
-    let mut chart = ChartBuilder::on(root)
-        .caption(title, font(28))
-        .margin(15)
-        .x_label_area_size(50)
-        .y_label_area_size(60)
-        .build_cartesian_2d(lo[1]..hi[1], -hi[0]..-lo[0])
-        .map_err(err)?;
-    chart
-        .configure_mesh()
-        .disable_mesh()
-        .x_desc("qpos y")
-        .y_desc("qpos x")
-        .y_label_formatter(&|v| format!("{:.0}", -v + 0.0))
-        .label_style(font(20))
-        .draw()
-        .map_err(err)?;
-    chart
-        .draw_series(layout.walls().iter().map(|w| {
-            let (x, y) = (w.centre[0], w.centre[1]);
-            Rectangle::new(
-                [(y - 0.5, -(x - 0.5)), (y + 0.5, -(x + 0.5))],
-                RGBColor(90, 90, 100).filled(),
-            )
-        }))
-        .map_err(err)?;
-    for set in &scene.unsafe_sets {
-        chart
-            .draw_series(std::iter::once(Polygon::new(
-                outline(set),
-                RGBColor(220, 40, 40).mix(0.4).filled(),
-            )))
-            .map_err(err)?;
-    }
-    Ok(chart)
+    crate::env::render::maze_chart(
+        root,
+        scene,
+        title,
+        &crate::env::render::MazeStyle {
+            caption: 28,
+            labels: 20,
+            margin: 15,
+            x_area: 50,
+            y_area: 60,
+        },
+    )
 }
 
 /// The paper's Figure 1 comparison: every method's plan for one episode.
@@ -564,14 +540,6 @@ impl Figure for PlansMap<'_> {
         legend(&mut chart, SeriesLabelPosition::LowerRight)?;
         root.present().map_err(err)
     }
-}
-
-/// Boundary of an unsafe set as a closed polygon in `(y, −x)` plot coordinates.
-fn outline(set: &UnsafeSet) -> Vec<(f64, f64)> {
-    set.boundary(128)
-        .into_iter()
-        .map(|p| (p[1], -p[0]))
-        .collect()
 }
 
 impl Figure for RouteMap<'_> {
