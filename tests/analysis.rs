@@ -234,8 +234,8 @@ mod segments {
     }
 
     /// False-failure probability: the fitted σ from 3000·4·2 segments of 63 steps has relative
-    /// sd below 0.2 %, so a 3 % tolerance fails with probability < 1e-12; the frequency's 95 %
-    /// interval misses by chance with probability 0.05 on the upper side, and the grid
+    /// sd below 0.2 %, so a 3 % tolerance fails with probability < 1e-12; the model lies below the frequency's
+    /// 95 % interval by chance with probability at most 0.025, and the grid
     /// maximum only lowers the frequency, so the lower assertion (frequency ≥ 0.75 × model, the
     /// grid bias at 63 steps being about 10 % of the probability here) fails with probability
     /// below 1e-4 (binomial tail, 3000 plans).
@@ -247,7 +247,9 @@ mod segments {
             assert!((s / sigma - 1.0).abs() < 0.03, "fitted σ {s}");
         }
         assert!(row.model_probability > 0.05 && row.model_probability < 0.9);
-        assert!(row.frequency <= row.model_probability.max(row.interval.1) + 1e-12);
+        // The grid maximum only lowers the frequency, so the model must not lie below the
+        // frequency's 95 % interval.
+        assert!(row.interval.0 <= row.model_probability, "{row:?}");
         assert!(row.frequency >= 0.75 * row.model_probability, "{row:?}");
         assert!(row.bound >= row.model_probability);
     }

@@ -332,7 +332,7 @@ fn solve_dense(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
 
 /// The QP optimum by enumerating active sets: for each subset, the equality-constrained
 /// projection, kept when feasible with non-positive multipliers (in `x = x̄ + Σλg` form).
-fn enumerate(qp: &ProjectionQp) -> Vec<f64> {
+fn enumerate(qp: &ProjectionQp) -> Option<Vec<f64>> {
     let m = qp.rows.len();
     let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let q = qp.reference_slacks();
@@ -372,7 +372,7 @@ fn enumerate(qp: &ProjectionQp) -> Vec<f64> {
             }
         }
     }
-    best.expect("feasible instance").1
+    best.map(|b| b.1)
 }
 
 fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
@@ -421,7 +421,7 @@ proptest! {
         });
         let cf = qp.solve(QpSolver::ClosedForm).unwrap();
         let cl = qp.solve(QpSolver::Clarabel).unwrap();
-        let oracle = enumerate(&qp);
+        let oracle = enumerate(&qp).expect("these instances are feasible");
         prop_assert!(close(&cf.x, &oracle, 1e-10), "closed form {:?} vs {:?}", cf.x, oracle);
         prop_assert!(close(&cl.x, &cf.x, 1e-8), "clarabel {:?} vs closed form {:?}", cl.x, cf.x);
         prop_assert!(!cl.reduced_accuracy);
@@ -431,16 +431,18 @@ proptest! {
     fn clarabel_solves_more_constraints_than_the_closed_form(qp in instance(4)) {
         prop_assume!(qp.rows.len() > 2 && qp.reference.len() == 4);
         prop_assert!(matches!(qp.solve_closed_form(), Err(QpFailure::Unsupported(_))));
-        let cl = qp.solve(QpSolver::Clarabel);
-        // 2-D rows beyond the relaxed pair are hard constraints and may conflict; when the
-        // enumeration finds an optimum, clarabel matches it, or says that its accuracy is reduced
-        // (`AlmostSolved`, which the filter counts).
-        if let Ok(sol) = cl {
-            let oracle = enumerate(&qp);
-            prop_assert!(
+        // 2-D rows beyond the relaxed pair are hard constraints and may conflict or be nearly
+        // degenerate. Clarabel never answers wrongly in silence: a solution it returns is the
+        // enumeration's optimum (or flagged as reduced accuracy, `AlmostSolved`, which the filter
+        // counts), it certifies infeasibility only of infeasible instances, and a stall is
+        // reported with its status (which aborts a plan).
+        match (qp.solve(QpSolver::Clarabel), enumerate(&qp)) {
+            (Ok(sol), Some(oracle)) => prop_assert!(
                 sol.reduced_accuracy || close(&sol.x, &oracle, 1e-7),
                 "{:?} vs {:?}", sol.x, oracle
-            );
+            ),
+            (Err(QpFailure::Infeasible(_)), None) | (Err(QpFailure::Solver(_)), _) => {}
+            (got, oracle) => prop_assert!(false, "clarabel {got:?}, enumeration {oracle:?}"),
         }
     }
 }
