@@ -12,7 +12,6 @@ use g2sd::analysis::{EpisodeRupture, RuptureSummary, measure_rupture};
 use g2sd::diffusion::{DiffusionModel, WindowSampler};
 use g2sd::env::Scene;
 use g2sd::eval::make_episodes;
-use g2sd::io::write_atomic;
 use g2sd::planners::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
 
 use super::print_json;
@@ -133,8 +132,7 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
         "rows": rows,
     });
     if let Some(path) = &a.out {
-        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::plan::write_json(path, &out)?;
         eprintln!("wrote {}", path.display());
     }
     if a.json {
@@ -222,8 +220,7 @@ fn segments(a: SegmentsArgs) -> anyhow::Result<ExitCode> {
         "rows": rows,
     });
     if let Some(path) = &a.out {
-        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::plan::write_json(path, &out)?;
         eprintln!("wrote {}", path.display());
     }
     if a.json {
@@ -319,8 +316,7 @@ fn bridges(a: BridgesArgs) -> anyhow::Result<ExitCode> {
         report,
     };
     if let Some(path) = &a.out {
-        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::plan::write_json(path, &out)?;
         eprintln!("wrote {}", path.display());
     }
     if a.json {
@@ -466,8 +462,7 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
         methods,
     };
     if let Some(path) = &a.out {
-        write_atomic(path, serde_json::to_string_pretty(&out)?.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::plan::write_json(path, &out)?;
         eprintln!("wrote {}", path.display());
     }
     if a.json {

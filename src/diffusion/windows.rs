@@ -263,24 +263,7 @@ impl WindowSampler {
         starts: &[usize],
         h: usize,
     ) -> Result<Tensor, DiffusionError> {
-        let mut flat = Vec::with_capacity(starts.len() * h * TRANSITION_DIM);
-        for &s in starts {
-            if s + h > data.len() {
-                return Err(DiffusionError::Shape(format!(
-                    "window {s}..{} runs past the dataset's {} rows",
-                    s + h,
-                    data.len()
-                )));
-            }
-            for i in s..s + h {
-                flat.extend_from_slice(&normalizer.transition(data, i));
-            }
-        }
-        Ok(Tensor::from_vec(
-            flat,
-            (starts.len(), h, TRANSITION_DIM),
-            &Device::Cpu,
-        )?)
+        Self::strided_windows(data, normalizer, starts, h, 1, false)
     }
 
     /// The normalised windows of `h` states `jump` rows apart starting at `starts`, as a

@@ -126,21 +126,10 @@ impl Planner for HierarchicalPlanner {
         let m = k - 1;
         let mut low = Conditions::new(m, n, 6, 2)?;
         for i in 0..m {
-            // The subgoals as sampled (normalised), so that the segments meet exactly.
-            let a: Vec<f32> = g[i].clone();
-            let b: Vec<f32> = g[i + 1].clone();
-            let a = if i == 0 {
-                norm.normalize_obs(s).map(|v| v as f32).to_vec()
-            } else {
-                a
-            };
-            let b = if i + 1 == m {
-                norm.normalize_obs(goal).map(|v| v as f32).to_vec()
-            } else {
-                b
-            };
-            low.pin(i, 0, &a)?;
-            low.pin(i, n - 1, &b)?;
+            // The subgoals as sampled (normalised; the first and last are the inpainted start and
+            // goal exactly), so that consecutive segments meet exactly.
+            low.pin(i, 0, &g[i])?;
+            low.pin(i, n - 1, &g[i + 1])?;
         }
         let x = self.low_sampler.sample(&self.low_net, &low, rng, None)?;
         let sampling = t1.elapsed().as_secs_f64();
