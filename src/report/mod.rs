@@ -289,10 +289,7 @@ fn compose(
             )));
             d.push(routes_table(g));
             for s in &g.scenes {
-                let scene = crate::env::Scene::load(&s.scene).map_err(|e| ReportError::Stage {
-                    stage: "report",
-                    message: e.to_string(),
-                })?;
+                let scene = load_scene(&s.scene)?;
                 let name = format!("routes-{}", s.scene);
                 let img = figures::render(
                     &figures::RouteMap {
@@ -390,11 +387,7 @@ fn compose(
                 p.model_step
             )));
             for e in &p.examples {
-                let scene =
-                    crate::env::Scene::load(&e.scene).map_err(|err| ReportError::Stage {
-                        stage: "report",
-                        message: err.to_string(),
-                    })?;
+                let scene = load_scene(&e.scene)?;
                 let name = format!("plans-{}", e.scene);
                 let img = figures::render(
                     &figures::PlansMap {
@@ -423,6 +416,14 @@ fn compose(
     validation(&mut d, r);
     provenance(&mut d, r);
     Ok((d, figs))
+}
+
+/// A scene named in the results, as a report error when it cannot be loaded.
+fn load_scene(name: &str) -> Result<crate::env::Scene, ReportError> {
+    crate::env::Scene::load(name).map_err(|e| ReportError::Stage {
+        stage: "report",
+        message: e.to_string(),
+    })
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
