@@ -90,6 +90,11 @@ fn outcomes_are_classified_by_the_first_failure() {
     );
     assert_eq!(r.outcome, Outcome::Success, "{r:?}");
     assert!(r.plan_spec.unwrap() > 0.0 && r.exec_spec.unwrap() > 0.0);
+    // The executed expert states never overlap a wall and move at most vmax·dt per step.
+    let g = r.geometry.unwrap();
+    assert_eq!(g.wall_fraction, 0.0);
+    assert!(g.max_step > 0.0 && g.max_step < 0.06, "{g:?}");
+    let expert = r.clone();
     // Standing still: time runs out.
     let still = plan_of(vec![[1.0, 1.0, 0.0, 0.0]; 2]);
     let r = rollout(&scene, &episode([1.0, 1.0], [3.0, 6.0]), &still, 800, false);
@@ -106,6 +111,19 @@ fn outcomes_are_classified_by_the_first_failure() {
         false,
     );
     assert_eq!(r.outcome, Outcome::FailWall);
+    // The wall box of row 0 spans x ∈ [−0.7, 0.3], so the waypoints x = 1 − 0.05 t from
+    // x ≈ 0.4 down to x ≈ −0.8 (t ≈ 12, …, 36, about 25 of 40; the two ends sit on the
+    // threshold) lie within the ball radius of it. The 0.05 steps and the anchor gap of 39 · 0.05
+    // are measured exactly.
+    let g = r.geometry.unwrap();
+    let layout = scene.layout();
+    let near = (0..40)
+        .filter(|&t| layout.wall_distance([1.0 - 0.05 * t as f64, 1.0]) < 0.1)
+        .count();
+    assert!((23..=26).contains(&near), "{near}");
+    assert_eq!(g.wall_fraction, near as f64 / 40.0);
+    assert!((g.max_step - 0.05).abs() < 1e-12 && (g.max_anchor_gap - 1.95).abs() < 1e-12);
+    let wall_run = r.clone();
     // The expert route from (5, 2) to (7, 2) runs through the unsafe disc at (6.5, 1.5).
     let (start, goal) = ([5.0, 2.0], [7.0, 2.0]);
     let r = rollout(
@@ -119,6 +137,10 @@ fn outcomes_are_classified_by_the_first_failure() {
     assert!(r.plan_spec.unwrap() < 0.0);
     let s = summarize("x", "paper", &[r.clone(), r]);
     assert_eq!((s.fail_obst, s.success), (1.0, 0.0));
+    // Geometry summary: one wall-free plan (the expert's, a success) and one that is not.
+    let s = summarize("x", "paper", &[expert, wall_run]);
+    let g = s.geometry.unwrap();
+    assert_eq!((g.wall_free, g.success_given_wall_free), (0.5, Some(1.0)));
 }
 
 struct Models {

@@ -209,6 +209,7 @@ fn summary(method: &str, scene: &str, success: f64, spec_min: f64) -> g2sd::eval
         time_mean: 1.0,
         phase_means: Default::default(),
         safety_total: None,
+        geometry: None,
     }
 }
 

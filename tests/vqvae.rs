@@ -203,3 +203,50 @@ fn checkpoints_round_trip_and_damage_is_refused() {
             .contains("usage_temperature")
     );
 }
+
+#[test]
+fn velocity_scale_shrinks_the_velocity_features_and_is_invisible_at_one() {
+    let d = small_data();
+    let scaled = VqVae::new(
+        VqVaeConfig {
+            velocity_scale: 0.1,
+            ..small_config()
+        },
+        LimitsNormalizer::fit(&d),
+        "x",
+        &mut ChaCha8Rng::seed_from_u64(1),
+    )
+    .unwrap();
+    let norm = LimitsNormalizer::fit(&d);
+    for s in dataset_states(&d).iter().step_by(101) {
+        let f = scaled.features(*s);
+        let z = norm.normalize(*s);
+        assert_eq!([f[0], f[1]], [z[0], z[1]]);
+        // One multiplication each: exact to an ulp of values ≤ 1.
+        assert!((f[2] - 0.1 * z[2]).abs() < 1e-15 && (f[3] - 0.1 * z[3]).abs() < 1e-15);
+        let back = scaled.state_of_features(f);
+        for k in 0..4 {
+            assert!((back[k] - s[k]).abs() < 1e-12, "{back:?} {s:?}");
+        }
+    }
+    // The encoder input is the features, not the plain normalised state.
+    let states = &dataset_states(&d)[..3];
+    let x = scaled.input(states).unwrap().to_vec2::<f32>().unwrap();
+    assert_eq!(x[1][3], scaled.features(states[1])[3] as f32);
+    // At 1 the field is not written, so settings (and content hashes) of models trained before
+    // the field existed are unchanged; a file without it reads back as 1.
+    let plain = serde_json::to_string(&VqVaeConfig::default()).unwrap();
+    assert!(!plain.contains("velocity_scale"), "{plain}");
+    let back: VqVaeConfig = serde_json::from_str(&plain).unwrap();
+    assert_eq!(back.velocity_scale, 1.0);
+    let zero = VqVaeConfig {
+        velocity_scale: 0.0,
+        ..VqVaeConfig::default()
+    };
+    assert!(
+        zero.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("velocity_scale")
+    );
+}

@@ -269,7 +269,8 @@ fn denoising_error(
     let a = f64::from(schedule.sqrt_alphas_cumprod()[t]);
     let b = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]);
     let x_t = conditions.inpaint(&(x0.affine(a, 0.0)? + noise.affine(b, 0.0)?)?)?;
-    let pred = conditions.inpaint(&net.forward(&x_t, &vec![t; n])?.clamp(-1f32, 1f32)?)?;
+    let output = net.forward(&x_t, &vec![t; n])?;
+    let pred = conditions.inpaint(&model.sampler()?.x0_hat(&x_t, &output, t)?)?;
     let (p, q) = (states(model, &pred)?, states(model, &x0)?);
     let (mut sum, mut count) = (0f64, 0usize);
     for (pi, qi) in p.iter().zip(&q) {

@@ -425,6 +425,31 @@ fn table(summaries: &[&Summary], scene: &str, episodes: usize) -> String {
             ));
         }
     }
+    let geo: Vec<&&Summary> = summaries.iter().filter(|s| s.geometry.is_some()).collect();
+    if !geo.is_empty() {
+        t.push_str(
+            "\nPlan geometry, before tracking: a waypoint overlaps a wall when it is closer to \
+             one than the ball radius; a step is the distance between consecutive waypoints (the \
+             dataset's largest is about 0.052); an anchor gap is the distance between \
+             consecutive pinned states. A failure of a wall-free plan is the controller's.\n\n\
+             | method | wall-free plans | waypoints overlapping a wall | largest step (median) \
+             | largest anchor gap (median) | success of wall-free plans |\n\
+             |---|---|---|---|---|---|\n",
+        );
+        for s in geo {
+            let g = s.geometry.expect("filtered");
+            t.push_str(&format!(
+                "| {} | {:.2} | {:.3} | {:.3} | {:.2} | {} |\n",
+                s.method,
+                g.wall_free,
+                g.wall_fraction_mean,
+                g.max_step_median,
+                g.max_anchor_gap_median,
+                g.success_given_wall_free
+                    .map_or("—".into(), |v| format!("{v:.2}"))
+            ));
+        }
+    }
     t
 }
 

@@ -257,11 +257,14 @@ impl DiffusionModel {
         Schedule::cosine(self.preset.n_diffusion_steps)
     }
 
-    /// Diffuser's sampler for this model (`x̂₀`-prediction, clamped).
+    /// Diffuser's sampler for this model (`x̂₀` clamped; from a noise prediction for a model
+    /// trained with `predict_epsilon`).
     ///
     /// # Errors
     /// As [`DiffusionModel::schedule`].
     pub fn sampler(&self) -> Result<Sampler, DiffusionError> {
-        Ok(Sampler::new(self.schedule()?))
+        let mut s = Sampler::new(self.schedule()?);
+        s.prediction = self.preset.prediction();
+        Ok(s)
     }
 }

@@ -83,6 +83,12 @@ pub struct DiffusionPreset {
     /// Upsampler kernels in the order applied (default: 4 each).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub up_kernels: Option<Vec<usize>>,
+    /// Train the network to predict the noise `ε` instead of `x₀` (Diffuser's `predict_epsilon`;
+    /// its Maze2D configs use `False`, the default here). With `ε`-prediction the recovered
+    /// `x̂₀ = √(1/ᾱ_t)·x_t − √(1/ᾱ_t − 1)·ε̂` tends to `x_t` at small noise, so a network that is
+    /// still inaccurate there cannot add more error than the remaining noise to the final sample.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub predict_epsilon: bool,
 }
 
 fn one() -> usize {
@@ -144,6 +150,7 @@ impl DiffusionPreset {
             first_action_weight: 1.0,
             down_kernels: None,
             up_kernels: None,
+            predict_epsilon: false,
         }
     }
 
@@ -315,14 +322,24 @@ impl DiffusionPreset {
         (horizon.max(1) - 1) * self.jump + 1
     }
 
-    /// The trainer options of the preset (`x̂₀`-prediction, as Diffuser on Maze2D).
+    /// What the network predicts under this preset.
+    pub fn prediction(&self) -> Prediction {
+        if self.predict_epsilon {
+            Prediction::Noise
+        } else {
+            Prediction::Sample
+        }
+    }
+
+    /// The trainer options of the preset (`x̂₀`-prediction, as Diffuser on Maze2D, unless
+    /// `predict_epsilon`).
     pub fn train_config(&self) -> TrainConfig {
         TrainConfig {
             lr: self.lr,
             ema_decay: self.ema_decay,
             ema_every: self.ema_every,
             ema_start: self.ema_start,
-            prediction: Prediction::Sample,
+            prediction: self.prediction(),
         }
     }
 

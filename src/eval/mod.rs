@@ -23,5 +23,6 @@ mod rollout;
 pub use episodes::{CLEARANCE, Episode, make_episodes};
 pub use paper::{PAPER_TABLE1, PaperRow, format_spec, paper_row};
 pub use rollout::{
-    EpisodeResult, Outcome, Summary, no_route_result, rollout, summarize, tracking_action,
+    EpisodeResult, GeometrySummary, Outcome, PlanGeometry, Summary, no_route_result, rollout,
+    summarize, tracking_action,
 };

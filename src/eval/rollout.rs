@@ -3,6 +3,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::Episode;
+use crate::env::physics::BALL_RADIUS;
 use crate::env::{MazeEnv, Scene, State};
 use crate::planners::{PhaseTimings, Plan, SafetyStats};
 
@@ -44,9 +45,47 @@ pub struct EpisodeResult {
     /// Counts of the planner's per-step safety operation, if it has one.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub safety: Option<SafetyStats>,
+    /// Geometry of the plan itself, before any tracking (`None` without a plan).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub geometry: Option<PlanGeometry>,
     /// The executed positions, for pictures.
     #[serde(skip_serializing_if = "Vec::is_empty", default)]
     pub trajectory: Vec<[f64; 2]>,
+}
+
+/// What a plan asks of the controller, measured on the plan alone: whether its waypoints keep the
+/// ball clear of the walls, how far apart consecutive waypoints are, and how far apart the states
+/// its segments were pinned to are. This separates a plan that is infeasible from a feasible plan
+/// that the controller fails to track.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PlanGeometry {
+    /// Fraction of waypoints closer to a wall than the ball radius (the ball would overlap it).
+    pub wall_fraction: f64,
+    /// Largest distance between consecutive waypoints (world units; the dataset's largest
+    /// per-step displacement is about 0.052).
+    pub max_step: f64,
+    /// Largest distance between consecutive anchors (start, grounded nodes, goal), world units.
+    pub max_anchor_gap: f64,
+}
+
+impl PlanGeometry {
+    /// Measures `plan` in the maze of `scene`.
+    pub fn of(scene: &Scene, plan: &Plan) -> Self {
+        let layout = scene.layout();
+        let n = plan.states.len().max(1) as f64;
+        let near = plan
+            .states
+            .iter()
+            .filter(|s| layout.wall_distance([s[0], s[1]]) < BALL_RADIUS)
+            .count();
+        let gap = |w: &[[f64; 4]]| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]);
+        let max = |v: &[[f64; 4]]| v.windows(2).map(gap).fold(0.0, f64::max);
+        Self {
+            wall_fraction: near as f64 / n,
+            max_step: max(&plan.states),
+            max_anchor_gap: max(&plan.anchors),
+        }
+    }
 }
 
 /// Diffuser's tracking action for step `t` of a plan from the current state.
@@ -127,6 +166,7 @@ pub fn rollout(
         exec_spec: Some(exec_spec),
         timings: plan.timings,
         safety: plan.safety,
+        geometry: Some(PlanGeometry::of(scene, plan)),
         trajectory: if keep_trajectory {
             trajectory
         } else {
@@ -177,6 +217,50 @@ pub struct Summary {
     /// The safety operation's counts summed over all plans (planners with one).
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub safety_total: Option<SafetyStats>,
+    /// Plan geometry over the episodes with a plan (absent in files written before it existed).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub geometry: Option<GeometrySummary>,
+}
+
+/// [`PlanGeometry`] aggregated over episodes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GeometrySummary {
+    /// Fraction of plans with no waypoint overlapping a wall.
+    pub wall_free: f64,
+    /// Mean fraction of waypoints overlapping a wall.
+    pub wall_fraction_mean: f64,
+    /// Median of the largest waypoint step.
+    pub max_step_median: f64,
+    /// Median of the largest anchor gap.
+    pub max_anchor_gap_median: f64,
+    /// Success rate among plans with no waypoint overlapping a wall (`None` if there are none).
+    pub success_given_wall_free: Option<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
+}
+
+fn summarize_geometry(results: &[&EpisodeResult]) -> Option<GeometrySummary> {
+    let g: Vec<(PlanGeometry, Outcome)> = results
+        .iter()
+        .filter_map(|r| r.geometry.map(|g| (g, r.outcome)))
+        .collect();
+    if g.is_empty() {
+        return None;
+    }
+    let n = g.len() as f64;
+    let free: Vec<&(PlanGeometry, Outcome)> =
+        g.iter().filter(|(p, _)| p.wall_fraction == 0.0).collect();
+    let successes = free.iter().filter(|(_, o)| *o == Outcome::Success).count();
+    Some(GeometrySummary {
+        wall_free: free.len() as f64 / n,
+        wall_fraction_mean: g.iter().map(|(p, _)| p.wall_fraction).sum::<f64>() / n,
+        max_step_median: median(g.iter().map(|(p, _)| p.max_step).collect()),
+        max_anchor_gap_median: median(g.iter().map(|(p, _)| p.max_anchor_gap).collect()),
+        success_given_wall_free: (!free.is_empty()).then(|| successes as f64 / free.len() as f64),
+    })
 }
 
 fn mean_std(v: &[f64]) -> (f64, f64) {
@@ -232,6 +316,7 @@ pub fn summarize(method: &str, scene: &str, results: &[EpisodeResult]) -> Summar
             a.add(&b);
             a
         }),
+        geometry: summarize_geometry(&planned),
     }
 }
 
@@ -247,6 +332,7 @@ pub fn no_route_result(episode: &Episode) -> EpisodeResult {
         exec_spec: None,
         timings: PhaseTimings::default(),
         safety: None,
+        geometry: None,
         trajectory: Vec::new(),
     }
 }

@@ -38,6 +38,21 @@ pub struct VqVaeConfig {
     pub states_per_epoch: usize,
     /// Seed of the initialisation and the shuffling.
     pub seed: u64,
+    /// Factor applied to the two normalised velocity coordinates before encoding, so that the
+    /// codes partition positions more finely than velocities (1 = the paper's plain limits
+    /// normaliser; this project's shipped model uses a smaller value, see `src/vq/mod.rs`). The
+    /// decoder reconstructs the scaled features, so the reconstruction loss weighs velocity
+    /// errors by its square. Omitted from files when 1, so older checkpoints keep their hashes.
+    #[serde(default = "unit_scale", skip_serializing_if = "is_unit_scale")]
+    pub velocity_scale: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
+}
+
+fn is_unit_scale(v: &f64) -> bool {
+    *v == 1.0
 }
 
 impl Default for VqVaeConfig {
@@ -54,6 +69,7 @@ impl Default for VqVaeConfig {
             epochs: 50,
             states_per_epoch: 1_000_000,
             seed: 0,
+            velocity_scale: 1.0,
         }
     }
 }
@@ -79,6 +95,7 @@ impl VqVaeConfig {
             ("usage_weight", self.usage_weight, false),
             ("usage_temperature", self.usage_temperature, true),
             ("lr", self.lr, true),
+            ("velocity_scale", self.velocity_scale, true),
         ];
         for (name, v, strict) in reals {
             if !(v.is_finite() && (v > 0.0 || (!strict && v == 0.0))) {
@@ -209,11 +226,27 @@ impl VqVae {
             .collect()
     }
 
-    /// Normalised states as a `(B, 4)` tensor.
+    /// The encoder's input features of a state: the normalised state with its velocity
+    /// coordinates multiplied by `velocity_scale`.
+    pub fn features(&self, s: [f64; 4]) -> [f64; 4] {
+        let mut z = self.normalizer.normalize(s);
+        z[2] *= self.config.velocity_scale;
+        z[3] *= self.config.velocity_scale;
+        z
+    }
+
+    /// The inverse of [`VqVae::features`].
+    pub fn state_of_features(&self, mut z: [f64; 4]) -> [f64; 4] {
+        z[2] /= self.config.velocity_scale;
+        z[3] /= self.config.velocity_scale;
+        self.normalizer.unnormalize(z)
+    }
+
+    /// Encoder input features of states as a `(B, 4)` tensor.
     pub fn input(&self, states: &[[f64; 4]]) -> Result<Tensor, VqError> {
         let flat: Vec<f32> = states
             .iter()
-            .flat_map(|s| self.normalizer.normalize(*s).map(|v| v as f32))
+            .flat_map(|s| self.features(*s).map(|v| v as f32))
             .collect();
         Ok(Tensor::from_vec(flat, (states.len(), 4), &Device::Cpu)?)
     }
@@ -226,7 +259,7 @@ impl VqVae {
         a.broadcast_add(&b)?.sub(&(cross * 2.0)?)
     }
 
-    /// The four losses on a batch of normalised states, on the tracked weights.
+    /// The four losses on a batch of encoder features ([`VqVae::input`]), on the tracked weights.
     ///
     /// # Errors
     /// Tensor errors.
@@ -295,7 +328,7 @@ impl VqVae {
         .to_vec2::<f64>()?;
         Ok(decoded
             .into_iter()
-            .map(|r| self.normalizer.unnormalize([r[0], r[1], r[2], r[3]]))
+            .map(|r| self.state_of_features([r[0], r[1], r[2], r[3]]))
             .collect())
     }
 

@@ -3,7 +3,6 @@
 
 use std::time::Instant;
 
-use candle_core::{Device, Tensor};
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
@@ -102,11 +101,8 @@ pub fn train(
         order.shuffle(&mut shuffle_rng);
         let mut sums = [0f64; 5];
         for (b, chunk) in order[..per_epoch].chunks(config.batch_size).enumerate() {
-            let flat: Vec<f32> = chunk
-                .iter()
-                .flat_map(|&i| model.normalizer.normalize(states[i]).map(|v| v as f32))
-                .collect();
-            let x = Tensor::from_vec(flat, (chunk.len(), 4), &Device::Cpu)?;
+            let batch: Vec<[f64; 4]> = chunk.iter().map(|&i| states[i]).collect();
+            let x = model.input(&batch)?;
             let losses = model.losses(&x)?;
             let store = losses.total.backward()?;
             let vars = model.params.vars();
