@@ -288,6 +288,7 @@ fn held_out(run: &TrainingRun<'_>) -> Vec<HorizonLoss> {
     held_out_loss(
         &m.network().unwrap(),
         &m.schedule().unwrap(),
+        m.preset.prediction(),
         data(),
         &m.normalizer,
         m.unet().horizon_divisor(),

@@ -376,6 +376,7 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
     let losses = held_out_loss(
         &net,
         &schedule,
+        model.preset.prediction(),
         &data,
         &model.normalizer,
         divisor,

@@ -310,10 +310,10 @@ pub struct HorizonLoss {
     pub loss: f64,
 }
 
-/// The denoising loss of `model` on `windows` held-out windows of each horizon, at most 8192
-/// tokens per forward pass. Windows, diffusion steps and noise come from
-/// `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments see
-/// the same windows, steps and noise.
+/// The denoising loss of `model` (for its `prediction` target) on `windows` held-out windows of
+/// each horizon, at most 8192 tokens per forward pass. Windows, diffusion steps and noise come
+/// from `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments
+/// see the same windows, steps and noise.
 ///
 /// # Errors
 /// [`DiffusionError::Config`] when the held-out split has no window of a horizon; network errors.
@@ -321,6 +321,7 @@ pub struct HorizonLoss {
 pub fn held_out_loss(
     model: &dyn Denoiser,
     schedule: &Schedule,
+    prediction: Prediction,
     data: &Dataset,
     normalizer: &TrajectoryNormalizer,
     divisor: usize,
@@ -341,7 +342,7 @@ pub fn held_out_loss(
             while done < windows {
                 let n = per_pass.min(windows - done);
                 let batch = sampler.sample(data, normalizer, h, n, &mut rng)?;
-                let loss = diffusion_loss(model, schedule, Prediction::Sample, &batch, &mut rng)?;
+                let loss = diffusion_loss(model, schedule, prediction, &batch, &mut rng)?;
                 sum += f64::from(loss.to_scalar::<f32>()?) * n as f64;
                 done += n;
             }
