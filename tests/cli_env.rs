@@ -155,3 +155,26 @@ fn dataset_generate_stats_and_render() {
     let out = g2sd(&["dataset", "stats", png.to_str().unwrap()]);
     fails_with(&out, "not a readable safetensors file");
 }
+
+/// Without the `mujoco` feature, the locomotion commands name the two steps that enable them.
+#[cfg(not(feature = "mujoco"))]
+#[test]
+fn locomotion_without_the_mujoco_feature_says_how_to_enable_it() {
+    let trace = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/locomotion/hopper_v4_seed0.csv")
+        .display()
+        .to_string();
+    let out = g2sd(&["env", "replay", &trace, "--json"]);
+    fails_with(&out, "scripts/setup-mujoco");
+    fails_with(&out, "--features mujoco");
+    let png = tempfile::tempdir().unwrap().path().join("h.png");
+    let out = g2sd(&[
+        "env",
+        "render",
+        "--scene",
+        "hopper-roof",
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    fails_with(&out, "--features mujoco");
+}

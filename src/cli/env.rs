@@ -1,5 +1,6 @@
 //! `g2sd env ...`: replay MuJoCo traces, check the D4RL planner and controller, run the PD
-//! controller in a scene, and render scenes.
+//! controller in a scene, and render scenes. Locomotion traces and scenes (Hopper, Walker2d) need
+//! the `mujoco` feature; without it those commands fail with the steps that enable it.
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -44,7 +45,8 @@ pub struct JsonFlag {
 /// Arguments of `env replay`.
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
-    /// Trace CSV (columns t, qpos_*, qvel_*, act_*, next_*, n_wall_contacts).
+    /// Trace CSV: Maze2D (columns t, qpos_*, qvel_*, act_*, next_*, n_wall_contacts) or
+    /// locomotion (step, qpos0_*, qvel0_*, act_*, obs_*, reward, terminated, qpos_*, qvel_*).
     file: PathBuf,
     /// Contact parameters: mujoco2 (D4RL era, default), mujoco3.0 or mujoco3.5.
     #[arg(long, default_value = "mujoco2")]
@@ -108,7 +110,8 @@ pub struct RolloutArgs {
 /// Arguments of `env render`.
 #[derive(Debug, Args)]
 pub struct RenderArgs {
-    /// Scene name or TOML file.
+    /// Scene name or TOML file: a maze scene, or a locomotion scene (hopper-roof, walker2d-roof,
+    /// hopper-roof-tight, walker2d-roof-tight; hopper or walker2d for no roof).
     #[arg(long, default_value = "paper")]
     scene: String,
     /// Output image: .png or .svg.
@@ -120,9 +123,19 @@ pub struct RenderArgs {
     /// How many dataset states to draw (evenly spaced).
     #[arg(long, default_value_t = 20_000)]
     samples: usize,
-    /// Overlay a trajectory CSV with x,y columns (e.g. from `env rollout --trajectory`).
+    /// Overlay a trajectory CSV with x,y columns (e.g. from `env rollout --trajectory`); for a
+    /// locomotion scene, a CSV with qpos_* (or qpos0_*) columns, such as a locomotion trace.
     #[arg(long)]
     trajectory: Option<PathBuf>,
+    /// Locomotion: one state to draw, its qpos as comma-separated numbers.
+    #[arg(long, conflicts_with = "trajectory")]
+    qpos: Option<String>,
+    /// Locomotion: draw only this row of the trajectory.
+    #[arg(long, requires = "trajectory")]
+    row: Option<usize>,
+    /// Locomotion: how many evenly spaced poses of the trajectory to draw.
+    #[arg(long, default_value_t = 8)]
+    frames: usize,
     /// Image width in pixels (height follows the maze's aspect ratio).
     #[arg(long, default_value_t = 960)]
     width: u32,
@@ -161,9 +174,12 @@ fn contact_model(name: &str) -> anyhow::Result<ContactModel> {
 pub fn run(cmd: EnvCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         EnvCmd::Replay(a) => {
+            let table = Table::read(&a.file)?;
+            if is_locomotion_trace(&table) {
+                return locomotion::replay(&a, &table);
+            }
             let scene = Scene::load(&a.scene)?;
             let physics = Physics::with_model(&scene.layout(), contact_model(&a.contact_model)?);
-            let table = Table::read(&a.file)?;
             let report = trace::replay(&table, &physics)?;
             emit(a.json.json, &report, || {
                 format!(
@@ -207,7 +223,13 @@ pub fn run(cmd: EnvCmd) -> anyhow::Result<ExitCode> {
                 .join("\n");
             emit(a.json, &Out { scenes }, || text)
         }
+        EnvCmd::Render(a) if is_locomotion_scene(&a.scene) => locomotion::render(&a),
         EnvCmd::Render(a) => {
+            if a.qpos.is_some() || a.row.is_some() {
+                bail!(
+                    "--qpos and --row draw locomotion states; use them with a locomotion scene such as --scene hopper-roof"
+                );
+            }
             let scene = Scene::load(&a.scene)?;
             let mut options = RenderOptions {
                 width: a.width,
@@ -231,6 +253,171 @@ pub fn run(cmd: EnvCmd) -> anyhow::Result<ExitCode> {
             eprintln!("wrote {}", a.out.display());
             Ok(ExitCode::SUCCESS)
         }
+    }
+}
+
+/// Whether a trace has the columns of a locomotion trace rather than a Maze2D one.
+fn is_locomotion_trace(table: &Table) -> bool {
+    table.has("qpos0_0") && table.has("obs_0")
+}
+
+/// Whether a scene argument names a locomotion scene: a name starting with `hopper` or
+/// `walker2d`, or a TOML file with a `task` key (maze scenes have none).
+fn is_locomotion_scene(scene: &str) -> bool {
+    let lower = scene.to_ascii_lowercase();
+    if lower.ends_with(".toml") {
+        return std::fs::read_to_string(scene)
+            .ok()
+            .and_then(|t| t.parse::<toml::Table>().ok())
+            .is_some_and(|t| t.contains_key("task"));
+    }
+    lower.starts_with("hopper") || lower.starts_with("walker2d")
+}
+
+/// The locomotion commands without MuJoCo: each fails with the steps that enable it.
+#[cfg(not(feature = "mujoco"))]
+mod locomotion {
+    use std::process::ExitCode;
+
+    use super::{RenderArgs, ReplayArgs, Table};
+
+    const HOW: &str = "locomotion (Hopper, Walker2d) needs MuJoCo, which this build leaves out: run scripts/setup-mujoco, then build with `cargo build --release --features mujoco`";
+
+    pub fn replay(_: &ReplayArgs, _: &Table) -> anyhow::Result<ExitCode> {
+        anyhow::bail!("{HOW}")
+    }
+
+    pub fn render(_: &RenderArgs) -> anyhow::Result<ExitCode> {
+        anyhow::bail!("{HOW}")
+    }
+}
+
+/// `env replay` and `env render` for Hopper and Walker2d.
+#[cfg(feature = "mujoco")]
+mod locomotion {
+    use std::process::ExitCode;
+
+    use anyhow::{Context, bail};
+    use g2sd::env::locomotion::{
+        self, RoofScene, StickFigureOptions, Task, poses_from_qpos, render_stick_figures,
+    };
+
+    use super::{RenderArgs, ReplayArgs, Table, emit};
+
+    pub fn replay(a: &ReplayArgs, table: &Table) -> anyhow::Result<ExitCode> {
+        let report = locomotion::replay_table(table, &a.file.display().to_string())?;
+        emit(a.json.json, &report, || {
+            format!(
+                "{}, {} rows: max difference pre-step state {:.3e}, obs {:.3e}, reward {:.3e}, qpos {:.3e}, qvel {:.3e}; {} terminated rows, {} mismatches",
+                report.task,
+                report.rows,
+                report.max_pre_state_diff,
+                report.max_obs_diff,
+                report.max_reward_diff,
+                report.max_qpos_diff,
+                report.max_qvel_diff,
+                report.terminated_rows,
+                report.terminated_mismatches
+            )
+        })
+    }
+
+    /// The task and roof of a scene argument: a roof scene, or a bare task name for no roof.
+    fn scene_of(name: &str) -> anyhow::Result<(Task, Option<f64>, String)> {
+        if let Ok(task) = Task::parse(name) {
+            return Ok((task, None, task.id().to_string()));
+        }
+        let scene = RoofScene::load(name)?;
+        Ok((
+            scene.task,
+            Some(scene.roof),
+            format!("{}: {}", scene.name, scene.description),
+        ))
+    }
+
+    pub fn render(a: &RenderArgs) -> anyhow::Result<ExitCode> {
+        if a.dataset.is_some() {
+            bail!(
+                "--dataset overlays Maze2D datasets; locomotion scenes take --trajectory or --qpos"
+            );
+        }
+        let (task, roof, title) = scene_of(&a.scene)?;
+        let states = states(a, task)?;
+        let poses = poses_from_qpos(task, &states)?;
+        let options = StickFigureOptions {
+            width: a.width,
+            title,
+            roof,
+        };
+        render_stick_figures(&poses, &options, &a.out)?;
+        eprintln!("wrote {} ({} poses)", a.out.display(), poses.len());
+        Ok(ExitCode::SUCCESS)
+    }
+
+    /// The qpos vectors to draw: `--qpos`, one `--row`, `--frames` evenly spaced rows of the
+    /// trajectory, or the model's initial pose.
+    fn states(a: &RenderArgs, task: Task) -> anyhow::Result<Vec<Vec<f64>>> {
+        if let Some(text) = &a.qpos {
+            let q = text
+                .split(',')
+                .map(|t| {
+                    t.trim()
+                        .parse::<f64>()
+                        .with_context(|| format!("--qpos: {t:?} is not a number"))
+                })
+                .collect::<anyhow::Result<Vec<f64>>>()?;
+            return Ok(vec![q]);
+        }
+        let Some(path) = &a.trajectory else {
+            return Ok(vec![
+                locomotion::LocomotionEnv::new(task)?.init_qpos().to_vec(),
+            ]);
+        };
+        let table = Table::read(path)?;
+        let prefix = if table.has("qpos_0") {
+            "qpos_"
+        } else {
+            "qpos0_"
+        };
+        let names: Vec<String> = (0..task.nq()).map(|i| format!("{prefix}{i}")).collect();
+        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+        table.require(&refs).with_context(|| {
+            format!(
+                "{} needs qpos_0..qpos_{} for {}",
+                path.display(),
+                task.nq() - 1,
+                task.id()
+            )
+        })?;
+        if table.is_empty() {
+            bail!("{}: no rows", path.display());
+        }
+        let rows: Vec<usize> = match a.row {
+            Some(r) if r >= table.len() => {
+                bail!(
+                    "--row {r} is past the last row {} of {}",
+                    table.len() - 1,
+                    path.display()
+                )
+            }
+            Some(r) => vec![r],
+            None => {
+                let n = a.frames.clamp(1, table.len());
+                (0..n)
+                    .map(|k| {
+                        if n == 1 {
+                            0
+                        } else {
+                            k * (table.len() - 1) / (n - 1)
+                        }
+                    })
+                    .collect()
+            }
+        };
+        Ok(rows
+            .into_iter()
+            .map(|r| refs.iter().map(|n| table.get(r, n)).collect())
+            .collect())
     }
 }
 

@@ -6,6 +6,8 @@
 
 pub mod controller;
 pub mod layout;
+#[cfg(feature = "mujoco")]
+pub mod locomotion;
 pub mod maze_env;
 pub mod physics;
 pub mod planner;

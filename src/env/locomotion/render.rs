@@ -1,0 +1,240 @@
+//! Side views (world x–z plane) of Hopper and Walker2d as stick figures: each capsule of the model
+//! drawn from its axis end points (`geom_xpos`, `geom_xmat`), each body origin (`xpos`) as a dot,
+//! with the ground and, for a roof scene, the roof h_r. Several poses of a trajectory are drawn
+//! on one chart, older ones paler. Pure Rust (plotters) with the project's embedded font.
+
+use std::path::Path;
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::LocomotionError;
+use super::env::LocomotionEnv;
+use super::task::Task;
+use crate::env::render::register_fonts;
+
+/// One pose to draw: capsule axes `(end, end, radius)` and body origins, in world coordinates.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Pose {
+    /// Capsules of the limbs and torso.
+    pub limbs: Vec<([f64; 3], [f64; 3], f64)>,
+    /// Body origins (`xpos`), the world body excluded.
+    pub bodies: Vec<[f64; 3]>,
+}
+
+impl Pose {
+    /// The pose of the environment's current state.
+    pub fn of(env: &LocomotionEnv) -> Self {
+        Self {
+            limbs: env.limb_segments(),
+            bodies: env.body_positions().into_iter().map(|(_, p)| p).collect(),
+        }
+    }
+}
+
+/// Poses of a sequence of qpos vectors (forward kinematics only; velocities do not matter).
+///
+/// # Errors
+/// [`LocomotionError::Shape`] or [`LocomotionError::NonFinite`] for a bad qpos.
+pub fn poses_from_qpos(task: Task, qpos: &[Vec<f64>]) -> Result<Vec<Pose>, LocomotionError> {
+    let mut env = LocomotionEnv::new(task)?;
+    let zero = vec![0.0; task.nq()];
+    qpos.iter()
+        .map(|q| {
+            env.set_state(q, &zero)?;
+            Ok(Pose::of(&env))
+        })
+        .collect()
+}
+
+/// What to draw besides the poses.
+#[derive(Debug, Clone)]
+pub struct StickFigureOptions {
+    /// Image width in pixels; the height follows the drawn extent (x and z to the same scale).
+    pub width: u32,
+    /// Title above the chart.
+    pub title: String,
+    /// Roof height to draw, if any.
+    pub roof: Option<f64>,
+}
+
+/// Renders `poses` (oldest first) to `out`, PNG or SVG by extension, written atomically.
+///
+/// # Errors
+/// [`LocomotionError::Render`] for no poses, an unknown extension or a drawing failure;
+/// [`LocomotionError::Io`] when the file cannot be written.
+pub fn render_stick_figures(
+    poses: &[Pose],
+    options: &StickFigureOptions,
+    out: &Path,
+) -> Result<(), LocomotionError> {
+    if poses.is_empty() {
+        return Err(LocomotionError::Render("no pose to draw".into()));
+    }
+    register_fonts();
+    let extent = Extent::of(poses, options.roof);
+    let width = options.width.max(300);
+    let plot_w = f64::from(width - 70);
+    let height = ((plot_w * extent.z_span() / extent.x_span()) as u32 + 90).clamp(220, 4 * width);
+    let ext = out
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or_default()
+        .to_ascii_lowercase();
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    // The temporary keeps the real extension: the PNG encoder picks its format from it.
+    let tmp = out.with_file_name(format!(".{stem}.partial.{ext}"));
+    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|e| LocomotionError::Io {
+            path: dir.display().to_string(),
+            source: e,
+        })?;
+    }
+    let result = match ext.as_str() {
+        "png" => draw(
+            BitMapBackend::new(&tmp, (width, height)).into_drawing_area(),
+            poses,
+            options,
+            &extent,
+        ),
+        "svg" => draw(
+            SVGBackend::new(&tmp, (width, height)).into_drawing_area(),
+            poses,
+            options,
+            &extent,
+        ),
+        other => Err(format!(
+            "cannot write {other:?} images; use a .png or .svg output path"
+        )),
+    };
+    match result {
+        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| LocomotionError::Io {
+            path: out.display().to_string(),
+            source: e,
+        }),
+        Err(message) => {
+            let _ = std::fs::remove_file(&tmp);
+            Err(LocomotionError::Render(message))
+        }
+    }
+}
+
+/// The drawn range of world x and z.
+struct Extent {
+    x: (f64, f64),
+    z: (f64, f64),
+}
+
+impl Extent {
+    fn of(poses: &[Pose], roof: Option<f64>) -> Self {
+        let points = poses
+            .iter()
+            .flat_map(|p| p.limbs.iter().flat_map(|(a, b, _)| [*a, *b]));
+        let (mut x, mut z) = ((f64::INFINITY, f64::NEG_INFINITY), (0.0f64, 0.0f64));
+        for p in points {
+            x = (x.0.min(p[0]), x.1.max(p[0]));
+            z = (z.0.min(p[2]), z.1.max(p[2]));
+        }
+        if let Some(r) = roof {
+            z.1 = z.1.max(r);
+        }
+        Self {
+            x: (x.0 - 0.4, x.1 + 0.4),
+            z: (z.0 - 0.1, z.1 + 0.25),
+        }
+    }
+
+    fn x_span(&self) -> f64 {
+        self.x.1 - self.x.0
+    }
+
+    fn z_span(&self) -> f64 {
+        self.z.1 - self.z.0
+    }
+}
+
+fn draw<DB: DrawingBackend>(
+    root: DrawingArea<DB, Shift>,
+    poses: &[Pose],
+    options: &StickFigureOptions,
+    extent: &Extent,
+) -> Result<(), String> {
+    let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
+    root.fill(&WHITE).map_err(err)?;
+    let caption = if poses.len() > 1 {
+        format!("{} ({} poses, paler = earlier)", options.title, poses.len())
+    } else {
+        options.title.clone()
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 18))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(extent.x.0..extent.x.1, extent.z.0..extent.z.1)
+        .map_err(err)?;
+    chart
+        .configure_mesh()
+        .disable_mesh()
+        .x_desc("x (m)")
+        .y_desc("z (m)")
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(err)?;
+    let ground = RGBColor(90, 120, 90);
+    chart
+        .draw_series(std::iter::once(Rectangle::new(
+            [(extent.x.0, extent.z.0), (extent.x.1, 0.0)],
+            ground.mix(0.35).filled(),
+        )))
+        .map_err(err)?;
+    if let Some(r) = options.roof {
+        let red = RGBColor(210, 40, 40);
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(extent.x.0, r), (extent.x.1, r)],
+                red.stroke_width(2),
+            )))
+            .map_err(err)?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("roof h_r = {r}"),
+                (extent.x.0 + 0.05, r + 0.04),
+                ("sans-serif", 13).into_font().color(&red),
+            )))
+            .map_err(err)?;
+    }
+    // Pixels per metre, to draw capsules at their true thickness.
+    let scale = f64::from(chart.plotting_area().dim_in_pixel().0) / extent.x_span();
+    let n = poses.len();
+    for (i, pose) in poses.iter().enumerate() {
+        let alpha = if n == 1 {
+            1.0
+        } else {
+            0.2 + 0.8 * i as f64 / (n - 1) as f64
+        };
+        let limb = RGBColor(200, 130, 60).mix(alpha);
+        for (a, b, radius) in &pose.limbs {
+            // Half the capsule's true thickness, so that overlapping limbs stay apart.
+            let w = ((radius * scale).round() as u32).max(2);
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(a[0], a[2]), (b[0], b[2])],
+                    limb.stroke_width(w),
+                )))
+                .map_err(err)?;
+        }
+        chart
+            .draw_series(
+                pose.bodies
+                    .iter()
+                    .map(|p| Circle::new((p[0], p[2]), 3, BLACK.mix(alpha).filled())),
+            )
+            .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(())
+}
