@@ -17,6 +17,28 @@
 //! encoder outputs drifting away from every code); τ = 0.2 trains stably (codebook loss 6.5 →
 //! 0.21, reconstruction 0.081 → 0.019, 217 codes in use). The decoder is fed the straight-through
 //! estimate `z_e + sg[z_q − z_e]`. Adam (lr 1e-4), batch 256.
+//!
+//! **Velocity scale** (a choice; the paper does not say how states are normalised). The encoder
+//! sees the normalised state with both velocity coordinates multiplied by `velocity_scale`; the
+//! shipped model uses **0.5**. With the plain normaliser (scale 1) the codes split the dataset's
+//! wide spread of velocities (|v| up to 5.2, mean speed 3.45) as finely as its positions, so one
+//! code's members can span most of the maze: consecutive route nodes then lie farther apart than a
+//! 32-step segment can travel (at most about 1.67), and training is unstable (codebook loss falls
+//! until epoch 5 and then rises again). Measured with the same denoiser, 10 epochs per VQ-VAE,
+//! G2SD on 30 episodes of `paper` (seed 0; success, mean fraction of plan waypoints overlapping a
+//! wall, median largest anchor gap in world units, codes in use):
+//!
+//! | scale | success | waypoints in walls | anchor gap | codes |
+//! |---|---|---|---|---|
+//! | 1 | 0.10 | 0.343 | 2.80 | 246 |
+//! | 0.5 | 0.47 | 0.046 | 1.85 | 145 |
+//! | 0.25 | 0.40 | 0.032 | 1.74 | 83 |
+//! | 0.1 | 0.27 | 0.040 | 1.82 | 45 |
+//!
+//! 0.5 was then chosen over 0.25 on a separate selection set (50 episodes, seed 1: success 0.44
+//! against 0.38), so that the reported episodes (seed 0) play no part in the choice beyond this
+//! exploration. Smaller scales train stably (total loss 0.028 at scale 0.5 after 10 epochs,
+//! against 1.29 at scale 1).
 
 mod model;
 mod normalizer;
