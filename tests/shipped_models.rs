@@ -167,3 +167,43 @@ fn route_and_certify_commands_agree_and_refuse_bad_input() {
         "{err}"
     );
 }
+
+/// `g2sd plan` with the shipped models: one G2SD plan from (1, 1) to (7, 9), its JSON, a
+/// certificate the checker accepts, and a picture; the graph overlay draws something (the
+/// overlaid picture differs from the plain one, which is otherwise the same plan bit for bit).
+#[test]
+fn plan_command_writes_its_json_certificate_and_pictures() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    let (plain, overlay, cert) = (path("plain.png"), path("overlay.png"), path("c.json"));
+    let run = |png: &str, extra: &[&str]| {
+        let mut args = vec![
+            "plan", "--start", "1,1", "--goal", "7,9", "--seed", "3", "--json", "--png", png,
+        ];
+        args.extend(extra);
+        let out = g2sd(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice::<serde_json::Value>(&out.stdout).unwrap()
+    };
+    let a = run(&plain, &["--certificate", &cert]);
+    let b = run(&overlay, &["--graph-overlay"]);
+    assert_eq!(a["states"], b["states"], "same seed, same plan");
+    let states = a["states"].as_array().unwrap();
+    assert_eq!(states[0][0], 1.0);
+    assert_eq!(states.last().unwrap()[1], 9.0);
+    assert!(a["route"].as_array().unwrap().len() >= 2);
+    assert!(a["result"]["geometry"]["max_step"].as_f64().unwrap() > 0.0);
+    let certified = g2sd(&["certify", &cert]);
+    assert!(certified.status.success());
+    let (p, o) = (
+        std::fs::read(&plain).unwrap(),
+        std::fs::read(&overlay).unwrap(),
+    );
+    assert_eq!(&p[..4], b"\x89PNG");
+    assert_eq!(&o[..4], b"\x89PNG");
+    assert_ne!(p, o, "the overlay drew nothing");
+}

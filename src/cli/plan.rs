@@ -10,7 +10,7 @@ use serde::Serialize;
 
 use g2sd::certify::RouteCertificate;
 use g2sd::diffusion::DiffusionModel;
-use g2sd::env::render::{RenderOptions, render_scene};
+use g2sd::env::render::{GraphOverlay, RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
 use g2sd::eval::{
     Episode, EpisodeResult, Summary, format_spec, make_episodes, no_route_result, paper_row,
@@ -84,6 +84,10 @@ pub struct PlanArgs {
     /// Draw the scene, route nodes, plan and executed trajectory.
     #[arg(long)]
     png: Option<PathBuf>,
+    /// With `--png`: also draw the scene's safe latent graph (node prototypes and kept edges in
+    /// grey, pruned nodes in red)
+    #[arg(long)]
+    graph_overlay: bool,
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
@@ -233,6 +237,34 @@ struct PlanOut<'a> {
     states: &'a [[f64; 4]],
 }
 
+/// The safe latent graph of `scene` as a picture overlay: kept nodes and edges, pruned nodes.
+fn graph_overlay(scene: &Scene, models: &ModelArgs) -> anyhow::Result<GraphOverlay> {
+    let (graph, _) = load_graph_and_vqvae(&models.graph, &models.vqvae)?;
+    let safe = SafeGraph::new(&graph, scene, models.prune.config()?)?;
+    let pos = |code: u32| {
+        let p = graph.nodes[code as usize].prototype;
+        [p[0], p[1]]
+    };
+    let used = |i: &usize| graph.nodes[*i].count > 0;
+    Ok(GraphOverlay {
+        nodes: (0..graph.nodes.len())
+            .filter(|i| used(i) && safe.node_safe[*i])
+            .map(|i| pos(i as u32))
+            .collect(),
+        removed: (0..graph.nodes.len())
+            .filter(|i| used(i) && !safe.node_safe[*i])
+            .map(|i| pos(i as u32))
+            .collect(),
+        edges: graph
+            .edges
+            .iter()
+            .zip(&safe.edge_kept)
+            .filter(|(_, k)| **k)
+            .map(|(e, _)| (pos(e.from), pos(e.to)))
+            .collect(),
+    })
+}
+
 /// Runs `plan`.
 pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
     let scene = Scene::load(&a.scene)?;
@@ -296,6 +328,11 @@ pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
                 .enumerate()
                 .map(|(i, s)| (format!("{i}"), [s[0], s[1]]))
                 .collect(),
+            graph: if a.graph_overlay {
+                Some(graph_overlay(&scene, &a.models)?)
+            } else {
+                None
+            },
             ..RenderOptions::default()
         };
         render_scene(&scene, &options, path)?;

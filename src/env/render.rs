@@ -40,6 +40,20 @@ pub struct RenderOptions {
     pub paths: Vec<(String, Vec<[f64; 2]>)>,
     /// Named single points (start, goal, route nodes), drawn as labelled markers.
     pub markers: Vec<(String, [f64; 2])>,
+    /// A graph drawn under everything else (e.g. the latent graph's node prototypes and edges).
+    pub graph: Option<GraphOverlay>,
+}
+
+/// A graph in qpos coordinates: kept nodes as grey dots, removed nodes as red dots, edges as thin
+/// grey lines.
+#[derive(Debug, Clone, Default)]
+pub struct GraphOverlay {
+    /// Positions of the kept nodes.
+    pub nodes: Vec<[f64; 2]>,
+    /// Positions of the removed (e.g. pruned unsafe) nodes.
+    pub removed: Vec<[f64; 2]>,
+    /// Edges as pairs of end positions.
+    pub edges: Vec<([f64; 2], [f64; 2])>,
 }
 
 impl Default for RenderOptions {
@@ -50,6 +64,7 @@ impl Default for RenderOptions {
             points: Vec::new(),
             paths: Vec::new(),
             markers: Vec::new(),
+            graph: None,
         }
     }
 }
@@ -214,6 +229,25 @@ fn draw<DB: DrawingBackend>(
             y_area: 40,
         },
     )?;
+    if let Some(g) = &options.graph {
+        let edge = RGBColor(110, 110, 110).mix(0.25);
+        chart
+            .draw_series(g.edges.iter().map(|(a, b)| {
+                PathElement::new(vec![(a[1], -a[0]), (b[1], -b[0])], edge.stroke_width(1))
+            }))
+            .map_err(err)?;
+        let dots = |v: &[[f64; 2]], c: RGBColor| {
+            v.iter()
+                .map(move |p| Circle::new((p[1], -p[0]), 3, c.mix(0.8).filled()))
+                .collect::<Vec<_>>()
+        };
+        chart
+            .draw_series(dots(&g.nodes, RGBColor(90, 90, 90)))
+            .map_err(err)?;
+        chart
+            .draw_series(dots(&g.removed, RGBColor(214, 39, 40)))
+            .map_err(err)?;
+    }
     if !options.points.is_empty() {
         chart
             .draw_series(
