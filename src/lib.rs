@@ -12,4 +12,5 @@ pub mod io;
 pub mod nn;
 pub mod planners;
 pub mod report;
+pub mod rl;
 pub mod vq;

@@ -19,6 +19,8 @@ pub enum DatasetCmd {
     Generate(GenerateArgs),
     /// Print summary statistics of a dataset file.
     Stats(StatsArgs),
+    /// Collect a locomotion dataset (Hopper, Walker2d) with trained policies, e.g. medium-expert.
+    Locomotion(super::rl::LocomotionDatasetArgs),
 }
 
 /// Arguments of `dataset generate`.
@@ -92,6 +94,7 @@ pub fn run(cmd: DatasetCmd) -> anyhow::Result<ExitCode> {
             let stats = DatasetStats::of(&data);
             emit(a.json, &stats, || format_stats(&stats))
         }
+        DatasetCmd::Locomotion(a) => super::rl::dataset_locomotion(a),
         DatasetCmd::Stats(a) => {
             let data = Dataset::load(&a.file)?;
             let stats = DatasetStats::of(&data);

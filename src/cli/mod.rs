@@ -11,6 +11,7 @@ mod graph;
 mod mc;
 mod plan;
 mod report;
+mod rl;
 mod theory;
 mod train;
 
@@ -41,6 +42,9 @@ enum Noun {
     /// The trajectory denoiser: check a trained model.
     #[command(subcommand)]
     Diffusion(diffusion::DiffusionCmd),
+    /// Locomotion agents: train and evaluate TD3 policies, fit the value estimate of a dataset.
+    #[command(subcommand)]
+    Rl(rl::RlCmd),
     /// The latent transition graph: build it, annotate scenes.
     #[command(subcommand)]
     Graph(graph::GraphCmd),
@@ -76,6 +80,7 @@ pub fn run() -> ExitCode {
         Noun::Dataset(cmd) => dataset::run(cmd),
         Noun::Train(cmd) => train::run(cmd),
         Noun::Diffusion(cmd) => diffusion::run(cmd),
+        Noun::Rl(cmd) => rl::run(cmd),
         Noun::Graph(cmd) => graph::run(cmd),
         Noun::Route(args) => graph::route(args),
         Noun::Certify(args) => graph::certify(args),

@@ -11,10 +11,12 @@
 
 mod file;
 pub mod generator;
+pub mod locomotion;
 pub mod stats;
 
 pub use file::{DATASET_FORMAT, Dataset, DatasetMeta};
 pub use generator::{GeneratorConfig, generate};
+pub use locomotion::{LOCOMOTION_FORMAT, LocomotionDataset, LocomotionMeta, PolicyShare};
 pub use stats::DatasetStats;
 
 /// Errors of the dataset stage.
