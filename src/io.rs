@@ -128,6 +128,87 @@ pub fn read_f32_safetensors(
     Ok((meta, tensors))
 }
 
+/// The content hash of a checkpoint: SHA-256 over every metadata entry but `content_hash` and
+/// `code_version` (sorted by key) and every tensor (sorted by name, with its shape), so a changed
+/// weight or setting is detected on load while a rebuilt program leaves identical files' hashes
+/// alone.
+pub fn checkpoint_hash(
+    meta: &std::collections::HashMap<String, String>,
+    tensors: &NamedF32,
+) -> String {
+    let sorted: std::collections::BTreeMap<&String, &String> = meta
+        .iter()
+        .filter(|(k, _)| k.as_str() != "content_hash" && k.as_str() != "code_version")
+        .collect();
+    let head = serde_json::to_vec(&sorted).expect("string maps serialise");
+    let mut order: Vec<&(String, Vec<usize>, Vec<f32>)> = tensors.iter().collect();
+    order.sort_by(|a, b| a.0.cmp(&b.0));
+    let bytes: Vec<Vec<u8>> = order
+        .iter()
+        .map(|(n, shape, v)| {
+            let mut b = n.as_bytes().to_vec();
+            b.extend(shape.iter().flat_map(|&d| (d as u64).to_le_bytes()));
+            b.extend(v.iter().flat_map(|x| x.to_le_bytes()));
+            b
+        })
+        .collect();
+    sha256_hex(std::iter::once(head.as_slice()).chain(bytes.iter().map(Vec::as_slice)))
+}
+
+/// Writes tensors and metadata atomically as safetensors, adding the [`checkpoint_hash`] and the
+/// code version; returns the hash.
+///
+/// # Errors
+/// A message when serialising or writing fails.
+pub fn write_checkpoint(
+    path: &Path,
+    mut meta: std::collections::HashMap<String, String>,
+    tensors: &NamedF32,
+) -> Result<String, String> {
+    let hash = checkpoint_hash(&meta, tensors);
+    meta.insert("content_hash".into(), hash.clone());
+    meta.insert("code_version".into(), code_version());
+    let out = f32_safetensors(tensors, meta)?;
+    write_atomic(path, &out).map_err(|e| format!("cannot write: {e}"))?;
+    Ok(hash)
+}
+
+/// Reads a file written by [`write_checkpoint`], checking its format and content hash; `remake`
+/// ends the messages (how to make the file again).
+///
+/// # Errors
+/// A message for an unreadable, truncated, foreign or modified file.
+pub fn read_checkpoint(
+    path: &Path,
+    format: &str,
+    remake: &str,
+) -> Result<(std::collections::HashMap<String, String>, NamedF32), String> {
+    let bytes = std::fs::read(path).map_err(|e| format!("cannot read: {e}"))?;
+    let (meta, tensors) = read_f32_safetensors(&bytes, format, remake)?;
+    let hash = checkpoint_hash(&meta, &tensors);
+    if meta.get("content_hash") != Some(&hash) {
+        return Err(format!(
+            "content hash {hash} does not match the recorded {:?}: the file was modified; {remake}",
+            meta.get("content_hash")
+        ));
+    }
+    Ok((meta, tensors))
+}
+
+/// A checkpoint metadata entry parsed as JSON.
+///
+/// # Errors
+/// A message naming a missing or unparsable entry.
+pub fn meta_json<T: serde::de::DeserializeOwned>(
+    meta: &std::collections::HashMap<String, String>,
+    key: &str,
+) -> Result<T, String> {
+    let text = meta
+        .get(key)
+        .ok_or_else(|| format!("metadata {key:?} is missing"))?;
+    serde_json::from_str(text).map_err(|e| format!("metadata {key:?}: {e}"))
+}
+
 /// The processor's name from `/proc/cpuinfo`, or `unknown`: recorded with every benchmark and
 /// report so figures name the machine that produced them.
 pub fn machine_name() -> String {

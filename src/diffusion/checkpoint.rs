@@ -13,14 +13,13 @@
 //! (by name), so a changed weight or setting is detected on load, while rebuilding the program
 //! does not change the hash of identical weights.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{DiffusionError, DiffusionPreset, Sampler, Schedule, TrajectoryNormalizer};
-use crate::io::{sha256_hex, write_atomic};
 use crate::nn::{ParamStore, TemporalUnet, UnetConfig};
 
 /// Value of the `format` metadata key of a shipped model.
@@ -47,40 +46,14 @@ pub(crate) fn fail(path: &Path, message: impl Into<String>) -> DiffusionError {
     }
 }
 
-/// The content hash of metadata (minus `content_hash` and `code_version`) and tensors.
-fn content_hash(meta: &HashMap<String, String>, tensors: &Named) -> String {
-    let sorted: BTreeMap<&String, &String> = meta
-        .iter()
-        .filter(|(k, _)| k.as_str() != "content_hash" && k.as_str() != "code_version")
-        .collect();
-    let head = serde_json::to_vec(&sorted).expect("metadata serialises");
-    let mut order: Vec<&(String, Vec<usize>, Vec<f32>)> = tensors.iter().collect();
-    order.sort_by(|a, b| a.0.cmp(&b.0));
-    let bytes: Vec<Vec<u8>> = order
-        .iter()
-        .map(|(n, shape, v)| {
-            let mut b = n.as_bytes().to_vec();
-            b.extend(shape.iter().flat_map(|&d| (d as u64).to_le_bytes()));
-            b.extend(v.iter().flat_map(|x| x.to_le_bytes()));
-            b
-        })
-        .collect();
-    sha256_hex(std::iter::once(head.as_slice()).chain(bytes.iter().map(Vec::as_slice)))
-}
-
 /// Writes tensors and metadata atomically, adding the content hash and code version; returns the
 /// hash.
 pub(crate) fn write_file(
     path: &Path,
-    mut meta: HashMap<String, String>,
+    meta: HashMap<String, String>,
     tensors: &Named,
 ) -> Result<String, DiffusionError> {
-    let hash = content_hash(&meta, tensors);
-    meta.insert("content_hash".into(), hash.clone());
-    meta.insert("code_version".into(), crate::io::code_version());
-    let out = crate::io::f32_safetensors(tensors, meta).map_err(|e| fail(path, e))?;
-    write_atomic(path, &out).map_err(|e| fail(path, format!("cannot write: {e}")))?;
-    Ok(hash)
+    crate::io::write_checkpoint(path, meta, tensors).map_err(|e| fail(path, e))
 }
 
 /// Reads a file written by [`write_file`], checking its format and content hash.
@@ -89,20 +62,7 @@ pub(crate) fn read_file(
     format: &str,
     retrain: &str,
 ) -> Result<(HashMap<String, String>, Named), DiffusionError> {
-    let bytes = std::fs::read(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
-    let (meta, tensors) =
-        crate::io::read_f32_safetensors(&bytes, format, retrain).map_err(|e| fail(path, e))?;
-    let hash = content_hash(&meta, &tensors);
-    if meta.get("content_hash") != Some(&hash) {
-        return Err(fail(
-            path,
-            format!(
-                "content hash {hash} does not match the recorded {:?}: the file was modified; {retrain}",
-                meta.get("content_hash")
-            ),
-        ));
-    }
-    Ok((meta, tensors))
+    crate::io::read_checkpoint(path, format, retrain).map_err(|e| fail(path, e))
 }
 
 /// A metadata entry parsed as JSON.
@@ -111,10 +71,7 @@ pub(crate) fn meta_json<T: serde::de::DeserializeOwned>(
     meta: &HashMap<String, String>,
     key: &str,
 ) -> Result<T, DiffusionError> {
-    let text = meta
-        .get(key)
-        .ok_or_else(|| fail(path, format!("metadata {key:?} is missing")))?;
-    serde_json::from_str(text).map_err(|e| fail(path, format!("metadata {key:?}: {e}")))
+    crate::io::meta_json(meta, key).map_err(|e| fail(path, e))
 }
 
 /// Builds a parameter store for `unet` from named flat tensors (names without prefix).

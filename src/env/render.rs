@@ -89,6 +89,45 @@ pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Resul
     let layout = scene.layout();
     let width = options.width.max(200);
     let height = ((width as f64) * layout.rows() as f64 / layout.cols() as f64) as u32 + 80;
+    write_picture(
+        out,
+        (width, height),
+        |area| draw(area, scene, options),
+        |area| draw(area, scene, options),
+    )
+    .map_err(|e| match e {
+        PictureError::Io { path, source } => EnvError::Io { path, source },
+        PictureError::Render(message) => EnvError::Render(message),
+    })
+}
+
+/// Why a picture could not be written.
+#[derive(Debug)]
+pub enum PictureError {
+    /// The folder could not be made or the file could not be moved into place.
+    Io {
+        /// The path.
+        path: String,
+        /// The cause.
+        source: std::io::Error,
+    },
+    /// An unknown extension or a drawing failure.
+    Render(String),
+}
+
+/// Draws a `size` picture into `out`, PNG or SVG by its extension, atomically: `png` or `svg`
+/// draws on the backend's area, into a temporary beside `out` that is renamed into place only
+/// when drawing succeeded (and removed otherwise).
+///
+/// # Errors
+/// [`PictureError::Render`] for another extension or a drawing failure, [`PictureError::Io`]
+/// when the folder or the file cannot be written.
+pub fn write_picture(
+    out: &Path,
+    size: (u32, u32),
+    png: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> Result<(), String>,
+    svg: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> Result<(), String>,
+) -> Result<(), PictureError> {
     let ext = out
         .extension()
         .and_then(|e| e.to_str())
@@ -101,34 +140,26 @@ pub fn render_scene(scene: &Scene, options: &RenderOptions, out: &Path) -> Resul
         .unwrap_or_default();
     let tmp = out.with_file_name(format!(".{stem}.partial.{ext}"));
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| EnvError::Io {
+        std::fs::create_dir_all(dir).map_err(|e| PictureError::Io {
             path: dir.display().to_string(),
             source: e,
         })?;
     }
     let result = match ext.as_str() {
-        "png" => draw(
-            BitMapBackend::new(&tmp, (width, height)).into_drawing_area(),
-            scene,
-            options,
-        ),
-        "svg" => draw(
-            SVGBackend::new(&tmp, (width, height)).into_drawing_area(),
-            scene,
-            options,
-        ),
+        "png" => png(BitMapBackend::new(&tmp, size).into_drawing_area()),
+        "svg" => svg(SVGBackend::new(&tmp, size).into_drawing_area()),
         other => Err(format!(
             "cannot write {other:?} images; use a .png or .svg output path"
         )),
     };
     match result {
-        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| EnvError::Io {
+        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| PictureError::Io {
             path: out.display().to_string(),
             source: e,
         }),
         Err(message) => {
             let _ = std::fs::remove_file(&tmp);
-            Err(EnvError::Render(message))
+            Err(PictureError::Render(message))
         }
     }
 }

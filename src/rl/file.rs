@@ -1,17 +1,13 @@
-//! The file helpers of the `rl` checkpoints: safetensors of `f32` tensors with string metadata, a
-//! content hash over both, atomic writes.
-//!
-//! The content hash is SHA-256 over every metadata entry but the hash itself and the code version
-//! (sorted by key) and every tensor (sorted by name, with its shape), so a changed weight or
-//! setting is detected on load while a rebuilt program leaves the hash of identical files alone.
+//! The file helpers of the `rl` checkpoints: safetensors of `f32` tensors with string metadata, the
+//! project's checkpoint hash over both ([`crate::io::checkpoint_hash`]), atomic writes.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
 
 use super::RlError;
-use crate::io::{NamedF32, sha256_hex, write_atomic};
+use crate::io::NamedF32;
 use crate::nn::{ParamSpec, ParamStore};
 
 pub(crate) fn fail(path: &Path, message: impl Into<String>) -> RlError {
@@ -21,39 +17,14 @@ pub(crate) fn fail(path: &Path, message: impl Into<String>) -> RlError {
     }
 }
 
-fn content_hash(meta: &HashMap<String, String>, tensors: &NamedF32) -> String {
-    let sorted: BTreeMap<&String, &String> = meta
-        .iter()
-        .filter(|(k, _)| k.as_str() != "content_hash" && k.as_str() != "code_version")
-        .collect();
-    let head = serde_json::to_vec(&sorted).expect("string maps serialise");
-    let mut order: Vec<&(String, Vec<usize>, Vec<f32>)> = tensors.iter().collect();
-    order.sort_by(|a, b| a.0.cmp(&b.0));
-    let bytes: Vec<Vec<u8>> = order
-        .iter()
-        .map(|(n, shape, v)| {
-            let mut b = n.as_bytes().to_vec();
-            b.extend(shape.iter().flat_map(|&d| (d as u64).to_le_bytes()));
-            b.extend(v.iter().flat_map(|x| x.to_le_bytes()));
-            b
-        })
-        .collect();
-    sha256_hex(std::iter::once(head.as_slice()).chain(bytes.iter().map(Vec::as_slice)))
-}
-
 /// Writes tensors and metadata atomically, adding the content hash and code version; returns the
 /// hash.
 pub(crate) fn write_file(
     path: &Path,
-    mut meta: HashMap<String, String>,
+    meta: HashMap<String, String>,
     tensors: &NamedF32,
 ) -> Result<String, RlError> {
-    let hash = content_hash(&meta, tensors);
-    meta.insert("content_hash".into(), hash.clone());
-    meta.insert("code_version".into(), crate::io::code_version());
-    let bytes = crate::io::f32_safetensors(tensors, meta).map_err(|e| fail(path, e))?;
-    write_atomic(path, &bytes).map_err(|e| fail(path, format!("cannot write: {e}")))?;
-    Ok(hash)
+    crate::io::write_checkpoint(path, meta, tensors).map_err(|e| fail(path, e))
 }
 
 /// Reads a file written by [`write_file`], checking its format and content hash; `remake` says
@@ -63,20 +34,7 @@ pub(crate) fn read_file(
     format: &str,
     remake: &str,
 ) -> Result<(HashMap<String, String>, NamedF32), RlError> {
-    let bytes = std::fs::read(path).map_err(|e| fail(path, format!("cannot read: {e}")))?;
-    let (meta, tensors) =
-        crate::io::read_f32_safetensors(&bytes, format, remake).map_err(|e| fail(path, e))?;
-    let hash = content_hash(&meta, &tensors);
-    if meta.get("content_hash") != Some(&hash) {
-        return Err(fail(
-            path,
-            format!(
-                "content hash {hash} does not match the recorded {:?}: the file was modified; {remake}",
-                meta.get("content_hash")
-            ),
-        ));
-    }
-    Ok((meta, tensors))
+    crate::io::read_checkpoint(path, format, remake).map_err(|e| fail(path, e))
 }
 
 /// A metadata entry parsed as JSON.
@@ -85,10 +43,7 @@ pub(crate) fn meta_json<T: serde::de::DeserializeOwned>(
     meta: &HashMap<String, String>,
     key: &str,
 ) -> Result<T, RlError> {
-    let text = meta
-        .get(key)
-        .ok_or_else(|| fail(path, format!("metadata {key:?} is missing")))?;
-    serde_json::from_str(text).map_err(|e| fail(path, format!("metadata {key:?}: {e}")))
+    crate::io::meta_json(meta, key).map_err(|e| fail(path, e))
 }
 
 /// Named flat copies of a store's values, each name prefixed by `prefix`.

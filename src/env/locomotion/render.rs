@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use super::LocomotionError;
 use super::env::LocomotionEnv;
 use super::task::Task;
-use crate::env::render::register_fonts;
+use crate::env::render::{PictureError, register_fonts, write_picture};
 
 /// One pose to draw: capsule axes `(end, end, radius)` and body origins, in world coordinates.
 #[derive(Debug, Clone, PartialEq)]
@@ -76,50 +76,16 @@ pub fn render_stick_figures(
     let width = options.width.max(300);
     let plot_w = f64::from(width - 70);
     let height = ((plot_w * extent.z_span() / extent.x_span()) as u32 + 90).clamp(220, 4 * width);
-    let ext = out
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or_default()
-        .to_ascii_lowercase();
-    let stem = out
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    // The temporary keeps the real extension: the PNG encoder picks its format from it.
-    let tmp = out.with_file_name(format!(".{stem}.partial.{ext}"));
-    if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|e| LocomotionError::Io {
-            path: dir.display().to_string(),
-            source: e,
-        })?;
-    }
-    let result = match ext.as_str() {
-        "png" => draw(
-            BitMapBackend::new(&tmp, (width, height)).into_drawing_area(),
-            poses,
-            options,
-            &extent,
-        ),
-        "svg" => draw(
-            SVGBackend::new(&tmp, (width, height)).into_drawing_area(),
-            poses,
-            options,
-            &extent,
-        ),
-        other => Err(format!(
-            "cannot write {other:?} images; use a .png or .svg output path"
-        )),
-    };
-    match result {
-        Ok(()) => std::fs::rename(&tmp, out).map_err(|e| LocomotionError::Io {
-            path: out.display().to_string(),
-            source: e,
-        }),
-        Err(message) => {
-            let _ = std::fs::remove_file(&tmp);
-            Err(LocomotionError::Render(message))
-        }
-    }
+    write_picture(
+        out,
+        (width, height),
+        |area| draw(area, poses, options, &extent),
+        |area| draw(area, poses, options, &extent),
+    )
+    .map_err(|e| match e {
+        PictureError::Io { path, source } => LocomotionError::Io { path, source },
+        PictureError::Render(message) => LocomotionError::Render(message),
+    })
 }
 
 /// The drawn range of world x and z.
