@@ -178,3 +178,23 @@ fn locomotion_without_the_mujoco_feature_says_how_to_enable_it() {
     ]);
     fails_with(&out, "--features mujoco");
 }
+
+/// `env scenes` lists the maze scenes; without the `mujoco` feature it says how to get the roof
+/// scenes, and its JSON has none.
+#[cfg(not(feature = "mujoco"))]
+#[test]
+fn scenes_lists_the_maze_scenes_and_names_the_feature_for_roof_scenes() {
+    let out = g2sd(&["env", "scenes", "--json"]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let names: Vec<&str> = v["scenes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert!(names.contains(&"paper") && names.contains(&"paper-transposed"));
+    assert_eq!(v["roof_scenes"], serde_json::json!([]));
+    let text = g2sd(&["env", "scenes"]);
+    assert!(String::from_utf8_lossy(&text.stdout).contains("--features mujoco"));
+}

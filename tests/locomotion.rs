@@ -460,3 +460,36 @@ fn cli_replay_and_render() {
         "{err}"
     );
 }
+
+#[test]
+fn cli_scenes_lists_the_roof_scenes() {
+    let out = Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .args(["env", "scenes", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let roofs: Vec<(String, f64)> = v["roof_scenes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            (
+                r["name"].as_str().unwrap().to_string(),
+                r["roof"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    for (name, roof) in [
+        ("hopper-roof", 1.6),
+        ("walker2d-roof", 1.4),
+        ("hopper-roof-tight", 1.5),
+        ("walker2d-roof-tight", 1.3),
+    ] {
+        assert!(
+            roofs.contains(&(name.to_string(), roof)),
+            "{name}: {roofs:?}"
+        );
+    }
+    assert!(v["scenes"].as_array().unwrap().len() >= 4);
+}

@@ -215,13 +215,36 @@ pub fn run(cmd: EnvCmd) -> anyhow::Result<ExitCode> {
             #[derive(Serialize)]
             struct Out {
                 scenes: Vec<Scene>,
+                /// The locomotion roof scenes (empty without the `mujoco` feature).
+                roof_scenes: Vec<serde_json::Value>,
             }
-            let text = scenes
+            let roof_scenes = roof_scene_list()?;
+            let mut lines: Vec<String> = scenes
                 .iter()
                 .map(|s| format!("{:18} {}", s.name, s.description))
-                .collect::<Vec<_>>()
-                .join("\n");
-            emit(a.json, &Out { scenes }, || text)
+                .collect();
+            if roof_scenes.is_empty() {
+                lines.push(format!(
+                    "{:18} (locomotion roof scenes: build with --features mujoco)",
+                    ""
+                ));
+            }
+            lines.extend(roof_scenes.iter().map(|r| {
+                format!(
+                    "{:18} {}",
+                    r["name"].as_str().unwrap_or_default(),
+                    r["description"].as_str().unwrap_or_default()
+                )
+            }));
+            let text = lines.join("\n");
+            emit(
+                a.json,
+                &Out {
+                    scenes,
+                    roof_scenes,
+                },
+                || text,
+            )
         }
         EnvCmd::Render(a) if is_locomotion_scene(&a.scene) => locomotion::render(&a),
         EnvCmd::Render(a) => {
@@ -526,4 +549,20 @@ pub(crate) fn emit<T: Serialize>(
         println!("{}", text());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The shipped locomotion roof scenes as JSON values (none without the `mujoco` feature).
+#[cfg(feature = "mujoco")]
+fn roof_scene_list() -> anyhow::Result<Vec<serde_json::Value>> {
+    use g2sd::env::locomotion::scene::{BUILTIN_ROOF_SCENES, RoofScene};
+    BUILTIN_ROOF_SCENES
+        .iter()
+        .map(|(name, _)| Ok(serde_json::to_value(RoofScene::load(name)?)?))
+        .collect()
+}
+
+/// The shipped locomotion roof scenes as JSON values (none without the `mujoco` feature).
+#[cfg(not(feature = "mujoco"))]
+fn roof_scene_list() -> anyhow::Result<Vec<serde_json::Value>> {
+    Ok(Vec::new())
 }
