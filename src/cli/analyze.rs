@@ -1,5 +1,5 @@
 //! `g2sd analyze`: empirical checks of the theory on the shipped models.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
@@ -131,13 +131,7 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
         "model_step": model.step,
         "rows": rows,
     });
-    if let Some(path) = &a.out {
-        super::plan::write_json(path, &out)?;
-        eprintln!("wrote {}", path.display());
-    }
-    if a.json {
-        print_json(&out)?;
-    } else {
+    save_and_show(&out, a.out.as_deref(), a.json, || {
         println!(
             "| plans from | plans | kinematic residual mean (max) | nearest-window distance median (mean, p90) |\n|---|---|---|---|"
         );
@@ -152,7 +146,7 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
                 s.window_distance_p90
             );
         }
-    }
+    })?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -219,13 +213,7 @@ fn segments(a: SegmentsArgs) -> anyhow::Result<ExitCode> {
         "model_step": model.step,
         "rows": rows,
     });
-    if let Some(path) = &a.out {
-        super::plan::write_json(path, &out)?;
-        eprintln!("wrote {}", path.display());
-    }
-    if a.json {
-        print_json(&out)?;
-    } else {
+    save_and_show(&out, a.out.as_deref(), a.json, || {
         println!(
             "| N | M | H | plans | violations | frequency (95 % CI) | fitted σ (x, y) | model P_ex | bound | vacuous |\n|---|---|---|---|---|---|---|---|---|---|"
         );
@@ -247,7 +235,7 @@ fn segments(a: SegmentsArgs) -> anyhow::Result<ExitCode> {
                 r.vacuous
             );
         }
-    }
+    })?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -315,13 +303,7 @@ fn bridges(a: BridgesArgs) -> anyhow::Result<ExitCode> {
         triples: chosen,
         report,
     };
-    if let Some(path) = &a.out {
-        super::plan::write_json(path, &out)?;
-        eprintln!("wrote {}", path.display());
-    }
-    if a.json {
-        print_json(&out)?;
-    } else {
+    save_and_show(&out, a.out.as_deref(), a.json, || {
         let r = &out.report;
         println!(
             "{} segment pairs × {} samples × {} states (both coordinates)",
@@ -342,7 +324,7 @@ fn bridges(a: BridgesArgs) -> anyhow::Result<ExitCode> {
         for v in &r.verdicts {
             println!("- {v}");
         }
-    }
+    })?;
     Ok(ExitCode::SUCCESS)
 }
 
@@ -461,13 +443,7 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
         },
         methods,
     };
-    if let Some(path) = &a.out {
-        super::plan::write_json(path, &out)?;
-        eprintln!("wrote {}", path.display());
-    }
-    if a.json {
-        print_json(&out)?;
-    } else {
+    save_and_show(&out, a.out.as_deref(), a.json, || {
         let opt = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{v:.1}"));
         println!(
             "| method | episodes with a dominated state | median ratio | max ratio | dominated share of active states | median longest dominated run (steps) |\n|---|---|---|---|---|---|"
@@ -486,6 +462,26 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
             );
         }
         println!("| paper | 1.00 | 78.7 | > 4000 | — | — |");
-    }
+    })?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// Writes an analysis result to `path` (when given) and prints it: as one JSON object with
+/// `json`, else as `table` prints it.
+fn save_and_show<T: Serialize>(
+    out: &T,
+    path: Option<&Path>,
+    json: bool,
+    table: impl FnOnce(),
+) -> anyhow::Result<()> {
+    if let Some(path) = path {
+        super::plan::write_json(path, out)?;
+        eprintln!("wrote {}", path.display());
+    }
+    if json {
+        print_json(out)?;
+    } else {
+        table();
+    }
+    Ok(())
 }

@@ -237,31 +237,14 @@ struct PlanOut<'a> {
     states: &'a [[f64; 4]],
 }
 
-/// The safe latent graph of `scene` as a picture overlay: kept nodes and edges, pruned nodes.
+/// The safe latent graph of `scene` as a picture overlay: node prototypes (pruned ones marked)
+/// and kept edges.
 fn graph_overlay(scene: &Scene, models: &ModelArgs) -> anyhow::Result<GraphOverlay> {
     let (graph, _) = load_graph_and_vqvae(&models.graph, &models.vqvae)?;
     let safe = SafeGraph::new(&graph, scene, models.prune.config()?)?;
-    let pos = |code: u32| {
-        let p = graph.nodes[code as usize].prototype;
-        [p[0], p[1]]
-    };
-    let used = |i: &usize| graph.nodes[*i].count > 0;
     Ok(GraphOverlay {
-        nodes: (0..graph.nodes.len())
-            .filter(|i| used(i) && safe.node_safe[*i])
-            .map(|i| pos(i as u32))
-            .collect(),
-        removed: (0..graph.nodes.len())
-            .filter(|i| used(i) && !safe.node_safe[*i])
-            .map(|i| pos(i as u32))
-            .collect(),
-        edges: graph
-            .edges
-            .iter()
-            .zip(&safe.edge_kept)
-            .filter(|(_, k)| **k)
-            .map(|(e, _)| (pos(e.from), pos(e.to)))
-            .collect(),
+        nodes: safe.node_positions(),
+        edges: safe.kept_edge_positions(),
     })
 }
 

@@ -48,12 +48,10 @@ pub struct RenderOptions {
 /// grey lines.
 #[derive(Debug, Clone, Default)]
 pub struct GraphOverlay {
-    /// Positions of the kept nodes.
-    pub nodes: Vec<[f64; 2]>,
-    /// Positions of the removed (e.g. pruned unsafe) nodes.
-    pub removed: Vec<[f64; 2]>,
+    /// Node positions, each with whether it is kept (e.g. not pruned as unsafe).
+    pub nodes: Vec<([f64; 2], bool)>,
     /// Edges as pairs of end positions.
-    pub edges: Vec<([f64; 2], [f64; 2])>,
+    pub edges: Vec<[[f64; 2]; 2]>,
 }
 
 impl Default for RenderOptions {
@@ -263,20 +261,19 @@ fn draw<DB: DrawingBackend>(
     if let Some(g) = &options.graph {
         let edge = RGBColor(110, 110, 110).mix(0.25);
         chart
-            .draw_series(g.edges.iter().map(|(a, b)| {
+            .draw_series(g.edges.iter().map(|[a, b]| {
                 PathElement::new(vec![(a[1], -a[0]), (b[1], -b[0])], edge.stroke_width(1))
             }))
             .map_err(err)?;
-        let dots = |v: &[[f64; 2]], c: RGBColor| {
-            v.iter()
-                .map(move |p| Circle::new((p[1], -p[0]), 3, c.mix(0.8).filled()))
-                .collect::<Vec<_>>()
-        };
         chart
-            .draw_series(dots(&g.nodes, RGBColor(90, 90, 90)))
-            .map_err(err)?;
-        chart
-            .draw_series(dots(&g.removed, RGBColor(214, 39, 40)))
+            .draw_series(g.nodes.iter().map(|(p, kept)| {
+                let c = if *kept {
+                    RGBColor(90, 90, 90)
+                } else {
+                    RGBColor(214, 39, 40)
+                };
+                Circle::new((p[1], -p[0]), 3, c.mix(0.8).filled())
+            }))
             .map_err(err)?;
     }
     if !options.points.is_empty() {

@@ -143,4 +143,39 @@ impl<'g> SafeGraph<'g> {
     pub fn kept_edges(&self) -> usize {
         self.edge_kept.iter().filter(|&&k| k).count()
     }
+
+    /// The `(x, y)` of every used code's prototype, with whether pruning kept the node: what
+    /// pictures of the safe graph draw.
+    pub fn node_positions(&self) -> Vec<([f64; 2], bool)> {
+        self.graph
+            .nodes
+            .iter()
+            .filter(|n| n.count > 0)
+            .map(|n| {
+                (
+                    [n.prototype[0], n.prototype[1]],
+                    self.node_safe[n.code as usize],
+                )
+            })
+            .collect()
+    }
+
+    /// The kept edges other than self-loops as pairs of prototype positions, the most supported
+    /// first.
+    pub fn kept_edge_positions(&self) -> Vec<[[f64; 2]; 2]> {
+        let mut kept: Vec<&super::Edge> = self
+            .graph
+            .edges
+            .iter()
+            .zip(&self.edge_kept)
+            .filter(|(e, k)| **k && e.from != e.to)
+            .map(|(e, _)| e)
+            .collect();
+        kept.sort_by_key(|e| std::cmp::Reverse(e.count));
+        let pos = |code: u32| {
+            let p = self.graph.nodes[code as usize].prototype;
+            [p[0], p[1]]
+        };
+        kept.into_iter().map(|e| [pos(e.from), pos(e.to)]).collect()
+    }
 }

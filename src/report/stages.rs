@@ -530,34 +530,9 @@ pub fn routes_stage(
                 })
                 .count();
         }
-        s.figure.nodes = graph
-            .nodes
-            .iter()
-            .filter(|n| n.count > 0)
-            .map(|n| {
-                (
-                    [n.prototype[0], n.prototype[1]],
-                    safe.node_safe[n.code as usize],
-                )
-            })
-            .collect();
-        let mut kept: Vec<&crate::graph::Edge> = graph
-            .edges
-            .iter()
-            .zip(&safe.edge_kept)
-            .filter(|(e, k)| **k && e.from != e.to)
-            .map(|(e, _)| e)
-            .collect();
-        kept.sort_by_key(|e| std::cmp::Reverse(e.count));
-        s.figure.edges = kept
-            .into_iter()
-            .take(FIGURE_EDGES)
-            .map(|e| {
-                let a = graph.nodes[e.from as usize].prototype;
-                let b = graph.nodes[e.to as usize].prototype;
-                [[a[0], a[1]], [b[0], b[1]]]
-            })
-            .collect();
+        s.figure.nodes = safe.node_positions();
+        s.figure.edges = safe.kept_edge_positions();
+        s.figure.edges.truncate(FIGURE_EDGES);
         out.push(s);
     }
     Ok(GraphSection {
