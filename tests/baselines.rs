@@ -3,6 +3,8 @@
 //! two QP solvers against each other and against an active-set enumeration, and the planners on
 //! the shipped checkpoint.
 
+mod common;
+
 use std::path::Path;
 
 use candle_core::{Device, Tensor};
@@ -12,7 +14,7 @@ use g2sd::diffusion::{
 };
 use g2sd::env::{Scene, State, UnsafeSet};
 use g2sd::planners::guidance::GuidanceFilter;
-use g2sd::planners::safediffuser::ROBUST_MARGIN;
+use g2sd::planners::safediffuser::{CLARABEL_TOLERANCE, QpSolution, ROBUST_MARGIN};
 use g2sd::planners::truncated::TruncatedFilter;
 use g2sd::planners::{
     DiffuserPlanner, Invariance, InvarianceFilter, NormalizedBarrier, PlanError, Planner,
@@ -334,7 +336,6 @@ fn solve_dense(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Option<Vec<f64>> {
 /// projection, kept when feasible with non-positive multipliers (in `x = x̄ + Σλg` form).
 fn enumerate(qp: &ProjectionQp) -> Option<Vec<f64>> {
     let m = qp.rows.len();
-    let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
     let q = qp.reference_slacks();
     let mut best: Option<(f64, Vec<f64>)> = None;
     for mask in 0u32..(1 << m) {
@@ -360,7 +361,7 @@ fn enumerate(qp: &ProjectionQp) -> Option<Vec<f64>> {
             .rows
             .iter()
             .zip(&qp.bounds)
-            .all(|(g, b)| dot(g, &x) <= b + 1e-10);
+            .all(|(g, b)| dot(g, &x) <= b + 1e-10 * (1.0 + norm(g) * norm(&x)));
         if feasible {
             let cost: f64 = x
                 .iter()
@@ -375,14 +376,66 @@ fn enumerate(qp: &ProjectionQp) -> Option<Vec<f64>> {
     best.map(|b| b.1)
 }
 
+/// Agreement to `tol` relative to the solution's scale: nearly parallel constraint rows put the
+/// optimum far out (|x| in the hundreds), where both exact methods round at 1e-16 · |x| · the
+/// condition number; an absolute tolerance would then fail on rounding alone.
 fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
-    a.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol)
+    let scale = 1.0 + b.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    a.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol * scale)
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// The tolerance clarabel stopped at: [`CLARABEL_TOLERANCE`], or its default 1e-8 for an
+/// answer flagged as reduced accuracy.
+fn clarabel_eps(sol: &QpSolution) -> f64 {
+    if sol.reduced_accuracy {
+        1e-8
+    } else {
+        CLARABEL_TOLERANCE
+    }
+}
+
+/// How far clarabel's answer may sit from the optimum, relative to `1 + max|x*|` (the scale of
+/// `close`): with `P = I` the objective is 1-strongly convex, so ½‖x − x*‖² is at most the
+/// duality gap ε·(1 + |f*|) ≤ ε·(1 + ‖x*‖)², giving ‖x − x*‖ ≤ √(2ε)·(1 + ‖x*‖); the factor 2
+/// covers the feasibility residual, which the gap does not see.
+fn clarabel_bound(sol: &QpSolution) -> f64 {
+    2.0 * (2.0 * clarabel_eps(sol)).sqrt()
+}
+
+/// The 2-norm condition number of the Gram matrix `G_ij = g_i·g_j` of at most two rows.
+fn gram_condition(qp: &ProjectionQp) -> f64 {
+    match qp.rows.as_slice() {
+        [a, b] => {
+            let (g11, g12, g22) = (dot(a, a), dot(a, b), dot(b, b));
+            let mean = 0.5 * (g11 + g22);
+            let radius = (0.25 * (g11 - g22).powi(2) + g12 * g12).sqrt();
+            (mean + radius) / (mean - radius)
+        }
+        _ => 1.0,
+    }
+}
+
+fn norm(x: &[f64]) -> f64 {
+    dot(x, x).sqrt()
+}
+
+/// The largest constraint violation `max(g_i·x − b_i, 0)`, in units of ‖g_i‖.
+fn max_violation(qp: &ProjectionQp, x: &[f64]) -> f64 {
+    qp.rows
+        .iter()
+        .zip(&qp.bounds)
+        .map(|(g, b)| ((dot(g, x) - b) / dot(g, g).sqrt()).max(0.0))
+        .fold(0.0, f64::max)
 }
 
 prop_compose! {
-    fn instance(max_constraints: usize)(
-        n in prop::sample::select(vec![2usize, 4]),
-        m in 1..=max_constraints,
+    fn instance(dims: Vec<usize>, constraints: std::ops::RangeInclusive<usize>)(
+        n in prop::sample::select(dims),
+        m in constraints,
         seed in any::<u64>(),
     ) -> ProjectionQp {
         use rand::Rng;
@@ -408,10 +461,10 @@ prop_compose! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(300))]
+    #![proptest_config(common::property_config(300))]
 
     #[test]
-    fn closed_form_and_clarabel_agree_on_random_instances(qp in instance(2)) {
+    fn closed_form_and_clarabel_agree_on_random_instances(qp in instance(vec![2, 4], 1..=2)) {
         // Two rows in 2-D without relaxation can be parallel and opposed (infeasible); keep
         // the instances where the enumeration finds the optimum.
         let n = qp.reference.len();
@@ -422,14 +475,24 @@ proptest! {
         let cf = qp.solve(QpSolver::ClosedForm).unwrap();
         let cl = qp.solve(QpSolver::Clarabel).unwrap();
         let oracle = enumerate(&qp).expect("these instances are feasible");
-        prop_assert!(close(&cf.x, &oracle, 1e-10), "closed form {:?} vs {:?}", cf.x, oracle);
-        prop_assert!(close(&cl.x, &cf.x, 1e-8), "clarabel {:?} vs closed form {:?}", cl.x, cf.x);
-        prop_assert!(!cl.reduced_accuracy);
+        // Both solve a linear system in the Gram matrix of the rows, so they agree to its
+        // condition number times the rounding unit (the factor 100 absorbs the few operations).
+        let tol = (100.0 * f64::EPSILON * gram_condition(&qp)).max(1e-12);
+        prop_assert!(close(&cf.x, &oracle, tol), "closed form {:?} vs {:?}", cf.x, oracle);
+        // Clarabel is an interior-point method stopped at a duality gap ε: within its bound of
+        // the optimum (see `clarabel_bound`), not bit-equal. Without strict complementarity (a
+        // constraint active with a zero multiplier) the iterates do approach at that
+        // square-root rate, so the bound is what to assert.
+        let tol = clarabel_bound(&cl);
+        prop_assert!(close(&cl.x, &cf.x, tol), "clarabel {:?} vs closed form {:?}", cl.x, cf.x);
+        prop_assert!(
+            max_violation(&qp, &cl.x) <= 10.0 * clarabel_eps(&cl) * (1.0 + norm(&cl.x)),
+            "violation {}", max_violation(&qp, &cl.x)
+        );
     }
 
     #[test]
-    fn clarabel_solves_more_constraints_than_the_closed_form(qp in instance(4)) {
-        prop_assume!(qp.rows.len() > 2 && qp.reference.len() == 4);
+    fn clarabel_solves_more_constraints_than_the_closed_form(qp in instance(vec![4], 3..=4)) {
         prop_assert!(matches!(qp.solve_closed_form(), Err(QpFailure::Unsupported(_))));
         // 2-D rows beyond the relaxed pair are hard constraints and may conflict or be nearly
         // degenerate. Clarabel never answers wrongly in silence: a solution it returns is the
@@ -438,13 +501,45 @@ proptest! {
         // reported with its status (which aborts a plan).
         match (qp.solve(QpSolver::Clarabel), enumerate(&qp)) {
             (Ok(sol), Some(oracle)) => prop_assert!(
-                sol.reduced_accuracy || close(&sol.x, &oracle, 1e-7),
+                close(&sol.x, &oracle, clarabel_bound(&sol)),
                 "{:?} vs {:?}", sol.x, oracle
             ),
             (Err(QpFailure::Infeasible(_)), None) | (Err(QpFailure::Solver(_)), _) => {}
             (got, oracle) => prop_assert!(false, "clarabel {got:?}, enumeration {oracle:?}"),
         }
     }
+}
+
+#[test]
+fn nearly_parallel_rows_with_a_far_optimum_agree_to_relative_precision() {
+    // Found by the random search: two rows 0.6° from parallel put the optimum near
+    // (−507, −84); the methods differ there by 1e-9 absolutely, 2e-12 relatively.
+    let qp = ProjectionQp {
+        reference: vec![-0.17088739674340322, -0.19877997331168962],
+        rows: vec![
+            vec![0.21255050072968462, -1.2702791171906043],
+            vec![-0.32248858551807613, 1.9508639522980369],
+        ],
+        bounds: vec![-0.9160969252717243, -0.5923434782696465],
+    };
+    let cf = qp.solve(QpSolver::ClosedForm).unwrap();
+    let oracle = enumerate(&qp).unwrap();
+    assert!(
+        oracle[0] < -500.0,
+        "the instance keeps its far optimum: {oracle:?}"
+    );
+    assert!(close(&cf.x, &oracle, 1e-10), "{:?} vs {oracle:?}", cf.x);
+    let cl = qp.solve(QpSolver::Clarabel).unwrap();
+    assert!(
+        close(&cl.x, &cf.x, clarabel_bound(&cl)),
+        "{:?} vs {:?}",
+        cl.x,
+        cf.x
+    );
+    // The control: a relative tolerance still rejects a wrong optimum.
+    let mut wrong = cf.x.clone();
+    wrong[0] *= 1.0 + 1e-6;
+    assert!(!close(&wrong, &oracle, 1e-10));
 }
 
 #[test]

@@ -4,6 +4,8 @@
 //! for Yen, and the checker for the planner's certificates (with single-field mutations it must
 //! reject).
 
+mod common;
+
 use std::sync::OnceLock;
 
 use g2sd::certify::{RouteCertificate, check_route};
@@ -316,7 +318,7 @@ fn mutate(cert: &RouteCertificate, kind: usize, pick: usize) -> RouteCertificate
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(common::property_config(64))]
 
     #[test]
     fn checker_rejects_every_single_field_mutation(kind in 0usize..8, pick in 0usize..1000) {

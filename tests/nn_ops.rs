@@ -7,6 +7,8 @@
 //! the `f64` reference loss. Tolerances are rounding-error bounds, derived per op in the comments;
 //! the unit roundoff of `f32` is `U = 2⁻²⁴`.
 
+mod common;
+
 use candle_core::{Device, Tensor, Var};
 use g2sd::nn::{conv_transpose1d, conv1d, group_norm, mish, mish_scalar};
 use proptest::prelude::*;
@@ -319,7 +321,7 @@ fn conv_t_shape() -> impl Strategy<Value = ConvShape> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(common::property_config(48))]
 
     #[test]
     fn conv1d_matches_reference(sh in conv_shape(), seed in any::<u64>()) {
@@ -480,7 +482,7 @@ fn gn_shape() -> impl Strategy<Value = GnShape> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(common::property_config(48))]
 
     #[test]
     fn group_norm_matches_reference(sh in gn_shape(), seed in any::<u64>()) {
@@ -502,7 +504,7 @@ fn mish_ref(x: f64) -> (f64, f64, f64) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(common::property_config(48))]
 
     #[test]
     fn mish_matches_reference(n in 1usize..64, scale in 0.1f32..30.0, seed in any::<u64>()) {

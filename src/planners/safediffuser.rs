@@ -31,6 +31,9 @@ use crate::diffusion::{DiffusionError, StepHook, StepView};
 
 /// The robust term subtracted from every barrier ("robust term 09/25" of the original).
 pub const ROBUST_MARGIN: f64 = 0.01;
+/// Clarabel's duality-gap and feasibility tolerance for the projection QPs (its default is
+/// 1e-8; 1e-13 proved beyond reach on degenerate instances).
+pub const CLARABEL_TOLERANCE: f64 = 1e-10;
 /// ReS's relaxation weight while `t ≥ RELAX_UNTIL`.
 pub const RELAX_WEIGHT: f64 = 100.0;
 /// ReS relaxes the constraints for `t ≥ RELAX_UNTIL` and enforces them below.
@@ -214,13 +217,41 @@ impl ProjectionQp {
         Ok(self.step(&lambda))
     }
 
-    /// Clarabel: `min ½xᵀIx − x̄ᵀx` s.t. `Gx + s = b`, `s ≥ 0` (rows scaled to unit norm), with
-    /// tolerances 1e-11.
+    /// Clarabel: `min ½xᵀIx − x̄ᵀx` s.t. `Gx + s = b`, `s ≥ 0` (rows scaled to unit norm), at
+    /// duality-gap and feasibility tolerance [`CLARABEL_TOLERANCE`]. With `P = I` the objective
+    /// is 1-strongly convex, so a solution at gap ε lies within √(2ε·(1 + |f*|)) of the optimum.
+    ///
+    /// Where clarabel cannot reach that tolerance (it stalls with `InsufficientProgress`, or
+    /// stops `AlmostSolved`, on nearly antiparallel constraints and on instances without strict
+    /// complementarity), the QP is solved once more at clarabel's default tolerance 1e-8 and the
+    /// answer is flagged [`QpSolution::reduced_accuracy`]; the filters count such answers.
     ///
     /// # Errors
     /// [`QpFailure::Infeasible`] when clarabel certifies infeasibility, [`QpFailure::Solver`] for
-    /// any other status but `Solved` and `AlmostSolved` (the latter is accepted and flagged).
+    /// any other status but `Solved` and `AlmostSolved` at the default tolerance.
     pub fn solve_clarabel(&self) -> Result<QpSolution, QpFailure> {
+        match self.clarabel_at(CLARABEL_TOLERANCE)? {
+            (sol, SolverStatus::Solved) => Ok(sol),
+            _ => {
+                let (mut sol, status) = self.clarabel_at(1e-8)?;
+                match status {
+                    SolverStatus::Solved | SolverStatus::AlmostSolved => {
+                        sol.reduced_accuracy = true;
+                        Ok(sol)
+                    }
+                    other => Err(QpFailure::Solver(format!(
+                        "clarabel stopped with {other:?} at tolerance {CLARABEL_TOLERANCE:e} and \
+                         again at 1e-8"
+                    ))),
+                }
+            }
+        }
+    }
+
+    /// One clarabel solve at tolerance `tol`: the solution and clarabel's status when it is
+    /// `Solved`, `AlmostSolved` or `InsufficientProgress` (a stall, whose iterate is returned for
+    /// the caller to refine).
+    fn clarabel_at(&self, tol: f64) -> Result<(QpSolution, SolverStatus), QpFailure> {
         let n = self.reference.len();
         let m = self.rows.len();
         let p = CscMatrix::identity(n);
@@ -257,9 +288,9 @@ impl ProjectionQp {
         let cones = [SupportedConeT::NonnegativeConeT(m)];
         let settings = DefaultSettingsBuilder::default()
             .verbose(false)
-            .tol_gap_abs(1e-13)
-            .tol_gap_rel(1e-13)
-            .tol_feas(1e-13)
+            .tol_gap_abs(tol)
+            .tol_gap_rel(tol)
+            .tol_feas(tol)
             .max_iter(100)
             .build()
             .map_err(|e| QpFailure::Solver(format!("settings: {e:?}")))?;
@@ -269,7 +300,7 @@ impl ProjectionQp {
         let s = &solver.solution;
         let reduced_accuracy = match s.status {
             SolverStatus::Solved => false,
-            SolverStatus::AlmostSolved => true,
+            SolverStatus::AlmostSolved | SolverStatus::InsufficientProgress => true,
             SolverStatus::PrimalInfeasible | SolverStatus::AlmostPrimalInfeasible => {
                 return Err(QpFailure::Infeasible(format!(
                     "clarabel certified infeasibility ({:?})",
@@ -279,12 +310,15 @@ impl ProjectionQp {
             other => return Err(QpFailure::Solver(format!("{other:?}"))),
         };
         let scale = 1.0 + bounds.iter().fold(0.0f64, |a, b| a.max(b.abs()));
-        Ok(QpSolution {
-            x: s.x.clone(),
-            active: s.z.iter().any(|&z| z > 1e-7 * scale),
-            reduced_accuracy,
-            solver_called: true,
-        })
+        Ok((
+            QpSolution {
+                x: s.x.clone(),
+                active: s.z.iter().any(|&z| z > 1e-7 * scale),
+                reduced_accuracy,
+                solver_called: true,
+            },
+            s.status,
+        ))
     }
 }
 
