@@ -1,7 +1,10 @@
 //! The temporal U-Net: parameter count against the layer list of Diffuser's `TemporalUnet`, state
-//! dict names, seeded initialisation, checkpoint round trip, shapes and input validation.
+//! dict names, seeded initialisation, checkpoint round trip, shapes and input validation, and the
+//! output and every gradient against a PyTorch implementation (`benches/pytorch_diffuser.py`).
 
-use candle_core::{Device, Tensor};
+use std::collections::HashMap;
+
+use candle_core::{Device, Tensor, Var};
 use g2sd::nn::{NnError, ParamInit, ParamStore, TemporalUnet, UnetConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -197,4 +200,126 @@ fn checkpoint_round_trip_keeps_names_values_and_metadata() {
         ParamStore::load(&path, &other.param_specs()),
         Err(NnError::Param { .. })
     ));
+}
+
+/// The largest |a − b| relative to `1 + max|b|`.
+fn relative_gap(a: &Tensor, b: &Tensor) -> f32 {
+    let a: Vec<f32> = a.flatten_all().unwrap().to_vec1().unwrap();
+    let b: Vec<f32> = b.flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(a.len(), b.len());
+    let scale = 1.0 + b.iter().fold(0f32, |m, v| m.max(v.abs()));
+    a.iter()
+        .zip(&b)
+        .fold(0f32, |m, (x, y)| m.max((x - y).abs()))
+        / scale
+}
+
+/// The fixture's network `prefix` as a parameter store, with its GroupNorm weight `bump`
+/// scaled by 1.01 when given (the control).
+fn fixture_store(
+    fixture: &HashMap<String, Tensor>,
+    prefix: &str,
+    cfg: &UnetConfig,
+    bump: Option<&str>,
+) -> ParamStore {
+    let tag = format!("{prefix}.param.");
+    let params: HashMap<String, Tensor> = fixture
+        .iter()
+        .filter_map(|(k, v)| {
+            let name = k.strip_prefix(&tag)?;
+            let v = if bump == Some(name) {
+                (v * 1.01).unwrap()
+            } else {
+                v.clone()
+            };
+            Some((name.to_string(), v))
+        })
+        .collect();
+    ParamStore::from_map(&cfg.param_specs(), params).unwrap()
+}
+
+/// Forward and backward through the network on the fixture's input: the output, the input's
+/// gradient and every parameter's gradient of `sum(out · r)`.
+fn run_fixture(
+    fixture: &HashMap<String, Tensor>,
+    prefix: &str,
+    cfg: &UnetConfig,
+    store: &ParamStore,
+) -> (Tensor, Tensor, HashMap<String, Tensor>) {
+    let x = Var::from_tensor(&fixture[&format!("{prefix}.input")]).unwrap();
+    let t: Vec<usize> = fixture[&format!("{prefix}.time")]
+        .to_vec1::<i64>()
+        .unwrap()
+        .into_iter()
+        .map(|v| v as usize)
+        .collect();
+    let net = TemporalUnet::new(cfg, &store.tracked()).unwrap();
+    let out = net.forward(x.as_tensor(), &t).unwrap();
+    let loss = (&out * &fixture[&format!("{prefix}.cotangent")])
+        .unwrap()
+        .sum_all()
+        .unwrap();
+    let grads = loss.backward().unwrap();
+    let grad_x = grads.get(x.as_tensor()).unwrap().clone();
+    let grad_params = store
+        .names()
+        .iter()
+        .zip(store.vars())
+        .map(|(n, v)| (n.clone(), grads.get(v.as_tensor()).unwrap().clone()))
+        .collect();
+    (out, grad_x, grad_params)
+}
+
+#[test]
+fn forward_and_every_gradient_match_pytorch() {
+    // `tests/data/unet-pytorch.safetensors` is written by `benches/pytorch_diffuser.py
+    // --fixture`: a PyTorch implementation of Diffuser's network with its state-dict names, two
+    // seeded dim-8 networks (Diffuser's resampling kernels, and the HD high level's (4, 3) down,
+    // (3, 4) up at horizon 26), an input at t = 0, 100, 255, PyTorch's output, and PyTorch's
+    // gradients of sum(out · r) for a random r. Tolerance: both sides compute in f32 through
+    // about 30 layers whose sums PyTorch and gemm order differently; rounding differences
+    // grow to about 1e-5 relative (measured: at most 7.3e-6), and 1e-4 leaves room for other
+    // BLAS kernels, while a 1 % change of one GroupNorm weight (the control) moves the output by
+    // more than 1e-3 and most gradients by more than 1e-4.
+    let fixture =
+        candle_core::safetensors::load("tests/data/unet-pytorch.safetensors", &Device::Cpu)
+            .expect("the fixture; regenerate with benches/pytorch_diffuser.py --fixture");
+    const TOL: f32 = 1e-4;
+    let configs = [
+        ("a", UnetConfig::diffuser(6, 8, &[1, 2, 4])),
+        (
+            "b",
+            UnetConfig::diffuser(6, 8, &[1, 2, 4]).with_resampling(&[4, 3], &[3, 4]),
+        ),
+    ];
+    for (prefix, cfg) in &configs {
+        let store = fixture_store(&fixture, prefix, cfg, None);
+        let (out, grad_x, grads) = run_fixture(&fixture, prefix, cfg, &store);
+        let gap = relative_gap(&out, &fixture[&format!("{prefix}.output")]);
+        assert!(gap < TOL, "{prefix}: output differs by {gap}");
+        let gap = relative_gap(&grad_x, &fixture[&format!("{prefix}.grad_input")]);
+        assert!(gap < TOL, "{prefix}: input gradient differs by {gap}");
+        assert_eq!(grads.len(), cfg.param_specs().len());
+        let mut worst = 0f32;
+        for (name, g) in &grads {
+            let gap = relative_gap(g, &fixture[&format!("{prefix}.grad.{name}")]);
+            assert!(gap < TOL, "{prefix}: gradient of {name} differs by {gap}");
+            worst = worst.max(gap);
+        }
+        eprintln!("{prefix}: worst relative gradient gap {worst:.2e}");
+
+        // Control: one GroupNorm weight 1 % off is caught by the output and by the gradients.
+        let name = "downs.1.0.blocks.0.block.2.weight";
+        let bumped = fixture_store(&fixture, prefix, cfg, Some(name));
+        let (out, _, grads) = run_fixture(&fixture, prefix, cfg, &bumped);
+        assert!(relative_gap(&out, &fixture[&format!("{prefix}.output")]) > 10.0 * TOL);
+        let moved = grads
+            .iter()
+            .filter(|(n, g)| relative_gap(g, &fixture[&format!("{prefix}.grad.{n}")]) > TOL)
+            .count();
+        assert!(
+            moved > grads.len() / 2,
+            "{prefix}: only {moved} gradients moved"
+        );
+    }
 }
