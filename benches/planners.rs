@@ -51,6 +51,12 @@ fn time_plans(planner: &mut dyn Planner, runs: usize) -> f64 {
 }
 
 fn main() {
+    // As the CLI does: run on a worker of rayon's pool, so that the kernels' parallel loops do
+    // not each wake the pool from outside it.
+    rayon::scope(|_| bench());
+}
+
+fn bench() {
     let runs: usize = std::env::var("G2SD_BENCH_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())

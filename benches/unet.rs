@@ -1,17 +1,21 @@
-//! Denoiser micro-benchmark: one training step (forward, backward, Adam, EMA) of Diffuser's
-//! reference network (dim 32, mults (1, 2, 4), transition 6) at horizon 32 and batch 256, and a full
-//! 256-step reverse sampling run at batch 8, on as many threads as `RAYON_NUM_THREADS` allows.
+//! Denoiser benchmark: one training step (forward, backward, Adam, EMA) of the shipped network
+//! shape (dim 32, mults (1, 2, 4), transition 6) at horizon 32 and batch 256; a full 256-step
+//! reverse sampling run at batch 8; one Diffuser chain (H = 384, batch 1) and G2SD's bridge
+//! batches (M = 1, 2, 4, 7 segments of N = 32) on the shipped and the paper's (1, 4, 8) network,
+//! on as many threads as `RAYON_NUM_THREADS` allows. `benches/pytorch_diffuser.py` times the same
+//! list in PyTorch, line for line.
 //! Prints the CPU model, the thread count and the median of several runs. Inputs and weights are seeded; the timings are the only
 //! thing that varies between runs.
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo bench --bench unet` (and `=2`); `G2SD_BENCH_RUNS` sets the
-//! number of timed runs (default 5 training steps, 3 sampling runs).
+//! number of timed runs (default 5 training steps and chains, 3 batch-8 sampling runs);
+//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges` (any subset) chooses the parts.
 
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use g2sd::diffusion::{Batch, Conditions, Sampler, Schedule, TrainConfig, Trainer};
-use g2sd::nn::UnetConfig;
+use g2sd::nn::{ParamStore, TemporalUnet, UnetConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -77,25 +81,92 @@ fn sample_ms(cfg: &UnetConfig, runs: usize) -> f64 {
     median(times)
 }
 
+/// One reverse chain (256 steps) at the given batch and horizon, start and end states pinned.
+fn chain_s(net: &TemporalUnet, batch: usize, horizon: usize, runs: usize) -> f64 {
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let sampler = Sampler::new(Schedule::cosine(256).expect("schedule"));
+    let data: Vec<f32> = (0..batch * horizon * TRANSITION)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let x0 = Tensor::from_vec(data, (batch, horizon, TRANSITION), &Device::Cpu).expect("x0");
+    let conditions = Conditions::endpoints(&x0, ACTION_DIM).expect("conditions");
+    sampler
+        .sample(net, &conditions, &mut rng, None)
+        .expect("warm-up");
+    let times = (0..runs)
+        .map(|_| {
+            let start = Instant::now();
+            sampler
+                .sample(net, &conditions, &mut rng, None)
+                .expect("sample");
+            start.elapsed().as_secs_f64()
+        })
+        .collect();
+    median(times)
+}
+
+fn seeded_network(cfg: &UnetConfig, seed: u64) -> TemporalUnet {
+    let store = ParamStore::init(&cfg.param_specs(), &mut ChaCha8Rng::seed_from_u64(seed))
+        .expect("parameters");
+    TemporalUnet::new(cfg, &store.detached()).expect("network")
+}
+
 fn main() {
+    // As the CLI does: run on a worker of rayon's pool, so that the kernels' parallel loops do
+    // not each wake the pool from outside it.
+    rayon::scope(|_| bench());
+}
+
+fn bench() {
     let runs: usize = std::env::var("G2SD_BENCH_RUNS")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(5);
+    let only = std::env::var("G2SD_BENCH_ONLY").ok();
+    let want = |name: &str| {
+        only.as_deref()
+            .is_none_or(|o| o.split(',').any(|w| w == name))
+    };
     let cfg = UnetConfig::diffuser(TRANSITION, 32, &[1, 2, 4]);
+    let paper_cfg = UnetConfig::diffuser(TRANSITION, 32, &[1, 4, 8]);
     println!("machine: {}", g2sd::io::machine_name());
     println!(
-        "network: dim 32, mults (1, 2, 4), transition {TRANSITION}, {} parameters",
-        cfg.num_params()
+        "networks: shipped (1, 2, 4) {} parameters, paper (1, 4, 8) {}",
+        cfg.num_params(),
+        paper_cfg.num_params()
     );
     // candle sizes its own elementwise thread pool from RAYON_NUM_THREADS when it starts, so the
     // thread count is set for the whole process from the environment, not per pool.
     let threads = rayon::current_num_threads();
+    println!("threads {threads}");
     let sample_runs = runs.div_ceil(2).max(1);
-    let train = train_step_ms(&cfg, runs);
-    let sample = sample_ms(&cfg, sample_runs);
-    println!(
-        "threads {threads}: training step (batch 256, horizon {HORIZON}) median {train:.1} ms over \
-         {runs} runs; sampling (256 steps, batch 8) median {sample:.1} ms over {sample_runs} runs"
-    );
+    if want("train") {
+        let train = train_step_ms(&cfg, runs);
+        println!("train: batch 256, horizon {HORIZON}, shipped network: median {train:.1} ms");
+    }
+    if want("sample") {
+        let sample = sample_ms(&cfg, sample_runs);
+        println!(
+            "sample: 256 steps, batch 8, horizon {HORIZON}, shipped network: median {sample:.1} ms"
+        );
+    }
+    // The cost of a chain does not depend on the weights, so both networks are seeded.
+    let nets = [
+        ("paper (1, 4, 8)", seeded_network(&paper_cfg, 11)),
+        ("shipped (1, 2, 4)", seeded_network(&cfg, 12)),
+    ];
+    if want("diffuser") {
+        for (label, net) in &nets {
+            let s = chain_s(net, 1, 384, runs);
+            println!("diffuser: H 384, T 256, batch 1, network {label}: median {s:.3} s");
+        }
+    }
+    if want("bridges") {
+        for (label, net) in nets.iter().rev() {
+            for m in [1, 2, 4, 7] {
+                let s = chain_s(net, m, 32, runs);
+                println!("bridges: M {m}, N 32, T 256, network {label}: median {s:.3} s");
+            }
+        }
+    }
 }

@@ -75,7 +75,10 @@ enum Noun {
 /// Parses the command line, runs the command and turns errors into a one-line message.
 pub fn run() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.noun {
+    // The whole command runs on a worker of rayon's pool, so that the kernels' parallel loops
+    // split work among the pool's threads instead of each waking the pool from outside it (two
+    // context switches per loop, which made a one-thread plan four times slower).
+    let result = rayon::scope(|_| match cli.noun {
         Noun::Env(cmd) => env::run(cmd),
         Noun::Dataset(cmd) => dataset::run(cmd),
         Noun::Train(cmd) => train::run(cmd),
@@ -91,7 +94,7 @@ pub fn run() -> ExitCode {
         Noun::Analyze(cmd) => analyze::run(cmd),
         Noun::Report(args) => report::report(args),
         Noun::Reproduce(args) => report::reproduce(args),
-    };
+    });
     match result {
         Ok(code) => code,
         Err(err) => {

@@ -13,7 +13,7 @@ use rayon::prelude::*;
 
 use super::NnError;
 use super::cpu::{
-    ConvDims, MatRef, Patches, column_sums, conv_dims, matmul, storage_slice, tensor_from,
+    ConvDims, MatRef, Patches, column_sums, conv_dims, matmul, min_len, storage_slice, tensor_from,
     with_slice,
 };
 
@@ -47,13 +47,17 @@ impl ConvTranspose1d {
             MatRef::row_major(w, p.width()),
         )?;
         let mut y = p.scatter(&taps);
-        y.par_chunks_mut(p.channels * 64).for_each(|block| {
-            for row in block.chunks_mut(p.channels) {
-                for (v, &bias) in row.iter_mut().zip(b) {
-                    *v += bias;
+        let work = y.len();
+        let block = p.channels * 64;
+        y.par_chunks_mut(block)
+            .with_min_len(min_len(work.div_ceil(block), work))
+            .for_each(|block| {
+                for row in block.chunks_mut(p.channels) {
+                    for (v, &bias) in row.iter_mut().zip(b) {
+                        *v += bias;
+                    }
                 }
-            }
-        });
+            });
         Ok(y)
     }
 }

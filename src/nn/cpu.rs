@@ -72,6 +72,7 @@ impl Patches {
         out.spare_capacity_mut()[..n]
             .par_chunks_mut(self.len_out * width)
             .zip(x.par_chunks(self.len_in * ch))
+            .with_min_len(min_len(self.batch, n))
             .for_each(|(rows, signal)| {
                 for (l, row) in rows.chunks_exact_mut(width).enumerate() {
                     for k in 0..kernel {
@@ -102,8 +103,10 @@ impl Patches {
     pub fn scatter(&self, patches: &[f32]) -> Vec<f32> {
         let (width, ch, kernel) = (self.width(), self.channels, self.kernel);
         let mut out = vec![0f32; self.batch * self.len_in * ch];
+        let work = patches.len();
         out.par_chunks_mut(self.len_in * ch)
             .zip(patches.par_chunks(self.len_out * width))
+            .with_min_len(min_len(self.batch, work))
             .for_each(|(signal, rows)| {
                 for (l, row) in rows.chunks_exact(width).enumerate() {
                     for k in 0..kernel {
@@ -175,7 +178,7 @@ pub(crate) fn matmul(
         return Ok(());
     }
     let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 {
+    let parallelism = if threads > 1 && m * n * k >= PARALLEL_MIN_GEMM {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
@@ -208,6 +211,28 @@ pub(crate) fn matmul(
     Ok(())
 }
 
+/// Below this many elements an elementwise loop runs on the calling thread: fanning out from
+/// outside the pool costs two context switches, more than the loop itself.
+const PARALLEL_MIN_WORK: usize = 1 << 17;
+
+/// Below this many multiply-adds a matrix product runs on one thread: splitting it costs more
+/// in synchronisation than it saves. Measured at 2 threads on the U-Net: parallel products
+/// slowed plans (up to 384 × 1280 × 256 multiply-adds) by up to 40 % and sped up only the
+/// training step (8192 × 640 × 128 and larger) by about 15 %.
+const PARALLEL_MIN_GEMM: usize = 1 << 28;
+
+/// The `with_min_len` of a parallel loop over `chunks` chunks holding `work` elements in all:
+/// the whole loop as one piece, which rayon runs inline on the calling thread, on a one-thread
+/// pool or below [`PARALLEL_MIN_WORK`]; one chunk per piece otherwise. The chunks, and so the
+/// results, are the same either way.
+pub(crate) fn min_len(chunks: usize, work: usize) -> usize {
+    if rayon::current_num_threads() > 1 && work >= PARALLEL_MIN_WORK {
+        1
+    } else {
+        chunks.max(1)
+    }
+}
+
 /// Column sums of a row-major matrix with `cols` columns, accumulated in `f64` in row order.
 pub(crate) fn column_sums(data: &[f32], cols: usize) -> Vec<f32> {
     let mut acc = vec![0f64; cols];
@@ -221,7 +246,10 @@ pub(crate) fn column_sums(data: &[f32], cols: usize) -> Vec<f32> {
 
 /// Writes `bias` into every row of a row-major matrix with `bias.len()` columns.
 pub(crate) fn fill_rows(dst: &mut [f32], bias: &[f32]) {
-    dst.par_chunks_mut(bias.len().max(1) * 64)
+    let block = bias.len().max(1) * 64;
+    let pieces = min_len(dst.len().div_ceil(block), dst.len());
+    dst.par_chunks_mut(block)
+        .with_min_len(pieces)
         .for_each(|block| {
             for row in block.chunks_mut(bias.len()) {
                 row.copy_from_slice(bias);

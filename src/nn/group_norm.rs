@@ -12,7 +12,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{storage_slice, tensor_from, with_slice};
+use super::cpu::{min_len, storage_slice, tensor_from, with_slice};
 
 /// Group normalisation as a candle op; inputs `x`, `gamma`, `beta`.
 struct GroupNorm {
@@ -85,6 +85,7 @@ impl GroupNorm {
         let mut y = vec![0f32; x.len()];
         y.par_chunks_mut(block)
             .zip(x.par_chunks(block))
+            .with_min_len(min_len(x.len() / block.max(1), x.len()))
             .for_each(|(out, item)| {
                 let s = self.stats(item);
                 let mean: Vec<f32> = s.mean.iter().map(|&m| m as f32).collect();
@@ -195,6 +196,7 @@ impl CustomOp3 for GroupNorm {
                     let partials: Vec<(Vec<f64>, Vec<f64>)> = dx
                         .par_chunks_mut(block)
                         .zip(xs.par_chunks(block).zip(dy.par_chunks(block)))
+                        .with_min_len(min_len(xs.len() / block.max(1), xs.len()))
                         .map(|(out, (item, g))| self.backward_item(item, g, gs, out))
                         .collect();
                     let mut dgamma = vec![0f64; self.channels];

@@ -12,7 +12,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{storage_slice, tensor_from, with_slice};
+use super::cpu::{min_len, storage_slice, tensor_from, with_slice};
 
 /// Above this input, `tanh(softplus(x))` rounds to 1 in `f32` and Mish is the identity.
 const LINEAR_ABOVE: f32 = 20.0;
@@ -86,6 +86,7 @@ impl CustomOp1 for Mish {
         let mut y = vec![0f32; x.len()];
         y.par_chunks_mut(CHUNK)
             .zip(x.par_chunks(CHUNK))
+            .with_min_len(min_len(x.len().div_ceil(CHUNK), x.len()))
             .for_each(|(out, inp)| {
                 for (o, &v) in out.iter_mut().zip(inp) {
                     *o = mish_scalar(v);
@@ -100,6 +101,7 @@ impl CustomOp1 for Mish {
                 let mut dx = vec![0f32; xs.len()];
                 dx.par_chunks_mut(CHUNK)
                     .zip(xs.par_chunks(CHUNK).zip(dy.par_chunks(CHUNK)))
+                    .with_min_len(min_len(xs.len().div_ceil(CHUNK), xs.len()))
                     .for_each(|(out, (inp, g))| {
                         for ((o, &v), &d) in out.iter_mut().zip(inp).zip(g) {
                             *o = d * mish_derivative(v);
