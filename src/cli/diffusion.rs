@@ -64,17 +64,18 @@ fn default_state(out: &Path) -> PathBuf {
     PathBuf::from("runs").join(format!("{stem}.state.safetensors"))
 }
 
+/// What a training run did.
 #[derive(Serialize)]
-struct TrainSummary {
-    preset: String,
-    steps: usize,
-    steps_this_run: usize,
-    seconds: f64,
-    steps_per_second: f64,
-    last_curve_point: Option<CurvePoint>,
-    model: String,
-    model_hash: String,
-    state: String,
+pub(super) struct TrainSummary {
+    pub(super) preset: String,
+    pub(super) steps: usize,
+    pub(super) steps_this_run: usize,
+    pub(super) seconds: f64,
+    pub(super) steps_per_second: f64,
+    pub(super) last_curve_point: Option<CurvePoint>,
+    pub(super) model: String,
+    pub(super) model_hash: String,
+    pub(super) state: String,
 }
 
 /// Runs `train diffusion`.
@@ -95,6 +96,27 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         TrainingRun::new(&data, preset)?
     };
     let target = a.steps.unwrap_or(run.preset().steps);
+    let summary = train_to(&mut run, target, &a.out, &state)?;
+    emit(a.json, &summary, || {
+        format!(
+            "{} steps ({} in this run, {:.2} steps/s); wrote {} and {}",
+            summary.steps,
+            summary.steps_this_run,
+            summary.steps_per_second,
+            summary.model,
+            summary.state
+        )
+    })
+}
+
+/// Trains `run` to step `target`, writing the model to `out` and the state to `state` at every
+/// checkpoint and at the end, with a progress bar and the loss every `curve_every` steps.
+pub(super) fn train_to(
+    run: &mut TrainingRun<'_>,
+    target: usize,
+    out: &Path,
+    state: &Path,
+) -> anyhow::Result<TrainSummary> {
     let start_step = run.steps();
     if start_step > target {
         bail!("the training state is at step {start_step}, beyond the requested {target} steps");
@@ -115,8 +137,8 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let mut last_save = Instant::now();
     let mut model_hash = String::new();
     let save = |run: &TrainingRun<'_>| -> anyhow::Result<String> {
-        run.save_state(&state)?;
-        Ok(run.save_model(&a.out)?)
+        run.save_state(state)?;
+        Ok(run.save_model(out)?)
     };
     while run.steps() < target {
         run.step()?;
@@ -131,39 +153,33 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         let by_time = preset.checkpoint_seconds > 0.0
             && last_save.elapsed().as_secs_f64() >= preset.checkpoint_seconds;
         if s % preset.checkpoint_every == 0 || by_time || s == target {
-            model_hash = save(&run)?;
+            model_hash = save(run)?;
             last_save = Instant::now();
             bar.suspend(|| {
                 eprintln!(
                     "step {s:7}: wrote {} and {}",
-                    a.out.display(),
+                    out.display(),
                     state.display()
                 )
             });
         }
     }
     if model_hash.is_empty() {
-        model_hash = save(&run)?;
+        model_hash = save(run)?;
     }
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     let done = run.steps() - start_step;
-    let summary = TrainSummary {
+    Ok(TrainSummary {
         preset: preset.name.clone(),
         steps: run.steps(),
         steps_this_run: done,
         seconds,
         steps_per_second: done as f64 / seconds.max(1e-9),
         last_curve_point: run.curve().last().copied(),
-        model: a.out.display().to_string(),
+        model: out.display().to_string(),
         model_hash,
         state: state.display().to_string(),
-    };
-    emit(a.json, &summary, || {
-        format!(
-            "{} steps ({} in this run, {:.2} steps/s); wrote {} and {}",
-            summary.steps, done, summary.steps_per_second, summary.model, summary.state
-        )
     })
 }
 

@@ -24,15 +24,25 @@ pub struct ReportArgs {
     out: PathBuf,
 }
 
+/// The scenes the shipped graph is annotated for (the default of `g2sd graph build`).
+const SHIPPED_GRAPH_SCENES: [&str; 4] = ["paper", "paper-transposed", "safediffuser", "free"];
+
 /// Arguments of `reproduce`.
 #[derive(Debug, Args)]
 pub struct ReproduceArgs {
     /// Random start/goal pairs per scene for the route stage.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
-    /// Also regenerate the dataset, retrain the VQ-VAE and rebuild the graph (into OUT/models/).
+    /// Also regenerate the dataset, retrain the VQ-VAE, rebuild the graph and train the three
+    /// denoisers (presets `default`, `hd-high`, `hd-low`), all into OUT/models/; the planner
+    /// and analysis stages then use those models.
     #[arg(long)]
     from_scratch: bool,
+    /// With --from-scratch: train each denoiser for at most this many steps instead of its
+    /// preset's (30 000, 12 000, 12 000), for a quick end-to-end check of the pipeline; the
+    /// models are then undertrained and the results say nothing about the methods.
+    #[arg(long, requires = "from_scratch")]
+    train_steps: Option<usize>,
     /// Results directory (results.json); the report goes to OUT/report/.
     #[arg(long, default_value = "reports/latest")]
     out: PathBuf,
@@ -138,6 +148,19 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
             a.seed,
         )?)
     })?;
+    let (model, hd_high, hd_low) = if a.from_scratch {
+        let trained = timed(&mut times, "denoisers (from scratch)", || {
+            train_denoisers(&data, &models, a.train_steps)
+        })?;
+        hashes.extend(trained);
+        (
+            models.join("diffusion.safetensors"),
+            models.join("hd-high.safetensors"),
+            models.join("hd-low.safetensors"),
+        )
+    } else {
+        (a.model.clone(), a.hd_high.clone(), a.hd_low.clone())
+    };
     drop(data);
     let vqvae = if a.from_scratch {
         models.join("vqvae.safetensors")
@@ -152,13 +175,13 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         .filter(|m| !m.is_empty() && *m != "none")
     {
         if name == "hd" {
-            if a.hd_high.is_file() && a.hd_low.is_file() {
-                baselines.hd = Some((a.hd_high.clone(), a.hd_low.clone()));
+            if hd_high.is_file() && hd_low.is_file() {
+                baselines.hd = Some((hd_high.clone(), hd_low.clone()));
             } else {
                 eprintln!(
                     "note: skipping HD ({} or {} missing)",
-                    a.hd_high.display(),
-                    a.hd_low.display()
+                    hd_high.display(),
+                    hd_low.display()
                 );
             }
         } else if g2sd::planners::SafetyMethod::from_name(name).is_some() {
@@ -170,7 +193,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
             );
         }
     }
-    let planner = if a.model.is_file() && discretiser.name() == "vqvae" {
+    let planner = if model.is_file() && discretiser.name() == "vqvae" {
         Some(timed(
             &mut times,
             "planner (G2SD and baseline episodes)",
@@ -178,7 +201,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
                 Ok(stages::planner_stage(
                     &graph,
                     &vqvae,
-                    &a.model,
+                    &model,
                     &scenes,
                     a.planner_episodes,
                     a.seed,
@@ -189,12 +212,11 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     } else {
         eprintln!(
             "note: skipping the planner stage ({} missing or no VQ-VAE graph)",
-            a.model.display()
+            model.display()
         );
         None
     };
-    let analysis = if a.model.is_file() && a.analysis_episodes > 0 && discretiser.name() == "vqvae"
-    {
+    let analysis = if model.is_file() && a.analysis_episodes > 0 && discretiser.name() == "vqvae" {
         let scene = scenes
             .iter()
             .find(|s| !s.unsafe_sets.is_empty())
@@ -202,7 +224,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         Some(timed(&mut times, "analysis (rupture, bridges)", || {
             Ok(stages::analysis_stage(
                 &graph,
-                &a.model,
+                &model,
                 scene,
                 a.analysis_episodes,
                 a.bridge_pairs,
@@ -255,6 +277,35 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// Trains the denoiser and the two Hierarchical Diffuser levels from their presets into
+/// `models` (training states beside them, `*.state.safetensors`), each to its preset's step count
+/// or `cap`; returns the content hash of each model for the provenance.
+fn train_denoisers(
+    data: &g2sd::dataset::Dataset,
+    models: &Path,
+    cap: Option<usize>,
+) -> Result<Vec<(String, String)>> {
+    let mut hashes = Vec::new();
+    for (preset, file) in [
+        ("default", "diffusion"),
+        ("hd-high", "hd-high"),
+        ("hd-low", "hd-low"),
+    ] {
+        let preset = g2sd::diffusion::DiffusionPreset::named(preset)?;
+        let target = cap.map_or(preset.steps, |c| c.min(preset.steps));
+        let out = models.join(format!("{file}.safetensors"));
+        let state = models.join(format!("{file}.state.safetensors"));
+        let mut run = g2sd::diffusion::TrainingRun::new(data, preset)?;
+        let summary = super::diffusion::train_to(&mut run, target, &out, &state)?;
+        eprintln!(
+            "{}: {} steps in {:.0} s, wrote {}",
+            summary.preset, summary.steps, summary.seconds, summary.model
+        );
+        hashes.push((file.to_string(), summary.model_hash));
+    }
+    Ok(hashes)
+}
+
 fn data_seed(d: &g2sd::report::results::DatasetSection) -> u64 {
     d.stats.seed
 }
@@ -282,8 +333,10 @@ fn load_or_build_graph(
             g2sd::graph::GraphConfig::default(),
             &vq.content_hash()?,
         )?;
-        for s in scenes {
-            g.annotate(data, &codes, s)?;
+        // The scenes `g2sd graph build` annotates by default, so that the graph equals the
+        // shipped one.
+        for name in SHIPPED_GRAPH_SCENES {
+            g.annotate(data, &codes, &Scene::load(name)?)?;
         }
         g.save(&models.join("graph.json"))?;
         let note = "retrained from scratch with models/vqvae.toml".to_string();
