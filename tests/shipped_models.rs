@@ -4,7 +4,10 @@
 use std::path::PathBuf;
 use std::process::Command;
 
-use g2sd::certify::{RouteCertificate, check_route};
+use g2sd::certify::{
+    AnchorGrounding, PLAN_CERTIFICATE_FORMAT, PlanCertificate, RouteCertificate, check_plan,
+    check_route,
+};
 use g2sd::env::Scene;
 use g2sd::eval::make_episodes;
 use g2sd::graph::{LatentGraph, NoRoute, PruneConfig, RouteQuery, SafeGraph};
@@ -23,6 +26,11 @@ fn g2sd(args: &[&str]) -> std::process::Output {
         .output()
         .expect("the g2sd binary runs")
 }
+
+/// Episode 9's query of the 100-episode evaluation (to four decimals), whose G2SD plan at seed
+/// 9 is wall-free and keeps a margin of 3.3 from the disc.
+const START: &str = "3.6048,9.7235";
+const GOAL: &str = "3.6769,5.7732";
 
 fn load() -> (LatentGraph, VqVae) {
     let graph = LatentGraph::load(&model("graph.json")).expect("models/graph.json is shipped");
@@ -168,9 +176,10 @@ fn route_and_certify_commands_agree_and_refuse_bad_input() {
     );
 }
 
-/// `g2sd plan` with the shipped models: one G2SD plan from (1, 1) to (7, 9), its JSON, a
-/// certificate the checker accepts, and a picture; the graph overlay draws something (the
-/// overlaid picture differs from the plain one, which is otherwise the same plan bit for bit).
+/// `g2sd plan` with the shipped models: one G2SD plan (episode 9's query of the evaluation, a
+/// wall-free plan), its JSON, a plan certificate the checker accepts, and a picture; the graph
+/// overlay draws something (the overlaid picture differs from the plain one, which is otherwise
+/// the same plan bit for bit).
 #[test]
 fn plan_command_writes_its_json_certificate_and_pictures() {
     let dir = tempfile::tempdir().unwrap();
@@ -178,7 +187,7 @@ fn plan_command_writes_its_json_certificate_and_pictures() {
     let (plain, overlay, cert) = (path("plain.png"), path("overlay.png"), path("c.json"));
     let run = |png: &str, extra: &[&str]| {
         let mut args = vec![
-            "plan", "--start", "1,1", "--goal", "7,9", "--seed", "3", "--json", "--png", png,
+            "plan", "--start", START, "--goal", GOAL, "--seed", "9", "--json", "--png", png,
         ];
         args.extend(extra);
         let out = g2sd(&args);
@@ -193,12 +202,31 @@ fn plan_command_writes_its_json_certificate_and_pictures() {
     let b = run(&overlay, &["--graph-overlay"]);
     assert_eq!(a["states"], b["states"], "same seed, same plan");
     let states = a["states"].as_array().unwrap();
-    assert_eq!(states[0][0], 1.0);
-    assert_eq!(states.last().unwrap()[1], 9.0);
+    assert_eq!(states[0][0], 3.6048);
+    assert_eq!(states.last().unwrap()[1], 5.7732);
     assert!(a["route"].as_array().unwrap().len() >= 2);
     assert!(a["result"]["geometry"]["max_step"].as_f64().unwrap() > 0.0);
+    assert_eq!(a["result"]["geometry"]["wall_fraction"], 0.0);
     let certified = g2sd(&["certify", &cert]);
-    assert!(certified.status.success());
+    assert!(
+        certified.status.success(),
+        "{}",
+        String::from_utf8_lossy(&certified.stdout)
+    );
+    let text = std::fs::read_to_string(&cert).unwrap();
+    let c: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(c["format"], PLAN_CERTIFICATE_FORMAT);
+    assert_eq!(c["states"], a["states"]);
+    // The control: a state moved into a wall fails the walls claim, with exit 1.
+    let mut bad = c.clone();
+    bad["states"][40][0] = serde_json::json!(1.8);
+    bad["states"][40][1] = serde_json::json!(1.8);
+    bad["margins"][40] = serde_json::json!(Scene::load("paper").unwrap().margin([1.8, 1.8]));
+    std::fs::write(&cert, serde_json::to_string(&bad).unwrap()).unwrap();
+    let rejected = g2sd(&["certify", &cert]);
+    assert_eq!(rejected.status.code(), Some(1));
+    let v: serde_json::Value = serde_json::from_slice(&rejected.stdout).unwrap();
+    assert_eq!(v["failed_claim"], "walls", "{v}");
     let (p, o) = (
         std::fs::read(&plain).unwrap(),
         std::fs::read(&overlay).unwrap(),
@@ -206,4 +234,156 @@ fn plan_command_writes_its_json_certificate_and_pictures() {
     assert_eq!(&p[..4], b"\x89PNG");
     assert_eq!(&o[..4], b"\x89PNG");
     assert_ne!(p, o, "the overlay drew nothing");
+}
+
+/// A G2SD plan certificate on the shipped models: the honest certificate of a wall-free plan is
+/// valid, and each single tampering is rejected at its own claim.
+#[test]
+fn plan_certificates_are_checked_claim_by_claim() {
+    use g2sd::diffusion::DiffusionModel;
+    use g2sd::env::State;
+    use g2sd::planners::{G2sdConfig, G2sdPlanner, Planner, Query};
+    use rand::SeedableRng;
+
+    let (graph, vq) = load();
+    let scene = Scene::load("paper").unwrap();
+    let model = DiffusionModel::load(&model("diffusion.safetensors")).unwrap();
+    let mut planner = G2sdPlanner::new(
+        graph.clone(),
+        vq,
+        model,
+        scene.clone(),
+        G2sdConfig::default(),
+    )
+    .unwrap();
+    let (start, goal) = ([3.6048, 9.7235], [3.6769, 5.7732]);
+    let query = Query {
+        start: State::new(start, [0.0, 0.0]),
+        goal,
+    };
+    let plan = planner
+        .plan(&query, &mut rand_chacha::ChaCha8Rng::seed_from_u64(9))
+        .unwrap();
+    let safe = SafeGraph::new(&graph, &scene, PruneConfig::default()).unwrap();
+    let route = RouteCertificate::issue(&safe, plan.route.as_ref().unwrap(), start, goal);
+    let cert = PlanCertificate::issue(
+        "g2sd",
+        &scene,
+        &query.start,
+        goal,
+        &plan,
+        Some(route),
+        AnchorGrounding::Prototype,
+    );
+    assert!(
+        cert.anchors.len() > 2,
+        "a routed plan with interior anchors"
+    );
+    let v = check_plan(&cert, Some(&graph), &scene);
+    assert!(v.valid, "{v:?}");
+    let round = serde_json::from_str(&serde_json::to_string(&cert).unwrap()).unwrap();
+    assert!(check_plan(&round, Some(&graph), &scene).valid);
+
+    let joint = cert.segment_starts[1] - 1;
+    let inside_disc = {
+        // A point of the unsafe disc, found by search, away from walls.
+        let mut best = ([0.0, 0.0], f64::INFINITY);
+        for i in 0..200 {
+            for j in 0..200 {
+                let p = [i as f64 * 0.05, j as f64 * 0.05];
+                let m = scene.margin(p);
+                if m < best.1 {
+                    best = (p, m);
+                }
+            }
+        }
+        assert!(best.1 < 0.0);
+        best.0
+    };
+    type Tamper<'a> = Box<dyn Fn(&mut PlanCertificate) + 'a>;
+    let honest_margin = |c: &mut PlanCertificate, i: usize, p: [f64; 2]| {
+        c.states[i][0] = p[0];
+        c.states[i][1] = p[1];
+        c.margins[i] = scene.margin(p);
+        c.min_margin = c.margins.iter().copied().fold(f64::INFINITY, f64::min);
+    };
+    let cases: Vec<(&str, Tamper)> = vec![
+        (
+            "format",
+            Box::new(|c| c.format = "g2sd-plan-certificate/0".into()),
+        ),
+        (
+            "route.edges",
+            Box::new(|c| {
+                let r = c.route.as_mut().unwrap();
+                r.edges[0].weight += 0.5;
+            }),
+        ),
+        (
+            "route",
+            Box::new(|c| c.route.as_mut().unwrap().goal[0] += 0.5),
+        ),
+        ("anchors", Box::new(|c| c.anchors[1][0] += 1e-3)),
+        (
+            "anchors",
+            Box::new(|c| c.grounding = AnchorGrounding::MemberMean),
+        ),
+        ("anchors", Box::new(|c| c.anchors[0][2] = 0.5)),
+        ("endpoints", Box::new(move |c| c.states[joint][1] += 1e-3)),
+        (
+            "endpoints",
+            Box::new(|c| c.segment_starts.pop().map(|_| ()).unwrap()),
+        ),
+        ("margins", Box::new(|c| c.margins[5] += 1e-6)),
+        ("margins", Box::new(|c| c.min_margin += 1e-6)),
+        (
+            "safety",
+            Box::new(move |c| honest_margin(c, 20, inside_disc)),
+        ),
+        ("walls", Box::new(move |c| honest_margin(c, 20, [1.8, 1.8]))),
+        ("walls", Box::new(|c| c.ball_radius = 0.05)),
+    ];
+    for (claim, tamper) in &cases {
+        let mut bad = cert.clone();
+        tamper(&mut bad);
+        let v = check_plan(&bad, Some(&graph), &scene);
+        assert!(!v.valid, "{claim}: accepted");
+        assert_eq!(v.failed_claim.as_deref(), Some(*claim), "{v:?}");
+    }
+    // Without the graph a routed certificate cannot be checked; against another scene it fails.
+    assert_eq!(
+        check_plan(&cert, None, &scene).failed_claim.as_deref(),
+        Some("route")
+    );
+    let other = Scene::load("paper-transposed").unwrap();
+    assert_eq!(
+        check_plan(&cert, Some(&graph), &other)
+            .failed_claim
+            .as_deref(),
+        Some("hashes")
+    );
+    // A plan pinned at its start and goal only (Diffuser's kind) needs no graph; interior
+    // anchors without a route are refused.
+    let mut flat = plan.clone();
+    flat.anchors = vec![plan.anchors[0], *plan.anchors.last().unwrap()];
+    flat.segment_starts = vec![0];
+    flat.route = None;
+    let single = PlanCertificate::issue(
+        "diffuser",
+        &scene,
+        &query.start,
+        goal,
+        &flat,
+        None,
+        AnchorGrounding::None,
+    );
+    let v = check_plan(&single, None, &scene);
+    assert!(v.valid, "{v:?}");
+    let mut bad = single.clone();
+    bad.anchors.insert(1, plan.anchors[1]);
+    bad.segment_starts.push(plan.segment_starts[1]);
+    assert_eq!(
+        check_plan(&bad, None, &scene).failed_claim.as_deref(),
+        Some("anchors")
+    );
 }

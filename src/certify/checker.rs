@@ -28,7 +28,7 @@ pub struct Verdict {
 }
 
 impl Verdict {
-    fn fail(claim: &str, detail: String) -> Self {
+    pub(crate) fn fail(claim: &str, detail: String) -> Self {
         Self {
             valid: false,
             failed_claim: Some(claim.into()),

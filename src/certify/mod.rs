@@ -17,10 +17,18 @@
 //!
 //! The checker shares only the file formats (graph JSON, scene TOML) and the scene's margin
 //! function with the planner; pruning, weights and shortest paths are recomputed here.
+//!
+//! A [`PlanCertificate`] extends the route certificate with the continuous plan (its states,
+//! segment ends, anchors and margins, and its clearance from the walls); [`check_plan`] verifies
+//! it, route included.
 
 mod checker;
+mod plan;
 
 pub use checker::{Verdict, check_route};
+pub use plan::{
+    AnchorGrounding, ENDPOINT_TOL, PLAN_CERTIFICATE_FORMAT, PlanCertificate, check_plan,
+};
 
 use serde::{Deserialize, Serialize};
 

@@ -7,7 +7,9 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
-use g2sd::certify::{RouteCertificate, Verdict, check_route};
+use g2sd::certify::{
+    PLAN_CERTIFICATE_FORMAT, PlanCertificate, RouteCertificate, Verdict, check_plan, check_route,
+};
 use g2sd::dataset::Dataset;
 use g2sd::env::{EnvError, Scene, check_position};
 use g2sd::graph::{
@@ -358,11 +360,30 @@ pub fn route(a: RouteArgs) -> anyhow::Result<ExitCode> {
 pub fn certify(a: CertifyArgs) -> anyhow::Result<ExitCode> {
     let text = std::fs::read_to_string(&a.certificate)
         .with_context(|| format!("reading {}", a.certificate.display()))?;
-    let cert: RouteCertificate = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a route certificate", a.certificate.display()))?;
-    let graph = LatentGraph::load(&a.graph)?;
-    let scene = Scene::load(a.scene.as_deref().unwrap_or(&cert.scene))?;
-    let verdict: Verdict = check_route(&cert, &graph, &scene);
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not JSON", a.certificate.display()))?;
+    let format = value.get("format").and_then(|f| f.as_str()).unwrap_or("");
+    let verdict: Verdict = if format == PLAN_CERTIFICATE_FORMAT {
+        let cert: PlanCertificate = serde_json::from_value(value)
+            .with_context(|| format!("{}: not a plan certificate", a.certificate.display()))?;
+        let scene = Scene::load(a.scene.as_deref().unwrap_or(&cert.scene))?;
+        let graph = match &cert.route {
+            Some(_) => Some(LatentGraph::load(&a.graph)?),
+            None => None,
+        };
+        check_plan(&cert, graph.as_ref(), &scene)
+    } else {
+        let cert: RouteCertificate = serde_json::from_value(value).with_context(|| {
+            format!(
+                "{}: neither a plan certificate ({PLAN_CERTIFICATE_FORMAT}) nor a route \
+                 certificate",
+                a.certificate.display()
+            )
+        })?;
+        let graph = LatentGraph::load(&a.graph)?;
+        let scene = Scene::load(a.scene.as_deref().unwrap_or(&cert.scene))?;
+        check_route(&cert, &graph, &scene)
+    };
     print_json(&verdict)?;
     Ok(if verdict.valid {
         ExitCode::SUCCESS

@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use g2sd::certify::RouteCertificate;
+use g2sd::certify::{AnchorGrounding, PlanCertificate, RouteCertificate};
 use g2sd::diffusion::DiffusionModel;
 use g2sd::env::render::{GraphOverlay, RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
@@ -78,7 +78,8 @@ pub struct PlanArgs {
     seed: u64,
     #[command(flatten)]
     models: ModelArgs,
-    /// Write the route certificate here.
+    /// Write the plan certificate here: the continuous plan (states, segment ends, anchors,
+    /// margins) with, for G2SD, the route certificate; check it with `g2sd certify`.
     #[arg(long)]
     certificate: Option<PathBuf>,
     /// Draw the scene, route nodes, plan and executed trajectory.
@@ -280,10 +281,30 @@ pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
     };
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
     let result = rollout(&scene, &episode, &plan, limit, true);
-    if let (Some(path), Some(route)) = (&a.certificate, &plan.route) {
-        let (graph, _) = load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?;
-        let safe = SafeGraph::new(&graph, &scene, a.models.prune.config()?)?;
-        let cert = RouteCertificate::issue(&safe, route, a.start, a.goal);
+    if let Some(path) = &a.certificate {
+        let route = match &plan.route {
+            Some(route) => {
+                let (graph, _) = load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?;
+                let safe = SafeGraph::new(&graph, &scene, a.models.prune.config()?)?;
+                Some(RouteCertificate::issue(&safe, route, a.start, a.goal))
+            }
+            None => None,
+        };
+        let grounding = match (a.method.as_str(), a.models.grounding.as_str()) {
+            ("g2sd", "member-mean") => AnchorGrounding::MemberMean,
+            ("g2sd", _) => AnchorGrounding::Prototype,
+            ("hd", _) => AnchorGrounding::Sampled,
+            _ => AnchorGrounding::None,
+        };
+        let cert = PlanCertificate::issue(
+            &a.method,
+            &scene,
+            &query.start,
+            a.goal,
+            &plan,
+            route,
+            grounding,
+        );
         write_atomic(path, serde_json::to_string_pretty(&cert)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {}", path.display());

@@ -1,0 +1,385 @@
+//! Plan certificates: the route certificate extended with the continuous plan.
+//!
+//! A plan certificate states a planner's whole output: the states it will be tracked along, the
+//! index where each segment starts, the anchor states the segments were pinned to, how interior
+//! anchors were grounded, every state's safety margin, and (for graph planners) the route
+//! certificate. The checker [`check_plan`] verifies, with its own arithmetic:
+//! 1. **route**: the embedded route certificate passes [`super::check_route`], and the query's
+//!    start and goal are the route's;
+//! 2. **anchors**: the first anchor is the query's start, the last is the goal at rest, and each
+//!    interior anchor is the graph's grounded state (prototype or member mean) of the matching
+//!    interior route node, exactly (the graph file holds the same `f64` values);
+//! 3. **endpoints**: the plan starts at the first anchor, each joint between segments is its
+//!    anchor, and the plan ends at the last, to [`ENDPOINT_TOL`];
+//! 4. **margins**: each stated margin is the scene's margin at that state's position, and the
+//!    stated minimum (Safety-SPEC) is their minimum;
+//! 5. **safety**: no plan state has a negative margin;
+//! 6. **walls**: no plan position lies within the ball radius of a wall box, by the checker's
+//!    own clamp-to-box distance over the layout's wall cells.
+//!
+//! A certificate that states the truth about an unsafe plan fails at claim 5 or 6: a valid
+//! certificate is a proof that the plan is safe, not only that it is described correctly.
+
+use serde::{Deserialize, Serialize};
+
+use super::{RouteCertificate, Verdict, check_route};
+use crate::env::layout::{CELL_CENTRE_OFFSET, Cell, WALL_HALF_SIZE};
+use crate::env::physics::BALL_RADIUS;
+use crate::env::{Scene, State};
+use crate::graph::LatentGraph;
+use crate::planners::Plan;
+
+/// Value of the `format` field of a plan certificate.
+pub const PLAN_CERTIFICATE_FORMAT: &str = "g2sd-plan-certificate/1";
+
+/// How far a segment's end may lie from its anchor, in world units. The sampler pins both ends
+/// in normalised `f32` coordinates and the plan is unnormalised afterwards: positions span about
+/// 7 units mapped onto [−1, 1] and velocities about 10, so the round trip moves a value by at
+/// most a few `f32` ulps of 3.5–5 units (≈ 1e-6); 1e-5 leaves room for that and nothing else.
+pub const ENDPOINT_TOL: f64 = 1e-5;
+
+/// How interior anchors were chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AnchorGrounding {
+    /// No interior anchors (a plan pinned at its start and goal only).
+    None,
+    /// Decoded prototypes of the route nodes.
+    Prototype,
+    /// Member means of the route nodes.
+    MemberMean,
+    /// Drawn by a higher-level model (Hierarchical Diffuser's subgoals): the checker verifies
+    /// that the segments are pinned to them, not where they came from.
+    Sampled,
+}
+
+/// A plan certificate.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlanCertificate {
+    /// [`PLAN_CERTIFICATE_FORMAT`].
+    pub format: String,
+    /// The planner.
+    pub method: String,
+    /// Scene name.
+    pub scene: String,
+    /// SHA-256 of the scene's canonical JSON.
+    pub scene_hash: String,
+    /// Query start state `(x, y, vx, vy)`.
+    pub start: [f64; 4],
+    /// Query goal position.
+    pub goal: [f64; 2],
+    /// The route certificate, for planners that route on the graph.
+    pub route: Option<RouteCertificate>,
+    /// How interior anchors were grounded.
+    pub grounding: AnchorGrounding,
+    /// The anchors, start first and goal last.
+    pub anchors: Vec<[f64; 4]>,
+    /// Index in `states` of each segment's first own state: 0, then the state after each joint
+    /// (stitched segments share their ends, so anchor `k ≥ 1` is the state at
+    /// `segment_starts[k] − 1`).
+    pub segment_starts: Vec<usize>,
+    /// The plan's states.
+    pub states: Vec<[f64; 4]>,
+    /// The scene's margin at each state's position.
+    pub margins: Vec<f64>,
+    /// The minimum margin (the plan's Safety-SPEC).
+    pub min_margin: f64,
+    /// The ball radius wall clearance is checked against.
+    pub ball_radius: f64,
+    /// The code version that issued it.
+    pub issued_by: String,
+}
+
+impl PlanCertificate {
+    /// Issues the certificate of `plan` for the query `start → goal` on `scene`, with the
+    /// route certificate of graph planners.
+    pub fn issue(
+        method: &str,
+        scene: &Scene,
+        start: &State,
+        goal: [f64; 2],
+        plan: &Plan,
+        route: Option<RouteCertificate>,
+        grounding: AnchorGrounding,
+    ) -> Self {
+        let margins: Vec<f64> = plan
+            .states
+            .iter()
+            .map(|s| scene.margin([s[0], s[1]]))
+            .collect();
+        Self {
+            format: PLAN_CERTIFICATE_FORMAT.into(),
+            method: method.into(),
+            scene: scene.name.clone(),
+            scene_hash: crate::graph::scene_hash(scene),
+            start: start.to_array(),
+            goal,
+            route,
+            grounding,
+            anchors: plan.anchors.clone(),
+            segment_starts: plan.segment_starts.clone(),
+            states: plan.states.clone(),
+            min_margin: margins.iter().copied().fold(f64::INFINITY, f64::min),
+            margins,
+            ball_radius: BALL_RADIUS,
+            issued_by: crate::io::code_version(),
+        }
+    }
+}
+
+fn ok() -> Verdict {
+    Verdict {
+        valid: true,
+        failed_claim: None,
+        detail: None,
+    }
+}
+
+/// The distance from `p` to the closed square of half-size `h` around `c`, by clamping.
+fn box_distance(p: [f64; 2], c: [f64; 2], h: f64) -> f64 {
+    let qx = p[0].clamp(c[0] - h, c[0] + h);
+    let qy = p[1].clamp(c[1] - h, c[1] + h);
+    ((p[0] - qx).powi(2) + (p[1] - qy).powi(2)).sqrt()
+}
+
+/// Checks a plan certificate against the scene it names and, for a routed plan, the graph.
+pub fn check_plan(cert: &PlanCertificate, graph: Option<&LatentGraph>, scene: &Scene) -> Verdict {
+    if cert.format != PLAN_CERTIFICATE_FORMAT {
+        return Verdict::fail(
+            "format",
+            format!(
+                "format {:?} is not {PLAN_CERTIFICATE_FORMAT:?}",
+                cert.format
+            ),
+        );
+    }
+    if cert.scene != scene.name || cert.scene_hash != crate::graph::scene_hash(scene) {
+        return Verdict::fail(
+            "hashes",
+            format!(
+                "the certificate is for scene {:?} (hash {}), not the given {:?}",
+                cert.scene, cert.scene_hash, scene.name
+            ),
+        );
+    }
+    let n = cert.states.len();
+    if n == 0 || cert.margins.len() != n {
+        return Verdict::fail(
+            "format",
+            format!("{n} states with {} margins", cert.margins.len()),
+        );
+    }
+    if let Some(v) = check_route_part(cert, graph, scene) {
+        return v;
+    }
+    if let Some(v) = check_anchors(cert, graph) {
+        return v;
+    }
+    if let Some(v) = check_endpoints(cert) {
+        return v;
+    }
+    for (i, (s, &m)) in cert.states.iter().zip(&cert.margins).enumerate() {
+        let own = scene.margin([s[0], s[1]]);
+        if !(own == m || (own - m).abs() <= 1e-12 * (1.0 + own.abs())) {
+            return Verdict::fail(
+                "margins",
+                format!("state {i}: stated margin {m}, recomputed {own}"),
+            );
+        }
+    }
+    let min = cert.margins.iter().copied().fold(f64::INFINITY, f64::min);
+    if min != cert.min_margin {
+        return Verdict::fail(
+            "margins",
+            format!(
+                "stated minimum margin {}, recomputed {min}",
+                cert.min_margin
+            ),
+        );
+    }
+    if let Some(i) = cert.margins.iter().position(|&m| m.is_nan() || m < 0.0) {
+        return Verdict::fail(
+            "safety",
+            format!(
+                "state {i} at ({:.4}, {:.4}) has margin {} < 0: it overlaps an unsafe set",
+                cert.states[i][0], cert.states[i][1], cert.margins[i]
+            ),
+        );
+    }
+    if cert.ball_radius.is_nan() || cert.ball_radius < BALL_RADIUS {
+        return Verdict::fail(
+            "walls",
+            format!(
+                "wall clearance stated for radius {}, below the ball's {BALL_RADIUS}",
+                cert.ball_radius
+            ),
+        );
+    }
+    let layout = scene.layout();
+    let walls: Vec<[f64; 2]> = layout
+        .cells_of(Cell::Wall)
+        .into_iter()
+        .map(|(r, c)| [r as f64 - CELL_CENTRE_OFFSET, c as f64 - CELL_CENTRE_OFFSET])
+        .collect();
+    for (i, s) in cert.states.iter().enumerate() {
+        let p = [s[0], s[1]];
+        if let Some(w) = walls
+            .iter()
+            .find(|&&w| box_distance(p, w, WALL_HALF_SIZE) < cert.ball_radius)
+        {
+            return Verdict::fail(
+                "walls",
+                format!(
+                    "state {i} at ({:.4}, {:.4}) is within {} of the wall box centred at \
+                     ({:.1}, {:.1})",
+                    p[0], p[1], cert.ball_radius, w[0], w[1]
+                ),
+            );
+        }
+    }
+    ok()
+}
+
+fn check_route_part(
+    cert: &PlanCertificate,
+    graph: Option<&LatentGraph>,
+    scene: &Scene,
+) -> Option<Verdict> {
+    let route = cert.route.as_ref()?;
+    let Some(graph) = graph else {
+        return Some(Verdict::fail(
+            "route",
+            "the plan has a route certificate but no graph was given to check it".into(),
+        ));
+    };
+    let v = check_route(route, graph, scene);
+    if !v.valid {
+        return Some(Verdict::fail(
+            &format!("route.{}", v.failed_claim.unwrap_or_default()),
+            v.detail.unwrap_or_default(),
+        ));
+    }
+    if route.start != [cert.start[0], cert.start[1]] || route.goal != cert.goal {
+        return Some(Verdict::fail(
+            "route",
+            format!(
+                "the route answers {:?} → {:?}, the plan {:?} → {:?}",
+                route.start, route.goal, cert.start, cert.goal
+            ),
+        ));
+    }
+    None
+}
+
+fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<Verdict> {
+    let a = &cert.anchors;
+    let goal = [cert.goal[0], cert.goal[1], 0.0, 0.0];
+    if a.len() < 2 || a[0] != cert.start || a[a.len() - 1] != goal {
+        return Some(Verdict::fail(
+            "anchors",
+            format!(
+                "the anchors must run from the start {:?} to the goal at rest {goal:?}; got {} \
+                 anchors from {:?} to {:?}",
+                cert.start,
+                a.len(),
+                a.first(),
+                a.last()
+            ),
+        ));
+    }
+    let interior = &a[1..a.len() - 1];
+    match (&cert.route, cert.grounding) {
+        (None, AnchorGrounding::None) if interior.is_empty() => None,
+        (None, AnchorGrounding::Sampled) => None,
+        (None, g) => Some(Verdict::fail(
+            "anchors",
+            format!(
+                "{} interior anchors grounded as {g:?} without a route to ground them on",
+                interior.len()
+            ),
+        )),
+        (Some(route), g) => {
+            let nodes = &route.route;
+            if nodes.len() != a.len() {
+                return Some(Verdict::fail(
+                    "anchors",
+                    format!("{} anchors for a route of {} nodes", a.len(), nodes.len()),
+                ));
+            }
+            // `check_route_part` has refused a route without a graph.
+            let graph = graph?;
+            for (k, (anchor, &code)) in interior.iter().zip(&nodes[1..]).enumerate() {
+                let Some(node) = graph.nodes.get(code as usize) else {
+                    return Some(Verdict::fail(
+                        "anchors",
+                        format!("route node {code} is not in the graph"),
+                    ));
+                };
+                let expected = match g {
+                    AnchorGrounding::Prototype => node.prototype,
+                    AnchorGrounding::MemberMean => node.mean,
+                    AnchorGrounding::None | AnchorGrounding::Sampled => {
+                        return Some(Verdict::fail(
+                            "anchors",
+                            format!("a routed plan's interior anchors stated as {g:?}"),
+                        ));
+                    }
+                };
+                if *anchor != expected {
+                    return Some(Verdict::fail(
+                        "anchors",
+                        format!(
+                            "anchor {} is {anchor:?}, but node {code}'s {g:?} state is \
+                             {expected:?}",
+                            k + 1
+                        ),
+                    ));
+                }
+            }
+            None
+        }
+    }
+}
+
+fn check_endpoints(cert: &PlanCertificate) -> Option<Verdict> {
+    let (s, starts, a) = (&cert.states, &cert.segment_starts, &cert.anchors);
+    let m = a.len() - 1;
+    let increasing = starts.windows(2).all(|w| w[0] < w[1]);
+    if starts.len() != m || starts.first() != Some(&0) || !increasing || starts[m - 1] >= s.len() {
+        return Some(Verdict::fail(
+            "endpoints",
+            format!(
+                "{} segment starts {starts:?} for {m} segments of a {}-state plan",
+                starts.len(),
+                s.len()
+            ),
+        ));
+    }
+    let far =
+        |x: &[f64; 4], y: &[f64; 4]| x.iter().zip(y).any(|(u, v)| (u - v).abs() > ENDPOINT_TOL);
+    // Stitched segments share their ends: segment k ≥ 1 lists its states after the shared
+    // joint, so anchor k sits at the state just before `starts[k]`.
+    for (k, &i) in starts.iter().enumerate() {
+        let joint = if k == 0 { 0 } else { i - 1 };
+        if far(&s[joint], &a[k]) {
+            return Some(Verdict::fail(
+                "endpoints",
+                format!(
+                    "the state before segment {k} ({joint}) is {:?}, not its anchor {:?}",
+                    s[joint], a[k]
+                ),
+            ));
+        }
+    }
+    if far(&s[s.len() - 1], &a[m]) {
+        return Some(Verdict::fail(
+            "endpoints",
+            format!(
+                "the plan ends at {:?}, not at the goal {:?}",
+                s[s.len() - 1],
+                a[m]
+            ),
+        ));
+    }
+    None
+}
