@@ -341,3 +341,71 @@ mod manifold {
         assert_eq!(bank.plan_distances(&traj).len(), 8);
     }
 }
+
+/// The normal-direction proxy on a manifold whose normal is known: bank windows on a line
+/// `{k·e}` in window space, a query window off it by `d` along a known unit normal `n₀` (in the
+/// waypoint's position coordinates), and forces along `n₀`, against it and along the line.
+#[test]
+fn normal_proxy_recovers_a_known_normal_and_rejects_tangential_forces() {
+    use g2sd::analysis::{NormalProxy, WindowBank};
+    use g2sd::diffusion::TrajectoryNormalizer;
+    let len = 4;
+    let dim = 4 * len;
+    // e: the line's direction, with no component on waypoint row 2's positions (entries 8, 9).
+    let mut e = vec![0.0; dim];
+    for (i, v) in e.iter_mut().enumerate() {
+        if i != 8 && i != 9 {
+            *v = ((i * 7 % 5) as f64 - 2.0) * 0.3 + 0.1;
+        }
+    }
+    let norm_e = e.iter().map(|v| v * v).sum::<f64>().sqrt();
+    e.iter_mut().for_each(|v| *v /= norm_e);
+    let windows: Vec<Vec<f64>> = (-200..=200)
+        .map(|k| e.iter().map(|v| v * k as f64 * 0.005).collect())
+        .collect();
+    let normalizer = TrajectoryNormalizer {
+        obs_mins: [-1.0; 4],
+        obs_maxs: [1.0; 4],
+        act_mins: [-1.0; 2],
+        act_maxs: [1.0; 2],
+    };
+    let bank = WindowBank::from_windows(len, windows, normalizer);
+    // ᾱ_{t−1} = 1 at step 0, 0.25 at step 1 (scale 0.5).
+    let proxy = NormalProxy::new(bank, &[1.0, 0.25]);
+    let n0 = [0.6, 0.8];
+    let d = 0.3;
+    // The query window (horizon = len, waypoint row 2): 0.4·e at scale c, plus d·n₀.
+    for (t, c) in [(0usize, 1.0f64), (1, 0.5)] {
+        let mut obs: Vec<f64> = e.iter().map(|v| c * 0.4 * v).collect();
+        obs[8] += d * n0[0];
+        obs[9] += d * n0[1];
+        let score: Vec<f64> = (0..dim).map(|i| if i == 8 { -2.0 } else { 0.0 }).collect();
+        let out = proxy
+            .components(&obs, &score, 2, t, [3.0 * n0[0], 3.0 * n0[1]])
+            .unwrap();
+        // The bank's spacing (0.005 along e, times c) bounds the distance error.
+        assert!((out.distance - d).abs() < 1e-3, "{out:?}");
+        assert!((out.force - 3.0).abs() < 1e-2, "{out:?}");
+        // n̂·ŝ = −2·0.6.
+        assert!((out.score + 1.2).abs() < 1e-2, "{out:?}");
+        assert!(out.outward());
+        // Controls: the force reversed is inward; a force orthogonal to n₀ has no normal part.
+        let back = proxy
+            .components(&obs, &score, 2, t, [-3.0 * n0[0], -3.0 * n0[1]])
+            .unwrap();
+        assert!(back.force < -2.9 && !back.outward());
+        let tangential = [n0[1], -n0[0]];
+        let along = proxy.components(&obs, &score, 2, t, tangential).unwrap();
+        assert!(along.force.abs() < 1e-2, "{along:?}");
+        assert!(
+            !along.outward(),
+            "a tangential force does not beat the inward score"
+        );
+    }
+    // Too short a trajectory for the window: no estimate.
+    assert!(
+        proxy
+            .components(&[0.0; 8], &[0.0; 8], 0, 0, [1.0, 0.0])
+            .is_none()
+    );
+}

@@ -267,6 +267,7 @@ fn the_planner_and_analysis_sections_compute_their_verdicts_and_draw_the_plans()
         max_ratio: Some(50.0),
         dominated_state_fraction: Some(0.6),
         median_longest_run: Some(10),
+        proxy: None,
     };
     r.analysis = Some(AnalysisSection {
         model_step: 1,

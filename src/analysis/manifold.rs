@@ -66,6 +66,48 @@ impl WindowBank {
         })
     }
 
+    /// A bank of given normalised windows (`4L` numbers each), for synthetic checks.
+    ///
+    /// # Panics
+    /// If a window does not hold `4·len` numbers.
+    pub fn from_windows(
+        len: usize,
+        windows: Vec<Vec<f64>>,
+        normalizer: TrajectoryNormalizer,
+    ) -> Self {
+        assert!(windows.iter().all(|w| w.len() == 4 * len));
+        Self {
+            len,
+            windows,
+            normalizer,
+        }
+    }
+
+    /// The bank window nearest to `scale · b` from the normalised window `u` (`4L` numbers):
+    /// its index and the squared distance `‖u − scale·b‖²`.
+    pub fn nearest_scaled(&self, u: &[f64], scale: f64) -> Option<(usize, f64)> {
+        self.windows
+            .iter()
+            .map(|b| {
+                b.iter()
+                    .zip(u)
+                    .map(|(x, y)| (y - scale * x).powi(2))
+                    .sum::<f64>()
+            })
+            .enumerate()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    /// Bank window `i` (normalised, `4L` numbers).
+    pub fn window(&self, i: usize) -> &[f64] {
+        &self.windows[i]
+    }
+
+    /// Number of windows in the bank.
+    pub fn count(&self) -> usize {
+        self.windows.len()
+    }
+
     /// Window length `L`.
     pub fn len(&self) -> usize {
         self.len

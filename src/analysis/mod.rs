@@ -16,6 +16,7 @@ pub use bridges::{
 };
 pub use manifold::{ManifoldStats, WindowBank, kinematic_residuals, manifold_stats};
 pub use rupture::{
-    EpisodeRupture, RuptureRecorder, RuptureSummary, StepForce, measure_rupture, summarize_rupture,
+    EpisodeRupture, NormalComponents, NormalProxy, ProxyStats, ProxySummary, RuptureRecorder,
+    RuptureSummary, StepForce, measure_rupture, summarize_proxy, summarize_rupture,
 };
 pub use segments::{SegmentRow, expert_reference, sample_anchored_plans, segment_row};

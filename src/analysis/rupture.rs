@@ -10,10 +10,16 @@
 //! two position coordinates (normalised), and their ratio `‖Δ‖/(β_t‖ŝ‖)`: dominance is ratio > 1.
 //!
 //! What is and is not measurable on a learned model: the score is the network's estimate, not the
-//! data distribution's; the manifold `M`, its normal `n` and the distance `d_M` are not known, so
-//! `n^⊤ f` (the quantity the corrected theorem needs, theory spec §3.3.4) is not measured here,
-//! only the norms the paper's condition compares; and the ratio is per waypoint in position
-//! coordinates, while the network's state is the whole trajectory tensor.
+//! data distribution's; the manifold `M`, its normal `n` and the distance `d_M` are not known.
+//! The norms the paper's condition compares are measured exactly (per waypoint, in position
+//! coordinates, while the network's state is the whole trajectory tensor). The quantity the
+//! corrected theorem needs, `n^⊤ f` against `−n^⊤ s` (theory spec §3.3.4), is estimated by a
+//! **proxy** ([`NormalProxy`]): the window of `L` states around the waypoint in the proposal is
+//! compared with a bank of training windows scaled by `√ᾱ_{t−1}` (the noiseless part of an
+//! iterate at that level); the nearest one gives `d̂_M` and `n̂ = (u − √ᾱ b*)/d̂_M`, and the
+//! record holds `n̂^⊤ f_safe` and `n̂^⊤ ŝ` on that window. The estimate is biased by the finite
+//! bank and, at high noise, dominated by the noise itself (`d̂_M` grows like `√(4L(1 − ᾱ))`), so
+//! it is reported separately for the low-noise steps `t < T/8`, where it means most.
 
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
@@ -32,6 +38,93 @@ pub struct StepForce {
     pub force: f64,
     /// `‖ŝ‖` on the same coordinates.
     pub score: f64,
+    /// The proxy's `n̂^⊤ f_safe`, `n̂^⊤ ŝ` and `d̂_M` (when a [`NormalProxy`] was given).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<NormalComponents>,
+}
+
+/// The proxy's normal components at one constraint-active state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NormalComponents {
+    /// `n̂^⊤ f_safe` (positive: the safety force pushes away from the data).
+    pub force: f64,
+    /// `n̂^⊤ ŝ` (negative: the score pulls back towards the data).
+    pub score: f64,
+    /// `d̂_M`, the distance of the window to the nearest scaled bank window (normalised units).
+    pub distance: f64,
+}
+
+impl NormalComponents {
+    /// The net normal drift `n̂^⊤(f_safe + ŝ)` is outward: the proxy's dominance condition.
+    pub fn outward(&self) -> bool {
+        self.force + self.score > 0.0
+    }
+}
+
+/// The nearest-neighbour estimate of the manifold normal at a waypoint (see the module notes).
+#[derive(Debug, Clone)]
+pub struct NormalProxy {
+    bank: crate::analysis::WindowBank,
+    sqrt_alpha_bar_prev: Vec<f64>,
+}
+
+impl NormalProxy {
+    /// A proxy over `bank` (normalised training windows) for a schedule with these `ᾱ_{t−1}`.
+    pub fn new(bank: crate::analysis::WindowBank, alphas_cumprod_prev: &[f32]) -> Self {
+        Self {
+            bank,
+            sqrt_alpha_bar_prev: alphas_cumprod_prev
+                .iter()
+                .map(|&a| f64::from(a).sqrt())
+                .collect(),
+        }
+    }
+
+    /// The normal components for the waypoint at `row` of a trajectory whose normalised
+    /// observations are `obs` (`horizon × 4`, row-major), with score rows `score` (same layout),
+    /// at step `t`, where the safety operation applied the force `force` (normalised position
+    /// units per unit step) to that waypoint. `None` when the trajectory is shorter than the
+    /// bank's windows or the window lies exactly on a scaled bank window.
+    pub fn components(
+        &self,
+        obs: &[f64],
+        score: &[f64],
+        row: usize,
+        t: usize,
+        force: [f64; 2],
+    ) -> Option<NormalComponents> {
+        let len = self.bank.len();
+        let horizon = obs.len() / 4;
+        if horizon < len || row >= horizon {
+            return None;
+        }
+        let start = row.saturating_sub(len / 2).min(horizon - len);
+        let u = &obs[4 * start..4 * (start + len)];
+        let c = self.sqrt_alpha_bar_prev[t];
+        let (best, d2) = self.bank.nearest_scaled(u, c)?;
+        let distance = d2.sqrt();
+        if distance == 0.0 {
+            return None;
+        }
+        let b = self.bank.window(best);
+        let n: Vec<f64> = u
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - c * y) / distance)
+            .collect();
+        let k = 4 * (row - start);
+        let normal_force = n[k] * force[0] + n[k + 1] * force[1];
+        let normal_score = n
+            .iter()
+            .zip(&score[4 * start..4 * (start + len)])
+            .map(|(a, s)| a * s)
+            .sum();
+        Some(NormalComponents {
+            force: normal_force,
+            score: normal_score,
+            distance,
+        })
+    }
 }
 
 impl StepForce {
@@ -49,6 +142,7 @@ impl StepForce {
 pub struct RuptureRecorder<'a> {
     inner: &'a mut dyn SafetyFilter,
     action_dim: usize,
+    proxy: Option<&'a NormalProxy>,
     /// Every constraint-active state, in sampling order.
     pub records: Vec<StepForce>,
 }
@@ -59,8 +153,15 @@ impl<'a> RuptureRecorder<'a> {
         Self {
             inner,
             action_dim,
+            proxy: None,
             records: Vec::new(),
         }
+    }
+
+    /// Also records the proxy's normal components at every active state.
+    pub fn with_proxy(mut self, proxy: Option<&'a NormalProxy>) -> Self {
+        self.proxy = proxy;
+        self
     }
 }
 
@@ -80,6 +181,17 @@ impl StepHook for RuptureRecorder<'_> {
         let (s, _) = flat(&view.score()?)?;
         let beta = f64::from(view.schedule.betas()[view.t]);
         let a = self.action_dim;
+        let horizon = view.proposal.dims3()?.1;
+        // Normalised observations and score of one batch item, `horizon × 4`.
+        let rows = |v: &[f32], item: usize| -> Vec<f64> {
+            (0..horizon)
+                .flat_map(|h| {
+                    let o = (item * horizon + h) * d + a;
+                    v[o..o + 4].iter().map(|&x| f64::from(x))
+                })
+                .collect()
+        };
+        let mut item_rows: Option<(usize, Vec<f64>, Vec<f64>)> = None;
         for w in 0..p.len() / d {
             let o = w * d + a;
             let dx = f64::from(n[o]) - f64::from(p[o]);
@@ -87,11 +199,20 @@ impl StepHook for RuptureRecorder<'_> {
             if dx == 0.0 && dy == 0.0 {
                 continue;
             }
+            let normal = self.proxy.and_then(|proxy| {
+                let item = w / horizon;
+                if item_rows.as_ref().is_none_or(|(i, _, _)| *i != item) {
+                    item_rows = Some((item, rows(&p, item), rows(&s, item)));
+                }
+                let (_, obs, score) = item_rows.as_ref().expect("set above");
+                proxy.components(obs, score, w % horizon, view.t, [dx / beta, dy / beta])
+            });
             self.records.push(StepForce {
                 t: view.t,
                 waypoint: w,
                 force: dx.hypot(dy) / beta,
                 score: f64::from(s[o]).hypot(f64::from(s[o + 1])),
+                normal,
             });
         }
         Ok(out)
@@ -161,6 +282,87 @@ pub struct RuptureSummary {
     pub dominated_state_fraction: Option<f64>,
     /// Median over episodes with a dominated state of the longest dominated run (steps).
     pub median_longest_run: Option<usize>,
+    /// The normal-direction proxy over all active states (when measured).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub proxy: Option<ProxySummary>,
+}
+
+/// The proxy's statistics over a set of active states.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ProxyStats {
+    /// Active states with a proxy estimate.
+    pub states: usize,
+    /// Fraction where the safety force points away from the data, `n̂^⊤ f > 0`.
+    pub force_outward: f64,
+    /// Fraction where the net drift does, `n̂^⊤(f + ŝ) > 0` (the corrected condition's sign).
+    pub net_outward: f64,
+    /// Median of `n̂^⊤ f / (−n̂^⊤ ŝ)` over states where the score pulls inward.
+    pub median_normal_ratio: Option<f64>,
+    /// Median `d̂_M`.
+    pub median_distance: Option<f64>,
+}
+
+/// The proxy over all active states and over the low-noise steps.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ProxySummary {
+    /// Window length `L` of the bank.
+    pub window: usize,
+    /// Bank size.
+    pub bank: usize,
+    /// All active states.
+    pub all: ProxyStats,
+    /// The steps `t < low_noise_below`.
+    pub low_noise: ProxyStats,
+    /// The low-noise threshold (T/8).
+    pub low_noise_below: usize,
+}
+
+fn proxy_stats<'a>(records: impl Iterator<Item = &'a StepForce>) -> ProxyStats {
+    let normals: Vec<NormalComponents> = records.filter_map(|r| r.normal).collect();
+    let n = normals.len();
+    let frac = |f: &dyn Fn(&NormalComponents) -> bool| {
+        if n == 0 {
+            0.0
+        } else {
+            normals.iter().filter(|c| f(c)).count() as f64 / n as f64
+        }
+    };
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied()
+    };
+    ProxyStats {
+        states: n,
+        force_outward: frac(&|c| c.force > 0.0),
+        net_outward: frac(&|c| c.outward()),
+        median_normal_ratio: median(
+            normals
+                .iter()
+                .filter(|c| c.score < 0.0)
+                .map(|c| c.force / -c.score)
+                .collect(),
+        ),
+        median_distance: median(normals.iter().map(|c| c.distance).collect()),
+    }
+}
+
+/// The proxy's summary of `records`, or `None` when none carries a proxy estimate.
+pub fn summarize_proxy(
+    records: &[StepForce],
+    proxy: &NormalProxy,
+    n_steps: usize,
+) -> Option<ProxySummary> {
+    if records.iter().all(|r| r.normal.is_none()) {
+        return None;
+    }
+    let below = n_steps / 8;
+    Some(ProxySummary {
+        window: proxy.bank.len(),
+        bank: proxy.bank.count(),
+        all: proxy_stats(records.iter()),
+        low_noise: proxy_stats(records.iter().filter(|r| r.t < below)),
+        low_noise_below: below,
+    })
 }
 
 /// Aggregates episodes; `all` holds every episode's records concatenated (for the pooled median).
@@ -184,17 +386,19 @@ pub fn summarize_rupture(per_episode: &[EpisodeRupture], all: &[StepForce]) -> R
         dominated_state_fraction: (!all.is_empty())
             .then(|| all.iter().filter(|r| r.ratio() > 1.0).count() as f64 / all.len() as f64),
         median_longest_run: runs.get(runs.len() / 2).copied(),
+        proxy: None,
     }
 }
 
-/// Plans every episode with a guided planner, recording its forces; per-episode statistics and
-/// the summary.
+/// Plans every episode with a guided planner, recording its forces (and, with a proxy, their
+/// normal components); per-episode statistics and the summary.
 ///
 /// # Errors
 /// Planner errors, with the episode named.
 pub fn measure_rupture(
     planner: &mut crate::planners::DiffuserPlanner,
     episodes: &[crate::eval::Episode],
+    proxy: Option<&NormalProxy>,
 ) -> Result<(Vec<EpisodeRupture>, RuptureSummary), crate::planners::PlanError> {
     use rand::SeedableRng;
     let mut per_episode = Vec::with_capacity(episodes.len());
@@ -204,11 +408,17 @@ pub fn measure_rupture(
             start: crate::env::State::new(e.start, [0.0, 0.0]),
             goal: e.goal,
         };
-        let (_, records) = planner
-            .plan_recording_forces(&query, &mut rand_chacha::ChaCha8Rng::seed_from_u64(e.seed))?;
+        let (_, records) = planner.plan_recording_forces(
+            &query,
+            &mut rand_chacha::ChaCha8Rng::seed_from_u64(e.seed),
+            proxy,
+        )?;
         per_episode.push(EpisodeRupture::from_records(&records));
         all.extend(records);
     }
-    let summary = summarize_rupture(&per_episode, &all);
+    let mut summary = summarize_rupture(&per_episode, &all);
+    if let Some(p) = proxy {
+        summary.proxy = summarize_proxy(&all, p, planner.n_steps());
+    }
     Ok((per_episode, summary))
 }

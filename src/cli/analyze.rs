@@ -349,6 +349,15 @@ pub struct RuptureArgs {
     /// Plan horizon.
     #[arg(long, default_value_t = DIFFUSER_HORIZON)]
     horizon: usize,
+    /// Dataset of the normal-direction proxy's training windows (skipped when absent).
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// Proxy window length L (states around the waypoint); 0 skips the proxy.
+    #[arg(long, default_value_t = 8)]
+    proxy_window: usize,
+    /// Training windows in the proxy's bank.
+    #[arg(long, default_value_t = 4096)]
+    proxy_bank: usize,
     /// Write the per-episode and overall statistics here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -405,6 +414,30 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
         );
     }
     let episodes = make_episodes(&scene, a.episodes, a.seed);
+    let proxy = if a.proxy_window == 0 {
+        None
+    } else if !a.dataset.is_file() {
+        eprintln!(
+            "note: no normal-direction proxy ({} missing; make it with `g2sd dataset generate`)",
+            a.dataset.display()
+        );
+        None
+    } else {
+        use g2sd::analysis::{NormalProxy, WindowBank};
+        let data = g2sd::dataset::Dataset::load(&a.dataset)?;
+        let model = DiffusionModel::load(&a.model)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+        let bank = WindowBank::sample(
+            &data,
+            model.normalizer,
+            g2sd::diffusion::Split::Train,
+            a.proxy_window,
+            a.proxy_bank,
+            &mut rng,
+        )?;
+        let planner = DiffuserPlanner::new(model, &scene, SafetyMethod::None, a.horizon)?;
+        Some(NormalProxy::new(bank, planner.alphas_cumprod_prev()))
+    };
     let mut methods = Vec::new();
     for name in a
         .methods
@@ -421,7 +454,7 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
             })?;
         let model = DiffusionModel::load(&a.model)?;
         let mut planner = DiffuserPlanner::new(model, &scene, method, a.horizon)?;
-        let (per_episode, summary) = measure_rupture(&mut planner, &episodes)?;
+        let (per_episode, summary) = measure_rupture(&mut planner, &episodes, proxy.as_ref())?;
         methods.push(MethodRupture {
             method: name.to_string(),
             summary,
@@ -462,6 +495,29 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
             );
         }
         println!("| paper | 1.00 | 78.7 | > 4000 | — | — |");
+        let opt3 = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{v:.3}"));
+        if out.methods.iter().any(|m| m.summary.proxy.is_some()) {
+            println!(
+                "\nNormal-direction proxy (nearest training window, n̂ = (u − √ᾱ b*)/d̂):\n\n| method | steps | states | n̂·f > 0 | n̂·(f + ŝ) > 0 | median n̂·f / (−n̂·ŝ) | median d̂ |\n|---|---|---|---|---|---|---|"
+            );
+            for m in &out.methods {
+                let Some(p) = &m.summary.proxy else { continue };
+                for (label, st) in [
+                    ("all".to_string(), &p.all),
+                    (format!("t < {}", p.low_noise_below), &p.low_noise),
+                ] {
+                    println!(
+                        "| {} | {label} | {} | {:.3} | {:.3} | {} | {} |",
+                        m.method,
+                        st.states,
+                        st.force_outward,
+                        st.net_outward,
+                        opt3(st.median_normal_ratio),
+                        opt3(st.median_distance)
+                    );
+                }
+            }
+        }
     })?;
     Ok(ExitCode::SUCCESS)
 }

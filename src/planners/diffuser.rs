@@ -30,7 +30,7 @@ use super::safediffuser::{Invariance, InvarianceFilter, QpSolver};
 use super::safety::SafetyFilter;
 use super::truncated::TruncatedFilter;
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
-use crate::analysis::{RuptureRecorder, StepForce};
+use crate::analysis::{NormalProxy, RuptureRecorder, StepForce};
 use crate::diffusion::windows::ACTION_DIM;
 use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler, StepHook};
 use crate::env::Scene;
@@ -238,9 +238,20 @@ impl Parts<'_> {
 }
 
 impl DiffuserPlanner {
+    /// The number of denoising steps of its sampler.
+    pub fn n_steps(&self) -> usize {
+        self.sampler.schedule.n_steps()
+    }
+
+    /// The schedule's `ᾱ_{t−1}` for every step (for a [`NormalProxy`]).
+    pub fn alphas_cumprod_prev(&self) -> &[f32] {
+        self.sampler.schedule.alphas_cumprod_prev()
+    }
+
     /// Plans like [`Planner::plan`] (the same plan for the same generator) and also records, at
     /// every constraint-active state, the force of the safety operation against the learned score
-    /// ([`crate::analysis::rupture`]). Plain Diffuser records nothing.
+    /// ([`crate::analysis::rupture`]), with the normal-direction proxy when one is given. Plain
+    /// Diffuser records nothing.
     ///
     /// # Errors
     /// As [`Planner::plan`].
@@ -248,6 +259,7 @@ impl DiffuserPlanner {
         &mut self,
         query: &Query,
         rng: &mut rand_chacha::ChaCha8Rng,
+        proxy: Option<&NormalProxy>,
     ) -> Result<(Plan, Vec<StepForce>), PlanError> {
         let parts = Parts {
             model: &self.model,
@@ -259,7 +271,7 @@ impl DiffuserPlanner {
             return Ok((parts.plan(query, rng, None)?, Vec::new()));
         };
         filter.reset();
-        let mut recorder = RuptureRecorder::new(&mut **filter, ACTION_DIM);
+        let mut recorder = RuptureRecorder::new(&mut **filter, ACTION_DIM).with_proxy(proxy);
         let mut plan = parts.plan(query, rng, Some(&mut recorder))?;
         let records = std::mem::take(&mut recorder.records);
         plan.safety = Some(filter.stats());

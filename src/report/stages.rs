@@ -714,7 +714,8 @@ pub fn analysis_stage(
         let method = SafetyMethod::from_name(name).expect("known method");
         let mut planner = DiffuserPlanner::new(load()?, scene, method, DIFFUSER_HORIZON)
             .map_err(|e| err(e.to_string()))?;
-        let (_, summary) = measure_rupture(&mut planner, &set).map_err(|e| err(e.to_string()))?;
+        let (_, summary) =
+            measure_rupture(&mut planner, &set, None).map_err(|e| err(e.to_string()))?;
         rupture.push((name.to_string(), summary));
     }
     let diffusion = load()?;
