@@ -409,3 +409,49 @@ fn normal_proxy_recovers_a_known_normal_and_rejects_tangential_forces() {
             .is_none()
     );
 }
+
+/// The iterate observer measures a known offset from the scaled bank, only at its steps.
+#[test]
+fn iterate_distances_measure_known_offsets_at_the_chosen_steps() {
+    use g2sd::analysis::{IterateDistances, WindowBank};
+    use g2sd::diffusion::TrajectoryNormalizer;
+    use g2sd::planners::StepObserver;
+    let len = 2;
+    let normalizer = TrajectoryNormalizer {
+        obs_mins: [-1.0; 4],
+        obs_maxs: [1.0; 4],
+        act_mins: [-1.0; 2],
+        act_maxs: [1.0; 2],
+    };
+    let window: Vec<f64> = (0..8).map(|i| 0.1 * i as f64).collect();
+    let bank = WindowBank::from_windows(len, vec![window.clone()], normalizer);
+    // ᾱ_{t−1}: 1 at step 0, 0.25 at step 1, 0.5 at step 2.
+    let mut obs = IterateDistances::new(&bank, &[1.0, 0.25, 0.5], &[0, 1], 2);
+    // One item, horizon 4 (two windows), transition 6 (2 actions first): rows 0–1 are exactly
+    // the bank window scaled by c; rows 2–3 are it plus 0.2 on every observation entry.
+    let iterate = |c: f64| {
+        let mut v = Vec::new();
+        for h in 0..4 {
+            v.extend([9.0f32, -9.0]);
+            for k in 0..4 {
+                let base = c * window[4 * (h % 2) + k];
+                v.push((base + if h >= 2 { 0.2 } else { 0.0 }) as f32);
+            }
+        }
+        Tensor::from_vec(v, (1, 4, 6), &Device::Cpu).unwrap()
+    };
+    obs.observe(1, &iterate(0.5)).unwrap();
+    obs.observe(2, &iterate(0.5)).unwrap();
+    let d = &obs.distances;
+    assert_eq!(
+        d.keys().copied().collect::<Vec<_>>(),
+        vec![1],
+        "step 2 is not recorded"
+    );
+    // RMS per state: 0 for the first window, √(4 · 0.2²) = 0.4 for the second.
+    let v = &d[&1];
+    assert!(v[0].abs() < 1e-6 && (v[1] - 0.4).abs() < 1e-6, "{v:?}");
+    // Control: measured at the wrong scale (step 0, c = 1), the exact window is off the bank.
+    obs.observe(0, &iterate(0.5)).unwrap();
+    assert!(obs.distances[&0][0] > 0.1);
+}

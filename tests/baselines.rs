@@ -614,6 +614,36 @@ fn on_the_shipped_model_every_variant_equals_diffuser_without_unsafe_sets() {
 }
 
 #[test]
+fn observing_iterates_leaves_a_filtered_plan_unchanged() {
+    // RoS on `paper`, whose disc is in reach of this query: the observer runs after the filter.
+    struct Last(Option<Vec<f32>>);
+    impl g2sd::planners::StepObserver for Last {
+        fn observe(&mut self, t: usize, x: &Tensor) -> Result<(), DiffusionError> {
+            if t == 0 {
+                self.0 = Some(x.flatten_all()?.to_vec1()?);
+            }
+            Ok(())
+        }
+    }
+    let scene = Scene::load("paper").unwrap();
+    let query = g2sd::planners::Query {
+        start: State::new([3.0, 7.0], [0.0, 0.0]),
+        goal: [6.0, 9.0],
+    };
+    let method = SafetyMethod::from_name("safediffuser").unwrap();
+    let mut p = DiffuserPlanner::new(shipped(), &scene, method, 32).unwrap();
+    let plain = p.plan(&query, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+    let mut last = Last(None);
+    let (seen, observed) = p
+        .plan_observed(&query, &mut ChaCha8Rng::seed_from_u64(2), &mut last)
+        .unwrap();
+    assert!(observed);
+    assert_eq!(seen.states, plain.states);
+    assert_eq!(seen.safety, plain.safety);
+    assert_eq!(last.0.map(|v| v.len()), Some(32 * 6));
+}
+
+#[test]
 fn bad_configurations_are_refused_with_the_fix() {
     let free = Scene::load("free").unwrap();
     let e = DiffuserPlanner::new(shipped(), &free, SafetyMethod::None, 30)

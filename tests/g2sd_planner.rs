@@ -242,6 +242,25 @@ fn g2sd_plans_are_stitched_bridges_between_route_anchors() {
     // Same seed, same plan; another seed, another plan.
     let again = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
     assert_eq!(again.states, plan.states);
+    // Observing the iterates changes nothing, and the observer sees every step.
+    struct Count(usize);
+    impl g2sd::planners::StepObserver for Count {
+        fn observe(
+            &mut self,
+            _t: usize,
+            _x: &candle_core::Tensor,
+        ) -> Result<(), g2sd::diffusion::DiffusionError> {
+            self.0 += 1;
+            Ok(())
+        }
+    }
+    let mut count = Count(0);
+    let (observed, seen) = planner
+        .plan_observed(&q, &mut ChaCha8Rng::seed_from_u64(4), &mut count)
+        .unwrap();
+    assert!(seen);
+    assert_eq!(observed.states, plan.states);
+    assert_eq!(count.0, DiffusionPreset::smoke().n_diffusion_steps);
     let other = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(5)).unwrap();
     assert_ne!(other.states, plan.states);
     let _ = &m.data;

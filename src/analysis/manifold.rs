@@ -142,6 +142,89 @@ impl WindowBank {
     }
 }
 
+/// Distances of a planner's intermediate iterates to the data, at chosen denoising steps: every
+/// non-overlapping window of `L` states of every batch item of the iterate `x_{t−1}` (after the
+/// safety operation), against the bank scaled by `√ᾱ_{t−1}` (the noiseless part of an iterate at
+/// that level), as an RMS per state in normalised units. At high noise the distance is mostly the
+/// iterate's own noise (about `√(4(1 − ᾱ))` per state), the same for every method, so the
+/// comparison between methods at the same step is what carries information: a safety operation
+/// that pushes iterates off the data shows as a larger distance than Diffuser's at that step.
+pub struct IterateDistances<'a> {
+    bank: &'a WindowBank,
+    sqrt_alpha_bar_prev: Vec<f64>,
+    steps: Vec<usize>,
+    action_dim: usize,
+    /// Per step, the distance of every window seen.
+    pub distances: std::collections::BTreeMap<usize, Vec<f64>>,
+}
+
+impl<'a> IterateDistances<'a> {
+    /// Records at `steps`, for a schedule with these `ᾱ_{t−1}`, with observations after
+    /// `action_dim` action columns.
+    pub fn new(
+        bank: &'a WindowBank,
+        alphas_cumprod_prev: &[f32],
+        steps: &[usize],
+        action_dim: usize,
+    ) -> Self {
+        Self {
+            bank,
+            sqrt_alpha_bar_prev: alphas_cumprod_prev
+                .iter()
+                .map(|&a| f64::from(a).sqrt())
+                .collect(),
+            steps: steps.to_vec(),
+            action_dim,
+            distances: std::collections::BTreeMap::new(),
+        }
+    }
+
+    /// The median distance at each recorded step, from the last step down to 0.
+    pub fn medians(&self) -> Vec<(usize, f64)> {
+        self.distances
+            .iter()
+            .rev()
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(&t, v)| {
+                let mut v = v.clone();
+                v.sort_by(f64::total_cmp);
+                (t, v[v.len() / 2])
+            })
+            .collect()
+    }
+}
+
+impl crate::planners::StepObserver for IterateDistances<'_> {
+    fn observe(
+        &mut self,
+        t: usize,
+        iterate: &candle_core::Tensor,
+    ) -> Result<(), crate::diffusion::DiffusionError> {
+        if !self.steps.contains(&t) {
+            return Ok(());
+        }
+        let (batch, horizon, d) = iterate.dims3()?;
+        let x = iterate.flatten_all()?.to_vec1::<f32>()?;
+        let len = self.bank.len();
+        let c = self.sqrt_alpha_bar_prev[t];
+        let out = self.distances.entry(t).or_default();
+        for item in 0..batch {
+            for start in (0..horizon.saturating_sub(len - 1)).step_by(len) {
+                let u: Vec<f64> = (start..start + len)
+                    .flat_map(|h| {
+                        let o = (item * horizon + h) * d + self.action_dim;
+                        x[o..o + 4].iter().map(|&v| f64::from(v))
+                    })
+                    .collect();
+                if let Some((_, d2)) = self.bank.nearest_scaled(&u, c) {
+                    out.push((d2 / len as f64).sqrt());
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Manifold statistics of a set of plans.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ManifoldStats {

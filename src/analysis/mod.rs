@@ -14,7 +14,9 @@ pub mod segments;
 pub use bridges::{
     BridgeReport, PairDiagnostics, SegmentPair, bridge_report, sample_segment_pairs,
 };
-pub use manifold::{ManifoldStats, WindowBank, kinematic_residuals, manifold_stats};
+pub use manifold::{
+    IterateDistances, ManifoldStats, WindowBank, kinematic_residuals, manifold_stats,
+};
 pub use rupture::{
     EpisodeRupture, NormalComponents, NormalProxy, ProxyStats, ProxySummary, RuptureRecorder,
     RuptureSummary, StepForce, measure_rupture, summarize_proxy, summarize_rupture,

@@ -106,19 +106,36 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
     )];
     let scene = Scene::load(&a.scene)?;
     let episodes = make_episodes(&scene, a.episodes, a.seed);
+    let abar_prev = model.schedule()?.alphas_cumprod_prev().to_vec();
+    let steps = iterate_steps(abar_prev.len());
+    let mut iterates: Vec<(String, Vec<(usize, f64)>)> = Vec::new();
     for method in super::plan::method_list(&a.methods)? {
         let mut planner = super::plan::make_planner(&method, &scene, &a.models)?;
         let mut plans = Vec::new();
+        let mut observer = g2sd::analysis::IterateDistances::new(
+            &bank,
+            &abar_prev,
+            &steps,
+            g2sd::diffusion::ACTION_DIM,
+        );
+        let mut observed = false;
         for e in &episodes {
             let query = Query {
                 start: State::new(e.start, [0.0, 0.0]),
                 goal: e.goal,
             };
-            match planner.plan(&query, &mut ChaCha8Rng::seed_from_u64(e.seed)) {
-                Ok(p) => plans.push(p.states),
+            let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
+            match planner.plan_observed(&query, &mut rng, &mut observer) {
+                Ok((p, seen)) => {
+                    plans.push(p.states);
+                    observed |= seen;
+                }
                 Err(PlanError::NoRoute(_)) => {}
                 Err(err) => return Err(err).with_context(|| format!("episode {}", e.index)),
             }
+        }
+        if observed {
+            iterates.push((method.clone(), observer.medians()));
         }
         rows.push((method, manifold_stats(&plans, &bank)));
     }
@@ -130,6 +147,12 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
         "bank": a.bank,
         "model_step": model.step,
         "rows": rows,
+        "iterates": {
+            "definition": "median RMS-per-state distance of every non-overlapping window of the \
+                           iterate x_{t-1} (after the safety operation, before inpainting) to the \
+                           nearest bank window scaled by sqrt(alpha_bar_{t-1}), normalised units",
+            "methods": iterates,
+        },
     });
     save_and_show(&out, a.out.as_deref(), a.json, || {
         println!(
@@ -146,8 +169,33 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
                 s.window_distance_p90
             );
         }
+        if let Some((_, first)) = iterates.first() {
+            let header: Vec<String> = first.iter().map(|(t, _)| format!("t = {t}")).collect();
+            println!(
+                "\nIntermediate iterates, median distance to the scaled data windows:\n\n| method | {} |\n|---|{}",
+                header.join(" | "),
+                "---|".repeat(header.len())
+            );
+            for (name, m) in &iterates {
+                let cells: Vec<String> = m.iter().map(|(_, d)| format!("{d:.3}")).collect();
+                println!("| {name} | {} |", cells.join(" | "));
+            }
+        }
     })?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// The denoising steps whose iterates are measured: T − 1, then halving down to 0.
+fn iterate_steps(n_steps: usize) -> Vec<usize> {
+    let mut steps = vec![n_steps - 1];
+    let mut t = n_steps / 2;
+    while t > 0 {
+        steps.push(t - 1);
+        t /= 2;
+    }
+    steps.push(0);
+    steps.dedup();
+    steps
 }
 
 /// Arguments of `analyze segments`.

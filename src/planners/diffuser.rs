@@ -303,4 +303,28 @@ impl Planner for DiffuserPlanner {
         plan.safety = self.filter.as_ref().map(|f| f.stats());
         Ok(plan)
     }
+
+    fn plan_observed(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        observer: &mut dyn super::StepObserver,
+    ) -> Result<(Plan, bool), PlanError> {
+        if let Some(f) = self.filter.as_mut() {
+            f.reset();
+        }
+        let mut hook = super::Observed {
+            inner: self.filter.as_mut().map(|f| &mut **f as &mut dyn StepHook),
+            observer,
+        };
+        let parts = Parts {
+            model: &self.model,
+            network: &self.network,
+            sampler: &self.sampler,
+            horizon: self.horizon,
+        };
+        let mut plan = parts.plan(query, rng, Some(&mut hook))?;
+        plan.safety = self.filter.as_ref().map(|f| f.stats());
+        Ok((plan, true))
+    }
 }

@@ -131,6 +131,30 @@ impl Planner for G2sdPlanner {
         query: &Query,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Plan, PlanError> {
+        self.plan_with(query, rng, None)
+    }
+
+    fn plan_observed(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        observer: &mut dyn super::StepObserver,
+    ) -> Result<(Plan, bool), PlanError> {
+        let mut hook = super::Observed {
+            inner: None,
+            observer,
+        };
+        Ok((self.plan_with(query, rng, Some(&mut hook))?, true))
+    }
+}
+
+impl G2sdPlanner {
+    fn plan_with(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        hook: Option<&mut dyn crate::diffusion::StepHook>,
+    ) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
         let safe = SafeGraph::new(&self.graph, &self.scene, self.config.prune)
             .map_err(|e| PlanError::Mismatch(e.to_string()))?;
@@ -168,7 +192,7 @@ impl Planner for G2sdPlanner {
             conditions.pin(k, 0, &a)?;
             conditions.pin(k, n - 1, &b)?;
         }
-        let x = self.sampler.sample(&self.network, &conditions, rng, None)?;
+        let x = self.sampler.sample(&self.network, &conditions, rng, hook)?;
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();

@@ -148,4 +148,57 @@ pub trait Planner {
     /// [`PlanError::NoRoute`] as an outcome; other variants for bad input or failures.
     fn plan(&mut self, query: &Query, rng: &mut rand_chacha::ChaCha8Rng)
     -> Result<Plan, PlanError>;
+
+    /// Plans like [`Planner::plan`] (the same plan for the same generator) and shows
+    /// `observer` the iterate of every reverse step, where the planner can (returns whether it
+    /// did: planners that sample in several stages, such as Hierarchical Diffuser, plan without
+    /// observing).
+    ///
+    /// # Errors
+    /// As [`Planner::plan`].
+    fn plan_observed(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        observer: &mut dyn StepObserver,
+    ) -> Result<(Plan, bool), PlanError> {
+        let _ = observer;
+        Ok((self.plan(query, rng)?, false))
+    }
+}
+
+/// Sees the iterate of every reverse step of a planner's sampling, after its safety operation
+/// and before inpainting, without changing it.
+pub trait StepObserver {
+    /// Called at step `t` with the iterate `x_{t−1}`, normalised, `(batch, horizon, transition)`.
+    ///
+    /// # Errors
+    /// A tensor failure, which aborts the plan.
+    fn observe(
+        &mut self,
+        t: usize,
+        iterate: &candle_core::Tensor,
+    ) -> Result<(), crate::diffusion::DiffusionError>;
+}
+
+/// A step hook that runs an optional inner hook (a safety operation) and shows the result to an
+/// observer.
+pub(crate) struct Observed<'a> {
+    pub inner: Option<&'a mut dyn crate::diffusion::StepHook>,
+    pub observer: &'a mut dyn StepObserver,
+}
+
+impl crate::diffusion::StepHook for Observed<'_> {
+    fn on_step(
+        &mut self,
+        view: &crate::diffusion::StepView<'_>,
+    ) -> Result<Option<candle_core::Tensor>, crate::diffusion::DiffusionError> {
+        let out = match self.inner.as_deref_mut() {
+            Some(h) => h.on_step(view)?,
+            None => None,
+        };
+        self.observer
+            .observe(view.t, out.as_ref().unwrap_or(view.proposal))?;
+        Ok(out)
+    }
 }
