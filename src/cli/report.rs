@@ -161,7 +161,8 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     } else {
         (a.model.clone(), a.hd_high.clone(), a.hd_low.clone())
     };
-    drop(data);
+    // The dataset stays loaded only if the analysis stage (its proxy's training windows) needs it.
+    let data = (a.analysis_episodes > 0).then_some(data);
     let vqvae = if a.from_scratch {
         models.join("vqvae.safetensors")
     } else {
@@ -226,10 +227,13 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
                 &graph,
                 &model,
                 scene,
-                a.analysis_episodes,
-                a.bridge_pairs,
-                a.bridge_samples,
-                a.seed,
+                &stages::AnalysisConfig {
+                    episodes: a.analysis_episodes,
+                    pairs: a.bridge_pairs,
+                    samples: a.bridge_samples,
+                    seed: a.seed,
+                },
+                data.as_ref(),
             )?)
         })?)
     } else {

@@ -591,6 +591,35 @@ const BRIDGES_CLAIM: &str = "Appendix, Empirical Support: adjacent-segment resid
 
 /// Rupture dominance: holds when, for SafeDiffuser-RoS, every episode with a constraint-active
 /// state has one where the force exceeds the score.
+/// The normal-direction proxy's numbers for the rupture claim, when measured.
+fn proxy_numbers(rupture: &[(String, crate::analysis::RuptureSummary)]) -> String {
+    let parts: Vec<String> = rupture
+        .iter()
+        .filter_map(|(m, s)| {
+            let p = s.proxy?;
+            let l = p.low_noise;
+            Some(format!(
+                "{m}: n̂ᵀ(f + ŝ) > 0 at {:.1} % of {} low-noise active states (t < {}), median \
+                 n̂ᵀf/(−n̂ᵀŝ) {}",
+                100.0 * l.net_outward,
+                l.states,
+                p.low_noise_below,
+                l.median_normal_ratio
+                    .map_or("none".to_string(), |v| format!("{v:.3}"))
+            ))
+        })
+        .collect();
+    if parts.is_empty() {
+        String::new()
+    } else {
+        format!(
+            ". Corrected condition, nearest-training-window estimate of the normal (an \
+             estimate, not a measurement): {}",
+            parts.join("; ")
+        )
+    }
+}
+
 fn rupture_claim(r: &Results) -> Claim {
     let source = "g2sd analyze rupture; g2sd reproduce (analysis stage); tests/analysis.rs \
                   (known-ratio control)"
@@ -638,8 +667,10 @@ fn rupture_claim(r: &Results) -> Claim {
         statement,
         numbers: format!(
             "{numbers} (scene {}, model step {}; the paper's 78.7× and 4000× are magnitudes of \
-             its own model, reported beside ours)",
-            a.scene, a.model_step
+             its own model, reported beside ours){}",
+            a.scene,
+            a.model_step,
+            proxy_numbers(&a.rupture)
         ),
         source,
     }

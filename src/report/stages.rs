@@ -688,9 +688,23 @@ pub fn planner_stage(
     })
 }
 
+/// Sizes of the analysis stage.
+#[derive(Debug, Clone, Copy)]
+pub struct AnalysisConfig {
+    /// Evaluation episodes for the rupture measurement.
+    pub episodes: usize,
+    /// Pairs of consecutive segments for the bridge diagnostics.
+    pub pairs: usize,
+    /// Samples of each segment.
+    pub samples: usize,
+    /// Seed of the episodes, the bank and the segments.
+    pub seed: u64,
+}
+
 /// The empirical checks on the planner: rupture dominance of Truncated, CG and SafeDiffuser-RoS
-/// on `episodes` evaluation episodes of `scene`, and the bridge diagnostics of `pairs` pairs of
-/// consecutive G2SD segments (`samples` each, `N = 32`, 199 bootstrap sets).
+/// on `episodes` evaluation episodes of `scene` (with the normal-direction proxy over 4096
+/// training windows of 8 states of `data`, when given), and the bridge diagnostics of `pairs`
+/// pairs of consecutive G2SD segments (`samples` each, `N = 32`, 199 bootstrap sets).
 ///
 /// # Errors
 /// [`ReportError::Stage`] when the model cannot be loaded or sampling fails.
@@ -698,24 +712,48 @@ pub fn analysis_stage(
     graph: &LatentGraph,
     model: &Path,
     scene: &Scene,
-    episodes: usize,
-    pairs: usize,
-    samples: usize,
-    seed: u64,
+    config: &AnalysisConfig,
+    data: Option<&crate::dataset::Dataset>,
 ) -> Result<super::results::AnalysisSection, ReportError> {
-    use crate::analysis::{bridge_report, measure_rupture, sample_segment_pairs};
+    let &AnalysisConfig {
+        episodes,
+        pairs,
+        samples,
+        seed,
+    } = config;
+    use crate::analysis::{
+        NormalProxy, WindowBank, bridge_report, measure_rupture, sample_segment_pairs,
+    };
     use crate::diffusion::DiffusionModel;
     use crate::planners::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
     let err = stage_err("analysis");
     let load = || DiffusionModel::load(model).map_err(|e| err(e.to_string()));
     let set = crate::eval::make_episodes(scene, episodes, seed);
+    let proxy = match data {
+        Some(data) => {
+            let m = load()?;
+            let schedule = m.schedule().map_err(|e| err(e.to_string()))?;
+            let mut rng = ChaCha8Rng::seed_from_u64(seed);
+            let bank = WindowBank::sample(
+                data,
+                m.normalizer,
+                crate::diffusion::Split::Train,
+                8,
+                4096,
+                &mut rng,
+            )
+            .map_err(|e| err(e.to_string()))?;
+            Some(NormalProxy::new(bank, schedule.alphas_cumprod_prev()))
+        }
+        None => None,
+    };
     let mut rupture = Vec::new();
     for name in ["truncated", "cg", "safediffuser"] {
         let method = SafetyMethod::from_name(name).expect("known method");
         let mut planner = DiffuserPlanner::new(load()?, scene, method, DIFFUSER_HORIZON)
             .map_err(|e| err(e.to_string()))?;
         let (_, summary) =
-            measure_rupture(&mut planner, &set, None).map_err(|e| err(e.to_string()))?;
+            measure_rupture(&mut planner, &set, proxy.as_ref()).map_err(|e| err(e.to_string()))?;
         rupture.push((name.to_string(), summary));
     }
     let diffusion = load()?;
