@@ -142,6 +142,11 @@ impl WindowBank {
     }
 }
 
+/// `√ᾱ` of every step, the scale of the data in an iterate at that noise level.
+pub(crate) fn sqrt_each(alpha_bars: &[f32]) -> Vec<f64> {
+    alpha_bars.iter().map(|&a| f64::from(a).sqrt()).collect()
+}
+
 /// Distances of a planner's intermediate iterates to the data, at chosen denoising steps: every
 /// non-overlapping window of `L` states of every batch item of the iterate `x_{t−1}` (after the
 /// safety operation), against the bank scaled by `√ᾱ_{t−1}` (the noiseless part of an iterate at
@@ -169,10 +174,7 @@ impl<'a> IterateDistances<'a> {
     ) -> Self {
         Self {
             bank,
-            sqrt_alpha_bar_prev: alphas_cumprod_prev
-                .iter()
-                .map(|&a| f64::from(a).sqrt())
-                .collect(),
+            sqrt_alpha_bar_prev: sqrt_each(alphas_cumprod_prev),
             steps: steps.to_vec(),
             action_dim,
             distances: std::collections::BTreeMap::new(),

@@ -73,11 +73,31 @@ impl NormalProxy {
     pub fn new(bank: crate::analysis::WindowBank, alphas_cumprod_prev: &[f32]) -> Self {
         Self {
             bank,
-            sqrt_alpha_bar_prev: alphas_cumprod_prev
-                .iter()
-                .map(|&a| f64::from(a).sqrt())
-                .collect(),
+            sqrt_alpha_bar_prev: crate::analysis::manifold::sqrt_each(alphas_cumprod_prev),
         }
+    }
+
+    /// A proxy over `count` training windows of `len` states of `data`, normalised and scaled
+    /// for `model`.
+    ///
+    /// # Errors
+    /// A dataset without training windows of that length, or a bad schedule.
+    pub fn from_data<R: rand::Rng + ?Sized>(
+        data: &crate::dataset::Dataset,
+        model: &crate::diffusion::DiffusionModel,
+        len: usize,
+        count: usize,
+        rng: &mut R,
+    ) -> Result<Self, DiffusionError> {
+        let bank = crate::analysis::WindowBank::sample(
+            data,
+            model.normalizer,
+            crate::diffusion::Split::Train,
+            len,
+            count,
+            rng,
+        )?;
+        Ok(Self::new(bank, model.schedule()?.alphas_cumprod_prev()))
     }
 
     /// The normal components for the waypoint at `row` of a trajectory whose normalised

@@ -471,20 +471,16 @@ fn rupture(a: RuptureArgs) -> anyhow::Result<ExitCode> {
         );
         None
     } else {
-        use g2sd::analysis::{NormalProxy, WindowBank};
         let data = g2sd::dataset::Dataset::load(&a.dataset)?;
         let model = DiffusionModel::load(&a.model)?;
         let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
-        let bank = WindowBank::sample(
+        Some(g2sd::analysis::NormalProxy::from_data(
             &data,
-            model.normalizer,
-            g2sd::diffusion::Split::Train,
+            &model,
             a.proxy_window,
             a.proxy_bank,
             &mut rng,
-        )?;
-        let planner = DiffuserPlanner::new(model, &scene, SafetyMethod::None, a.horizon)?;
-        Some(NormalProxy::new(bank, planner.alphas_cumprod_prev()))
+        )?)
     };
     let mut methods = Vec::new();
     for name in a

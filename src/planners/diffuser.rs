@@ -243,11 +243,6 @@ impl DiffuserPlanner {
         self.sampler.schedule.n_steps()
     }
 
-    /// The schedule's `ᾱ_{t−1}` for every step (for a [`NormalProxy`]).
-    pub fn alphas_cumprod_prev(&self) -> &[f32] {
-        self.sampler.schedule.alphas_cumprod_prev()
-    }
-
     /// Plans like [`Planner::plan`] (the same plan for the same generator) and also records, at
     /// every constraint-active state, the force of the safety operation against the learned score
     /// ([`crate::analysis::rupture`]), with the normal-direction proxy when one is given. Plain
@@ -289,19 +284,7 @@ impl Planner for DiffuserPlanner {
         query: &Query,
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Plan, PlanError> {
-        if let Some(f) = self.filter.as_mut() {
-            f.reset();
-        }
-        let hook = self.filter.as_mut().map(|f| &mut **f as &mut dyn StepHook);
-        let parts = Parts {
-            model: &self.model,
-            network: &self.network,
-            sampler: &self.sampler,
-            horizon: self.horizon,
-        };
-        let mut plan = parts.plan(query, rng, hook)?;
-        plan.safety = self.filter.as_ref().map(|f| f.stats());
-        Ok(plan)
+        self.plan_with(query, rng, None)
     }
 
     fn plan_observed(
@@ -310,21 +293,36 @@ impl Planner for DiffuserPlanner {
         rng: &mut rand_chacha::ChaCha8Rng,
         observer: &mut dyn super::StepObserver,
     ) -> Result<(Plan, bool), PlanError> {
+        Ok((self.plan_with(query, rng, Some(observer))?, true))
+    }
+}
+
+impl DiffuserPlanner {
+    /// One plan with the safety filter at every step, shown to `observer` when given.
+    fn plan_with(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        observer: Option<&mut dyn super::StepObserver>,
+    ) -> Result<Plan, PlanError> {
         if let Some(f) = self.filter.as_mut() {
             f.reset();
         }
-        let mut hook = super::Observed {
-            inner: self.filter.as_mut().map(|f| &mut **f as &mut dyn StepHook),
-            observer,
-        };
         let parts = Parts {
             model: &self.model,
             network: &self.network,
             sampler: &self.sampler,
             horizon: self.horizon,
         };
-        let mut plan = parts.plan(query, rng, Some(&mut hook))?;
+        let inner = self.filter.as_mut().map(|f| &mut **f as &mut dyn StepHook);
+        let mut plan = match observer {
+            Some(observer) => {
+                let mut hook = super::Observed { inner, observer };
+                parts.plan(query, rng, Some(&mut hook))?
+            }
+            None => parts.plan(query, rng, inner)?,
+        };
         plan.safety = self.filter.as_ref().map(|f| f.stats());
-        Ok((plan, true))
+        Ok(plan)
     }
 }

@@ -721,30 +721,23 @@ pub fn analysis_stage(
         samples,
         seed,
     } = config;
-    use crate::analysis::{
-        NormalProxy, WindowBank, bridge_report, measure_rupture, sample_segment_pairs,
-    };
+    use crate::analysis::{NormalProxy, bridge_report, measure_rupture, sample_segment_pairs};
     use crate::diffusion::DiffusionModel;
     use crate::planners::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
     let err = stage_err("analysis");
     let load = || DiffusionModel::load(model).map_err(|e| err(e.to_string()));
     let set = crate::eval::make_episodes(scene, episodes, seed);
     let proxy = match data {
-        Some(data) => {
-            let m = load()?;
-            let schedule = m.schedule().map_err(|e| err(e.to_string()))?;
-            let mut rng = ChaCha8Rng::seed_from_u64(seed);
-            let bank = WindowBank::sample(
+        Some(data) => Some(
+            NormalProxy::from_data(
                 data,
-                m.normalizer,
-                crate::diffusion::Split::Train,
+                &load()?,
                 8,
                 4096,
-                &mut rng,
+                &mut ChaCha8Rng::seed_from_u64(seed),
             )
-            .map_err(|e| err(e.to_string()))?;
-            Some(NormalProxy::new(bank, schedule.alphas_cumprod_prev()))
-        }
+            .map_err(|e| err(e.to_string()))?,
+        ),
         None => None,
     };
     let mut rupture = Vec::new();
