@@ -20,6 +20,7 @@ fn plan_of(states: Vec<[f64; 4]>) -> Plan {
         route: None,
         timings: PhaseTimings::default(),
         safety: None,
+        grounding: g2sd::planners::AnchorGrounding::None,
     }
 }
 

@@ -266,15 +266,7 @@ fn plan_certificates_are_checked_claim_by_claim() {
         .unwrap();
     let safe = SafeGraph::new(&graph, &scene, PruneConfig::default()).unwrap();
     let route = RouteCertificate::issue(&safe, plan.route.as_ref().unwrap(), start, goal);
-    let cert = PlanCertificate::issue(
-        "g2sd",
-        &scene,
-        &query.start,
-        goal,
-        &plan,
-        Some(route),
-        AnchorGrounding::Prototype,
-    );
+    let cert = PlanCertificate::issue("g2sd", &scene, &query.start, goal, &plan, Some(route));
     assert!(
         cert.anchors.len() > 2,
         "a routed plan with interior anchors"
@@ -368,15 +360,8 @@ fn plan_certificates_are_checked_claim_by_claim() {
     flat.anchors = vec![plan.anchors[0], *plan.anchors.last().unwrap()];
     flat.segment_starts = vec![0];
     flat.route = None;
-    let single = PlanCertificate::issue(
-        "diffuser",
-        &scene,
-        &query.start,
-        goal,
-        &flat,
-        None,
-        AnchorGrounding::None,
-    );
+    flat.grounding = AnchorGrounding::None;
+    let single = PlanCertificate::issue("diffuser", &scene, &query.start, goal, &flat, None);
     let v = check_plan(&single, None, &scene);
     assert!(v.valid, "{v:?}");
     let mut bad = single.clone();

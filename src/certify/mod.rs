@@ -25,10 +25,9 @@
 mod checker;
 mod plan;
 
+pub use crate::planners::AnchorGrounding;
 pub use checker::{Verdict, check_route};
-pub use plan::{
-    AnchorGrounding, ENDPOINT_TOL, PLAN_CERTIFICATE_FORMAT, PlanCertificate, check_plan,
-};
+pub use plan::{ENDPOINT_TOL, PLAN_CERTIFICATE_FORMAT, PlanCertificate, check_plan};
 
 use serde::{Deserialize, Serialize};
 

@@ -27,7 +27,7 @@ use crate::env::layout::{CELL_CENTRE_OFFSET, Cell, WALL_HALF_SIZE};
 use crate::env::physics::BALL_RADIUS;
 use crate::env::{Scene, State};
 use crate::graph::LatentGraph;
-use crate::planners::Plan;
+use crate::planners::{AnchorGrounding, Plan};
 
 /// Value of the `format` field of a plan certificate.
 pub const PLAN_CERTIFICATE_FORMAT: &str = "g2sd-plan-certificate/1";
@@ -37,21 +37,6 @@ pub const PLAN_CERTIFICATE_FORMAT: &str = "g2sd-plan-certificate/1";
 /// 7 units mapped onto [−1, 1] and velocities about 10, so the round trip moves a value by at
 /// most a few `f32` ulps of 3.5–5 units (≈ 1e-6); 1e-5 leaves room for that and nothing else.
 pub const ENDPOINT_TOL: f64 = 1e-5;
-
-/// How interior anchors were chosen.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum AnchorGrounding {
-    /// No interior anchors (a plan pinned at its start and goal only).
-    None,
-    /// Decoded prototypes of the route nodes.
-    Prototype,
-    /// Member means of the route nodes.
-    MemberMean,
-    /// Drawn by a higher-level model (Hierarchical Diffuser's subgoals): the checker verifies
-    /// that the segments are pinned to them, not where they came from.
-    Sampled,
-}
 
 /// A plan certificate.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -92,7 +77,7 @@ pub struct PlanCertificate {
 
 impl PlanCertificate {
     /// Issues the certificate of `plan` for the query `start → goal` on `scene`, with the
-    /// route certificate of graph planners.
+    /// route certificate of graph planners; the anchors' grounding is the plan's own.
     pub fn issue(
         method: &str,
         scene: &Scene,
@@ -100,7 +85,6 @@ impl PlanCertificate {
         goal: [f64; 2],
         plan: &Plan,
         route: Option<RouteCertificate>,
-        grounding: AnchorGrounding,
     ) -> Self {
         let margins: Vec<f64> = plan
             .states
@@ -115,7 +99,7 @@ impl PlanCertificate {
             start: start.to_array(),
             goal,
             route,
-            grounding,
+            grounding: plan.grounding,
             anchors: plan.anchors.clone(),
             segment_starts: plan.segment_starts.clone(),
             states: plan.states.clone(),

@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use g2sd::certify::{AnchorGrounding, PlanCertificate, RouteCertificate};
+use g2sd::certify::{PlanCertificate, RouteCertificate};
 use g2sd::diffusion::DiffusionModel;
 use g2sd::env::render::{GraphOverlay, RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
@@ -290,21 +290,7 @@ pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
             }
             None => None,
         };
-        let grounding = match (a.method.as_str(), a.models.grounding.as_str()) {
-            ("g2sd", "member-mean") => AnchorGrounding::MemberMean,
-            ("g2sd", _) => AnchorGrounding::Prototype,
-            ("hd", _) => AnchorGrounding::Sampled,
-            _ => AnchorGrounding::None,
-        };
-        let cert = PlanCertificate::issue(
-            &a.method,
-            &scene,
-            &query.start,
-            a.goal,
-            &plan,
-            route,
-            grounding,
-        );
+        let cert = PlanCertificate::issue(&a.method, &scene, &query.start, a.goal, &plan, route);
         write_atomic(path, serde_json::to_string_pretty(&cert)?.as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
         eprintln!("wrote {}", path.display());

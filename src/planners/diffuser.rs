@@ -225,6 +225,7 @@ impl Parts<'_> {
             states,
             segment_starts: vec![0],
             anchors: vec![s, goal],
+            grounding: super::AnchorGrounding::None,
             route: None,
             timings: PhaseTimings {
                 routing: 0.0,

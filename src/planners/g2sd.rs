@@ -202,6 +202,10 @@ impl G2sdPlanner {
             states,
             segment_starts,
             anchors,
+            grounding: match self.config.grounding {
+                Grounding::Prototype => super::AnchorGrounding::Prototype,
+                Grounding::MemberMean => super::AnchorGrounding::MemberMean,
+            },
             route: Some(route),
             timings: PhaseTimings {
                 routing,

@@ -141,6 +141,7 @@ impl Planner for HierarchicalPlanner {
             states,
             segment_starts,
             anchors,
+            grounding: super::AnchorGrounding::Sampled,
             route: None,
             timings: PhaseTimings {
                 routing,

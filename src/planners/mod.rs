@@ -66,6 +66,23 @@ pub struct Plan {
     pub timings: PhaseTimings,
     /// Counts of the per-step safety operation, for planners that have one.
     pub safety: Option<SafetyStats>,
+    /// How the interior anchors were chosen.
+    pub grounding: AnchorGrounding,
+}
+
+/// How a plan's interior anchors were chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AnchorGrounding {
+    /// No interior anchors (a plan pinned at its start and goal only).
+    None,
+    /// Decoded prototypes of the route nodes.
+    Prototype,
+    /// Member means of the route nodes.
+    MemberMean,
+    /// Drawn by a higher-level model (Hierarchical Diffuser's subgoals): the checker verifies
+    /// that the segments are pinned to them, not where they came from.
+    Sampled,
 }
 
 /// Joins a `(segments, N, 6)` batch of normalised segments whose ends coincide into one plan of
