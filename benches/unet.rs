@@ -1,5 +1,6 @@
 //! Denoiser benchmark: one training step (forward, backward, Adam, EMA) of the shipped network
-//! shape (dim 32, mults (1, 2, 4), transition 6) at horizon 32 and batch 256; a full 256-step
+//! shape (dim 32, mults (1, 2, 4), transition 6) at horizon 32 and batch 256, as one batch and as
+//! two data-parallel micro-batches of 128; a full 256-step
 //! reverse sampling run at batch 8; one Diffuser chain (H = 384, batch 1) and G2SD's bridge
 //! batches (M = 1, 2, 4, 7 segments of N = 32) on the shipped and the paper's (1, 4, 8) network,
 //! on as many threads as `RAYON_NUM_THREADS` allows. `benches/pytorch_diffuser.py` times the same
@@ -35,25 +36,27 @@ fn windows(batch: usize, rng: &mut ChaCha8Rng) -> Tensor {
     Tensor::from_vec(data, (batch, HORIZON, TRANSITION), &Device::Cpu).expect("windows")
 }
 
-fn train_step_ms(cfg: &UnetConfig, runs: usize) -> f64 {
+/// One training step on 256 windows, given as `micro` equal micro-batches (data parallel over
+/// the pool's threads when `micro > 1`).
+fn train_step_ms(cfg: &UnetConfig, micro: usize, runs: usize) -> f64 {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let schedule = Schedule::cosine(256).expect("schedule");
     let mut trainer =
         Trainer::new(cfg, schedule, TrainConfig::default(), &mut rng).expect("trainer");
-    let x0 = windows(256, &mut rng);
-    let batch = Batch::new(
-        x0.clone(),
-        Conditions::endpoints(&x0, ACTION_DIM).expect("conditions"),
-    );
-    trainer
-        .step(std::slice::from_ref(&batch), &mut rng)
-        .expect("warm-up step");
+    let batches: Vec<Batch> = (0..micro)
+        .map(|_| {
+            let x0 = windows(256 / micro, &mut rng);
+            Batch::new(
+                x0.clone(),
+                Conditions::endpoints(&x0, ACTION_DIM).expect("conditions"),
+            )
+        })
+        .collect();
+    trainer.step(&batches, &mut rng).expect("warm-up step");
     let times = (0..runs)
         .map(|_| {
             let start = Instant::now();
-            trainer
-                .step(std::slice::from_ref(&batch), &mut rng)
-                .expect("step");
+            trainer.step(&batches, &mut rng).expect("step");
             start.elapsed().as_secs_f64() * 1e3
         })
         .collect();
@@ -112,6 +115,12 @@ fn seeded_network(cfg: &UnetConfig, seed: u64) -> TemporalUnet {
 }
 
 fn main() {
+    // As the CLI does: candle's own elementwise pool off unless asked for (it serialises
+    // concurrent callers, such as data-parallel micro-batches).
+    if std::env::var_os("CANDLE_NUM_THREADS").is_none() {
+        // SAFETY: no other thread exists yet, so nothing reads the environment concurrently.
+        unsafe { std::env::set_var("CANDLE_NUM_THREADS", "1") };
+    }
     // As the CLI does: run on a worker of rayon's pool, so that the kernels' parallel loops do
     // not each wake the pool from outside it.
     rayon::scope(|_| bench());
@@ -141,8 +150,13 @@ fn bench() {
     println!("threads {threads}");
     let sample_runs = runs.div_ceil(2).max(1);
     if want("train") {
-        let train = train_step_ms(&cfg, runs);
+        let train = train_step_ms(&cfg, 1, runs);
         println!("train: batch 256, horizon {HORIZON}, shipped network: median {train:.1} ms");
+        let train2 = train_step_ms(&cfg, 2, runs);
+        println!(
+            "train: batch 256 as 2 data-parallel micro-batches of 128, horizon {HORIZON}, \
+             shipped network: median {train2:.1} ms"
+        );
     }
     if want("sample") {
         let sample = sample_ms(&cfg, sample_runs);

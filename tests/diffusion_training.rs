@@ -389,20 +389,33 @@ fn cli_resume_continues_bit_identically() {
 #[test]
 fn training_gives_the_same_bits_on_any_thread_count() {
     // 60 smoke steps inside rayon pools of 1 and 3 threads: the kernels split work without
-    // changing any reduction order, and every draw comes from the step's own generator.
+    // changing any reduction order, and every draw comes from the step's own generator. With two
+    // micro-batches the multi-thread pools run them in parallel (data parallelism, kernels
+    // serial inside each) and the one-thread pool one after the other: the same bits again.
     let d = data();
-    let train = |threads: usize| {
+    let train = |threads: usize, micro_batches: usize| {
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
             .unwrap()
             .install(|| {
-                let mut run = TrainingRun::new(d, smoke(60)).unwrap();
+                let preset = DiffusionPreset {
+                    micro_batches,
+                    ..smoke(60)
+                };
+                let mut run = TrainingRun::new(d, preset).unwrap();
                 while run.steps() < 60 {
                     run.step().unwrap();
                 }
                 model_bits(&run.model().unwrap())
             })
     };
-    assert_eq!(train(1), train(3));
+    let whole = train(1, 1);
+    assert_eq!(whole, train(3, 1));
+    let split = train(1, 2);
+    assert_eq!(split, train(3, 2));
+    assert_eq!(split, train(2, 2));
+    // Control: a split batch draws its noise per part and sums its gradients in another order,
+    // so it trains to other bits; the comparisons above are not between identical programs.
+    assert_ne!(whole, split);
 }

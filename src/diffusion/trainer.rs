@@ -15,6 +15,7 @@
 
 use candle_core::{Device, Tensor};
 use rand::Rng;
+use rayon::prelude::*;
 
 use super::sampler::gaussian;
 use super::{Adam, Conditions, Denoiser, DiffusionError, Ema, Prediction, Schedule};
@@ -93,6 +94,39 @@ fn per_item(coef: &[f32], t: &[usize]) -> Result<Tensor, DiffusionError> {
     Ok(Tensor::from_vec(data, (t.len(), 1, 1), &Device::Cpu)?)
 }
 
+/// The random draws of one batch's loss: a step index per item and the noise.
+struct Draws {
+    t: Vec<usize>,
+    noise: Tensor,
+}
+
+impl Draws {
+    /// `t ~ U{0, …, T−1}` per item, then `ε ~ N(0, I)`, in that order from `rng`.
+    fn new<R: Rng + ?Sized>(
+        schedule: &Schedule,
+        dims: (usize, usize, usize),
+        rng: &mut R,
+    ) -> Result<Self, DiffusionError> {
+        let t: Vec<usize> = (0..dims.0)
+            .map(|_| rng.random_range(0..schedule.n_steps()))
+            .collect();
+        let noise = gaussian(rng, dims)?;
+        Ok(Self { t, noise })
+    }
+}
+
+/// Checks that a batch's windows and conditions agree; returns the batch dimensions.
+fn batch_dims(batch: &Batch) -> Result<(usize, usize, usize), DiffusionError> {
+    let dims = batch.conditions.dims();
+    if batch.x0.dims() != [dims.0, dims.1, dims.2] {
+        return Err(DiffusionError::Shape(format!(
+            "windows {:?} do not match conditions for {dims:?}",
+            batch.x0.dims()
+        )));
+    }
+    Ok(dims)
+}
+
 /// Diffuser's denoising loss on one batch (see the module docs); a scalar tensor that records the
 /// autograd graph of a trainable `model`.
 ///
@@ -105,26 +139,30 @@ pub fn diffusion_loss<R: Rng + ?Sized>(
     batch: &Batch,
     rng: &mut R,
 ) -> Result<Tensor, DiffusionError> {
-    let dims = batch.conditions.dims();
-    if batch.x0.dims() != [dims.0, dims.1, dims.2] {
-        return Err(DiffusionError::Shape(format!(
-            "windows {:?} do not match conditions for {dims:?}",
-            batch.x0.dims()
-        )));
-    }
-    let t: Vec<usize> = (0..dims.0)
-        .map(|_| rng.random_range(0..schedule.n_steps()))
-        .collect();
-    let noise = gaussian(rng, dims)?;
+    let draws = Draws::new(schedule, batch_dims(batch)?, rng)?;
+    loss_with(model, schedule, prediction, batch, &draws)
+}
+
+/// The loss of [`diffusion_loss`] for given draws.
+fn loss_with(
+    model: &dyn Denoiser,
+    schedule: &Schedule,
+    prediction: Prediction,
+    batch: &Batch,
+    draws: &Draws,
+) -> Result<Tensor, DiffusionError> {
+    let t = &draws.t;
     let signal = batch
         .x0
-        .broadcast_mul(&per_item(schedule.sqrt_alphas_cumprod(), &t)?)?;
-    let spread = noise.broadcast_mul(&per_item(schedule.sqrt_one_minus_alphas_cumprod(), &t)?)?;
+        .broadcast_mul(&per_item(schedule.sqrt_alphas_cumprod(), t)?)?;
+    let spread = draws
+        .noise
+        .broadcast_mul(&per_item(schedule.sqrt_one_minus_alphas_cumprod(), t)?)?;
     let x_t = batch.conditions.inpaint(&(signal + spread)?)?;
-    let output = batch.conditions.inpaint(&model.predict(&x_t, &t)?)?;
+    let output = batch.conditions.inpaint(&model.predict(&x_t, t)?)?;
     let target = match prediction {
         Prediction::Sample => &batch.x0,
-        Prediction::Noise => &noise,
+        Prediction::Noise => &draws.noise,
     };
     let sq = (output - target)?.sqr()?;
     Ok(match &batch.weights {
@@ -245,6 +283,15 @@ impl Trainer {
     /// One optimiser step over the micro-batches (their gradients are averaged); returns the mean
     /// loss.
     ///
+    /// The micro-batches' noise is drawn first, in micro-batch order, from `rng`. Their forward
+    /// and backward passes then run in parallel on the current rayon pool, each on one thread
+    /// (data parallelism: the kernels inside run serially), and their gradients are added in
+    /// micro-batch order. The result is therefore the same, bit for bit, on any number of
+    /// threads, and equal to running the micro-batches one after another. Programs that call
+    /// this with several threads should set `CANDLE_NUM_THREADS=1` (the `g2sd` binary does):
+    /// candle's own elementwise thread pool takes one caller at a time and would serialise the
+    /// micro-batches.
+    ///
     /// # Errors
     /// [`DiffusionError::Shape`] for no micro-batch or mismatched shapes; errors of the network.
     pub fn step<R: Rng + ?Sized>(
@@ -257,27 +304,55 @@ impl Trainer {
                 "a training step needs at least one micro-batch".into(),
             ));
         }
+        let draws = micro_batches
+            .iter()
+            .map(|b| Draws::new(&self.schedule, batch_dims(b)?, rng))
+            .collect::<Result<Vec<_>, _>>()?;
         let scale = 1.0 / micro_batches.len() as f64;
         let vars = self.params.vars();
+        let pass =
+            |(batch, draws): (&Batch, &Draws)| -> Result<(f32, Vec<Vec<f32>>), DiffusionError> {
+                let loss = loss_with(
+                    &self.model,
+                    &self.schedule,
+                    self.config.prediction,
+                    batch,
+                    draws,
+                )?
+                .affine(scale, 0.0)?;
+                let value = loss.to_scalar::<f32>()?;
+                let store = loss.backward()?;
+                let grads = vars
+                    .iter()
+                    .map(|var| match store.get(var.as_tensor()) {
+                        Some(g) => Ok(g.flatten_all()?.to_vec1::<f32>()?),
+                        None => Ok(Vec::new()),
+                    })
+                    .collect::<Result<Vec<_>, DiffusionError>>()?;
+                Ok((value, grads))
+            };
+        let passes: Vec<(f32, Vec<Vec<f32>>)> =
+            if micro_batches.len() > 1 && rayon::current_num_threads() > 1 {
+                micro_batches
+                    .par_iter()
+                    .zip(draws.par_iter())
+                    .with_max_len(1)
+                    .map(|item| crate::nn::serial_kernels(|| pass(item)))
+                    .collect::<Result<_, _>>()?
+            } else {
+                micro_batches
+                    .iter()
+                    .zip(&draws)
+                    .map(pass)
+                    .collect::<Result<_, _>>()?
+            };
         let mut grads: Vec<Vec<f32>> = vars.iter().map(|v| vec![0.0; v.elem_count()]).collect();
         let mut total = 0f64;
-        for batch in micro_batches {
-            let loss = diffusion_loss(
-                &self.model,
-                &self.schedule,
-                self.config.prediction,
-                batch,
-                rng,
-            )?
-            .affine(scale, 0.0)?;
-            total += f64::from(loss.to_scalar::<f32>()?);
-            let store = loss.backward()?;
-            for (acc, var) in grads.iter_mut().zip(vars) {
-                if let Some(g) = store.get(var.as_tensor()) {
-                    let g: Vec<f32> = g.flatten_all()?.to_vec1()?;
-                    for (a, b) in acc.iter_mut().zip(g) {
-                        *a += b;
-                    }
+        for (value, pass_grads) in passes {
+            total += f64::from(value);
+            for (acc, g) in grads.iter_mut().zip(pass_grads) {
+                for (a, b) in acc.iter_mut().zip(g) {
+                    *a += b;
                 }
             }
         }

@@ -3,8 +3,10 @@
 //! group, zero padding) on the transposed activation layout.
 //!
 //! Forward: the patch matrix of `x` (im2col) times the weight viewed as a `(in·k, out)` matrix, one
-//! gemm call. Backward: `∂w = ∂yᵀ · patches`, `∂patches = ∂y · w` folded back onto the signal
+//! gemm call. Backward: `∂w = ∂yᵀ · patches` (the forward pass's patch matrix, kept), `∂patches = ∂y · w` folded back onto the signal
 //! (col2im), `∂bias = Σ ∂y`. A 1×1 convolution skips the patch matrix.
+
+use std::sync::OnceLock;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 
@@ -18,6 +20,10 @@ use super::cpu::{
 struct Conv1d {
     patches: Patches,
     out_channels: usize,
+    /// The forward pass's patch matrix, kept for the weight gradient so that the backward pass
+    /// does not build it again. candle keeps the op (and so this matrix) only while a gradient
+    /// may be asked for: with no tracked input it is dropped right after the forward pass.
+    saved: OnceLock<Vec<f32>>,
 }
 
 impl Conv1d {
@@ -33,23 +39,29 @@ impl Conv1d {
         let p = &self.patches;
         let mut y = vec![0f32; self.rows() * self.out_channels];
         fill_rows(&mut y, b);
-        let cols;
-        let lhs = if p.is_identity() {
-            x
+        if p.is_identity() {
+            self.product(&mut y, x, w)?;
         } else {
-            cols = p.gather(x);
-            &cols
-        };
+            let cols = p.gather(x);
+            self.product(&mut y, &cols, w)?;
+            // Only the first forward pass of an op runs, so the slot is always empty here.
+            let _ = self.saved.set(cols);
+        }
+        Ok(y)
+    }
+
+    /// `y += patches · wᵀ`, the weight viewed as an `(out, in·k)` matrix.
+    fn product(&self, y: &mut [f32], patches: &[f32], w: &[f32]) -> Result<()> {
+        let width = self.patches.width();
         matmul(
             self.rows(),
             self.out_channels,
-            p.width(),
-            &mut y,
+            width,
+            y,
             true,
-            MatRef::row_major(lhs, p.width()),
-            MatRef::transposed(w, p.width()),
-        )?;
-        Ok(y)
+            MatRef::row_major(patches, width),
+            MatRef::transposed(w, width),
+        )
     }
 }
 
@@ -88,12 +100,14 @@ impl CustomOp3 for Conv1d {
         with_slice(grad, |dy| {
             with_slice(x, |xs| {
                 with_slice(w, |ws| {
-                    let cols;
+                    let regathered;
                     let patches = if p.is_identity() {
                         xs
+                    } else if let Some(saved) = self.saved.get() {
+                        saved.as_slice()
                     } else {
-                        cols = p.gather(xs);
-                        &cols
+                        regathered = p.gather(xs);
+                        &regathered
                     };
                     let mut dw = vec![0f32; outc * width];
                     matmul(
@@ -176,6 +190,7 @@ pub fn conv1d(
             padding,
         },
         out_channels: cout,
+        saved: OnceLock::new(),
     };
     Ok(x.contiguous()?
         .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?)

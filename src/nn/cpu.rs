@@ -4,6 +4,8 @@
 
 use candle_core::{CpuStorage, Layout, Result, Storage, Tensor, bail};
 use rayon::prelude::*;
+use std::cell::Cell;
+use std::mem::MaybeUninit;
 
 /// The contiguous `f32` data of a custom op's input.
 pub(crate) fn storage_slice<'a>(storage: &'a CpuStorage, layout: &Layout) -> Result<&'a [f32]> {
@@ -64,9 +66,17 @@ impl Patches {
             .filter(|&j| j < self.len_in)
     }
 
+    /// The first signal position of patch row `l` when all its taps lie inside the signal, so
+    /// that the row reads the contiguous block of `kernel` signal positions starting there.
+    fn interior(&self, l: usize) -> Option<usize> {
+        (l * self.stride)
+            .checked_sub(self.padding)
+            .filter(|&j| j + self.kernel <= self.len_in)
+    }
+
     /// im2col: builds the patch matrix of `x`.
     pub fn gather(&self, x: &[f32]) -> Vec<f32> {
-        let (width, ch, kernel) = (self.width(), self.channels, self.kernel);
+        let (width, ch) = (self.width(), self.channels);
         let n = self.batch * self.len_out * width;
         let mut out: Vec<f32> = Vec::with_capacity(n);
         out.spare_capacity_mut()[..n]
@@ -75,31 +85,84 @@ impl Patches {
             .with_min_len(min_len(self.batch, n))
             .for_each(|(rows, signal)| {
                 for (l, row) in rows.chunks_exact_mut(width).enumerate() {
-                    for k in 0..kernel {
-                        match self.source(l, k) {
-                            Some(j) => {
-                                let src = &signal[j * ch..(j + 1) * ch];
-                                for (c, &v) in src.iter().enumerate() {
-                                    row[c * kernel + k].write(v);
-                                }
-                            }
-                            None => {
-                                for c in 0..ch {
-                                    row[c * kernel + k].write(0.0);
-                                }
-                            }
-                        }
+                    match self.interior(l) {
+                        Some(j) => self.gather_block(row, &signal[j * ch..(j + self.kernel) * ch]),
+                        None => self.gather_edge(l, row, signal),
                     }
                 }
             });
-        // SAFETY: the chunks cover the first `n` slots, and for every row the taps k = 0..kernel
-        // each write the `channels` slots c·kernel + k, so every slot was written.
+        // SAFETY: the chunks cover the first `n` slots, and both row writers write every slot
+        // of their row (see `gather_block` and `gather_edge`).
         unsafe { out.set_len(n) };
         out
     }
 
+    /// One interior patch row: `row[c·kernel + k] = block[k·channels + c]`, the transpose of
+    /// the `(kernel, channels)` block the row reads, written in order. The common kernel sizes
+    /// get unrolled loops; the values are the same either way.
+    fn gather_block(&self, row: &mut [MaybeUninit<f32>], block: &[f32]) {
+        let ch = self.channels;
+        match self.kernel {
+            5 => {
+                for (c, dst) in row.chunks_exact_mut(5).enumerate() {
+                    dst[0].write(block[c]);
+                    dst[1].write(block[ch + c]);
+                    dst[2].write(block[2 * ch + c]);
+                    dst[3].write(block[3 * ch + c]);
+                    dst[4].write(block[4 * ch + c]);
+                }
+            }
+            4 => {
+                for (c, dst) in row.chunks_exact_mut(4).enumerate() {
+                    dst[0].write(block[c]);
+                    dst[1].write(block[ch + c]);
+                    dst[2].write(block[2 * ch + c]);
+                    dst[3].write(block[3 * ch + c]);
+                }
+            }
+            3 => {
+                for (c, dst) in row.chunks_exact_mut(3).enumerate() {
+                    dst[0].write(block[c]);
+                    dst[1].write(block[ch + c]);
+                    dst[2].write(block[2 * ch + c]);
+                }
+            }
+            kernel => {
+                for (c, dst) in row.chunks_exact_mut(kernel).enumerate() {
+                    for (k, d) in dst.iter_mut().enumerate() {
+                        d.write(block[k * ch + c]);
+                    }
+                }
+            }
+        }
+    }
+
+    /// A patch row with at least one tap in the zero padding: tap by tap, zeros where the tap
+    /// falls outside the signal.
+    fn gather_edge(&self, l: usize, row: &mut [MaybeUninit<f32>], signal: &[f32]) {
+        let (ch, kernel) = (self.channels, self.kernel);
+        for k in 0..kernel {
+            match self.source(l, k) {
+                Some(j) => {
+                    let src = &signal[j * ch..(j + 1) * ch];
+                    for (c, &v) in src.iter().enumerate() {
+                        row[c * kernel + k].write(v);
+                    }
+                }
+                None => {
+                    for c in 0..ch {
+                        row[c * kernel + k].write(0.0);
+                    }
+                }
+            }
+        }
+    }
+
     /// col2im, the adjoint of [`Patches::gather`]: adds every patch entry back onto the signal
-    /// position it was read from. Each batch item is summed by one thread, in row order.
+    /// position it was read from. Each batch item is summed by one thread, in row order: every
+    /// signal entry receives its terms in increasing patch-row order (a row reads each signal
+    /// entry at most once), so the interior fast path and the tap-by-tap edge path give the same
+    /// sums, bit for bit.
     pub fn scatter(&self, patches: &[f32]) -> Vec<f32> {
         let (width, ch, kernel) = (self.width(), self.channels, self.kernel);
         let mut out = vec![0f32; self.batch * self.len_in * ch];
@@ -109,6 +172,15 @@ impl Patches {
             .with_min_len(min_len(self.batch, work))
             .for_each(|(signal, rows)| {
                 for (l, row) in rows.chunks_exact(width).enumerate() {
+                    if let Some(j) = self.interior(l) {
+                        let block = &mut signal[j * ch..(j + kernel) * ch];
+                        for (c, src) in row.chunks_exact(kernel).enumerate() {
+                            for (k, &v) in src.iter().enumerate() {
+                                block[k * ch + c] += v;
+                            }
+                        }
+                        continue;
+                    }
                     for k in 0..kernel {
                         let Some(j) = self.source(l, k) else { continue };
                         let dst = &mut signal[j * ch..(j + 1) * ch];
@@ -178,7 +250,7 @@ pub(crate) fn matmul(
         return Ok(());
     }
     let threads = rayon::current_num_threads();
-    let parallelism = if threads > 1 && m * n * k >= PARALLEL_MIN_GEMM {
+    let parallelism = if threads > 1 && !in_serial_scope() && m * n * k >= PARALLEL_MIN_GEMM {
         gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
@@ -226,11 +298,34 @@ const PARALLEL_MIN_GEMM: usize = 1 << 28;
 /// pool or below [`PARALLEL_MIN_WORK`]; one chunk per piece otherwise. The chunks, and so the
 /// results, are the same either way.
 pub(crate) fn min_len(chunks: usize, work: usize) -> usize {
-    if rayon::current_num_threads() > 1 && work >= PARALLEL_MIN_WORK {
+    if rayon::current_num_threads() > 1 && !in_serial_scope() && work >= PARALLEL_MIN_WORK {
         1
     } else {
         chunks.max(1)
     }
+}
+
+thread_local! {
+    static SERIAL: Cell<bool> = const { Cell::new(false) };
+}
+
+fn in_serial_scope() -> bool {
+    SERIAL.with(Cell::get)
+}
+
+/// Runs `f` with every kernel it calls on the calling thread: elementwise loops inline and matrix
+/// products unsplit. For data parallelism, where each thread runs a whole forward and backward
+/// pass, kernel-level splitting would only add synchronisation. Results are unchanged: the
+/// kernels' chunking, and so their arithmetic, does not depend on how they are scheduled.
+pub fn serial_kernels<T>(f: impl FnOnce() -> T) -> T {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.with(|s| s.set(self.0));
+        }
+    }
+    let _restore = Restore(SERIAL.with(|s| s.replace(true)));
+    f()
 }
 
 /// Column sums of a row-major matrix with `cols` columns, accumulated in `f64` in row order.

@@ -35,6 +35,7 @@ pub mod temporal_unet;
 
 pub use conv_transpose1d::conv_transpose1d;
 pub use conv1d::conv1d;
+pub use cpu::serial_kernels;
 pub use group_norm::group_norm;
 pub use mish::{mish, mish_scalar};
 pub use params::{ParamInit, ParamSpec, ParamStore};
