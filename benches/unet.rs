@@ -15,7 +15,7 @@
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
-use g2sd::diffusion::{Batch, Conditions, Sampler, Schedule, TrainConfig, Trainer};
+use g2sd::diffusion::{Batch, Conditions, Sampler, Schedule, Sharded, TrainConfig, Trainer};
 use g2sd::nn::{ParamStore, TemporalUnet, UnetConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -63,7 +63,7 @@ fn train_step_ms(cfg: &UnetConfig, micro: usize, runs: usize) -> f64 {
     median(times)
 }
 
-fn sample_ms(cfg: &UnetConfig, runs: usize) -> f64 {
+fn sample_ms(cfg: &UnetConfig, shards: usize, runs: usize) -> f64 {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
     let schedule = Schedule::cosine(256).expect("schedule");
     let trainer =
@@ -72,11 +72,12 @@ fn sample_ms(cfg: &UnetConfig, runs: usize) -> f64 {
     let x0 = windows(8, &mut rng);
     let conditions = Conditions::endpoints(&x0, ACTION_DIM).expect("conditions");
     let sampler = Sampler::new(schedule);
+    let sharded = Sharded::new(&net, shards);
     let times = (0..runs)
         .map(|_| {
             let start = Instant::now();
             sampler
-                .sample(&net, &conditions, &mut rng, None)
+                .sample(&sharded, &conditions, &mut rng, None)
                 .expect("sample");
             start.elapsed().as_secs_f64() * 1e3
         })
@@ -84,8 +85,10 @@ fn sample_ms(cfg: &UnetConfig, runs: usize) -> f64 {
     median(times)
 }
 
-/// One reverse chain (256 steps) at the given batch and horizon, start and end states pinned.
-fn chain_s(net: &TemporalUnet, batch: usize, horizon: usize, runs: usize) -> f64 {
+/// One reverse chain (256 steps) at the given batch and horizon, start and end states pinned,
+/// the batch cut into `shards` data-parallel parts.
+fn chain_s(net: &TemporalUnet, batch: usize, horizon: usize, shards: usize, runs: usize) -> f64 {
+    let net = Sharded::new(net, shards);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let sampler = Sampler::new(Schedule::cosine(256).expect("schedule"));
     let data: Vec<f32> = (0..batch * horizon * TRANSITION)
@@ -94,13 +97,13 @@ fn chain_s(net: &TemporalUnet, batch: usize, horizon: usize, runs: usize) -> f64
     let x0 = Tensor::from_vec(data, (batch, horizon, TRANSITION), &Device::Cpu).expect("x0");
     let conditions = Conditions::endpoints(&x0, ACTION_DIM).expect("conditions");
     sampler
-        .sample(net, &conditions, &mut rng, None)
+        .sample(&net, &conditions, &mut rng, None)
         .expect("warm-up");
     let times = (0..runs)
         .map(|_| {
             let start = Instant::now();
             sampler
-                .sample(net, &conditions, &mut rng, None)
+                .sample(&net, &conditions, &mut rng, None)
                 .expect("sample");
             start.elapsed().as_secs_f64()
         })
@@ -159,10 +162,13 @@ fn bench() {
         );
     }
     if want("sample") {
-        let sample = sample_ms(&cfg, sample_runs);
-        println!(
-            "sample: 256 steps, batch 8, horizon {HORIZON}, shipped network: median {sample:.1} ms"
-        );
+        for shards in [1, 2] {
+            let sample = sample_ms(&cfg, shards, sample_runs);
+            println!(
+                "sample: 256 steps, batch 8 in {shards} shard(s), horizon {HORIZON}, shipped \
+                 network: median {sample:.1} ms"
+            );
+        }
     }
     // The cost of a chain does not depend on the weights, so both networks are seeded.
     let nets = [
@@ -171,15 +177,20 @@ fn bench() {
     ];
     if want("diffuser") {
         for (label, net) in &nets {
-            let s = chain_s(net, 1, 384, runs);
+            let s = chain_s(net, 1, 384, 1, runs);
             println!("diffuser: H 384, T 256, batch 1, network {label}: median {s:.3} s");
         }
     }
     if want("bridges") {
         for (label, net) in nets.iter().rev() {
             for m in [1, 2, 4, 7] {
-                let s = chain_s(net, m, 32, runs);
-                println!("bridges: M {m}, N 32, T 256, network {label}: median {s:.3} s");
+                for shards in [1, 2] {
+                    let s = chain_s(net, m, 32, shards, runs);
+                    println!(
+                        "bridges: M {m} in {shards} shard(s), N 32, T 256, network {label}: \
+                         median {s:.3} s"
+                    );
+                }
             }
         }
     }

@@ -4,7 +4,7 @@
 use candle_core::{Device, Tensor, Var};
 use candle_nn::Optimizer;
 use g2sd::diffusion::{
-    Adam, Batch, Conditions, Denoiser, DiffusionError, Ema, Prediction, Sampler, Schedule,
+    Adam, Batch, Conditions, Denoiser, DiffusionError, Ema, Prediction, Sampler, Schedule, Sharded,
     StepHook, StepView, TrainConfig, Trainer, cosine_betas_f64,
 };
 use g2sd::nn::UnetConfig;
@@ -237,6 +237,47 @@ fn samples_are_bit_identical_across_thread_counts_and_keep_conditions() {
             }
         }
     }
+}
+
+#[test]
+fn sharded_sampling_depends_on_the_shard_count_not_the_thread_count() {
+    let net = frozen_net(&medium_unet(), 1);
+    let c = conditions(8, 16);
+    let sampler = Sampler::new(Schedule::cosine(12).unwrap());
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    let run = |threads: usize, shards: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut rng = ChaCha8Rng::seed_from_u64(42);
+            let sharded = Sharded::new(&net, shards);
+            flat(&sampler.sample(&sharded, &c, &mut rng, None).unwrap())
+        })
+    };
+    let whole = run(1, 1);
+    for shards in [2, 3, 8] {
+        let one = run(1, shards);
+        assert_eq!(bits(&one), bits(&run(2, shards)), "{shards} shards");
+        assert_eq!(bits(&one), bits(&run(3, shards)), "{shards} shards");
+        // The same trajectories up to the rounding of the smaller products: 12 steps of a
+        // contractive chain keep the gap near f32 resolution of values of order 1.
+        let gap = one
+            .iter()
+            .zip(&whole)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(gap < 1e-4, "{shards} shards: gap {gap}");
+    }
+    // One shard is the whole batch, bit for bit, on any thread count.
+    assert_eq!(bits(&whole), bits(&run(2, 1)));
+    // A sharded network rejects a step list of the wrong length instead of mis-slicing it.
+    let x = Tensor::zeros((4, 16, 3), candle_core::DType::F32, &Device::Cpu).unwrap();
+    assert!(matches!(
+        Sharded::new(&net, 2).predict(&x, &[0, 1, 2]),
+        Err(DiffusionError::Shape(_))
+    ));
 }
 
 /// Replaces every proposal with a constant, recording what it saw.

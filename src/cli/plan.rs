@@ -54,6 +54,11 @@ pub struct ModelArgs {
     /// How G2SD grounds interior route nodes: prototype (the paper's D(z)) or member-mean.
     #[arg(long, default_value = "prototype")]
     grounding: String,
+    /// Cut G2SD's batch of segments into this many parts sampled in parallel, one thread each
+    /// (use with RAYON_NUM_THREADS ≥ 2). Plans depend on it in the last bits, never on the
+    /// thread count; 1 samples the batch whole, as the stored results were.
+    #[arg(long, default_value_t = 1)]
+    shards: usize,
     #[command(flatten)]
     prune: PruneArgs,
 }
@@ -199,6 +204,7 @@ pub(crate) fn make_planner(
                 segment_len: m.segment_len,
                 prune: m.prune.config()?,
                 grounding,
+                shards: m.shards.max(1),
             };
             Ok(Box::new(G2sdPlanner::new(
                 graph,

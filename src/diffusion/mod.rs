@@ -31,7 +31,7 @@ pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
 pub use conditions::Conditions;
 pub use ema::Ema;
 pub use presets::{DiffusionPreset, HorizonBatch};
-pub use sampler::{Denoiser, Prediction, Sampler, StepHook, StepView};
+pub use sampler::{Denoiser, Prediction, Sampler, Sharded, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
 pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss, first_action_weights};
 pub use training::TrainingRun;

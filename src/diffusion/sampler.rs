@@ -9,6 +9,7 @@
 use candle_core::{Device, Tensor};
 use rand::Rng;
 use rand_distr::StandardNormal;
+use rayon::prelude::*;
 
 use super::{Conditions, DiffusionError, Schedule};
 use crate::nn::TemporalUnet;
@@ -34,6 +35,57 @@ pub trait Denoiser {
 impl Denoiser for TemporalUnet {
     fn predict(&self, x_t: &Tensor, t: &[usize]) -> Result<Tensor, DiffusionError> {
         Ok(self.forward(x_t, t)?)
+    }
+}
+
+/// A denoiser that cuts every batch into `shards` contiguous parts, runs them in parallel on the
+/// current rayon pool (one thread per part, the kernels inside serial) and joins the outputs:
+/// data parallelism for sampling, where a batch of a few short trajectories is too small to
+/// split inside each kernel. Part sizes are `⌈batch / shards⌉` (the last part smaller).
+///
+/// The network's output for an item depends slightly, in the last bits, on how many items share
+/// its matrix products, so a sharded batch is not bit-identical to the whole one. It is
+/// bit-identical for a given shard count on any number of threads: the parts are fixed by the
+/// batch size and the shard count alone, and one thread runs them one after another.
+pub struct Sharded<'a> {
+    inner: &'a (dyn Denoiser + Sync),
+    shards: usize,
+}
+
+impl<'a> Sharded<'a> {
+    /// Wraps `inner`; `shards` of 0 or 1 leaves batches whole.
+    pub fn new(inner: &'a (dyn Denoiser + Sync), shards: usize) -> Self {
+        Self { inner, shards }
+    }
+}
+
+impl Denoiser for Sharded<'_> {
+    fn predict(&self, x_t: &Tensor, t: &[usize]) -> Result<Tensor, DiffusionError> {
+        let batch = x_t.dim(0)?;
+        let shards = self.shards.clamp(1, batch.max(1));
+        if shards == 1 {
+            return self.inner.predict(x_t, t);
+        }
+        if t.len() != batch {
+            return Err(DiffusionError::Shape(format!(
+                "{} steps for a batch of {batch}",
+                t.len()
+            )));
+        }
+        let size = batch.div_ceil(shards);
+        let starts: Vec<usize> = (0..batch).step_by(size).collect();
+        let parts = starts
+            .par_iter()
+            .with_max_len(1)
+            .map(|&start| {
+                let len = size.min(batch - start);
+                crate::nn::serial_kernels(|| {
+                    self.inner
+                        .predict(&x_t.narrow(0, start, len)?, &t[start..start + len])
+                })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Tensor::cat(&parts, 0)?)
     }
 }
 

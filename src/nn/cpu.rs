@@ -309,7 +309,8 @@ thread_local! {
     static SERIAL: Cell<bool> = const { Cell::new(false) };
 }
 
-fn in_serial_scope() -> bool {
+/// True inside [`serial_kernels`].
+pub(crate) fn in_serial_scope() -> bool {
     SERIAL.with(Cell::get)
 }
 

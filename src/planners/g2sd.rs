@@ -14,7 +14,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
-use crate::diffusion::{Conditions, DiffusionModel, Sampler};
+use crate::diffusion::{Conditions, DiffusionModel, Sampler, Sharded};
 use crate::env::Scene;
 use crate::graph::{LatentGraph, PruneConfig, RouteQuery, SafeGraph};
 use crate::nn::TemporalUnet;
@@ -40,6 +40,14 @@ pub struct G2sdConfig {
     pub prune: PruneConfig,
     /// How interior route nodes are grounded.
     pub grounding: Grounding,
+    /// Parts the batch of segments is cut into for data-parallel sampling ([`Sharded`]); 1
+    /// samples the batch whole. Plans depend on it in the last bits, never on the thread count.
+    #[serde(default = "one_shard")]
+    pub shards: usize,
+}
+
+fn one_shard() -> usize {
+    1
 }
 
 impl Default for G2sdConfig {
@@ -48,6 +56,7 @@ impl Default for G2sdConfig {
             segment_len: 32,
             prune: PruneConfig::default(),
             grounding: Grounding::Prototype,
+            shards: 1,
         }
     }
 }
@@ -192,7 +201,12 @@ impl G2sdPlanner {
             conditions.pin(k, 0, &a)?;
             conditions.pin(k, n - 1, &b)?;
         }
-        let x = self.sampler.sample(&self.network, &conditions, rng, hook)?;
+        let x = if self.config.shards > 1 {
+            let sharded = Sharded::new(&self.network, self.config.shards);
+            self.sampler.sample(&sharded, &conditions, rng, hook)?
+        } else {
+            self.sampler.sample(&self.network, &conditions, rng, hook)?
+        };
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
