@@ -184,4 +184,26 @@ fn hd_plans_join_their_segments_at_the_subgoals() {
         .plan(&query, &mut ChaCha8Rng::seed_from_u64(1))
         .unwrap();
     assert_eq!(again.states, plan.states);
+    // Sharded low level: the same plan on one thread and on two, and the same one up to the
+    // rounding of smaller products as the whole batch.
+    let mut sharded = planner.with_shards(2);
+    let on = |threads: usize, planner: &mut HierarchicalPlanner| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| {
+                planner
+                    .plan(&query, &mut ChaCha8Rng::seed_from_u64(1))
+                    .unwrap()
+                    .states
+            })
+    };
+    let one = on(1, &mut sharded);
+    assert_eq!(one, on(2, &mut sharded));
+    for (a, b) in one.iter().zip(&plan.states) {
+        for d in 0..4 {
+            assert!((a[d] - b[d]).abs() < 1e-3, "{a:?} vs {b:?}");
+        }
+    }
 }

@@ -54,8 +54,8 @@ pub struct ModelArgs {
     /// How G2SD grounds interior route nodes: prototype (the paper's D(z)) or member-mean.
     #[arg(long, default_value = "prototype")]
     grounding: String,
-    /// Cut G2SD's batch of segments into this many parts sampled in parallel, one thread each
-    /// (use with RAYON_NUM_THREADS ≥ 2). Plans depend on it in the last bits, never on the
+    /// Cut G2SD's (and HD's low-level) batch of segments into this many parts sampled in
+    /// parallel, one thread each (use with RAYON_NUM_THREADS ≥ 2). Plans depend on it in the last bits, never on the
     /// thread count; 1 samples the batch whole, as the stored results were.
     #[arg(long, default_value_t = 1)]
     shards: usize,
@@ -214,10 +214,13 @@ pub(crate) fn make_planner(
                 config,
             )?))
         }
-        "hd" => Ok(Box::new(HierarchicalPlanner::new(
-            DiffusionModel::load(&m.hd_high)?,
-            DiffusionModel::load(&m.hd_low)?,
-        )?)),
+        "hd" => Ok(Box::new(
+            HierarchicalPlanner::new(
+                DiffusionModel::load(&m.hd_high)?,
+                DiffusionModel::load(&m.hd_low)?,
+            )?
+            .with_shards(m.shards),
+        )),
         other => match SafetyMethod::from_name(other) {
             Some(safety) => {
                 let model = DiffusionModel::load(&m.model)?;

@@ -18,7 +18,7 @@ use std::time::Instant;
 use candle_core::IndexOp;
 
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
-use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler};
+use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler, Sharded};
 use crate::nn::TemporalUnet;
 
 /// Hierarchical Diffuser on its two checkpoints.
@@ -30,6 +30,7 @@ pub struct HierarchicalPlanner {
     high_sampler: Sampler,
     low_sampler: Sampler,
     subgoals: usize,
+    shards: usize,
 }
 
 impl HierarchicalPlanner {
@@ -80,7 +81,16 @@ impl HierarchicalPlanner {
             high,
             low,
             subgoals,
+            shards: 1,
         })
+    }
+
+    /// Samples the low level's batch of segments in `shards` data-parallel parts ([`Sharded`]);
+    /// 1 (the default) samples it whole. Plans depend on it in the last bits, never on the
+    /// thread count.
+    pub fn with_shards(mut self, shards: usize) -> Self {
+        self.shards = shards.max(1);
+        self
     }
 
     /// States of a plan: `(subgoals − 1)·jump + 1`.
@@ -131,7 +141,12 @@ impl Planner for HierarchicalPlanner {
             low.pin(i, 0, &g[i])?;
             low.pin(i, n - 1, &g[i + 1])?;
         }
-        let x = self.low_sampler.sample(&self.low_net, &low, rng, None)?;
+        let x = if self.shards > 1 {
+            let sharded = Sharded::new(&self.low_net, self.shards);
+            self.low_sampler.sample(&sharded, &low, rng, None)?
+        } else {
+            self.low_sampler.sample(&self.low_net, &low, rng, None)?
+        };
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
