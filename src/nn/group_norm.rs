@@ -4,9 +4,12 @@
 //! This is PyTorch's `GroupNorm(groups, channels, eps, affine=True)`.
 //!
 //! Statistics are accumulated in `f64` (two passes: mean, then squared deviations), which keeps the
-//! variance accurate for any offset. The backward pass recomputes them and applies the closed form
+//! variance accurate for any offset. The backward pass reuses the forward pass's statistics and
+//! applies the closed form
 //! `∂x = rstd · (∂x̂ − mean(∂x̂) − x̂ · mean(∂x̂ · x̂))` with `∂x̂ = ∂y · γ`. Batch items are processed in
 //! parallel; the per-item partial sums of `∂γ` and `∂β` are added in batch order.
+
+use std::sync::OnceLock;
 
 use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
@@ -20,6 +23,9 @@ struct GroupNorm {
     channels: usize,
     groups: usize,
     eps: f64,
+    /// Every batch item's statistics from the forward pass, for the backward pass (the same
+    /// values it would recompute). Dropped with the op when no gradient is tracked.
+    saved: OnceLock<Vec<Stats>>,
 }
 
 /// Mean and reciprocal standard deviation of the group of every channel, for one batch item.
@@ -83,10 +89,11 @@ impl GroupNorm {
     fn forward(&self, x: &[f32], gamma: &[f32], beta: &[f32]) -> Vec<f32> {
         let block = self.len * self.channels;
         let mut y = vec![0f32; x.len()];
-        y.par_chunks_mut(block)
+        let stats: Vec<Stats> = y
+            .par_chunks_mut(block)
             .zip(x.par_chunks(block))
             .with_min_len(min_len(x.len() / block.max(1), x.len()))
-            .for_each(|(out, item)| {
+            .map(|(out, item)| {
                 let s = self.stats(item);
                 let mean: Vec<f32> = s.mean.iter().map(|&m| m as f32).collect();
                 let scale: Vec<f32> = s
@@ -103,19 +110,23 @@ impl GroupNorm {
                         orow[c] = (irow[c] - mean[c]) * scale[c] + beta[c];
                     }
                 }
-            });
+                s
+            })
+            .collect();
+        // Only the first forward pass of an op runs, so the slot is always empty here.
+        let _ = self.saved.set(stats);
         y
     }
 
     /// Gradient of one batch item: writes `∂x` and returns its `(∂γ, ∂β)` partial sums.
     fn backward_item(
         &self,
+        s: &Stats,
         item: &[f32],
         dy: &[f32],
         gamma: &[f32],
         dx: &mut [f32],
     ) -> (Vec<f64>, Vec<f64>) {
-        let s = self.stats(item);
         let n = (self.len * self.per_group()) as f64;
         let channels = self.channels;
         // Σ_l ∂y·(x − μ) and Σ_l ∂y per channel; x̂ = (x − μ)·rstd.
@@ -193,11 +204,23 @@ impl CustomOp3 for GroupNorm {
             with_slice(x, |xs| {
                 with_slice(gamma, |gs| {
                     let mut dx = vec![0f32; xs.len()];
+                    let recomputed;
+                    let stats = match self.saved.get() {
+                        Some(saved) => saved.as_slice(),
+                        None => {
+                            recomputed = xs
+                                .chunks(block.max(1))
+                                .map(|item| self.stats(item))
+                                .collect::<Vec<_>>();
+                            recomputed.as_slice()
+                        }
+                    };
                     let partials: Vec<(Vec<f64>, Vec<f64>)> = dx
                         .par_chunks_mut(block)
                         .zip(xs.par_chunks(block).zip(dy.par_chunks(block)))
+                        .zip(stats.par_iter())
                         .with_min_len(min_len(xs.len() / block.max(1), xs.len()))
-                        .map(|(out, (item, g))| self.backward_item(item, g, gs, out))
+                        .map(|((out, (item, g)), s)| self.backward_item(s, item, g, gs, out))
                         .collect();
                     let mut dgamma = vec![0f64; self.channels];
                     let mut dbeta = vec![0f64; self.channels];
@@ -260,6 +283,7 @@ pub fn group_norm(
         channels,
         groups,
         eps,
+        saved: OnceLock::new(),
     };
     Ok(x.contiguous()?
         .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, op)?)
