@@ -201,17 +201,26 @@ fn frozen_net(cfg: &UnetConfig, seed: u64) -> g2sd::nn::TemporalUnet {
     g2sd::nn::TemporalUnet::new(cfg, &store.detached()).unwrap()
 }
 
+/// Runs `f` inside a rayon pool of `threads` threads.
+fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
 #[test]
 fn samples_are_bit_identical_across_thread_counts_and_keep_conditions() {
     let net = frozen_net(&medium_unet(), 1);
     let c = conditions(8, 16);
     let sampler = Sampler::new(Schedule::cosine(12).unwrap());
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        on_threads(threads, || {
             let mut rng = ChaCha8Rng::seed_from_u64(42);
             let x = sampler.sample(&net, &c, &mut rng, None).unwrap();
             assert!(
@@ -223,7 +232,6 @@ fn samples_are_bit_identical_across_thread_counts_and_keep_conditions() {
     };
     let one = run(1);
     let two = run(2);
-    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     assert_eq!(bits(&one), bits(&two));
     let mut rng = ChaCha8Rng::seed_from_u64(43);
     let other = flat(&sampler.sample(&net, &c, &mut rng, None).unwrap());
@@ -244,13 +252,8 @@ fn sharded_sampling_depends_on_the_shard_count_not_the_thread_count() {
     let net = frozen_net(&medium_unet(), 1);
     let c = conditions(8, 16);
     let sampler = Sampler::new(Schedule::cosine(12).unwrap());
-    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
     let run = |threads: usize, shards: usize| {
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        pool.install(|| {
+        on_threads(threads, || {
             let mut rng = ChaCha8Rng::seed_from_u64(42);
             let sharded = Sharded::new(&net, shards);
             flat(&sampler.sample(&sharded, &c, &mut rng, None).unwrap())
@@ -261,14 +264,15 @@ fn sharded_sampling_depends_on_the_shard_count_not_the_thread_count() {
         let one = run(1, shards);
         assert_eq!(bits(&one), bits(&run(2, shards)), "{shards} shards");
         assert_eq!(bits(&one), bits(&run(3, shards)), "{shards} shards");
-        // The same trajectories up to the rounding of the smaller products: 12 steps of a
-        // contractive chain keep the gap near f32 resolution of values of order 1.
+        // The same trajectories up to the rounding of the smaller products. Values are of order
+        // 1, where an f32 ulp is 1.2e−7; the measured gap is 2–3e−6 (a few rounding
+        // differences per step over 12 steps), and the bound allows about 80 ulps.
         let gap = one
             .iter()
             .zip(&whole)
             .map(|(a, b)| (a - b).abs())
             .fold(0f32, f32::max);
-        assert!(gap < 1e-4, "{shards} shards: gap {gap}");
+        assert!(gap < 1e-5, "{shards} shards: gap {gap}");
     }
     // One shard is the whole batch, bit for bit, on any thread count.
     assert_eq!(bits(&whole), bits(&run(2, 1)));

@@ -184,8 +184,8 @@ fn hd_plans_join_their_segments_at_the_subgoals() {
         .plan(&query, &mut ChaCha8Rng::seed_from_u64(1))
         .unwrap();
     assert_eq!(again.states, plan.states);
-    // Sharded low level: the same plan on one thread and on two, and the same one up to the
-    // rounding of smaller products as the whole batch.
+    // Sharded low level: the same plan on one thread and on two, and the whole batch's plan up
+    // to the rounding of smaller products.
     let mut sharded = planner.with_shards(2);
     let on = |threads: usize, planner: &mut HierarchicalPlanner| {
         rayon::ThreadPoolBuilder::new()
@@ -201,9 +201,12 @@ fn hd_plans_join_their_segments_at_the_subgoals() {
     };
     let one = on(1, &mut sharded);
     assert_eq!(one, on(2, &mut sharded));
-    for (a, b) in one.iter().zip(&plan.states) {
-        for d in 0..4 {
-            assert!((a[d] - b[d]).abs() < 1e-3, "{a:?} vs {b:?}");
-        }
-    }
+    let gap = one
+        .iter()
+        .zip(&plan.states)
+        .flat_map(|(a, b)| (0..4).map(move |d| (a[d] - b[d]).abs()))
+        .fold(0f64, f64::max);
+    // Measured: 0 on this tiny network (its small products round alike at both batch sizes);
+    // the bound allows for products that do not, at f32 resolution of world coordinates.
+    assert!(gap < 1e-5, "gap {gap}");
 }

@@ -100,14 +100,13 @@ impl CustomOp3 for Conv1d {
         with_slice(grad, |dy| {
             with_slice(x, |xs| {
                 with_slice(w, |ws| {
-                    let regathered;
                     let patches = if p.is_identity() {
                         xs
-                    } else if let Some(saved) = self.saved.get() {
-                        saved.as_slice()
                     } else {
-                        regathered = p.gather(xs);
-                        &regathered
+                        // candle records an op only after running its forward pass.
+                        self.saved
+                            .get()
+                            .ok_or_else(|| candle_core::Error::Msg(FORWARD_FIRST.into()))?
                     };
                     let mut dw = vec![0f32; outc * width];
                     matmul(
@@ -145,6 +144,8 @@ impl CustomOp3 for Conv1d {
         })
     }
 }
+
+const FORWARD_FIRST: &str = "conv1d backward pass without its forward pass";
 
 fn shape_error(problem: String) -> NnError {
     NnError::Shape {

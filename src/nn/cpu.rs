@@ -99,38 +99,16 @@ impl Patches {
 
     /// One interior patch row: `row[c·kernel + k] = block[k·channels + c]`, the transpose of
     /// the `(kernel, channels)` block the row reads, written in order. The common kernel sizes
-    /// get unrolled loops; the values are the same either way.
+    /// are compile-time constants, so their tap loops unroll; the values are the same either way.
     fn gather_block(&self, row: &mut [MaybeUninit<f32>], block: &[f32]) {
-        let ch = self.channels;
         match self.kernel {
-            5 => {
-                for (c, dst) in row.chunks_exact_mut(5).enumerate() {
-                    dst[0].write(block[c]);
-                    dst[1].write(block[ch + c]);
-                    dst[2].write(block[2 * ch + c]);
-                    dst[3].write(block[3 * ch + c]);
-                    dst[4].write(block[4 * ch + c]);
-                }
-            }
-            4 => {
-                for (c, dst) in row.chunks_exact_mut(4).enumerate() {
-                    dst[0].write(block[c]);
-                    dst[1].write(block[ch + c]);
-                    dst[2].write(block[2 * ch + c]);
-                    dst[3].write(block[3 * ch + c]);
-                }
-            }
-            3 => {
-                for (c, dst) in row.chunks_exact_mut(3).enumerate() {
-                    dst[0].write(block[c]);
-                    dst[1].write(block[ch + c]);
-                    dst[2].write(block[2 * ch + c]);
-                }
-            }
+            5 => transpose_taps::<5>(row, block, self.channels),
+            4 => transpose_taps::<4>(row, block, self.channels),
+            3 => transpose_taps::<3>(row, block, self.channels),
             kernel => {
                 for (c, dst) in row.chunks_exact_mut(kernel).enumerate() {
                     for (k, d) in dst.iter_mut().enumerate() {
-                        d.write(block[k * ch + c]);
+                        d.write(block[k * self.channels + c]);
                     }
                 }
             }
@@ -191,6 +169,18 @@ impl Patches {
                 }
             });
         out
+    }
+}
+
+/// [`Patches::gather_block`] for a kernel of `K` taps.
+#[inline(always)]
+fn transpose_taps<const K: usize>(row: &mut [MaybeUninit<f32>], block: &[f32], ch: usize) {
+    for (c, dst) in row.chunks_exact_mut(K).enumerate() {
+        // A fixed-size view, so that the tap loop has a compile-time length and unrolls.
+        let dst: &mut [MaybeUninit<f32>; K] = dst.try_into().expect("chunks of K slots");
+        for (k, d) in dst.iter_mut().enumerate() {
+            d.write(block[k * ch + c]);
+        }
     }
 }
 

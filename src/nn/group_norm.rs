@@ -204,17 +204,12 @@ impl CustomOp3 for GroupNorm {
             with_slice(x, |xs| {
                 with_slice(gamma, |gs| {
                     let mut dx = vec![0f32; xs.len()];
-                    let recomputed;
-                    let stats = match self.saved.get() {
-                        Some(saved) => saved.as_slice(),
-                        None => {
-                            recomputed = xs
-                                .chunks(block.max(1))
-                                .map(|item| self.stats(item))
-                                .collect::<Vec<_>>();
-                            recomputed.as_slice()
-                        }
-                    };
+                    // candle records an op only after running its forward pass.
+                    let stats = self.saved.get().ok_or_else(|| {
+                        candle_core::Error::Msg(
+                            "group norm backward pass without its forward pass".into(),
+                        )
+                    })?;
                     let partials: Vec<(Vec<f64>, Vec<f64>)> = dx
                         .par_chunks_mut(block)
                         .zip(xs.par_chunks(block).zip(dy.par_chunks(block)))

@@ -201,12 +201,9 @@ impl G2sdPlanner {
             conditions.pin(k, 0, &a)?;
             conditions.pin(k, n - 1, &b)?;
         }
-        let x = if self.config.shards > 1 {
-            let sharded = Sharded::new(&self.network, self.config.shards);
-            self.sampler.sample(&sharded, &conditions, rng, hook)?
-        } else {
-            self.sampler.sample(&self.network, &conditions, rng, hook)?
-        };
+        // One shard passes the batch through whole.
+        let network = Sharded::new(&self.network, self.config.shards);
+        let x = self.sampler.sample(&network, &conditions, rng, hook)?;
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();

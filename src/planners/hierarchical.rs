@@ -141,12 +141,9 @@ impl Planner for HierarchicalPlanner {
             low.pin(i, 0, &g[i])?;
             low.pin(i, n - 1, &g[i + 1])?;
         }
-        let x = if self.shards > 1 {
-            let sharded = Sharded::new(&self.low_net, self.shards);
-            self.low_sampler.sample(&sharded, &low, rng, None)?
-        } else {
-            self.low_sampler.sample(&self.low_net, &low, rng, None)?
-        };
+        // One shard passes the batch through whole.
+        let low_net = Sharded::new(&self.low_net, self.shards);
+        let x = self.low_sampler.sample(&low_net, &low, rng, None)?;
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
