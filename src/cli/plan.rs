@@ -59,6 +59,13 @@ pub struct ModelArgs {
     /// thread count; 1 samples the batch whole, as the stored results were.
     #[arg(long, default_value_t = 1)]
     shards: usize,
+    /// G2SD only: a second diffusion model (same dataset, schedule and normaliser, typically
+    /// trained with `predict_epsilon`) that serves the low-noise reverse steps t < --low-noise-below.
+    #[arg(long)]
+    low_noise_model: Option<PathBuf>,
+    /// With `--low-noise-model`: the switch step K (the low-noise model serves t < K).
+    #[arg(long, default_value_t = 16)]
+    low_noise_below: usize,
     #[command(flatten)]
     prune: PruneArgs,
 }
@@ -134,6 +141,23 @@ impl ModelArgs {
     pub(crate) fn model_path(&self) -> PathBuf {
         self.model.clone()
     }
+
+    /// The low-noise expert and its switch step, as recorded in results.
+    fn low_noise_record(&self) -> Option<LowNoiseRecord> {
+        self.low_noise_model.as_ref().map(|p| LowNoiseRecord {
+            model: p.display().to_string(),
+            below: self.low_noise_below,
+        })
+    }
+}
+
+/// A low-noise expert used by G2SD, as recorded in `eval` results.
+#[derive(Debug, Serialize)]
+struct LowNoiseRecord {
+    /// The expert's model file.
+    model: String,
+    /// It served the reverse steps t < below.
+    below: usize,
 }
 
 /// The planners `plan` and `eval` know.
@@ -191,6 +215,11 @@ pub(crate) fn make_planner(
     scene: &Scene,
     m: &ModelArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
+    if m.low_noise_model.is_some() && method != "g2sd" {
+        bail!(
+            "--low-noise-model applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
+        );
+    }
     match method {
         "g2sd" => {
             let (graph, vq) = load_graph_and_vqvae(&m.graph, &m.vqvae)?;
@@ -206,13 +235,14 @@ pub(crate) fn make_planner(
                 grounding,
                 shards: m.shards.max(1),
             };
-            Ok(Box::new(G2sdPlanner::new(
-                graph,
-                vq,
-                model,
-                scene.clone(),
-                config,
-            )?))
+            let mut planner = G2sdPlanner::new(graph, vq, model, scene.clone(), config)?;
+            if let Some(path) = &m.low_noise_model {
+                let low = DiffusionModel::load(path)?;
+                planner = planner
+                    .with_low_noise_expert(&low, m.low_noise_below)
+                    .with_context(|| format!("--low-noise-model {}", path.display()))?;
+            }
+            Ok(Box::new(planner))
         }
         "hd" => Ok(Box::new(
             HierarchicalPlanner::new(
@@ -368,6 +398,8 @@ struct EvalOut {
     scene: Scene,
     seed: u64,
     prune: PruneConfig,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    low_noise_expert: Option<LowNoiseRecord>,
     code_version: String,
     episodes: Vec<Episode>,
     results: Vec<MethodResults>,
@@ -586,6 +618,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             scene: scene.clone(),
             seed: a.seed,
             prune: a.models.prune.config()?,
+            low_noise_expert: a.models.low_noise_record(),
             code_version: g2sd::io::code_version(),
             episodes,
             results: all,

@@ -14,7 +14,7 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
-use crate::diffusion::{Conditions, DiffusionModel, Sampler, Sharded};
+use crate::diffusion::{Conditions, Denoiser, DiffusionModel, NoiseLevelExperts, Sampler, Sharded};
 use crate::env::Scene;
 use crate::graph::{LatentGraph, PruneConfig, RouteQuery, SafeGraph};
 use crate::nn::TemporalUnet;
@@ -70,6 +70,9 @@ pub struct G2sdPlanner {
     network: TemporalUnet,
     sampler: Sampler,
     config: G2sdConfig,
+    /// The main network and a low-noise expert, when one is given
+    /// ([`G2sdPlanner::with_low_noise_expert`]).
+    experts: Option<(NoiseLevelExperts, Sampler)>,
 }
 
 impl G2sdPlanner {
@@ -116,7 +119,30 @@ impl G2sdPlanner {
             network,
             sampler,
             config,
+            experts: None,
         })
+    }
+
+    /// Serves the low-noise steps `t < below` with `low` instead of the main network
+    /// ([`NoiseLevelExperts`]); the main network keeps the steps `t ≥ below`.
+    ///
+    /// # Errors
+    /// [`PlanError::Mismatch`] if `low` was trained on another dataset, schedule or normaliser,
+    /// cannot take the segment length, or `below` is outside `1..T`.
+    pub fn with_low_noise_expert(
+        mut self,
+        low: &DiffusionModel,
+        below: usize,
+    ) -> Result<Self, PlanError> {
+        super::require_flat_model(low)?;
+        low.unet()
+            .check_horizon(self.config.segment_len)
+            .map_err(|e| PlanError::Mismatch(format!("low-noise expert: {e}")))?;
+        let experts = NoiseLevelExperts::new(&self.model, low, below)
+            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        let sampler = experts.sampler();
+        self.experts = Some((experts, sampler));
+        Ok(self)
     }
 
     /// The scene planned in.
@@ -202,8 +228,12 @@ impl G2sdPlanner {
             conditions.pin(k, n - 1, &b)?;
         }
         // One shard passes the batch through whole.
-        let network = Sharded::new(&self.network, self.config.shards);
-        let x = self.sampler.sample(&network, &conditions, rng, hook)?;
+        let (inner, sampler): (&(dyn Denoiser + Sync), &Sampler) = match &self.experts {
+            Some((experts, sampler)) => (experts, sampler),
+            None => (&self.network, &self.sampler),
+        };
+        let network = Sharded::new(inner, self.config.shards);
+        let x = sampler.sample(&network, &conditions, rng, hook)?;
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
