@@ -7,8 +7,8 @@ use g2sd::dataset::{Dataset, GeneratorConfig, generate};
 use g2sd::diffusion::training::{HorizonLoss, held_out_loss};
 use g2sd::diffusion::windows::{ACTION_DIM, TRANSITION_DIM, split_stretches};
 use g2sd::diffusion::{
-    DiffusionError, DiffusionModel, DiffusionPreset, Split, TrainingRun, TrajectoryNormalizer,
-    WindowSampler,
+    DiffusionError, DiffusionModel, DiffusionPreset, LrDecay, Split, TrainingRun,
+    TrajectoryNormalizer, WindowSampler,
 };
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -218,6 +218,88 @@ fn resumed_training_equals_straight_training_bit_for_bit() {
         short.step().unwrap();
     }
     assert_ne!(model_bits(&short.model().unwrap()), model_bits(&a));
+}
+
+#[test]
+fn learning_rate_decay_is_linear_and_a_resumed_anneal_equals_a_fresh_decayed_run() {
+    let decay = LrDecay::parse("100:140:1e-4").unwrap();
+    assert_eq!(
+        decay,
+        LrDecay {
+            start: 100,
+            end: 140,
+            final_lr: 1e-4
+        }
+    );
+    let mut decayed = smoke(160);
+    decayed.lr_decay = Some(decay);
+    decayed.validate().unwrap();
+    let lr = decayed.lr; // smoke: 2e-3
+    assert_eq!(decayed.lr_at(0), lr);
+    assert_eq!(decayed.lr_at(100), lr);
+    assert!((decayed.lr_at(120) - (lr + 1e-4) / 2.0).abs() < 1e-15);
+    assert_eq!(decayed.lr_at(140), 1e-4);
+    assert_eq!(decayed.lr_at(10_000), 1e-4);
+    assert_eq!(smoke(160).lr_at(150), lr, "no decay: the constant rate");
+    for bad in ["100:140", "a:140:1e-4", "100:140:x", "1:2:3:4"] {
+        assert!(LrDecay::parse(bad).is_err(), "{bad}");
+    }
+    for (start, end, final_lr) in [(140, 100, 1e-4), (100, 100, 1e-4), (100, 140, 0.0)] {
+        let mut p = smoke(160);
+        p.lr_decay = Some(LrDecay {
+            start,
+            end,
+            final_lr,
+        });
+        assert!(p.validate().is_err(), "{start}:{end}:{final_lr}");
+    }
+
+    // A constant-rate run resumed at step 100 and given the decay there equals, bit for bit, a
+    // fresh run whose preset carries the decay from the start.
+    let d = data();
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state.safetensors");
+    let mut fresh = TrainingRun::new(d, decayed.clone()).unwrap();
+    while fresh.steps() < 160 {
+        fresh.step().unwrap();
+    }
+    assert_eq!(fresh.trainer().lr(), 1e-4);
+    let mut first = TrainingRun::new(d, smoke(160)).unwrap();
+    while first.steps() < 100 {
+        first.step().unwrap();
+    }
+    first.save_state(&state).unwrap();
+    let mut resumed = TrainingRun::resume(d, &state).unwrap();
+    let early = LrDecay { start: 99, ..decay };
+    let e = resumed.set_lr_decay(early).unwrap_err().to_string();
+    assert!(e.contains("start it at 100 or later"), "{e}");
+    resumed.set_lr_decay(decay).unwrap();
+    assert_eq!(resumed.preset().lr_decay, Some(decay));
+    while resumed.steps() < 160 {
+        resumed.step().unwrap();
+    }
+    assert_eq!(
+        model_bits(&fresh.model().unwrap()),
+        model_bits(&resumed.model().unwrap())
+    );
+    // Control: without the decay the same 160 steps give other weights.
+    while first.steps() < 160 {
+        first.step().unwrap();
+    }
+    assert_ne!(
+        model_bits(&first.model().unwrap()),
+        model_bits(&fresh.model().unwrap())
+    );
+    // A decay already under way cannot be swapped for another.
+    let e = resumed
+        .set_lr_decay(LrDecay {
+            start: 200,
+            end: 300,
+            final_lr: 1e-5,
+        })
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("already decaying"), "{e}");
 }
 
 #[test]

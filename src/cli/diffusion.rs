@@ -50,6 +50,11 @@ pub struct TrainArgs {
     /// Total optimiser steps to reach (default: the preset's).
     #[arg(long)]
     steps: Option<usize>,
+    /// Decay the learning rate linearly from the preset's to FINAL_LR between steps START and
+    /// END (START:END:FINAL_LR, e.g. 133000:143000:2e-5); recorded in the model's preset. With
+    /// --resume, START must not lie before the state's step.
+    #[arg(long)]
+    lr_decay: Option<String>,
     /// Print a summary as one JSON object.
     #[arg(long)]
     json: bool,
@@ -95,6 +100,9 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         };
         TrainingRun::new(&data, preset)?
     };
+    if let Some(text) = &a.lr_decay {
+        run.set_lr_decay(g2sd::diffusion::LrDecay::parse(text)?)?;
+    }
     let target = a.steps.unwrap_or(run.preset().steps);
     let summary = train_to(&mut run, target, &a.out, &state)?;
     emit(a.json, &summary, || {

@@ -32,7 +32,7 @@ pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
 pub use conditions::Conditions;
 pub use ema::Ema;
 pub use experts::NoiseLevelExperts;
-pub use presets::{DiffusionPreset, HorizonBatch};
+pub use presets::{DiffusionPreset, HorizonBatch, LrDecay};
 pub use sampler::{Denoiser, Prediction, Sampler, Sharded, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
 pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss, first_action_weights};

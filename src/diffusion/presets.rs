@@ -89,6 +89,45 @@ pub struct DiffusionPreset {
     /// still inaccurate there cannot add more error than the remaining noise to the final sample.
     #[serde(default, skip_serializing_if = "is_false")]
     pub predict_epsilon: bool,
+    /// An optional linear decay of the learning rate (none: `lr` throughout, as Diffuser).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr_decay: Option<LrDecay>,
+}
+
+/// A linear learning-rate decay: `lr` up to step `start`, falling linearly to `final_lr` at step
+/// `end`, and `final_lr` after. Annealing the step size lets the weights settle below the noise
+/// floor that a constant rate leaves, which matters for the precision of `x̂₀` at small noise.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LrDecay {
+    /// Last step at the full rate.
+    pub start: usize,
+    /// First step at the final rate.
+    pub end: usize,
+    /// The final rate.
+    pub final_lr: f64,
+}
+
+impl LrDecay {
+    /// Parses `START:END:FINAL_LR`, e.g. `133000:143000:2e-5`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for another shape or unparsable numbers.
+    pub fn parse(text: &str) -> Result<Self, DiffusionError> {
+        let bad = || {
+            DiffusionError::Config(format!(
+                "learning-rate decay {text:?}: expected START:END:FINAL_LR, e.g. 133000:143000:2e-5"
+            ))
+        };
+        let parts: Vec<&str> = text.split(':').map(str::trim).collect();
+        let [start, end, final_lr] = parts.as_slice() else {
+            return Err(bad());
+        };
+        Ok(Self {
+            start: start.parse().map_err(|_| bad())?,
+            end: end.parse().map_err(|_| bad())?,
+            final_lr: final_lr.parse().map_err(|_| bad())?,
+        })
+    }
 }
 
 fn one() -> usize {
@@ -151,6 +190,7 @@ impl DiffusionPreset {
             down_kernels: None,
             up_kernels: None,
             predict_epsilon: false,
+            lr_decay: None,
         }
     }
 
@@ -343,6 +383,19 @@ impl DiffusionPreset {
         }
     }
 
+    /// The learning rate of the update that takes the run from `step` to `step + 1`.
+    pub fn lr_at(&self, step: usize) -> f64 {
+        match self.lr_decay {
+            None => self.lr,
+            Some(d) if step <= d.start => self.lr,
+            Some(d) if step >= d.end => d.final_lr,
+            Some(d) => {
+                let f = (step - d.start) as f64 / (d.end - d.start) as f64;
+                self.lr + f * (d.final_lr - self.lr)
+            }
+        }
+    }
+
     /// Checks the values.
     ///
     /// # Errors
@@ -384,6 +437,17 @@ impl DiffusionPreset {
             return bad(
                 "micro_batches, checkpoint_every and curve_every must be at least 1".into(),
             );
+        }
+        if let Some(d) = self.lr_decay {
+            if d.end <= d.start {
+                return bad(format!(
+                    "lr_decay ends at step {} but starts at {}; the end must come later",
+                    d.end, d.start
+                ));
+            }
+            if !(d.final_lr.is_finite() && d.final_lr > 0.0) {
+                return bad(format!("lr_decay final_lr {} must be positive", d.final_lr));
+            }
         }
         if self.checkpoint_seconds.is_nan() || self.checkpoint_seconds < 0.0 {
             return bad("checkpoint_seconds must be non-negative".into());

@@ -250,6 +250,25 @@ impl Trainer {
         self.step
     }
 
+    /// Sets the learning rate of the following updates (a decay schedule's current value).
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for a rate that is not positive and finite.
+    pub fn set_lr(&mut self, lr: f64) -> Result<(), DiffusionError> {
+        if !(lr.is_finite() && lr > 0.0) {
+            return Err(DiffusionError::Config(format!(
+                "learning rate {lr} must be positive"
+            )));
+        }
+        self.adam.lr = lr;
+        Ok(())
+    }
+
+    /// The learning rate of the next update.
+    pub fn lr(&self) -> f64 {
+        self.adam.lr
+    }
+
     /// The trainable parameters.
     pub fn params(&self) -> &ParamStore {
         &self.params

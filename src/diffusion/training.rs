@@ -176,6 +176,36 @@ impl<'a> TrainingRun<'a> {
         &self.preset
     }
 
+    /// Sets or replaces the learning-rate decay of a run, e.g. to anneal a resumed one. The
+    /// decay must not begin before the current step, so the run stays the one a fresh run with
+    /// the amended preset would make, bit for bit.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for a decay that starts before the current step, one that
+    /// replaces a decay already under way, or an invalid one.
+    pub fn set_lr_decay(&mut self, decay: super::LrDecay) -> Result<(), DiffusionError> {
+        let step = self.trainer.steps();
+        if decay.start < step {
+            return Err(DiffusionError::Config(format!(
+                "the decay starts at step {} but the run is at step {step}; start it at {step} or later",
+                decay.start
+            )));
+        }
+        if let Some(old) = self.preset.lr_decay {
+            if old.start < step && old != decay {
+                return Err(DiffusionError::Config(format!(
+                    "the run is already decaying its learning rate ({}:{}:{}); it cannot be changed mid-way",
+                    old.start, old.end, old.final_lr
+                )));
+            }
+        }
+        let mut preset = self.preset.clone();
+        preset.lr_decay = Some(decay);
+        preset.validate()?;
+        self.preset = preset;
+        Ok(())
+    }
+
     /// Optimiser steps taken.
     pub fn steps(&self) -> usize {
         self.trainer.steps()
@@ -233,6 +263,8 @@ impl<'a> TrainingRun<'a> {
             weights,
         };
         let micro = split_batch(batch, self.preset.micro_batches, self.preset.action_dim())?;
+        let lr = self.preset.lr_at(self.trainer.steps());
+        self.trainer.set_lr(lr)?;
         let loss = self.trainer.step(&micro, &mut rng)?;
         self.interval_sum += f64::from(loss);
         self.interval_steps += 1;
