@@ -268,6 +268,61 @@ fn g2sd_plans_are_stitched_bridges_between_route_anchors() {
 }
 
 #[test]
+fn a_low_noise_expert_changes_only_the_steps_it_serves() {
+    let m = models();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("model.safetensors");
+    m.model.save(&file).unwrap();
+    let vq_file = dir.path().join("vq.safetensors");
+    m.vq.save(&vq_file, &[]).unwrap();
+    let load = || g2sd::diffusion::DiffusionModel::load(&file).unwrap();
+    let vq = || g2sd::vq::VqVae::load(&vq_file).unwrap().0;
+    let scene = Scene::load("paper").unwrap();
+    let config = G2sdConfig {
+        segment_len: 8,
+        ..G2sdConfig::default()
+    };
+    let planner = || G2sdPlanner::new(m.graph.clone(), vq(), load(), scene.clone(), config);
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    let plan = |p: &mut G2sdPlanner| p.plan(&q, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    let plain = plan(&mut planner().unwrap());
+    // The model as its own low-noise expert: the same network at every step, the same plan.
+    let mut same = planner()
+        .unwrap()
+        .with_low_noise_expert(&load(), 4)
+        .unwrap();
+    assert_eq!(plan(&mut same).states, plain.states);
+    // An ε-predicting expert (same data and normaliser) changes the plan but not its anchors.
+    let mut eps_preset = DiffusionPreset::smoke();
+    eps_preset.predict_epsilon = true;
+    eps_preset.steps = 30;
+    let mut run = TrainingRun::new(&m.data, eps_preset).unwrap();
+    for _ in 0..30 {
+        run.step().unwrap();
+    }
+    let eps = run.model().unwrap();
+    let mut mixed = planner().unwrap().with_low_noise_expert(&eps, 4).unwrap();
+    let other = plan(&mut mixed);
+    assert_ne!(other.states, plain.states);
+    assert_eq!(other.states.len(), plain.states.len());
+    assert_eq!(other.states[0], plain.states[0]);
+    assert_eq!(other.states.last(), plain.states.last());
+    for &s in plain.segment_starts.iter().skip(1) {
+        for d in 0..4 {
+            assert!((other.states[s - 1][d] - plain.states[s - 1][d]).abs() < 1e-5);
+        }
+    }
+    // A switch step outside the schedule is refused, naming it.
+    match planner().unwrap().with_low_noise_expert(&eps, 16) {
+        Err(PlanError::Mismatch(msg)) => assert!(msg.contains("switch step"), "{msg}"),
+        other => panic!("accepted: {}", other.is_ok()),
+    }
+}
+
+#[test]
 fn g2sd_reports_no_route_and_refuses_mismatched_models() {
     let m = models();
     // A scene whose unsafe disc covers the whole maze: nothing survives pruning.
