@@ -372,3 +372,43 @@ fn plan_certificates_are_checked_claim_by_claim() {
         Some("anchors")
     );
 }
+
+#[test]
+fn low_noise_expert_flags_are_checked() {
+    let expert = model("diffusion.safetensors");
+    let expert = expert.to_str().unwrap();
+    let base = ["plan", "--start", START, "--goal", GOAL, "--json"];
+    // Only G2SD takes a low-noise expert.
+    let out = g2sd(
+        &[
+            &base[..],
+            &["--method", "diffuser", "--low-noise-model", expert],
+        ]
+        .concat(),
+    );
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("applies to G2SD only"), "{err}");
+    // A switch step outside 1..T is refused, naming the flag's file and the range.
+    let out = g2sd(
+        &[
+            &base[..],
+            &["--low-noise-model", expert, "--low-noise-below", "0"],
+        ]
+        .concat(),
+    );
+    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--low-noise-model") && err.contains("switch step"),
+        "{err}"
+    );
+    // The shipped model as its own expert gives the plan without one, bit for bit.
+    let plain = g2sd(&[&base[..], &["--seed", "9"]].concat());
+    let same = g2sd(&[&base[..], &["--seed", "9", "--low-noise-model", expert]].concat());
+    assert!(plain.status.success() && same.status.success());
+    let states = |o: &std::process::Output| -> serde_json::Value {
+        serde_json::from_slice::<serde_json::Value>(&o.stdout).unwrap()["states"].clone()
+    };
+    assert_eq!(states(&plain), states(&same));
+}
