@@ -128,8 +128,9 @@ impl NoiseLevelExperts {
     }
 }
 
-fn short(hash: &str) -> &str {
-    &hash[..hash.len().min(12)]
+/// The first 12 characters of a hash, for messages (whatever the metadata holds).
+fn short(hash: &str) -> String {
+    hash.chars().take(12).collect()
 }
 
 impl Denoiser for NoiseLevelExperts {
