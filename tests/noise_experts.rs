@@ -48,6 +48,14 @@ fn flat(t: &Tensor) -> Vec<f32> {
     t.flatten_all().unwrap().to_vec1().unwrap()
 }
 
+fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(p, q)| (p - q).abs())
+        .fold(0f32, f32::max)
+}
+
 #[test]
 fn each_step_goes_to_its_expert_and_noise_becomes_x0_by_the_closed_form() {
     let high = model(false, 1);
@@ -78,13 +86,10 @@ fn each_step_goes_to_its_expert_and_noise_becomes_x0_by_the_closed_form() {
         } else {
             flat(&hn.forward(&x, &[t; 3]).unwrap())
         };
-        let worst = got
-            .iter()
-            .zip(&want)
-            .map(|(g, w)| (g - w).abs())
-            .fold(0f32, f32::max);
-        // f32 coefficients against f64 ones: a few ulps of values of order 1 / √ᾱ_t.
-        assert!(worst < 1e-4, "t = {t}: largest difference {worst}");
+        let worst = max_abs_diff(&got, &want);
+        // f32 coefficients against f64 ones, on values of order 1 / √ᾱ_t ≈ 1: measured 1–2 ulps
+        // (at most 2.4e−7); the bound allows about 8.
+        assert!(worst < 1e-6, "t = {t}: largest difference {worst}");
         if t >= below {
             assert_eq!(
                 worst, 0.0,
@@ -102,23 +107,14 @@ fn a_batch_with_mixed_steps_equals_its_items_run_one_by_one() {
     let whole = experts.predict(&x, &steps).unwrap();
     for (i, &t) in steps.iter().enumerate() {
         let one = experts.predict(&x.narrow(0, i, 1).unwrap(), &[t]).unwrap();
-        let a = flat(&whole.narrow(0, i, 1).unwrap());
-        let b = flat(&one);
-        let worst = a
-            .iter()
-            .zip(&b)
-            .map(|(p, q)| (p - q).abs())
-            .fold(0f32, f32::max);
-        assert!(worst < 1e-5, "item {i} (t = {t}): {worst}");
+        let worst = max_abs_diff(&flat(&whole.narrow(0, i, 1).unwrap()), &flat(&one));
+        // Measured 0 here; a product's size may change its rounding on other machines.
+        assert!(worst < 1e-6, "item {i} (t = {t}): {worst}");
     }
     // Control: routing item 2 (t = 12) to the low-noise expert would give another output.
     let wrong = experts.predict(&x.narrow(0, 2, 1).unwrap(), &[3]).unwrap();
     let right = flat(&whole.narrow(0, 2, 1).unwrap());
-    let gap = flat(&wrong)
-        .iter()
-        .zip(&right)
-        .map(|(p, q)| (p - q).abs())
-        .fold(0f32, f32::max);
+    let gap = max_abs_diff(&flat(&wrong), &right);
     assert!(gap > 1e-3, "the control must differ, got {gap}");
 }
 

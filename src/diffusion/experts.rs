@@ -37,14 +37,7 @@ impl Expert {
         t: usize,
     ) -> Result<Tensor, DiffusionError> {
         let out = self.network.forward(x_t, &vec![t; x_t.dim(0)?])?.detach();
-        Ok(match self.prediction {
-            Prediction::Sample => out,
-            Prediction::Noise => {
-                let a = f64::from(schedule.sqrt_recip_alphas_cumprod()[t]);
-                let b = f64::from(schedule.sqrt_recipm1_alphas_cumprod()[t]);
-                (x_t.affine(a, 0.0)? - out.affine(b, 0.0)?)?
-            }
-        })
+        self.prediction.x0(schedule, x_t, &out, t)
     }
 }
 

@@ -23,6 +23,29 @@ pub enum Prediction {
     Noise,
 }
 
+impl Prediction {
+    /// The unclamped `x̂₀` that a network `output` of this kind means for `x_t` at step `t`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Candle`] on a tensor failure.
+    pub fn x0(
+        self,
+        schedule: &Schedule,
+        x_t: &Tensor,
+        output: &Tensor,
+        t: usize,
+    ) -> Result<Tensor, DiffusionError> {
+        Ok(match self {
+            Prediction::Sample => output.clone(),
+            Prediction::Noise => {
+                let a = f64::from(schedule.sqrt_recip_alphas_cumprod()[t]);
+                let b = f64::from(schedule.sqrt_recipm1_alphas_cumprod()[t]);
+                (x_t.affine(a, 0.0)? - output.affine(b, 0.0)?)?
+            }
+        })
+    }
+}
+
 /// A network that maps a noisy batch and its steps to a prediction of the same shape.
 pub trait Denoiser {
     /// Prediction for `x_t` of shape `(batch, horizon, transition)` at steps `t` (one per item).
@@ -177,14 +200,7 @@ impl Sampler {
         output: &Tensor,
         t: usize,
     ) -> Result<Tensor, DiffusionError> {
-        let x0 = match self.prediction {
-            Prediction::Sample => output.clone(),
-            Prediction::Noise => {
-                let a = f64::from(self.schedule.sqrt_recip_alphas_cumprod()[t]);
-                let b = f64::from(self.schedule.sqrt_recipm1_alphas_cumprod()[t]);
-                (x_t.affine(a, 0.0)? - output.affine(b, 0.0)?)?
-            }
-        };
+        let x0 = self.prediction.x0(&self.schedule, x_t, output, t)?;
         Ok(if self.clip_denoised {
             x0.clamp(-1f32, 1f32)?
         } else {

@@ -71,8 +71,8 @@ pub struct G2sdPlanner {
     sampler: Sampler,
     config: G2sdConfig,
     /// The main network and a low-noise expert, when one is given
-    /// ([`G2sdPlanner::with_low_noise_expert`]).
-    experts: Option<(NoiseLevelExperts, Sampler)>,
+    /// ([`G2sdPlanner::with_low_noise_expert`]); `sampler` is then the composite's.
+    experts: Option<NoiseLevelExperts>,
 }
 
 impl G2sdPlanner {
@@ -140,8 +140,8 @@ impl G2sdPlanner {
             .map_err(|e| PlanError::Mismatch(format!("low-noise expert: {e}")))?;
         let experts = NoiseLevelExperts::new(&self.model, low, below)
             .map_err(|e| PlanError::Mismatch(e.to_string()))?;
-        let sampler = experts.sampler();
-        self.experts = Some((experts, sampler));
+        self.sampler = experts.sampler();
+        self.experts = Some(experts);
         Ok(self)
     }
 
@@ -228,12 +228,12 @@ impl G2sdPlanner {
             conditions.pin(k, n - 1, &b)?;
         }
         // One shard passes the batch through whole.
-        let (inner, sampler): (&(dyn Denoiser + Sync), &Sampler) = match &self.experts {
-            Some((experts, sampler)) => (experts, sampler),
-            None => (&self.network, &self.sampler),
+        let inner: &(dyn Denoiser + Sync) = match &self.experts {
+            Some(experts) => experts,
+            None => &self.network,
         };
         let network = Sharded::new(inner, self.config.shards);
-        let x = sampler.sample(&network, &conditions, rng, hook)?;
+        let x = self.sampler.sample(&network, &conditions, rng, hook)?;
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
