@@ -356,3 +356,196 @@ fn g2sd_reports_no_route_and_refuses_mismatched_models() {
     .unwrap();
     assert!(err.to_string().contains("rebuild the graph"), "{err}");
 }
+
+/// The graph of [`models`], built again with `k` supporting pairs per edge.
+fn graph_with_supports(m: &Models, k: usize) -> LatentGraph {
+    let codes = m.vq.encode(&dataset_states(&m.data)).unwrap();
+    let config = GraphConfig {
+        supports_per_edge: k,
+        ..GraphConfig::default()
+    };
+    let mut graph = LatentGraph::build(
+        &m.data,
+        &codes,
+        &m.vq.prototypes().unwrap(),
+        config,
+        &m.vq.content_hash().unwrap(),
+    )
+    .unwrap();
+    graph
+        .annotate(&m.data, &codes, &Scene::load("paper").unwrap())
+        .unwrap();
+    graph.content_hash = graph.compute_hash();
+    graph
+}
+
+#[test]
+fn edge_support_grounding_anchors_on_observed_transitions() {
+    use g2sd::certify::{PlanCertificate, RouteCertificate, check_plan};
+    use g2sd::planners::Grounding;
+    let m = models();
+    let graph = graph_with_supports(&m, 8);
+    // Same nodes and edges as the graph without supports; only the stored pairs are new.
+    assert_eq!(graph.nodes, m.graph.nodes);
+    assert_eq!(graph.edges.len(), m.graph.edges.len());
+    assert!(m.graph.edges.iter().all(|e| e.support.is_empty()));
+    let scene = Scene::load("paper").unwrap();
+    let config = G2sdConfig {
+        segment_len: 8,
+        grounding: Grounding::EdgeSupport,
+        ..G2sdConfig::default()
+    };
+    let mut planner =
+        G2sdPlanner::new(graph.clone(), m.vq, m.model, scene.clone(), config).unwrap();
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    let plan = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    let route = plan.route.clone().unwrap();
+    assert!(
+        route.nodes.len() >= 3,
+        "the query needs interior anchors to test"
+    );
+    assert_eq!(plan.anchors.len(), route.nodes.len());
+    assert_eq!(plan.anchors[0], q.start.to_array());
+    assert_eq!(*plan.anchors.last().unwrap(), [7.0, 9.0, 0.0, 0.0]);
+    // Every interior anchor is the first state of a stored pair of its outgoing route edge,
+    // i.e. a dataset state from which the data moves into the next node in N steps.
+    let mut on_support = 0;
+    for k in 1..route.nodes.len() - 1 {
+        let (from, to) = (route.nodes[k], route.nodes[k + 1]);
+        let edge = graph
+            .edges
+            .iter()
+            .find(|e| e.from == from && e.to == to)
+            .unwrap();
+        let a = plan.anchors[k];
+        if edge
+            .support
+            .iter()
+            .any(|p| (0..4).all(|i| f64::from(p[i]) == a[i]))
+        {
+            on_support += 1;
+        } else {
+            assert_eq!(a, graph.nodes[from as usize].prototype, "anchor {k}");
+        }
+    }
+    assert!(on_support > 0);
+    // The certificate checker accepts the plan, and rejects an anchor moved off its pair.
+    let safe = g2sd::graph::SafeGraph::new(&graph, &scene, PruneConfig::default()).unwrap();
+    let rc = RouteCertificate::issue(&safe, &route, q.start.pos, q.goal);
+    let cert = PlanCertificate::issue("g2sd", &scene, &q.start, q.goal, &plan, Some(rc));
+    // The smoke denoiser's bridges may cut walls; what is checked here is that the route,
+    // anchor and endpoint claims, which come first, hold.
+    let verdict = check_plan(&cert, Some(&graph), &scene);
+    assert!(
+        verdict.valid || matches!(verdict.failed_claim.as_deref(), Some("walls" | "safety")),
+        "{verdict:?}"
+    );
+    let mut moved = cert.clone();
+    moved.anchors[1][0] += 1e-3;
+    let verdict = check_plan(&moved, Some(&graph), &scene);
+    assert!(!verdict.valid);
+    assert_eq!(
+        verdict.failed_claim.as_deref(),
+        Some("anchors"),
+        "{verdict:?}"
+    );
+    // A graph without supports is refused with the fix named.
+    let m2 = models();
+    let mut bare = G2sdPlanner::new(m2.graph, m2.vq, m2.model, scene.clone(), config).unwrap();
+    let err = bare
+        .plan(&q, &mut ChaCha8Rng::seed_from_u64(4))
+        .unwrap_err();
+    assert!(err.to_string().contains("--supports-per-edge"), "{err}");
+}
+
+#[test]
+fn candidate_selection_keeps_each_segments_best_sample() {
+    use candle_core::IndexOp;
+    use g2sd::planners::g2sd::segment_score;
+    let m = models();
+    let scene = Scene::load("paper").unwrap();
+    let r = 3;
+    let config = G2sdConfig {
+        segment_len: 8,
+        candidates: r,
+        ..G2sdConfig::default()
+    };
+    let norm = m.model.normalizer;
+    let mut planner =
+        G2sdPlanner::new(m.graph.clone(), m.vq, m.model, scene.clone(), config).unwrap();
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    // The observer keeps the last proposal: every candidate of every segment before its ends
+    // are inpainted.
+    struct Last(Option<candle_core::Tensor>);
+    impl g2sd::planners::StepObserver for Last {
+        fn observe(
+            &mut self,
+            _t: usize,
+            x: &candle_core::Tensor,
+        ) -> Result<(), g2sd::diffusion::DiffusionError> {
+            self.0 = Some(x.clone());
+            Ok(())
+        }
+    }
+    let mut chose_other_than_first = false;
+    for seed in 4..8 {
+        let mut last = Last(None);
+        let (plan, _) = planner
+            .plan_observed(&q, &mut ChaCha8Rng::seed_from_u64(seed), &mut last)
+            .unwrap();
+        let plan_again = planner
+            .plan(&q, &mut ChaCha8Rng::seed_from_u64(seed))
+            .unwrap();
+        assert_eq!(plan.states, plan_again.states, "observing changes nothing");
+        let x = last.0.unwrap();
+        let m_segments = plan.anchors.len() - 1;
+        assert_eq!(x.dims()[0], m_segments * r);
+        let obs: Vec<Vec<Vec<f32>>> = x.i((.., .., 2..)).unwrap().to_vec3().unwrap();
+        // The ends as the sampler pins them: normalised, rounded to f32, unnormalised.
+        let pinned =
+            |a: [f64; 4]| norm.unnormalize_obs(norm.normalize_obs(a).map(|v| f64::from(v as f32)));
+        for k in 0..m_segments {
+            let mut scores = Vec::new();
+            let mut matches = Vec::new();
+            for j in 0..r {
+                let mut states: Vec<[f64; 4]> = obs[k * r + j]
+                    .iter()
+                    .map(|row| {
+                        norm.unnormalize_obs([row[0], row[1], row[2], row[3]].map(f64::from))
+                    })
+                    .collect();
+                states[0] = pinned(plan.anchors[k]);
+                *states.last_mut().unwrap() = pinned(plan.anchors[k + 1]);
+                scores.push(segment_score(&states, &scene, 0.0));
+                // The plan's interior states of segment k, against this candidate's.
+                let s0 = plan.segment_starts[k] + usize::from(k == 0);
+                let own = &plan.states[s0..s0 + 6];
+                matches.push(own == &states[1..7]);
+            }
+            let chosen = matches
+                .iter()
+                .position(|&b| b)
+                .expect("the plan's segment is a candidate");
+            assert_eq!(matches.iter().filter(|&&b| b).count(), 1);
+            for (j, s) in scores.iter().enumerate() {
+                let c = scores[chosen];
+                assert!(
+                    c.0 < s.0 || (c.0 == s.0 && c.1 <= s.1),
+                    "segment {k}: {c:?} vs candidate {j} {s:?}"
+                );
+            }
+            chose_other_than_first |= chosen != 0;
+        }
+    }
+    // A control: with these samples the selection is not the trivial first-candidate choice.
+    assert!(
+        chose_other_than_first,
+        "no segment kept another candidate than the first"
+    );
+}

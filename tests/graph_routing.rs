@@ -28,6 +28,17 @@ fn cell_code(layout: &Layout, p: [f64; 2]) -> u32 {
     (r * layout.cols() + c) as u32
 }
 
+/// One prototype per maze cell: its centre, at rest.
+fn prototypes() -> Vec<[f64; 4]> {
+    let layout = Layout::named(LayoutName::Large);
+    (0..layout.rows() * layout.cols())
+        .map(|k| {
+            let (r, c) = (k / layout.cols(), k % layout.cols());
+            [r as f64 - 0.2, c as f64 - 0.2, 0.0, 0.0]
+        })
+        .collect()
+}
+
 /// A 60k-row dataset discretised by maze cell, annotated for the shipped scenes.
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
@@ -45,15 +56,14 @@ fn fixture() -> &'static Fixture {
                 cell_code(&layout, [o[0] as f64, o[1] as f64])
             })
             .collect();
-        let prototypes: Vec<[f64; 4]> = (0..layout.rows() * layout.cols())
-            .map(|k| {
-                let (r, c) = (k / layout.cols(), k % layout.cols());
-                [r as f64 - 0.2, c as f64 - 0.2, 0.0, 0.0]
-            })
-            .collect();
-        let mut graph =
-            LatentGraph::build(&data, &codes, &prototypes, GraphConfig::default(), "cells")
-                .unwrap();
+        let mut graph = LatentGraph::build(
+            &data,
+            &codes,
+            &prototypes(),
+            GraphConfig::default(),
+            "cells",
+        )
+        .unwrap();
         for name in ["paper", "paper-transposed", "free"] {
             graph
                 .annotate(&data, &codes, &Scene::load(name).unwrap())
@@ -107,6 +117,61 @@ fn graph_statistics_are_consistent() {
         );
     }
     assert!(g.frac_rows_covered > 0.8 && g.frac_rows_covered < 1.0);
+}
+
+#[test]
+fn stored_supports_are_real_pairs_of_their_edges() {
+    let f = fixture();
+    let k = 5;
+    let config = GraphConfig {
+        supports_per_edge: k,
+        ..GraphConfig::default()
+    };
+    let g = LatentGraph::build(&f.data, &f.codes, &prototypes(), config, "cells").unwrap();
+    // The default graph stores none and writes neither field, so graphs from before supports
+    // keep their content hash.
+    let json = serde_json::to_string(&f.graph).unwrap();
+    assert!(
+        !json.contains("\"support\"") && !json.contains("supports_per_edge"),
+        "default graphs write no support fields"
+    );
+    assert_eq!(g.nodes, f.graph.nodes);
+    // Every dataset pair (s_h, s_{h+N}) of a stretch, by edge: the oracle.
+    let n = config.horizon;
+    let mut pairs: std::collections::HashMap<(u32, u32), Vec<[f32; 8]>> = Default::default();
+    for stretch in f.data.segments() {
+        for h in stretch.start..stretch.end.saturating_sub(n) {
+            let (a, b) = (f.data.observation(h), f.data.observation(h + n));
+            let mut p = [0f32; 8];
+            p[..4].copy_from_slice(&a);
+            p[4..].copy_from_slice(&b);
+            pairs
+                .entry((f.codes[h], f.codes[h + n]))
+                .or_default()
+                .push(p);
+        }
+    }
+    for (e, plain) in g.edges.iter().zip(&f.graph.edges) {
+        assert_eq!((e.from, e.to, e.count), (plain.from, plain.to, plain.count));
+        let all = &pairs[&(e.from, e.to)];
+        assert_eq!(all.len() as u64, e.count);
+        assert_eq!(e.support.len(), k.min(all.len()), "{e:?}");
+        // The stored pairs are the occurrences numbered ⌊(i + ½)·count / K⌋, in dataset order.
+        for (i, p) in e.support.iter().enumerate() {
+            let idx = if all.len() <= k {
+                i
+            } else {
+                (2 * i + 1) * all.len() / (2 * k)
+            };
+            assert_eq!(*p, all[idx], "edge {} → {}, support {i}", e.from, e.to);
+            let layout = Layout::named(LayoutName::Large);
+            assert_eq!(
+                cell_code(&layout, [f64::from(p[0]), f64::from(p[1])]),
+                e.from
+            );
+            assert_eq!(cell_code(&layout, [f64::from(p[4]), f64::from(p[5])]), e.to);
+        }
+    }
 }
 
 #[test]

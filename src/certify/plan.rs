@@ -302,6 +302,28 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
                 let expected = match g {
                     AnchorGrounding::Prototype => node.prototype,
                     AnchorGrounding::MemberMean => node.mean,
+                    AnchorGrounding::EdgeSupport => {
+                        let next = nodes[k + 2];
+                        // The checker's own lookup (a scan), not the planner's.
+                        let supported = graph
+                            .edges
+                            .iter()
+                            .filter(|e| e.from == code && e.to == next)
+                            .flat_map(|e| &e.support)
+                            .any(|p| (0..4).all(|i| f64::from(p[i]) == anchor[i]));
+                        if supported || node.prototype == *anchor {
+                            continue;
+                        }
+                        return Some(Verdict::fail(
+                            "anchors",
+                            format!(
+                                "anchor {} is {anchor:?}, which is neither the first state of a \
+                                 stored supporting pair of edge {code} → {next} nor node {code}'s \
+                                 prototype",
+                                k + 1
+                            ),
+                        ));
+                    }
                     AnchorGrounding::None | AnchorGrounding::Sampled => {
                         return Some(Verdict::fail(
                             "anchors",

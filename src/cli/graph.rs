@@ -51,6 +51,10 @@ pub struct BuildArgs {
     /// λ_dist.
     #[arg(long, default_value_t = 0.2)]
     lambda_dist: f64,
+    /// Supporting pairs `(s_h, s_{h+N})` stored per edge, for the `edge-support` grounding of
+    /// G2SD (0 stores none).
+    #[arg(long, default_value_t = g2sd::graph::DEFAULT_SUPPORTS_PER_EDGE)]
+    supports_per_edge: usize,
     /// Scenes to annotate (comma-separated names or TOML paths).
     #[arg(long, default_value = "paper,paper-transposed,safediffuser,free")]
     scenes: String,
@@ -225,6 +229,7 @@ pub fn run(cmd: GraphCmd) -> anyhow::Result<ExitCode> {
                 horizon: a.horizon,
                 lambda_prob: a.lambda_prob,
                 lambda_dist: a.lambda_dist,
+                supports_per_edge: a.supports_per_edge,
             };
             let mut g = LatentGraph::build(
                 &data,

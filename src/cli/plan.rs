@@ -51,7 +51,8 @@ pub struct ModelArgs {
     /// Plan horizon H of Diffuser and its safety variants.
     #[arg(long, default_value_t = DIFFUSER_HORIZON)]
     horizon: usize,
-    /// How G2SD grounds interior route nodes: prototype (the paper's D(z)) or member-mean.
+    /// How G2SD grounds interior route nodes: prototype (the paper's D(z)), member-mean, or
+    /// edge-support (dataset states joined by the route edges' observed N-step transitions).
     #[arg(long, default_value = "prototype")]
     grounding: String,
     /// Cut G2SD's (and HD's low-level) batch of segments into this many parts sampled in
@@ -59,6 +60,11 @@ pub struct ModelArgs {
     /// thread count; 1 samples the batch whole, as the stored results were.
     #[arg(long, default_value_t = 1)]
     shards: usize,
+    /// G2SD only: candidates sampled per segment in the same batch; each segment keeps the one
+    /// with the fewest waypoints in a wall or below the safety threshold, then the smallest
+    /// kinematic residual. 1 is the paper's G2SD.
+    #[arg(long, default_value_t = 1)]
+    candidates: usize,
     /// G2SD only: a second diffusion model (same dataset, schedule and normaliser, typically
     /// trained with `predict_epsilon`) that serves the low-noise reverse steps t < --low-noise-below.
     #[arg(long)]
@@ -151,6 +157,28 @@ impl ModelArgs {
     }
 }
 
+impl ModelArgs {
+    /// G2SD's settings beyond the paper's, for the `eval` results; `None` with the defaults.
+    fn g2sd_variant_record(&self) -> Option<G2sdVariantRecord> {
+        (self.grounding != "prototype" || self.candidates != 1).then(|| G2sdVariantRecord {
+            grounding: self.grounding.clone(),
+            candidates: self.candidates,
+            graph: self.graph.display().to_string(),
+        })
+    }
+}
+
+/// G2SD run with a non-default grounding or candidate count, as recorded in `eval` results.
+#[derive(Debug, Serialize)]
+struct G2sdVariantRecord {
+    /// `--grounding`.
+    grounding: String,
+    /// `--candidates`.
+    candidates: usize,
+    /// The graph file.
+    graph: String,
+}
+
 /// A low-noise expert used by G2SD, as recorded in `eval` results.
 #[derive(Debug, Serialize)]
 struct LowNoiseRecord {
@@ -215,6 +243,9 @@ pub(crate) fn make_planner(
     scene: &Scene,
     m: &ModelArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
+    if m.candidates != 1 && method != "g2sd" {
+        bail!("--candidates applies to G2SD only, not to {method:?}; drop it or run --method g2sd");
+    }
     if m.low_noise_model.is_some() && method != "g2sd" {
         bail!(
             "--low-noise-model applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
@@ -227,13 +258,17 @@ pub(crate) fn make_planner(
             let grounding = match m.grounding.as_str() {
                 "prototype" => Grounding::Prototype,
                 "member-mean" => Grounding::MemberMean,
-                other => bail!("unknown grounding {other:?}; use prototype or member-mean"),
+                "edge-support" => Grounding::EdgeSupport,
+                other => {
+                    bail!("unknown grounding {other:?}; use prototype, member-mean or edge-support")
+                }
             };
             let config = G2sdConfig {
                 segment_len: m.segment_len,
                 prune: m.prune.config()?,
                 grounding,
                 shards: m.shards.max(1),
+                candidates: m.candidates,
             };
             let mut planner = G2sdPlanner::new(graph, vq, model, scene.clone(), config)?;
             if let Some(path) = &m.low_noise_model {
@@ -400,6 +435,8 @@ struct EvalOut {
     prune: PruneConfig,
     #[serde(skip_serializing_if = "Option::is_none")]
     low_noise_expert: Option<LowNoiseRecord>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    g2sd_variant: Option<G2sdVariantRecord>,
     code_version: String,
     episodes: Vec<Episode>,
     results: Vec<MethodResults>,
@@ -619,6 +656,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             seed: a.seed,
             prune: a.models.prune.config()?,
             low_noise_expert: a.models.low_noise_record(),
+            g2sd_variant: a.models.g2sd_variant_record(),
             code_version: g2sd::io::code_version(),
             episodes,
             results: all,

@@ -22,7 +22,21 @@ pub struct GraphConfig {
     pub lambda_prob: f64,
     /// Weight `λ_dist` of the prototype distance (paper: 0.2).
     pub lambda_dist: f64,
+    /// Supporting pairs `(s_h, s_{h+N})` stored per edge ([`Edge::support`]), evenly spaced over
+    /// the edge's occurrences in dataset order; 0 stores none (graphs written before this field
+    /// existed read as 0 and keep their content hash).
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub supports_per_edge: usize,
 }
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
+}
+
+/// Supporting pairs stored per edge by default: none, so the default graph is the paper's and
+/// keeps its content hash. `g2sd graph build --supports-per-edge 128` stores enough for
+/// [`crate::planners::Grounding::EdgeSupport`] (about 13 kB of JSON per edge).
+pub const DEFAULT_SUPPORTS_PER_EDGE: usize = 0;
 
 impl Default for GraphConfig {
     fn default() -> Self {
@@ -30,6 +44,7 @@ impl Default for GraphConfig {
             horizon: 32,
             lambda_prob: 1.0,
             lambda_dist: 0.2,
+            supports_per_edge: DEFAULT_SUPPORTS_PER_EDGE,
         }
     }
 }
@@ -64,6 +79,10 @@ pub struct Edge {
     pub prob: f64,
     /// `W(from, to)`.
     pub weight: f64,
+    /// Up to [`GraphConfig::supports_per_edge`] supporting pairs, each `s_h` then `s_{h+N}` as
+    /// `(x, y, vx, vy)` (the dataset's f32 values), evenly spaced over the occurrences.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub support: Vec<[f32; 8]>,
 }
 
 /// Scene-dependent statistics of a graph. Margins are `None` where they are `+∞` (a scene with no
@@ -195,13 +214,15 @@ impl LatentGraph {
                 covered += 1;
             }
         }
+        let support = collect_supports(data, codes, &counts, config);
         let mut out_total = vec![0u64; z];
         for (&(from, _), &c) in &counts {
             out_total[from as usize] += c;
         }
         let edges = counts
             .into_iter()
-            .map(|((from, to), count)| {
+            .zip(support)
+            .map(|(((from, to), count), support)| {
                 let prob = count as f64 / out_total[from as usize] as f64;
                 Edge {
                     from,
@@ -209,6 +230,7 @@ impl LatentGraph {
                     count,
                     prob,
                     weight: edge_weight(&config, &nodes[from as usize], &nodes[to as usize], prob),
+                    support,
                 }
             })
             .collect();
@@ -343,6 +365,47 @@ impl LatentGraph {
         }
         Ok(graph)
     }
+}
+
+/// The stored supports of every edge, in the order of `counts`: the occurrences numbered
+/// `⌊(i + ½)·count / K⌋`, `i < K`, in dataset order (all of them when `count ≤ K`).
+fn collect_supports(
+    data: &Dataset,
+    codes: &[u32],
+    counts: &BTreeMap<(u32, u32), u64>,
+    config: GraphConfig,
+) -> Vec<Vec<[f32; 8]>> {
+    let k = config.supports_per_edge as u64;
+    let mut out: Vec<Vec<[f32; 8]>> = vec![Vec::new(); counts.len()];
+    if k == 0 {
+        return out;
+    }
+    let index: BTreeMap<(u32, u32), usize> =
+        counts.keys().enumerate().map(|(i, &e)| (e, i)).collect();
+    let totals: Vec<u64> = counts.values().copied().collect();
+    let mut seen = vec![0u64; counts.len()];
+    let wanted = |total: u64, i: u64| -> u64 {
+        if total <= k {
+            i
+        } else {
+            ((2 * i + 1) * total) / (2 * k)
+        }
+    };
+    for stretch in data.segments() {
+        for h in stretch.start..stretch.end.saturating_sub(config.horizon) {
+            let e = index[&(codes[h], codes[h + config.horizon])];
+            let kept = out[e].len() as u64;
+            if kept < k.min(totals[e]) && seen[e] == wanted(totals[e], kept) {
+                let (a, b) = (data.observation(h), data.observation(h + config.horizon));
+                let mut pair = [0f32; 8];
+                pair[..4].copy_from_slice(&a[..4]);
+                pair[4..].copy_from_slice(&b[..4]);
+                out[e].push(pair);
+            }
+            seen[e] += 1;
+        }
+    }
+    out
 }
 
 /// The paper's edge weight from two nodes' prototypes and the transition probability.

@@ -16,7 +16,8 @@ pub mod prune;
 pub mod route;
 
 pub use build::{
-    Edge, GRAPH_FORMAT, GraphConfig, LatentGraph, NodeStats, SceneAnnotation, scene_hash,
+    DEFAULT_SUPPORTS_PER_EDGE, Edge, GRAPH_FORMAT, GraphConfig, LatentGraph, NodeStats,
+    SceneAnnotation, scene_hash,
 };
 pub use prune::{PruneConfig, PrunePolicy, SafeGraph};
 pub use route::{NoRoute, Route, RouteQuery, dijkstra, yen_k_shortest};

@@ -5,7 +5,9 @@
 //! Grounding (a documented choice): the first anchor is the query's start state itself, the last
 //! is the goal with zero velocity, and the interior anchors are the decoded prototypes `D(z)` of
 //! the route's interior nodes ([`Grounding::Prototype`], the default) or, as an ablation, the
-//! mean of each node's member states ([`Grounding::MemberMean`]). A route of `M + 1` nodes gives `M` segments of `N` states each and
+//! mean of each node's member states ([`Grounding::MemberMean`]), or the first states of observed
+//! `N`-step transitions along the route's edges, chosen so that consecutive ones meet
+//! ([`Grounding::EdgeSupport`], [`super::grounding`]). A route of `M + 1` nodes gives `M` segments of `N` states each and
 //! a plan of `M(N − 1) + 1` states; a one-node route (start and goal in the same node) gives one
 //! segment from the start to the goal.
 
@@ -29,6 +31,9 @@ pub enum Grounding {
     Prototype,
     /// The mean of the node's member states in the dataset.
     MemberMean,
+    /// Real dataset states joined by the route edges' observed `N`-step transitions
+    /// ([`super::grounding`]): needs a graph built with supports.
+    EdgeSupport,
 }
 
 /// Settings of the G2SD planner.
@@ -42,11 +47,16 @@ pub struct G2sdConfig {
     pub grounding: Grounding,
     /// Parts the batch of segments is cut into for data-parallel sampling ([`Sharded`]); 1
     /// samples the batch whole. Plans depend on it in the last bits, never on the thread count.
-    #[serde(default = "one_shard")]
+    #[serde(default = "one")]
     pub shards: usize,
+    /// Candidates sampled per segment, all in the same batch; the kept one is the first in
+    /// [`segment_score`] order (fewest waypoints overlapping a wall or below the pruning
+    /// threshold, then the smallest kinematic residual). 1 is the paper's G2SD, bit for bit.
+    #[serde(default = "one")]
+    pub candidates: usize,
 }
 
-fn one_shard() -> usize {
+fn one() -> usize {
     1
 }
 
@@ -57,6 +67,7 @@ impl Default for G2sdConfig {
             prune: PruneConfig::default(),
             grounding: Grounding::Prototype,
             shards: 1,
+            candidates: 1,
         }
     }
 }
@@ -101,6 +112,11 @@ impl G2sdPlanner {
             .unet()
             .check_horizon(config.segment_len)
             .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        if config.candidates == 0 {
+            return Err(PlanError::Mismatch(
+                "G2SD needs at least one candidate per segment".into(),
+            ));
+        }
         if config.segment_len < 2 {
             return Err(PlanError::Mismatch(
                 "a segment needs at least 2 states".into(),
@@ -204,28 +220,46 @@ impl G2sdPlanner {
                 goal_code: codes[1],
             })
             .map_err(PlanError::NoRoute)?;
-        let mut anchors = vec![s];
-        let interior = route.nodes.len().saturating_sub(2);
-        for &n in route.nodes.iter().skip(1).take(interior) {
-            let node = &self.graph.nodes[n as usize];
-            anchors.push(match self.config.grounding {
-                Grounding::Prototype => node.prototype,
-                Grounding::MemberMean => node.mean,
-            });
-        }
-        anchors.push(goal);
+        let anchors = match self.config.grounding {
+            Grounding::EdgeSupport => super::grounding::edge_support_anchors(
+                &self.graph,
+                &route.nodes,
+                s,
+                goal,
+                &self.scene,
+                self.config.prune.threshold,
+                self.config.segment_len,
+            )?,
+            g => {
+                let mut anchors = vec![s];
+                let interior = route.nodes.len().saturating_sub(2);
+                for &n in route.nodes.iter().skip(1).take(interior) {
+                    let node = &self.graph.nodes[n as usize];
+                    anchors.push(match g {
+                        Grounding::MemberMean => node.mean,
+                        _ => node.prototype,
+                    });
+                }
+                anchors.push(goal);
+                anchors
+            }
+        };
         let routing = t0.elapsed().as_secs_f64();
 
         let t1 = Instant::now();
         let n = self.config.segment_len;
         let m = anchors.len() - 1;
         let norm = &self.model.normalizer;
-        let mut conditions = Conditions::new(m, n, 6, 2)?;
+        let r = self.config.candidates;
+        // Item `k·r + j` is candidate `j` of segment `k`.
+        let mut conditions = Conditions::new(m * r, n, 6, 2)?;
         for k in 0..m {
             let a = norm.normalize_obs(anchors[k]).map(|v| v as f32);
             let b = norm.normalize_obs(anchors[k + 1]).map(|v| v as f32);
-            conditions.pin(k, 0, &a)?;
-            conditions.pin(k, n - 1, &b)?;
+            for j in 0..r {
+                conditions.pin(k * r + j, 0, &a)?;
+                conditions.pin(k * r + j, n - 1, &b)?;
+            }
         }
         // One shard passes the batch through whole.
         let inner: &(dyn Denoiser + Sync) = match &self.experts {
@@ -233,7 +267,10 @@ impl G2sdPlanner {
             None => &self.network,
         };
         let network = Sharded::new(inner, self.config.shards);
-        let x = self.sampler.sample(&network, &conditions, rng, hook)?;
+        let mut x = self.sampler.sample(&network, &conditions, rng, hook)?;
+        if r > 1 {
+            x = select_candidates(&x, r, norm, &self.scene, self.config.prune.threshold)?;
+        }
         let sampling = t1.elapsed().as_secs_f64();
 
         let t2 = Instant::now();
@@ -246,6 +283,7 @@ impl G2sdPlanner {
             grounding: match self.config.grounding {
                 Grounding::Prototype => super::AnchorGrounding::Prototype,
                 Grounding::MemberMean => super::AnchorGrounding::MemberMean,
+                Grounding::EdgeSupport => super::AnchorGrounding::EdgeSupport,
             },
             route: Some(route),
             timings: PhaseTimings {
@@ -257,4 +295,64 @@ impl G2sdPlanner {
             safety: None,
         })
     }
+}
+
+/// How far a sampled segment is from a trackable, safe motion, compared lexicographically:
+/// first the number of waypoints that overlap a wall (closer than the ball radius) or keep less
+/// than `threshold` of safety margin, then the kinematic residual
+/// `Σ_t ‖p_{t+1} − p_t − Δt·v_{t+1}‖²` of the segment's positions against its own velocities.
+pub fn segment_score(states: &[[f64; 4]], scene: &Scene, threshold: f64) -> (usize, f64) {
+    use crate::env::physics::{BALL_RADIUS, DT};
+    let layout = scene.layout();
+    let violations = states
+        .iter()
+        .filter(|s| {
+            let p = [s[0], s[1]];
+            layout.wall_distance(p) < BALL_RADIUS || scene.margin(p) < threshold
+        })
+        .count();
+    let residual = states
+        .windows(2)
+        .map(|w| {
+            let ex = w[1][0] - w[0][0] - DT * w[1][2];
+            let ey = w[1][1] - w[0][1] - DT * w[1][3];
+            ex * ex + ey * ey
+        })
+        .sum();
+    (violations, residual)
+}
+
+/// Keeps, of each segment's `r` consecutive candidates in `x` (`(M·r, N, 6)`, normalised), the
+/// first with the least [`segment_score`]; returns `(M, N, 6)`.
+fn select_candidates(
+    x: &candle_core::Tensor,
+    r: usize,
+    norm: &crate::diffusion::TrajectoryNormalizer,
+    scene: &Scene,
+    threshold: f64,
+) -> Result<candle_core::Tensor, PlanError> {
+    use crate::diffusion::DiffusionError;
+    use candle_core::IndexOp;
+    let obs: Vec<Vec<Vec<f32>>> = x
+        .i((.., .., 2..))
+        .and_then(|t| t.to_vec3())
+        .map_err(DiffusionError::from)?;
+    let mut keep = Vec::with_capacity(obs.len() / r);
+    for (k, group) in obs.chunks(r).enumerate() {
+        let mut best: Option<(usize, (usize, f64))> = None;
+        for (j, seg) in group.iter().enumerate() {
+            let states: Vec<[f64; 4]> = seg
+                .iter()
+                .map(|row| norm.unnormalize_obs([row[0], row[1], row[2], row[3]].map(f64::from)))
+                .collect();
+            let score = segment_score(&states, scene, threshold);
+            if best.is_none_or(|(_, b)| score.0 < b.0 || (score.0 == b.0 && score.1 < b.1)) {
+                best = Some((j, score));
+            }
+        }
+        keep.push((k * r + best.map_or(0, |(j, _)| j)) as u32);
+    }
+    let idx =
+        candle_core::Tensor::new(keep.as_slice(), x.device()).map_err(DiffusionError::from)?;
+    Ok(x.index_select(&idx, 0).map_err(DiffusionError::from)?)
 }

@@ -9,6 +9,7 @@
 pub mod barrier;
 pub mod diffuser;
 pub mod g2sd;
+pub mod grounding;
 pub mod guidance;
 pub mod hierarchical;
 pub mod safediffuser;
@@ -80,6 +81,9 @@ pub enum AnchorGrounding {
     Prototype,
     /// Member means of the route nodes.
     MemberMean,
+    /// First states of the route edges' stored supporting pairs ([`grounding`]), or a node's
+    /// prototype where its edge stores no usable pair.
+    EdgeSupport,
     /// Drawn by a higher-level model (Hierarchical Diffuser's subgoals): the checker verifies
     /// that the segments are pinned to them, not where they came from.
     Sampled,
