@@ -218,6 +218,7 @@ fn pruning_removes_the_disc_and_edge_pruning_the_jumps() {
             policy: PrunePolicy::Members,
             prune_edges: false,
             threshold: 0.0,
+            max_prototype_gap: None,
         },
     )
     .unwrap();
@@ -262,6 +263,7 @@ fn member_rule_catches_a_disc_between_prototypes() {
         policy,
         prune_edges: false,
         threshold: 0.0,
+        max_prototype_gap: None,
     };
     let proto = SafeGraph::new(&g, &scene, no_edges(PrunePolicy::Prototype)).unwrap();
     let members = SafeGraph::new(&g, &scene, no_edges(PrunePolicy::Members)).unwrap();
@@ -276,6 +278,69 @@ fn member_rule_catches_a_disc_between_prototypes() {
         .position(|e| (e.from, e.to) == (a as u32, b as u32))
         .unwrap();
     assert!(proto.edge_kept[crossing] && !edges.edge_kept[crossing]);
+}
+
+#[test]
+fn the_reach_rule_drops_long_edges_and_the_checker_enforces_it() {
+    let f = fixture();
+    let scene = Scene::load("paper").unwrap();
+    // Cell-centre prototypes lie 1, √2, 2, √5, … apart; 1.5 keeps the first two.
+    let gap = 1.5;
+    let plain = SafeGraph::new(&f.graph, &scene, PruneConfig::default()).unwrap();
+    let config = PruneConfig {
+        max_prototype_gap: Some(gap),
+        ..PruneConfig::default()
+    };
+    let reach = SafeGraph::new(&f.graph, &scene, config).unwrap();
+    let mut dropped = 0;
+    for (i, e) in f.graph.edges.iter().enumerate() {
+        let (a, b) = (
+            f.graph.nodes[e.from as usize].prototype,
+            f.graph.nodes[e.to as usize].prototype,
+        );
+        let d = (a[0] - b[0]).hypot(a[1] - b[1]);
+        assert_eq!(reach.edge_kept[i], plain.edge_kept[i] && d <= gap, "{e:?}");
+        dropped += usize::from(plain.edge_kept[i] && !reach.edge_kept[i]);
+    }
+    assert!(dropped > 0, "the fixture has edges longer than the gap");
+    // Find a query whose plain route uses a long edge: under the rule its route avoids them and
+    // certifies, and the plain route, claimed under the rule, is rejected.
+    let mut controls = 0;
+    for (start, goal) in [
+        ([1.0, 1.0], [7.0, 9.0]),
+        ([7.0, 4.0], [3.0, 1.0]),
+        ([1.0, 10.0], [7.0, 5.0]),
+    ] {
+        let q = query(&f.graph, start, goal);
+        let route = reach.route(&q).unwrap();
+        for w in route.nodes.windows(2) {
+            let (a, b) = (
+                f.graph.nodes[w[0] as usize].prototype,
+                f.graph.nodes[w[1] as usize].prototype,
+            );
+            assert!((a[0] - b[0]).hypot(a[1] - b[1]) <= gap);
+        }
+        let cert = RouteCertificate::issue(&reach, &route, start, goal);
+        let v = check_route(&cert, &f.graph, &scene);
+        assert!(v.valid, "{v:?}");
+        let long = plain.route(&q).unwrap();
+        let uses_long = long.nodes.windows(2).any(|w| {
+            let (a, b) = (
+                f.graph.nodes[w[0] as usize].prototype,
+                f.graph.nodes[w[1] as usize].prototype,
+            );
+            (a[0] - b[0]).hypot(a[1] - b[1]) > gap
+        });
+        if uses_long {
+            let mut claimed = RouteCertificate::issue(&plain, &long, start, goal);
+            claimed.prune.max_prototype_gap = Some(gap);
+            let v = check_route(&claimed, &f.graph, &scene);
+            assert!(!v.valid);
+            assert_eq!(v.failed_claim.as_deref(), Some("edges"), "{v:?}");
+            controls += 1;
+        }
+    }
+    assert!(controls > 0, "no query's plain route used a long edge");
 }
 
 #[test]

@@ -93,7 +93,16 @@ fn view(cert: &RouteCertificate, graph: &LatentGraph, scene: &Scene) -> View {
                 || scene.unsafe_sets.is_empty()
                 || annotation
                     .is_some_and(|a| inf(a.edge_worst_support_margin[i]) >= cert.prune.threshold);
-            let kept = e.count >= 1 && safe[e.from as usize] && safe[e.to as usize] && support_ok;
+            // The optional reach rule, on the same prototype distance as the weight.
+            let reach_ok = cert
+                .prune
+                .max_prototype_gap
+                .is_none_or(|g| (dx * dx + dy * dy).sqrt() <= g);
+            let kept = e.count >= 1
+                && safe[e.from as usize]
+                && safe[e.to as usize]
+                && support_ok
+                && reach_ok;
             ((e.from, e.to), (prob, weight, kept))
         })
         .collect();
@@ -247,7 +256,11 @@ fn check_edges(cert: &RouteCertificate, v: &View) -> Option<Verdict> {
             ));
         }
         if !kept {
-            return fail("the edge is pruned: a supporting window leaves the safe set".into());
+            return fail(
+                "the edge is pruned: an end node is unsafe, a supporting window leaves the safe \
+                 set, or its prototypes lie beyond the stated maximum gap"
+                    .into(),
+            );
         }
         total += weight;
     }

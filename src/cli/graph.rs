@@ -92,6 +92,10 @@ pub struct PruneArgs {
     /// Minimum safety margin of a node.
     #[arg(long, default_value_t = 0.0)]
     threshold: f64,
+    /// Beyond the paper: drop edges whose end prototypes lie farther apart than this (a 32-step
+    /// bridge travels at most about 1.67).
+    #[arg(long)]
+    max_prototype_gap: Option<f64>,
 }
 
 impl PruneArgs {
@@ -105,10 +109,16 @@ impl PruneArgs {
         if !self.threshold.is_finite() {
             bail!("the pruning threshold must be a finite number");
         }
+        if let Some(g) = self.max_prototype_gap {
+            if !(g.is_finite() && g > 0.0) {
+                bail!("--max-prototype-gap must be a positive number, not {g}");
+            }
+        }
         Ok(PruneConfig {
             policy,
             prune_edges: !self.no_edge_pruning,
             threshold: self.threshold,
+            max_prototype_gap: self.max_prototype_gap,
         })
     }
 }

@@ -7,7 +7,9 @@
 //!
 //! Unused codes (no members) are never in the safe graph. Beyond the paper, **edge pruning** (on by
 //! default, `prune_edges`) also drops an edge when any dataset window supporting it leaves the
-//! safe set, so a route cannot jump across an unsafe region between two safe nodes.
+//! safe set, so a route cannot jump across an unsafe region between two safe nodes. Optionally
+//! (`max_prototype_gap`), an edge whose prototypes lie farther apart than a bridge can travel is
+//! dropped as well.
 
 use serde::{Deserialize, Serialize};
 
@@ -34,6 +36,11 @@ pub struct PruneConfig {
     pub prune_edges: bool,
     /// Minimum margin a node (and, with edge pruning, a supporting window) must keep.
     pub threshold: f64,
+    /// Beyond the paper: also drop an edge whose end nodes' prototypes lie farther apart than
+    /// this (world units), so that a route grounded on prototypes never asks a bridge for more
+    /// than it can travel (a 32-step segment reaches about 1.67). `None`: no such rule.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_prototype_gap: Option<f64>,
 }
 
 impl Default for PruneConfig {
@@ -42,6 +49,7 @@ impl Default for PruneConfig {
             policy: PrunePolicy::Prototype,
             prune_edges: true,
             threshold: 0.0,
+            max_prototype_gap: None,
         }
     }
 }
@@ -114,7 +122,14 @@ impl<'g> SafeGraph<'g> {
                 let support = !config.prune_edges
                     || annotation
                         .is_none_or(|a| value(a.edge_worst_support_margin[i]) >= config.threshold);
-                ends && support
+                let reach = config.max_prototype_gap.is_none_or(|g| {
+                    let (a, b) = (
+                        graph.nodes[e.from as usize].prototype,
+                        graph.nodes[e.to as usize].prototype,
+                    );
+                    (a[0] - b[0]).hypot(a[1] - b[1]) <= g
+                });
+                ends && support && reach
             })
             .collect();
         let mut adjacency = vec![Vec::new(); graph.num_codes];
