@@ -412,3 +412,52 @@ fn low_noise_expert_flags_are_checked() {
     };
     assert_eq!(states(&plain), states(&same));
 }
+
+#[test]
+fn g2sd_variant_options_refuse_bad_values() {
+    let graph = model("graph.json");
+    let vq = model("vqvae.safetensors");
+    let diffusion = model("diffusion.safetensors");
+    let plan = |extra: &[&str]| {
+        let mut args = vec![
+            "plan",
+            "--scene",
+            "paper",
+            "--start",
+            "1,1",
+            "--goal",
+            "7,9",
+            "--graph",
+            graph.to_str().unwrap(),
+            "--vqvae",
+            vq.to_str().unwrap(),
+            "--model",
+            diffusion.to_str().unwrap(),
+        ];
+        args.extend(extra);
+        g2sd(&args)
+    };
+    for (extra, needle) in [
+        (&["--candidates", "0"][..], "at least one candidate"),
+        (
+            &["--max-prototype-gap", "0"][..],
+            "must be a positive number",
+        ),
+        (
+            &["--max-prototype-gap", "NaN"][..],
+            "must be a positive number",
+        ),
+        // The shipped graph stores no supporting pairs: the fix is named.
+        (&["--grounding", "edge-support"][..], "--supports-per-edge"),
+        (&["--grounding", "nearest"][..], "unknown grounding"),
+        (
+            &["--method", "diffuser", "--candidates", "2"][..],
+            "applies to G2SD only",
+        ),
+    ] {
+        let out = plan(extra);
+        assert_eq!(out.status.code(), Some(1), "{extra:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    }
+}
