@@ -10,7 +10,8 @@
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo bench --bench unet` (and `=2`); `G2SD_BENCH_RUNS` sets the
 //! number of timed runs (default 5 training steps and chains, 3 batch-8 sampling runs);
-//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges` (any subset) chooses the parts.
+//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges,packing` (any subset) chooses the parts;
+//! `packing` times frozen networks with and without packed convolution weights, alternately.
 
 use std::time::Instant;
 
@@ -85,17 +86,22 @@ fn sample_ms(cfg: &UnetConfig, shards: usize, runs: usize) -> f64 {
     median(times)
 }
 
+/// Start and end states of random trajectories, pinned for inpainting.
+fn pinned_ends(batch: usize, horizon: usize, rng: &mut ChaCha8Rng) -> Conditions {
+    let data: Vec<f32> = (0..batch * horizon * TRANSITION)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let x0 = Tensor::from_vec(data, (batch, horizon, TRANSITION), &Device::Cpu).expect("x0");
+    Conditions::endpoints(&x0, ACTION_DIM).expect("conditions")
+}
+
 /// One reverse chain (256 steps) at the given batch and horizon, start and end states pinned,
 /// the batch cut into `shards` data-parallel parts.
 fn chain_s(net: &TemporalUnet, batch: usize, horizon: usize, shards: usize, runs: usize) -> f64 {
     let net = Sharded::new(net, shards);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let sampler = Sampler::new(Schedule::cosine(256).expect("schedule"));
-    let data: Vec<f32> = (0..batch * horizon * TRANSITION)
-        .map(|_| rng.random_range(-1.0..1.0))
-        .collect();
-    let x0 = Tensor::from_vec(data, (batch, horizon, TRANSITION), &Device::Cpu).expect("x0");
-    let conditions = Conditions::endpoints(&x0, ACTION_DIM).expect("conditions");
+    let conditions = pinned_ends(batch, horizon, &mut rng);
     sampler
         .sample(&net, &conditions, &mut rng, None)
         .expect("warm-up");
@@ -109,6 +115,35 @@ fn chain_s(net: &TemporalUnet, batch: usize, horizon: usize, shards: usize, runs
         })
         .collect();
     median(times)
+}
+
+/// The same chain on two networks, timed alternately (A, B, A, B, ...) so that both see the
+/// same machine state; returns both medians in seconds.
+fn chain_pair_s(
+    a: &TemporalUnet,
+    b: &TemporalUnet,
+    batch: usize,
+    horizon: usize,
+    runs: usize,
+) -> (f64, f64) {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let sampler = Sampler::new(Schedule::cosine(256).expect("schedule"));
+    let conditions = pinned_ends(batch, horizon, &mut rng);
+    let mut once = |net: &TemporalUnet| {
+        let start = Instant::now();
+        sampler
+            .sample(net, &conditions, &mut rng, None)
+            .expect("sample");
+        start.elapsed().as_secs_f64()
+    };
+    once(a);
+    once(b);
+    let (mut ta, mut tb) = (Vec::new(), Vec::new());
+    for _ in 0..runs {
+        ta.push(once(a));
+        tb.push(once(b));
+    }
+    (median(ta), median(tb))
 }
 
 fn seeded_network(cfg: &UnetConfig, seed: u64) -> TemporalUnet {
@@ -179,6 +214,24 @@ fn bench() {
         for (label, net) in &nets {
             let s = chain_s(net, 1, 384, 1, runs);
             println!("diffuser: H 384, T 256, batch 1, network {label}: median {s:.3} s");
+        }
+    }
+    if want("packing") {
+        // Frozen networks read packed convolution weights; the same network without them reads
+        // PyTorch's layout, as before packing existed. Same bits, timed alternately.
+        for (label, cfg, batch, horizon) in [
+            ("shipped (1, 2, 4)", &cfg, 8, 32),
+            ("paper (1, 4, 8)", &paper_cfg, 7, 32),
+            ("paper (1, 4, 8)", &paper_cfg, 1, 384),
+        ] {
+            let packed = seeded_network(cfg, 13);
+            let plain = seeded_network(cfg, 13).without_packed_weights();
+            let (p, u) = chain_pair_s(&packed, &plain, batch, horizon, runs);
+            println!(
+                "packing: batch {batch} x {horizon}, T 256, network {label}: packed weights \
+                 median {p:.3} s, unpacked {u:.3} s ({:.2}x)",
+                u / p
+            );
         }
     }
     if want("bridges") {

@@ -10,7 +10,9 @@
 mod common;
 
 use candle_core::{Device, Tensor, Var};
-use g2sd::nn::{conv_transpose1d, conv1d, group_norm, mish, mish_scalar};
+use g2sd::nn::{
+    conv_transpose1d, conv1d, conv1d_frozen, group_norm, mish, mish_scalar, pack_conv1d_weight,
+};
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -334,6 +336,89 @@ proptest! {
         let ratio = check_conv_t(sh, seed);
         prop_assert!(ratio <= 1.0, "{sh:?}: worst error/tolerance {ratio}");
     }
+}
+
+/// Shapes for the packed-weight convolution, up to the U-Net's sizes, so that the matrix product
+/// runs through the gemm kernel's blocked paths as well as its small-matrix ones.
+fn packed_shape() -> impl Strategy<Value = ConvShape> {
+    (
+        1usize..9,
+        4usize..48,
+        1usize..80,
+        1usize..80,
+        prop::sample::select(vec![1usize, 3, 5]),
+        1usize..3,
+        0usize..3,
+    )
+        .prop_map(|(b, l, cin, cout, k, s, p)| ConvShape {
+            b,
+            l,
+            cin,
+            cout,
+            k,
+            s,
+            p: p.min(k / 2),
+        })
+}
+
+proptest! {
+    #![proptest_config(common::property_config(24))]
+
+    /// The packed layout changes how the weight is read, not what is summed or in which order:
+    /// the outputs are the same bits.
+    #[test]
+    fn packed_conv1d_equals_conv1d_bit_for_bit(sh in packed_shape(), seed in any::<u64>()) {
+        let inputs = conv_inputs(&sh, seed, false);
+        let t: Vec<Tensor> = inputs
+            .iter()
+            .map(|(v, d)| Tensor::from_vec(v.clone(), d.as_slice(), &Device::Cpu).unwrap())
+            .collect();
+        let plain = conv1d(&t[0], &t[1], &t[2], sh.s, sh.p).unwrap();
+        let packed_w = pack_conv1d_weight(&t[1]).unwrap();
+        prop_assert_eq!(packed_w.dims(), &[sh.cin * sh.k, sh.cout]);
+        let packed = conv1d_frozen(&t[0], &t[1], &packed_w, &t[2], sh.s, sh.p).unwrap();
+        let a: Vec<u32> = plain.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            .iter().map(|v| v.to_bits()).collect();
+        let b: Vec<u32> = packed.flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            .iter().map(|v| v.to_bits()).collect();
+        prop_assert_eq!(plain.dims(), packed.dims());
+        prop_assert!(a == b, "{sh:?}: packed and plain convolutions differ");
+    }
+}
+
+#[test]
+fn packed_conv1d_refuses_backward_and_bad_shapes() {
+    // 64 rows × 8 outputs: large enough for the packed layout.
+    let sh = ConvShape {
+        b: 4,
+        l: 16,
+        cin: 3,
+        cout: 8,
+        k: 5,
+        s: 1,
+        p: 2,
+    };
+    let inputs = conv_inputs(&sh, 7, false);
+    let tensor = |i: usize| {
+        Tensor::from_vec(inputs[i].0.clone(), inputs[i].1.as_slice(), &Device::Cpu).unwrap()
+    };
+    let (x, w, b) = (tensor(0), tensor(1), tensor(2));
+    let packed = pack_conv1d_weight(&w).unwrap();
+    assert!(conv1d_frozen(&x, &w, &packed, &b, 1, 2).is_ok());
+    // An input tracked for gradients is refused, with the way to train named.
+    let tracked = Var::from_tensor(&x).unwrap();
+    let err = conv1d_frozen(tracked.as_tensor(), &w, &packed, &b, 1, 2)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("no backward pass") && err.contains("tracked"),
+        "{err}"
+    );
+    // A packed weight that is not this weight's shape is refused by name.
+    let err = conv1d_frozen(&x, &w, &packed.t().unwrap(), &b, 1, 2)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("packed weight"), "{err}");
 }
 
 #[test]

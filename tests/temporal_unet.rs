@@ -135,6 +135,40 @@ fn forward_keeps_shape_and_frozen_copy_agrees() {
     // Same kernels on the same values: bit-identical.
     assert_eq!(va, vb);
     assert!(va.iter().all(|v| v.is_finite()));
+    // The frozen copy reads packed convolution weights; the trainable one cannot.
+    assert!(frozen.uses_packed_weights());
+    assert!(!live.uses_packed_weights());
+}
+
+/// At the shipped network's size and a sampling batch (where the gemm kernel takes other paths
+/// than on the small network above), packed weights give the same bits as unpacked ones.
+#[test]
+fn packed_weights_change_no_bit_of_the_shipped_shape() {
+    let cfg = UnetConfig::diffuser(6, 32, &[1, 2, 4]);
+    let store = ParamStore::init(&cfg.param_specs(), &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let data: Vec<f32> = (0..8 * 32 * 6)
+        .map(|_| rng.random_range(-1.0..1.0))
+        .collect();
+    let x = Tensor::from_vec(data, (8, 32, 6), &Device::Cpu).unwrap();
+    let packed = TemporalUnet::new(&cfg, &store.detached()).unwrap();
+    assert!(packed.uses_packed_weights());
+    let plain = TemporalUnet::new(&cfg, &store.detached())
+        .unwrap()
+        .without_packed_weights();
+    assert!(!plain.uses_packed_weights());
+    let t = [255, 200, 128, 64, 32, 9, 1, 0];
+    let bits = |net: &TemporalUnet| -> Vec<u32> {
+        let y = net.forward(&x, &t).unwrap();
+        y.flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    assert_eq!(bits(&packed), bits(&plain));
 }
 
 #[test]

@@ -24,6 +24,9 @@ struct Conv1d {
     /// does not build it again. candle keeps the op (and so this matrix) only while a gradient
     /// may be asked for: with no tracked input it is dropped right after the forward pass.
     saved: OnceLock<Vec<f32>>,
+    /// The weight comes in the packed `(in·k, out)` layout of [`pack_conv1d_weight`]
+    /// (forward only) instead of PyTorch's `(out, in, k)`.
+    packed: bool,
 }
 
 impl Conv1d {
@@ -44,15 +47,24 @@ impl Conv1d {
         } else {
             let cols = p.gather(x);
             self.product(&mut y, &cols, w)?;
-            // Only the first forward pass of an op runs, so the slot is always empty here.
-            let _ = self.saved.set(cols);
+            // Only the first forward pass of an op runs, so the slot is always empty here. A
+            // packed op has no backward pass and keeps nothing.
+            if !self.packed {
+                let _ = self.saved.set(cols);
+            }
         }
         Ok(y)
     }
 
-    /// `y += patches · wᵀ`, the weight viewed as an `(out, in·k)` matrix.
+    /// `y += patches · wᵀ`, the weight viewed as an `(out, in·k)` matrix (or, packed, as its
+    /// transpose stored row by row).
     fn product(&self, y: &mut [f32], patches: &[f32], w: &[f32]) -> Result<()> {
         let width = self.patches.width();
+        let weight = if self.packed {
+            MatRef::row_major(w, self.out_channels)
+        } else {
+            MatRef::transposed(w, width)
+        };
         matmul(
             self.rows(),
             self.out_channels,
@@ -60,7 +72,7 @@ impl Conv1d {
             y,
             true,
             MatRef::row_major(patches, width),
-            MatRef::transposed(w, width),
+            weight,
         )
     }
 }
@@ -95,6 +107,9 @@ impl CustomOp3 for Conv1d {
         _res: &Tensor,
         grad: &Tensor,
     ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        if self.packed {
+            return Err(candle_core::Error::Msg(PACKED_NO_BACKWARD.into()));
+        }
         let p = self.patches;
         let (rows, width, outc) = (self.rows(), p.width(), self.out_channels);
         with_slice(grad, |dy| {
@@ -147,6 +162,9 @@ impl CustomOp3 for Conv1d {
 
 const FORWARD_FIRST: &str = "conv1d backward pass without its forward pass";
 
+const PACKED_NO_BACKWARD: &str = "a convolution with a packed weight has no backward pass: \
+     build the network from tracked parameters (ParamStore::tracked) to train it";
+
 fn shape_error(problem: String) -> NnError {
     NnError::Shape {
         op: "conv1d",
@@ -168,6 +186,19 @@ pub fn conv1d(
     stride: usize,
     padding: usize,
 ) -> std::result::Result<Tensor, NnError> {
+    let op = checked_op(x, weight, bias, stride, padding)?;
+    Ok(x.contiguous()?
+        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?)
+}
+
+/// The op for a checked geometry, with the weight in PyTorch's layout.
+fn checked_op(
+    x: &Tensor,
+    weight: &Tensor,
+    bias: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> std::result::Result<Conv1d, NnError> {
     let ConvDims {
         batch,
         len,
@@ -180,7 +211,7 @@ pub fn conv1d(
             "length {len} with padding {padding} cannot hold kernel {k} at stride {stride}"
         )));
     }
-    let op = Conv1d {
+    Ok(Conv1d {
         patches: Patches {
             batch,
             len_in: len,
@@ -192,7 +223,64 @@ pub fn conv1d(
         },
         out_channels: cout,
         saved: OnceLock::new(),
-    };
+        packed: false,
+    })
+}
+
+/// A PyTorch-layout `(out, in, k)` convolution weight rearranged for [`conv1d_packed`]: the
+/// `(in·k, out)` matrix `wᵀ`, stored row by row. With this layout the matrix product reads the
+/// weight with unit stride, so the gemm kernel no longer gathers it element by element on every
+/// call; for a frozen network, where the weights never change, that gather was about a fifth of
+/// a sampling step at small batches.
+///
+/// # Errors
+/// [`NnError::Shape`] when the weight is not three-dimensional; [`NnError::Candle`] for a
+/// tensor failure.
+pub fn pack_conv1d_weight(weight: &Tensor) -> std::result::Result<Tensor, NnError> {
+    let (out, cin, k) = weight.dims3().map_err(|_| {
+        shape_error(format!(
+            "weight must be (out, in, k), got {:?}",
+            weight.dims()
+        ))
+    })?;
+    Ok(weight.detach().reshape((out, cin * k))?.t()?.contiguous()?)
+}
+
+/// [`conv1d`] for a frozen network: `weight` in PyTorch's layout and `packed_weight`, the same
+/// weight from [`pack_conv1d_weight`]. Forward only: inputs that record an autograd graph are
+/// refused.
+/// The output equals [`conv1d`]'s bit for bit (tested over random shapes): the packed layout is
+/// used only where the gemm kernel runs its blocked path, whose sums do not depend on how the
+/// operands are laid out, and the PyTorch layout elsewhere. (gemm 0.19 computes products of at
+/// most 256 entries, or with one row, one column or an inner dimension of at most 2, with kernels
+/// chosen by operand strides, and those sum in a layout-dependent order.)
+///
+/// # Errors
+/// As [`conv1d`]; [`NnError::Shape`] when the packed weight is not the `(in·k, out)` matrix of
+/// `weight` or an input is tracked for gradients.
+pub fn conv1d_frozen(
+    x: &Tensor,
+    weight: &Tensor,
+    packed_weight: &Tensor,
+    bias: &Tensor,
+    stride: usize,
+    padding: usize,
+) -> std::result::Result<Tensor, NnError> {
+    let mut op = checked_op(x, weight, bias, stride, padding)?;
+    if x.track_op() || weight.track_op() || bias.track_op() {
+        return Err(shape_error(PACKED_NO_BACKWARD.into()));
+    }
+    let (width, cout) = (op.patches.width(), op.out_channels);
+    if packed_weight.dims() != [width, cout] {
+        return Err(shape_error(format!(
+            "packed weight must be (in·k, out) = ({width}, {cout}) for weight {:?}, got {:?}",
+            weight.dims(),
+            packed_weight.dims()
+        )));
+    }
+    let rows = op.rows();
+    op.packed = rows * cout > 256 && rows > 1 && cout > 1 && width > 2;
+    let w = if op.packed { packed_weight } else { weight };
     Ok(x.contiguous()?
-        .apply_op3(&weight.contiguous()?, &bias.contiguous()?, op)?)
+        .apply_op3(&w.contiguous()?, &bias.contiguous()?, op)?)
 }

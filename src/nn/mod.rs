@@ -34,7 +34,7 @@ mod params;
 pub mod temporal_unet;
 
 pub use conv_transpose1d::conv_transpose1d;
-pub use conv1d::conv1d;
+pub use conv1d::{conv1d, conv1d_frozen, pack_conv1d_weight};
 pub use cpu::serial_kernels;
 pub use group_norm::group_norm;
 pub use mish::{mish, mish_scalar};

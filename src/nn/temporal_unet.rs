@@ -24,7 +24,9 @@ use std::collections::HashMap;
 use candle_core::Tensor;
 
 use super::params::{ParamInit, ParamSpec};
-use super::{NnError, conv_transpose1d, conv1d, group_norm, mish};
+use super::{
+    NnError, conv_transpose1d, conv1d, conv1d_frozen, group_norm, mish, pack_conv1d_weight,
+};
 
 /// GroupNorm's epsilon, PyTorch's default.
 const GROUP_NORM_EPS: f64 = 1e-5;
@@ -333,25 +335,47 @@ struct Conv {
     stride: usize,
     padding: usize,
     transposed: bool,
+    /// For a frozen network (weight and bias record no autograd graph), the convolution weight in
+    /// the packed layout of [`pack_conv1d_weight`], used whenever the input records none either.
+    /// Same outputs, bit for bit; faster at the small batches of sampling.
+    packed: Option<Tensor>,
 }
 
 impl Conv {
     fn new(p: &Lookup, prefix: &str, stride: usize, padding: usize) -> Result<Self, NnError> {
         let (w, b) = p.pair(prefix)?;
+        let packed = if w.track_op() || b.track_op() {
+            None
+        } else {
+            Some(pack_conv1d_weight(&w)?)
+        };
         Ok(Self {
             w,
             b,
             stride,
             padding,
             transposed: false,
+            packed,
         })
+    }
+
+    /// The same parameters as a transposed convolution (which reads its weight with unit stride
+    /// already, so keeps no packed copy).
+    fn into_transposed(mut self) -> Self {
+        self.transposed = true;
+        self.packed = None;
+        self
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
         if self.transposed {
-            conv_transpose1d(x, &self.w, &self.b, self.stride, self.padding)
-        } else {
-            conv1d(x, &self.w, &self.b, self.stride, self.padding)
+            return conv_transpose1d(x, &self.w, &self.b, self.stride, self.padding);
+        }
+        match &self.packed {
+            Some(packed) if !x.track_op() => {
+                conv1d_frozen(x, &self.w, packed, &self.b, self.stride, self.padding)
+            }
+            _ => conv1d(x, &self.w, &self.b, self.stride, self.padding),
         }
     }
 }
@@ -492,8 +516,7 @@ impl TemporalUnet {
         }
         let mut ups = Vec::with_capacity(levels - 1);
         for (j, i) in (1..levels).rev().enumerate() {
-            let mut up = Conv::new(&p, &format!("ups.{j}.2.conv"), 2, 1)?;
-            up.transposed = true;
+            let up = Conv::new(&p, &format!("ups.{j}.2.conv"), 2, 1)?.into_transposed();
             ups.push(Level {
                 rtb1: Rtb::new(
                     &p,
@@ -521,6 +544,68 @@ impl TemporalUnet {
     /// The configuration the network was built with.
     pub fn config(&self) -> &UnetConfig {
         &self.config
+    }
+
+    /// Whether the convolutions of this (frozen) network read packed weights; see
+    /// [`pack_conv1d_weight`].
+    pub fn uses_packed_weights(&self) -> bool {
+        let mut any = false;
+        self.visit_convs(&mut |c| any |= c.packed.is_some());
+        any
+    }
+
+    /// The same network with its packed weight copies dropped, so that every convolution reads
+    /// the PyTorch-layout weight as a trainable network does. The outputs are the same bits; this
+    /// exists to show that (tests) and to time what packing saves (benchmarks).
+    pub fn without_packed_weights(mut self) -> Self {
+        self.visit_convs_mut(&mut |c| c.packed = None);
+        self
+    }
+
+    fn visit_convs(&self, f: &mut dyn FnMut(&Conv)) {
+        let rtbs = self
+            .downs
+            .iter()
+            .chain(&self.ups)
+            .flat_map(|l| [&l.rtb1, &l.rtb2])
+            .chain([&self.mid1, &self.mid2]);
+        for rtb in rtbs {
+            f(&rtb.block1.conv);
+            f(&rtb.block2.conv);
+            if let Some(r) = &rtb.residual {
+                f(r);
+            }
+        }
+        for level in self.downs.iter().chain(&self.ups) {
+            if let Some(r) = &level.resample {
+                f(r);
+            }
+        }
+        f(&self.head_block.conv);
+        f(&self.head);
+    }
+
+    fn visit_convs_mut(&mut self, f: &mut dyn FnMut(&mut Conv)) {
+        let rtbs = self
+            .downs
+            .iter_mut()
+            .chain(self.ups.iter_mut())
+            .flat_map(|l| [&mut l.rtb1, &mut l.rtb2])
+            .chain([&mut self.mid1, &mut self.mid2]);
+        for rtb in rtbs {
+            f(&mut rtb.block1.conv);
+            f(&mut rtb.block2.conv);
+            if let Some(r) = &mut rtb.residual {
+                f(r);
+            }
+        }
+        for level in self.downs.iter_mut().chain(self.ups.iter_mut()) {
+            if let Some(r) = &mut level.resample {
+                f(r);
+            }
+        }
+        f(&mut self.head_block.conv);
+        f(&mut self.head);
     }
 
     /// Sinusoidal embedding of the integer steps `t`: `(batch, dim)`, sines then cosines, with
