@@ -10,8 +10,9 @@
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo bench --bench unet` (and `=2`); `G2SD_BENCH_RUNS` sets the
 //! number of timed runs (default 5 training steps and chains, 3 batch-8 sampling runs);
-//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges,packing` (any subset) chooses the parts;
-//! `packing` times frozen networks with and without packed convolution weights, alternately.
+//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges,packing,mish` (any subset) chooses the parts;
+//! `packing` times frozen networks with and without packed convolution weights, alternately, and
+//! `mish` the Mish op against the same function in a loop compiled for the baseline target.
 
 use std::time::Instant;
 
@@ -233,6 +234,38 @@ fn bench() {
                 u / p
             );
         }
+    }
+    if want("mish") {
+        // The Mish op (its loop compiled for the widest vector unit, chosen at run time) against
+        // the same scalar function in a loop compiled for this crate's baseline target, on the
+        // 16 384 activations of one batch-8 block of the shipped network, repeated.
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let n = 8 * 32 * 64;
+        let data: Vec<f32> = (0..n).map(|_| rng.random_range(-4.0..4.0)).collect();
+        let x = Tensor::from_vec(data.clone(), n, &Device::Cpu).expect("x");
+        let reps = 2000;
+        let (mut wide, mut base) = (Vec::new(), Vec::new());
+        for _ in 0..runs.max(3) {
+            let start = Instant::now();
+            for _ in 0..reps {
+                std::hint::black_box(g2sd::nn::mish(std::hint::black_box(&x)).expect("mish"));
+            }
+            wide.push(start.elapsed().as_secs_f64() / reps as f64 * 1e6);
+            let start = Instant::now();
+            for _ in 0..reps {
+                let y: Vec<f32> = std::hint::black_box(&data)
+                    .iter()
+                    .map(|&v| g2sd::nn::mish_scalar(v))
+                    .collect();
+                std::hint::black_box(y);
+            }
+            base.push(start.elapsed().as_secs_f64() / reps as f64 * 1e6);
+        }
+        let (w, b) = (median(wide), median(base));
+        println!(
+            "mish: {n} values, op {w:.2} us, baseline-target loop {b:.2} us ({:.2}x)",
+            b / w
+        );
     }
     if want("bridges") {
         for (label, net) in nets.iter().rev() {

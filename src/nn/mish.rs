@@ -74,6 +74,68 @@ fn mish_derivative(x: f32) -> f32 {
     if x < ZERO_BELOW { 0.0 } else { g }
 }
 
+/// `out[i] = mish(inp[i])`.
+#[inline(always)]
+fn mish_chunk(out: &mut [f32], inp: &[f32]) {
+    for (o, &v) in out.iter_mut().zip(inp) {
+        *o = mish_scalar(v);
+    }
+}
+
+/// `out[i] = g[i]·mish′(inp[i])`.
+#[inline(always)]
+fn derivative_chunk(out: &mut [f32], inp: &[f32], g: &[f32]) {
+    for ((o, &v), &d) in out.iter_mut().zip(inp).zip(g) {
+        *o = d * mish_derivative(v);
+    }
+}
+
+/// Defines `$name`, which runs the `#[inline(always)]` loop `$body` compiled for the widest
+/// vector unit the CPU has (AVX-512, else AVX2, else the x86-64 baseline of 4 lanes), chosen at run
+/// time. The loops are plain `f32` arithmetic, which Rust never contracts into fused multiply-adds,
+/// so every width gives the same bits (tested); only the number of lanes per instruction changes.
+macro_rules! widest {
+    ($name:ident, $body:ident, ($($arg:ident: $ty:ty),*)) => {
+        fn $name($($arg: $ty),*) {
+            /// The loop compiled with AVX-512F.
+            ///
+            /// # Safety
+            /// The CPU must support AVX-512F.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+
+            /// The loop compiled with AVX2.
+            ///
+            /// # Safety
+            /// The CPU must support AVX2.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2($($arg: $ty),*) {
+                $body($($arg),*)
+            }
+
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F, checked just above.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2, checked just above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+
+widest!(mish_wide, mish_chunk, (out: &mut [f32], inp: &[f32]));
+widest!(derivative_wide, derivative_chunk, (out: &mut [f32], inp: &[f32], g: &[f32]));
+
 struct Mish;
 
 impl CustomOp1 for Mish {
@@ -87,11 +149,7 @@ impl CustomOp1 for Mish {
         y.par_chunks_mut(CHUNK)
             .zip(x.par_chunks(CHUNK))
             .with_min_len(min_len(x.len().div_ceil(CHUNK), x.len()))
-            .for_each(|(out, inp)| {
-                for (o, &v) in out.iter_mut().zip(inp) {
-                    *o = mish_scalar(v);
-                }
-            });
+            .for_each(|(out, inp)| mish_wide(out, inp));
         Ok((CpuStorage::F32(y), layout.shape().clone()))
     }
 
@@ -102,11 +160,7 @@ impl CustomOp1 for Mish {
                 dx.par_chunks_mut(CHUNK)
                     .zip(xs.par_chunks(CHUNK).zip(dy.par_chunks(CHUNK)))
                     .with_min_len(min_len(xs.len().div_ceil(CHUNK), xs.len()))
-                    .for_each(|(out, (inp, g))| {
-                        for ((o, &v), &d) in out.iter_mut().zip(inp).zip(g) {
-                            *o = d * mish_derivative(v);
-                        }
-                    });
+                    .for_each(|(out, (inp, g))| derivative_wide(out, inp, g));
                 Ok(Some(tensor_from(dx, x, x.dims())?))
             })
         })
@@ -123,7 +177,45 @@ pub fn mish(x: &Tensor) -> std::result::Result<Tensor, NnError> {
 
 #[cfg(test)]
 mod tests {
-    use super::exp_reduced;
+    use super::{derivative_chunk, derivative_wide, exp_reduced, mish_chunk, mish_wide};
+
+    /// Every 9973rd `f32` bit pattern of the finite values (both signs, about 860 000 values,
+    /// through the zero, linear and exponential regimes), plus the boundaries and infinities.
+    fn sweep() -> Vec<f32> {
+        let mut v: Vec<f32> = (0..=u32::MAX)
+            .step_by(9973)
+            .map(f32::from_bits)
+            .filter(|x| !x.is_nan())
+            .collect();
+        v.extend([
+            0.0,
+            -0.0,
+            20.0,
+            -87.0,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::MAX,
+            f32::MIN,
+        ]);
+        v
+    }
+
+    #[test]
+    fn wide_loops_give_the_bits_of_the_baseline_loops() {
+        let x = sweep();
+        let g: Vec<f32> = x
+            .iter()
+            .map(|v| (v.to_bits() % 1000) as f32 / 250.0 - 2.0)
+            .collect();
+        let (mut wide, mut base) = (vec![0f32; x.len()], vec![0f32; x.len()]);
+        mish_wide(&mut wide, &x);
+        mish_chunk(&mut base, &x);
+        let bits = |v: &[f32]| v.iter().map(|y| y.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&wide), bits(&base), "Mish forward");
+        derivative_wide(&mut wide, &x, &g);
+        derivative_chunk(&mut base, &x, &g);
+        assert_eq!(bits(&wide), bits(&base), "Mish derivative");
+    }
 
     #[test]
     fn exp_is_within_two_ulp_on_its_range() {
