@@ -398,3 +398,50 @@ pub(crate) fn conv_dims(
         k,
     })
 }
+
+/// Defines `$name`, which runs the `#[inline(always)]` function `$body` compiled for the widest
+/// vector unit the CPU has (AVX-512, else AVX2, else the x86-64 baseline of 4 lanes), chosen at run
+/// time. For the elementwise and per-channel loops of the custom ops: they are plain floating-point
+/// arithmetic in a fixed order, which Rust never reorders or contracts into fused multiply-adds, so
+/// every width gives the same bits (tested per op); only the number of lanes per instruction
+/// changes. `$body` and everything it calls must be `#[inline(always)]`, so that they are compiled
+/// inside the wide functions.
+macro_rules! widest {
+    ($name:ident, $body:path, ($($arg:ident: $ty:ty),*) $(-> $ret:ty)?) => {
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            /// The body compiled with AVX-512F.
+            ///
+            /// # Safety
+            /// The CPU must support AVX-512F.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx512f")]
+            unsafe fn avx512($($arg: $ty),*) $(-> $ret)? {
+                $body($($arg),*)
+            }
+
+            /// The body compiled with AVX2.
+            ///
+            /// # Safety
+            /// The CPU must support AVX2.
+            #[cfg(target_arch = "x86_64")]
+            #[target_feature(enable = "avx2")]
+            unsafe fn avx2($($arg: $ty),*) $(-> $ret)? {
+                $body($($arg),*)
+            }
+
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F, checked just above.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2, checked just above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use widest;

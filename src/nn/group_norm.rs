@@ -15,7 +15,7 @@ use candle_core::{CpuStorage, CustomOp3, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{min_len, storage_slice, tensor_from, with_slice};
+use super::cpu::{min_len, storage_slice, tensor_from, widest, with_slice};
 
 /// Group normalisation as a candle op; inputs `x`, `gamma`, `beta`.
 struct GroupNorm {
@@ -35,12 +35,14 @@ struct Stats {
 }
 
 impl GroupNorm {
+    #[inline(always)]
     fn per_group(&self) -> usize {
         self.channels / self.groups
     }
 
     /// Per-channel sums over the length of one batch item, `Σ_l (x[l, c] − centre[c])²` when
     /// squaring, `Σ_l x[l, c]` otherwise, in `f64`.
+    #[inline(always)]
     fn channel_sums(&self, item: &[f32], centre: Option<&[f64]>) -> Vec<f64> {
         let mut acc = vec![0f64; self.channels];
         for row in item.chunks_exact(self.channels) {
@@ -62,6 +64,7 @@ impl GroupNorm {
     }
 
     /// Group totals of per-channel values, spread back to one value per channel.
+    #[inline(always)]
     fn per_channel_group_total(&self, per_channel: &[f64]) -> Vec<f64> {
         let pg = self.per_group();
         per_channel
@@ -71,6 +74,7 @@ impl GroupNorm {
     }
 
     /// Mean and reciprocal standard deviation of each channel's group, for one batch item.
+    #[inline(always)]
     fn stats(&self, item: &[f32]) -> Stats {
         let n = (self.len * self.per_group()) as f64;
         let mean: Vec<f64> = self
@@ -93,32 +97,39 @@ impl GroupNorm {
             .par_chunks_mut(block)
             .zip(x.par_chunks(block))
             .with_min_len(min_len(x.len() / block.max(1), x.len()))
-            .map(|(out, item)| {
-                let s = self.stats(item);
-                let mean: Vec<f32> = s.mean.iter().map(|&m| m as f32).collect();
-                let scale: Vec<f32> = s
-                    .rstd
-                    .iter()
-                    .zip(gamma)
-                    .map(|(&r, &g)| r as f32 * g)
-                    .collect();
-                for (orow, irow) in out
-                    .chunks_exact_mut(self.channels)
-                    .zip(item.chunks_exact(self.channels))
-                {
-                    for c in 0..self.channels {
-                        orow[c] = (irow[c] - mean[c]) * scale[c] + beta[c];
-                    }
-                }
-                s
-            })
+            .map(|(out, item)| forward_item_wide(self, out, item, gamma, beta))
             .collect();
         // Only the first forward pass of an op runs, so the slot is always empty here.
         let _ = self.saved.set(stats);
         y
     }
 
+    /// Normalises one batch item into `out` and returns its statistics.
+    #[inline(always)]
+    fn forward_item(&self, out: &mut [f32], item: &[f32], gamma: &[f32], beta: &[f32]) -> Stats {
+        let s = self.stats(item);
+        let mean: Vec<f32> = s.mean.iter().map(|&m| m as f32).collect();
+        let scale: Vec<f32> = s
+            .rstd
+            .iter()
+            .zip(gamma)
+            .map(|(&r, &g)| r as f32 * g)
+            .collect();
+        for (orow, irow) in out
+            .chunks_exact_mut(self.channels)
+            .zip(item.chunks_exact(self.channels))
+        {
+            // Zipped rather than indexed, so that no bounds check keeps the loop from vectorising.
+            let params = mean.iter().zip(&scale).zip(beta);
+            for ((o, &v), ((&m, &k), &b)) in orow.iter_mut().zip(irow).zip(params) {
+                *o = (v - m) * k + b;
+            }
+        }
+        s
+    }
+
     /// Gradient of one batch item: writes `∂x` and returns its `(∂γ, ∂β)` partial sums.
+    #[inline(always)]
     fn backward_item(
         &self,
         s: &Stats,
@@ -169,6 +180,9 @@ impl GroupNorm {
     }
 }
 
+widest!(forward_item_wide, GroupNorm::forward_item, (gn: &GroupNorm, out: &mut [f32], item: &[f32], gamma: &[f32], beta: &[f32]) -> Stats);
+widest!(backward_item_wide, GroupNorm::backward_item, (gn: &GroupNorm, s: &Stats, item: &[f32], dy: &[f32], gamma: &[f32], dx: &mut [f32]) -> (Vec<f64>, Vec<f64>));
+
 impl CustomOp3 for GroupNorm {
     fn name(&self) -> &'static str {
         "g2sd-group-norm"
@@ -215,7 +229,7 @@ impl CustomOp3 for GroupNorm {
                         .zip(xs.par_chunks(block).zip(dy.par_chunks(block)))
                         .zip(stats.par_iter())
                         .with_min_len(min_len(xs.len() / block.max(1), xs.len()))
-                        .map(|((out, (item, g)), s)| self.backward_item(s, item, g, gs, out))
+                        .map(|((out, (item, g)), s)| backward_item_wide(self, s, item, g, gs, out))
                         .collect();
                     let mut dgamma = vec![0f64; self.channels];
                     let mut dbeta = vec![0f64; self.channels];
@@ -282,4 +296,59 @@ pub fn group_norm(
     };
     Ok(x.contiguous()?
         .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, op)?)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{GroupNorm, backward_item_wide, forward_item_wide};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+    use std::sync::OnceLock;
+
+    fn bits32(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    fn bits64(v: &[f64]) -> Vec<u64> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
+    /// The wide (run-time dispatched) per-item kernels give the bits of the same kernels compiled
+    /// for the baseline target, forward and backward, over shapes up to the U-Net's widths and
+    /// inputs with a large common offset (where the two-pass variance matters).
+    #[test]
+    fn wide_kernels_give_the_bits_of_the_baseline_kernels() {
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for (len, channels, groups) in [(1, 8, 8), (7, 16, 8), (32, 64, 8), (48, 256, 8), (5, 6, 3)]
+        {
+            let gn = GroupNorm {
+                len,
+                channels,
+                groups,
+                eps: 1e-5,
+                saved: OnceLock::new(),
+            };
+            let n = len * channels;
+            let mut draw = |scale: f32, offset: f32| -> Vec<f32> {
+                (0..n)
+                    .map(|_| offset + scale * rng.random_range(-1.0f32..1.0))
+                    .collect()
+            };
+            let item = draw(3.0, 40.0);
+            let dy = draw(1.0, 0.0);
+            let gamma: Vec<f32> = draw(1.0, 1.0)[..channels].to_vec();
+            let beta: Vec<f32> = draw(1.0, 0.0)[..channels].to_vec();
+            let (mut wide, mut base) = (vec![0f32; n], vec![0f32; n]);
+            let sw = forward_item_wide(&gn, &mut wide, &item, &gamma, &beta);
+            let sb = gn.forward_item(&mut base, &item, &gamma, &beta);
+            assert_eq!(bits32(&wide), bits32(&base), "forward {len}x{channels}");
+            assert_eq!(bits64(&sw.mean), bits64(&sb.mean));
+            assert_eq!(bits64(&sw.rstd), bits64(&sb.rstd));
+            let pw = backward_item_wide(&gn, &sb, &item, &dy, &gamma, &mut wide);
+            let pb = gn.backward_item(&sb, &item, &dy, &gamma, &mut base);
+            assert_eq!(bits32(&wide), bits32(&base), "backward {len}x{channels}");
+            assert_eq!(bits64(&pw.0), bits64(&pb.0));
+            assert_eq!(bits64(&pw.1), bits64(&pb.1));
+        }
+    }
 }

@@ -12,7 +12,7 @@ use candle_core::{CpuStorage, CustomOp1, Layout, Result, Shape, Tensor};
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{min_len, storage_slice, tensor_from, with_slice};
+use super::cpu::{min_len, storage_slice, tensor_from, widest, with_slice};
 
 /// Above this input, `tanh(softplus(x))` rounds to 1 in `f32` and Mish is the identity.
 const LINEAR_ABOVE: f32 = 20.0;
@@ -88,49 +88,6 @@ fn derivative_chunk(out: &mut [f32], inp: &[f32], g: &[f32]) {
     for ((o, &v), &d) in out.iter_mut().zip(inp).zip(g) {
         *o = d * mish_derivative(v);
     }
-}
-
-/// Defines `$name`, which runs the `#[inline(always)]` loop `$body` compiled for the widest
-/// vector unit the CPU has (AVX-512, else AVX2, else the x86-64 baseline of 4 lanes), chosen at run
-/// time. The loops are plain `f32` arithmetic, which Rust never contracts into fused multiply-adds,
-/// so every width gives the same bits (tested); only the number of lanes per instruction changes.
-macro_rules! widest {
-    ($name:ident, $body:ident, ($($arg:ident: $ty:ty),*)) => {
-        fn $name($($arg: $ty),*) {
-            /// The loop compiled with AVX-512F.
-            ///
-            /// # Safety
-            /// The CPU must support AVX-512F.
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx512f")]
-            unsafe fn avx512($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-
-            /// The loop compiled with AVX2.
-            ///
-            /// # Safety
-            /// The CPU must support AVX2.
-            #[cfg(target_arch = "x86_64")]
-            #[target_feature(enable = "avx2")]
-            unsafe fn avx2($($arg: $ty),*) {
-                $body($($arg),*)
-            }
-
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports AVX-512F, checked just above.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2, checked just above.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $body($($arg),*)
-        }
-    };
 }
 
 widest!(mish_wide, mish_chunk, (out: &mut [f32], inp: &[f32]));
