@@ -147,10 +147,15 @@ fn chain_pair_s(
     (median(ta), median(tb))
 }
 
+/// Seeded weights, detached (as a frozen network's are).
+fn seeded_params(cfg: &UnetConfig, seed: u64) -> std::collections::HashMap<String, Tensor> {
+    ParamStore::init(&cfg.param_specs(), &mut ChaCha8Rng::seed_from_u64(seed))
+        .expect("parameters")
+        .detached()
+}
+
 fn seeded_network(cfg: &UnetConfig, seed: u64) -> TemporalUnet {
-    let store = ParamStore::init(&cfg.param_specs(), &mut ChaCha8Rng::seed_from_u64(seed))
-        .expect("parameters");
-    TemporalUnet::new(cfg, &store.detached()).expect("network")
+    TemporalUnet::new(cfg, &seeded_params(cfg, seed)).expect("network")
 }
 
 fn main() {
@@ -225,8 +230,9 @@ fn bench() {
             ("paper (1, 4, 8)", &paper_cfg, 7, 32),
             ("paper (1, 4, 8)", &paper_cfg, 1, 384),
         ] {
-            let packed = seeded_network(cfg, 13);
-            let plain = seeded_network(cfg, 13).without_packed_weights();
+            let params = seeded_params(cfg, 13);
+            let packed = TemporalUnet::new(cfg, &params).expect("network");
+            let plain = TemporalUnet::new_unpacked(cfg, &params).expect("network");
             let (p, u) = chain_pair_s(&packed, &plain, batch, horizon, runs);
             println!(
                 "packing: batch {batch} x {horizon}, T 256, network {label}: packed weights \

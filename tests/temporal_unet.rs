@@ -153,9 +153,7 @@ fn packed_weights_change_no_bit_of_the_shipped_shape() {
     let x = Tensor::from_vec(data, (8, 32, 6), &Device::Cpu).unwrap();
     let packed = TemporalUnet::new(&cfg, &store.detached()).unwrap();
     assert!(packed.uses_packed_weights());
-    let plain = TemporalUnet::new(&cfg, &store.detached())
-        .unwrap()
-        .without_packed_weights();
+    let plain = TemporalUnet::new_unpacked(&cfg, &store.detached()).unwrap();
     assert!(!plain.uses_packed_weights());
     let t = [255, 200, 128, 64, 32, 9, 1, 0];
     let bits = |net: &TemporalUnet| -> Vec<u32> {

@@ -227,7 +227,7 @@ fn checked_op(
     })
 }
 
-/// A PyTorch-layout `(out, in, k)` convolution weight rearranged for [`conv1d_packed`]: the
+/// A PyTorch-layout `(out, in, k)` convolution weight rearranged for [`conv1d_frozen`]: the
 /// `(in·k, out)` matrix `wᵀ`, stored row by row. With this layout the matrix product reads the
 /// weight with unit stride, so the gemm kernel no longer gathers it element by element on every
 /// call; for a frozen network, where the weights never change, that gather was about a fifth of

@@ -136,7 +136,7 @@ pub fn mish(x: &Tensor) -> std::result::Result<Tensor, NnError> {
 mod tests {
     use super::{derivative_chunk, derivative_wide, exp_reduced, mish_chunk, mish_wide};
 
-    /// Every 9973rd `f32` bit pattern of the finite values (both signs, about 860 000 values,
+    /// Every 9973rd `f32` bit pattern of the finite values (both signs, about 430 000 values,
     /// through the zero, linear and exponential regimes), plus the boundaries and infinities.
     fn sweep() -> Vec<f32> {
         let mut v: Vec<f32> = (0..=u32::MAX)

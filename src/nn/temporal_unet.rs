@@ -293,15 +293,21 @@ impl Specs {
     }
 }
 
-/// Looks parameters up by name.
-struct Lookup<'a>(&'a HashMap<String, Tensor>);
+/// Looks parameters up by name, and says whether convolutions keep packed weight copies.
+struct Lookup<'a> {
+    params: &'a HashMap<String, Tensor>,
+    pack: bool,
+}
 
 impl Lookup<'_> {
     fn get(&self, name: &str) -> Result<Tensor, NnError> {
-        self.0.get(name).cloned().ok_or_else(|| NnError::Param {
-            name: name.to_string(),
-            problem: "missing".into(),
-        })
+        self.params
+            .get(name)
+            .cloned()
+            .ok_or_else(|| NnError::Param {
+                name: name.to_string(),
+                problem: "missing".into(),
+            })
     }
 
     fn pair(&self, prefix: &str) -> Result<(Tensor, Tensor), NnError> {
@@ -335,7 +341,7 @@ struct Conv {
     stride: usize,
     padding: usize,
     transposed: bool,
-    /// For a frozen network (weight and bias record no autograd graph), the convolution weight in
+    /// For a frozen network (no parameter records an autograd graph), the convolution weight in
     /// the packed layout of [`pack_conv1d_weight`], used whenever the input records none either.
     /// Same outputs, bit for bit; faster at the small batches of sampling.
     packed: Option<Tensor>,
@@ -344,10 +350,10 @@ struct Conv {
 impl Conv {
     fn new(p: &Lookup, prefix: &str, stride: usize, padding: usize) -> Result<Self, NnError> {
         let (w, b) = p.pair(prefix)?;
-        let packed = if w.track_op() || b.track_op() {
-            None
-        } else {
+        let packed = if p.pack {
             Some(pack_conv1d_weight(&w)?)
+        } else {
+            None
         };
         Ok(Self {
             w,
@@ -359,12 +365,23 @@ impl Conv {
         })
     }
 
-    /// The same parameters as a transposed convolution (which reads its weight with unit stride
-    /// already, so keeps no packed copy).
-    fn into_transposed(mut self) -> Self {
-        self.transposed = true;
-        self.packed = None;
-        self
+    /// A transposed convolution, which reads its weight with unit stride already and so keeps no
+    /// packed copy.
+    fn transposed(
+        p: &Lookup,
+        prefix: &str,
+        stride: usize,
+        padding: usize,
+    ) -> Result<Self, NnError> {
+        let (w, b) = p.pair(prefix)?;
+        Ok(Self {
+            w,
+            b,
+            stride,
+            padding,
+            transposed: true,
+            packed: None,
+        })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
@@ -470,11 +487,34 @@ pub struct TemporalUnet {
 impl TemporalUnet {
     /// Builds the network over the given parameters (from [`super::ParamStore::tracked`] to train
     /// it, or [`super::ParamStore::detached`] for a frozen copy that records no autograd graph).
+    /// A frozen copy keeps its convolution weights packed for the matrix products as well
+    /// ([`pack_conv1d_weight`]; same outputs, bit for bit).
     ///
     /// # Errors
     /// [`NnError::Config`] for an invalid configuration; [`NnError::Param`] for a missing or
     /// misshapen parameter.
     pub fn new(config: &UnetConfig, params: &HashMap<String, Tensor>) -> Result<Self, NnError> {
+        Self::build(config, params, true)
+    }
+
+    /// [`TemporalUnet::new`] without packed weight copies, so that every convolution reads the
+    /// PyTorch-layout weight as a trainable network does. The outputs are the same bits; this
+    /// exists to show that (tests) and to time what packing saves (benchmarks).
+    ///
+    /// # Errors
+    /// As [`TemporalUnet::new`].
+    pub fn new_unpacked(
+        config: &UnetConfig,
+        params: &HashMap<String, Tensor>,
+    ) -> Result<Self, NnError> {
+        Self::build(config, params, false)
+    }
+
+    fn build(
+        config: &UnetConfig,
+        params: &HashMap<String, Tensor>,
+        pack: bool,
+    ) -> Result<Self, NnError> {
         config.validate()?;
         for spec in config.param_specs() {
             match params.get(&spec.name) {
@@ -493,7 +533,11 @@ impl TemporalUnet {
                 }
             }
         }
-        let p = Lookup(params);
+        // Packing is decided once for the whole network: only when no parameter is tracked.
+        let p = Lookup {
+            params,
+            pack: pack && params.values().all(|t| !t.track_op()),
+        };
         let widths = config.widths();
         let levels = widths.len() - 1;
         let mut downs = Vec::with_capacity(levels);
@@ -516,7 +560,7 @@ impl TemporalUnet {
         }
         let mut ups = Vec::with_capacity(levels - 1);
         for (j, i) in (1..levels).rev().enumerate() {
-            let up = Conv::new(&p, &format!("ups.{j}.2.conv"), 2, 1)?.into_transposed();
+            let up = Conv::transposed(&p, &format!("ups.{j}.2.conv"), 2, 1)?;
             ups.push(Level {
                 rtb1: Rtb::new(
                     &p,
@@ -547,65 +591,9 @@ impl TemporalUnet {
     }
 
     /// Whether the convolutions of this (frozen) network read packed weights; see
-    /// [`pack_conv1d_weight`].
+    /// [`pack_conv1d_weight`]. Decided for all of them at once, so the head stands for every one.
     pub fn uses_packed_weights(&self) -> bool {
-        let mut any = false;
-        self.visit_convs(&mut |c| any |= c.packed.is_some());
-        any
-    }
-
-    /// The same network with its packed weight copies dropped, so that every convolution reads
-    /// the PyTorch-layout weight as a trainable network does. The outputs are the same bits; this
-    /// exists to show that (tests) and to time what packing saves (benchmarks).
-    pub fn without_packed_weights(mut self) -> Self {
-        self.visit_convs_mut(&mut |c| c.packed = None);
-        self
-    }
-
-    fn visit_convs(&self, f: &mut dyn FnMut(&Conv)) {
-        let rtbs = self
-            .downs
-            .iter()
-            .chain(&self.ups)
-            .flat_map(|l| [&l.rtb1, &l.rtb2])
-            .chain([&self.mid1, &self.mid2]);
-        for rtb in rtbs {
-            f(&rtb.block1.conv);
-            f(&rtb.block2.conv);
-            if let Some(r) = &rtb.residual {
-                f(r);
-            }
-        }
-        for level in self.downs.iter().chain(&self.ups) {
-            if let Some(r) = &level.resample {
-                f(r);
-            }
-        }
-        f(&self.head_block.conv);
-        f(&self.head);
-    }
-
-    fn visit_convs_mut(&mut self, f: &mut dyn FnMut(&mut Conv)) {
-        let rtbs = self
-            .downs
-            .iter_mut()
-            .chain(self.ups.iter_mut())
-            .flat_map(|l| [&mut l.rtb1, &mut l.rtb2])
-            .chain([&mut self.mid1, &mut self.mid2]);
-        for rtb in rtbs {
-            f(&mut rtb.block1.conv);
-            f(&mut rtb.block2.conv);
-            if let Some(r) = &mut rtb.residual {
-                f(r);
-            }
-        }
-        for level in self.downs.iter_mut().chain(self.ups.iter_mut()) {
-            if let Some(r) = &mut level.resample {
-                f(r);
-            }
-        }
-        f(&mut self.head_block.conv);
-        f(&mut self.head);
+        self.head.packed.is_some()
     }
 
     /// Sinusoidal embedding of the integer steps `t`: `(batch, dim)`, sines then cosines, with

@@ -1,4 +1,4 @@
-//! The measurements behind a report: each stage fills one section of [`Results`].
+//! The measurements behind a report: each stage fills one section of [`Results`](super::results::Results).
 //!
 //! Every stochastic stage takes a seed; the same seed gives the same numbers for any thread
 //! count (the Monte-Carlo stages use the theory crate's block-wise streams).
