@@ -21,6 +21,7 @@ fn plan_of(states: Vec<[f64; 4]>) -> Plan {
         timings: PhaseTimings::default(),
         safety: None,
         grounding: g2sd::planners::AnchorGrounding::None,
+        refinement: None,
     }
 }
 

@@ -10,7 +10,11 @@
 //!    interior anchor is the graph's grounded state (prototype or member mean) of the matching
 //!    interior route node, exactly (the graph file holds the same `f64` values);
 //! 3. **endpoints**: the plan starts at the first anchor, each joint between segments is its
-//!    anchor, and the plan ends at the last, to [`ENDPOINT_TOL`];
+//!    anchor, and the plan ends at the last, to [`ENDPOINT_TOL`]. For a plan that went through
+//!    the kinematic refinement ([`crate::planners::refine`]) the joints are not anchors; the
+//!    claim is then its start and end, and **kinematics**: the stated refinement settings are
+//!    valid, every velocity after the first is the Euler difference `(p_j − p_{j−1})/Δt` of its
+//!    positions, and no speed exceeds the stated top speed;
 //! 4. **margins**: each stated margin is the scene's margin at that state's position, and the
 //!    stated minimum (Safety-SPEC) is their minimum;
 //! 5. **safety**: no plan state has a negative margin;
@@ -25,9 +29,10 @@ use serde::{Deserialize, Serialize};
 use super::{RouteCertificate, Verdict, check_route};
 use crate::env::layout::{CELL_CENTRE_OFFSET, Cell, WALL_HALF_SIZE};
 use crate::env::physics::BALL_RADIUS;
+use crate::env::physics::DT;
 use crate::env::{Scene, State};
 use crate::graph::LatentGraph;
-use crate::planners::{AnchorGrounding, Plan};
+use crate::planners::{AnchorGrounding, KinematicRefinement, Plan};
 
 /// Value of the `format` field of a plan certificate.
 pub const PLAN_CERTIFICATE_FORMAT: &str = "g2sd-plan-certificate/1";
@@ -71,6 +76,9 @@ pub struct PlanCertificate {
     pub min_margin: f64,
     /// The ball radius wall clearance is checked against.
     pub ball_radius: f64,
+    /// The kinematic refinement the plan went through, if any.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<KinematicRefinement>,
     /// The code version that issued it.
     pub issued_by: String,
 }
@@ -106,6 +114,7 @@ impl PlanCertificate {
             min_margin: margins.iter().copied().fold(f64::INFINITY, f64::min),
             margins,
             ball_radius: BALL_RADIUS,
+            refinement: plan.refinement,
             issued_by: crate::io::code_version(),
         }
     }
@@ -159,7 +168,11 @@ pub fn check_plan(cert: &PlanCertificate, graph: Option<&LatentGraph>, scene: &S
     if let Some(v) = check_anchors(cert, graph) {
         return v;
     }
-    if let Some(v) = check_endpoints(cert) {
+    let endpoints = match &cert.refinement {
+        None => check_endpoints(cert),
+        Some(r) => check_refined(cert, r),
+    };
+    if let Some(v) = endpoints {
         return v;
     }
     for (i, (s, &m)) in cert.states.iter().zip(&cert.margins).enumerate() {
@@ -345,6 +358,68 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
             None
         }
     }
+}
+
+/// Claim 3 for a refined plan: start and end, segment starts in order, valid settings, and
+/// kinematics consistent with the environment's Euler step and the stated top speed.
+fn check_refined(cert: &PlanCertificate, r: &KinematicRefinement) -> Option<Verdict> {
+    if let Err(e) = r.validate() {
+        return Some(Verdict::fail("kinematics", e.to_string()));
+    }
+    let (s, starts, a) = (&cert.states, &cert.segment_starts, &cert.anchors);
+    let m = a.len() - 1;
+    let increasing = starts.windows(2).all(|w| w[0] < w[1]);
+    if starts.len() != m || starts.first() != Some(&0) || !increasing || starts[m - 1] >= s.len() {
+        return Some(Verdict::fail(
+            "endpoints",
+            format!(
+                "{} segment starts {starts:?} for {m} segments of a {}-state plan",
+                starts.len(),
+                s.len()
+            ),
+        ));
+    }
+    if s[0] != cert.start || s[s.len() - 1] != a[m] {
+        return Some(Verdict::fail(
+            "endpoints",
+            format!(
+                "a refined plan must start at the query's start {:?} and end at the goal at rest \
+                 {:?}, exactly; it runs from {:?} to {:?}",
+                cert.start,
+                a[m],
+                s[0],
+                s[s.len() - 1]
+            ),
+        ));
+    }
+    // The last state is the goal held at rest, so the Euler check covers states 1..n−1.
+    for j in 1..s.len().saturating_sub(1) {
+        let fd = [(s[j][0] - s[j - 1][0]) / DT, (s[j][1] - s[j - 1][1]) / DT];
+        // Both sides are computed from the same f64 positions; 1e-9 allows for the checker's
+        // own rounding of the division, far below any physical velocity.
+        let off = (fd[0] - s[j][2]).abs().max((fd[1] - s[j][3]).abs());
+        if off.is_nan() || off > 1e-9 * (1.0 + fd[0].abs().max(fd[1].abs())) {
+            return Some(Verdict::fail(
+                "kinematics",
+                format!(
+                    "state {j}: velocity ({}, {}) is not the Euler difference ({}, {}) of its \
+                     positions",
+                    s[j][2], s[j][3], fd[0], fd[1]
+                ),
+            ));
+        }
+        let speed = s[j][2].hypot(s[j][3]);
+        if speed.is_nan() || speed > r.max_speed * (1.0 + 1e-9) {
+            return Some(Verdict::fail(
+                "kinematics",
+                format!(
+                    "state {j}: speed {speed} exceeds the stated top speed {}",
+                    r.max_speed
+                ),
+            ));
+        }
+    }
+    None
 }
 
 fn check_endpoints(cert: &PlanCertificate) -> Option<Verdict> {

@@ -20,7 +20,7 @@ use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
 use g2sd::planners::{
     DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, Grounding, HierarchicalPlanner,
-    PlanError, Planner, Query, SafetyMethod,
+    KinematicRefinement, PlanError, Planner, Query, Refined, SafetyMethod,
 };
 
 use super::env::parse_pair;
@@ -74,6 +74,20 @@ pub struct ModelArgs {
     low_noise_below: usize,
     #[command(flatten)]
     prune: PruneArgs,
+    /// Refine every plan before it is tracked (an extension beyond the paper): smooth its path,
+    /// re-time it within a speed and acceleration limit, and give it Euler-consistent velocities
+    /// (`planners::refine`). The method is then named `<method>+refined` in results.
+    #[arg(long)]
+    refine: bool,
+    /// With `--refine`: weight λ of the smoother's squared second differences.
+    #[arg(long, default_value_t = KinematicRefinement::default().smoothing)]
+    refine_smoothing: f64,
+    /// With `--refine`: top speed of the re-timed plan (world units/s, at most 5).
+    #[arg(long, default_value_t = KinematicRefinement::default().max_speed)]
+    refine_max_speed: f64,
+    /// With `--refine`: largest change of speed along the path (world units/s², below 23.9).
+    #[arg(long, default_value_t = KinematicRefinement::default().max_accel)]
+    refine_max_accel: f64,
 }
 
 /// Arguments of `plan`.
@@ -146,6 +160,15 @@ impl ModelArgs {
     /// The diffusion model's path.
     pub(crate) fn model_path(&self) -> PathBuf {
         self.model.clone()
+    }
+
+    /// The kinematic refinement asked for, if any.
+    fn refinement(&self) -> Option<KinematicRefinement> {
+        self.refine.then_some(KinematicRefinement {
+            smoothing: self.refine_smoothing,
+            max_speed: self.refine_max_speed,
+            max_accel: self.refine_max_accel,
+        })
     }
 
     /// The low-noise expert and its switch step, as recorded in results.
@@ -237,8 +260,31 @@ pub(crate) fn method_list(spec: &str) -> anyhow::Result<Vec<String>> {
     Ok(out)
 }
 
-/// Assembles the planner named `method` from the model files.
+/// Assembles the planner named `method` from the model files, refined when `--refine` asks.
 pub(crate) fn make_planner(
+    method: &str,
+    scene: &Scene,
+    m: &ModelArgs,
+) -> anyhow::Result<Box<dyn Planner>> {
+    let refinement = m.refinement();
+    if let Some(r) = &refinement {
+        r.validate()
+            .context("--refine-smoothing, --refine-max-speed, --refine-max-accel")?;
+    } else if m.refine_smoothing != KinematicRefinement::default().smoothing
+        || m.refine_max_speed != KinematicRefinement::default().max_speed
+        || m.refine_max_accel != KinematicRefinement::default().max_accel
+    {
+        bail!("--refine-smoothing, --refine-max-speed and --refine-max-accel need --refine");
+    }
+    let planner = make_base_planner(method, scene, m)?;
+    Ok(match refinement {
+        Some(r) => Box::new(Refined::new(planner, r)?),
+        None => planner,
+    })
+}
+
+/// The planner named `method`, unrefined.
+fn make_base_planner(
     method: &str,
     scene: &Scene,
     m: &ModelArgs,
@@ -437,6 +483,8 @@ struct EvalOut {
     low_noise_expert: Option<LowNoiseRecord>,
     #[serde(skip_serializing_if = "Option::is_none")]
     g2sd_variant: Option<G2sdVariantRecord>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    refinement: Option<KinematicRefinement>,
     code_version: String,
     episodes: Vec<Episode>,
     results: Vec<MethodResults>,
@@ -638,8 +686,13 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             bar.inc(1);
         }
         bar.finish_and_clear();
+        let name = if a.models.refine {
+            format!("{method}+refined")
+        } else {
+            method.to_string()
+        };
         all.push(MethodResults {
-            summary: summarize(method, &scene.name, &rows),
+            summary: summarize(&name, &scene.name, &rows),
             rows,
         });
     }
@@ -657,6 +710,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             prune: a.models.prune.config()?,
             low_noise_expert: a.models.low_noise_record(),
             g2sd_variant: a.models.g2sd_variant_record(),
+            refinement: a.models.refinement(),
             code_version: g2sd::io::code_version(),
             episodes,
             results: all,

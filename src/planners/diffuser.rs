@@ -234,6 +234,7 @@ impl Parts<'_> {
                 total: t0.elapsed().as_secs_f64(),
             },
             safety: None,
+            refinement: None,
         })
     }
 }

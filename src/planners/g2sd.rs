@@ -293,6 +293,7 @@ impl G2sdPlanner {
                 total: t0.elapsed().as_secs_f64(),
             },
             safety: None,
+            refinement: None,
         })
     }
 }

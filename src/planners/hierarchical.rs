@@ -162,6 +162,7 @@ impl Planner for HierarchicalPlanner {
                 total: t0.elapsed().as_secs_f64(),
             },
             safety: None,
+            refinement: None,
         })
     }
 }

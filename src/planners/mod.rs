@@ -12,6 +12,7 @@ pub mod g2sd;
 pub mod grounding;
 pub mod guidance;
 pub mod hierarchical;
+pub mod refine;
 pub mod safediffuser;
 pub mod safety;
 pub mod truncated;
@@ -25,6 +26,7 @@ pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
 pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
 pub use g2sd::{G2sdConfig, G2sdPlanner, Grounding};
 pub use hierarchical::HierarchicalPlanner;
+pub use refine::{KinematicRefinement, Refined};
 pub use safediffuser::{
     Invariance, InvarianceFilter, ProjectionQp, QpFailure, QpSolution, QpSolver,
 };
@@ -46,7 +48,8 @@ pub struct PhaseTimings {
     pub routing: f64,
     /// Reverse diffusion.
     pub sampling: f64,
-    /// Joining segments and unnormalising.
+    /// Joining segments and unnormalising (and the optional kinematic refinement,
+    /// [`refine`]).
     pub stitching: f64,
     /// Everything, end to end.
     pub total: f64,
@@ -69,6 +72,10 @@ pub struct Plan {
     pub safety: Option<SafetyStats>,
     /// How the interior anchors were chosen.
     pub grounding: AnchorGrounding,
+    /// The kinematic refinement the plan went through, if any ([`refine`]); a refined plan's
+    /// joints are not its anchors.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refinement: Option<KinematicRefinement>,
 }
 
 /// How a plan's interior anchors were chosen.

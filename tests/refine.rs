@@ -1,0 +1,361 @@
+//! The kinematic refinement (`planners::refine`): the banded smoother against a dense solve of
+//! the same least-squares problem, the re-timed path's limits, refined plans tracked in the
+//! physics, and certificates of refined plans, with the tampered ones the checker must reject.
+
+use g2sd::certify::{PlanCertificate, check_plan};
+use g2sd::env::physics::DT;
+use g2sd::env::{Layout, LayoutName, MazeEnv, QIterationPlanner, Scene, State, WaypointController};
+use g2sd::eval::{Episode, Outcome, rollout};
+use g2sd::planners::refine::{KinematicRefinement, retime, smooth_positions};
+use g2sd::planners::{AnchorGrounding, PhaseTimings, Plan};
+use proptest::prelude::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+/// Dense Gaussian elimination with partial pivoting: the oracle's linear solver.
+fn dense_solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
+    let n = b.len();
+    for col in 0..n {
+        let piv = (col..n)
+            .max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs()))
+            .unwrap();
+        a.swap(col, piv);
+        b.swap(col, piv);
+        let (top, rest) = a.split_at_mut(col + 1);
+        let pivot = &top[col];
+        for (row, r) in rest.iter_mut().enumerate() {
+            let f = r[col] / pivot[col];
+            for (x, &p) in r[col..].iter_mut().zip(&pivot[col..]) {
+                *x -= f * p;
+            }
+            b[col + 1 + row] -= f * b[col];
+        }
+    }
+    let mut x = vec![0.0; n];
+    for i in (0..n).rev() {
+        let s: f64 = (i + 1..n).map(|k| a[i][k] * x[k]).sum();
+        x[i] = (b[i] - s) / a[i][i];
+    }
+    x
+}
+
+/// The smoother's problem solved densely and independently: the second-difference matrix `D`
+/// written out, the fixed ends eliminated, and the normal equations
+/// `(I + λ·D_iᵀD_i)·x = p_i − λ·D_iᵀ·D_e·p_e` solved by Gaussian elimination.
+fn dense_smooth(p: &[[f64; 2]], lambda: f64) -> Vec<[f64; 2]> {
+    let t = p.len();
+    let mut d = vec![vec![0.0; t]; t - 2];
+    for (i, row) in d.iter_mut().enumerate() {
+        row[i] = 1.0;
+        row[i + 1] = -2.0;
+        row[i + 2] = 1.0;
+    }
+    let n = t - 2;
+    // H = I + λ·Σ_r d_r,i d_r,j over interior columns i, j (1..t−1).
+    let mut h = vec![vec![0.0; n]; n];
+    for i in 0..n {
+        for j in 0..n {
+            let dd: f64 = d.iter().map(|r| r[i + 1] * r[j + 1]).sum();
+            h[i][j] = lambda * dd + if i == j { 1.0 } else { 0.0 };
+        }
+    }
+    let mut out = p.to_vec();
+    for c in 0..2 {
+        let rhs: Vec<f64> = (0..n)
+            .map(|i| {
+                let ends: f64 = d
+                    .iter()
+                    .map(|r| r[i + 1] * (r[0] * p[0][c] + r[t - 1] * p[t - 1][c]))
+                    .sum();
+                p[i + 1][c] - lambda * ends
+            })
+            .collect();
+        for (i, v) in dense_solve(h.clone(), rhs).into_iter().enumerate() {
+            out[i + 1][c] = v;
+        }
+    }
+    out
+}
+
+fn polyline() -> impl Strategy<Value = Vec<[f64; 2]>> {
+    prop::collection::vec((-3.0f64..3.0, -3.0f64..3.0), 3..80)
+        .prop_map(|v| v.into_iter().map(|(x, y)| [x, y]).collect())
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(64))]
+
+    /// The banded Cholesky solve equals the dense elimination. Tolerance: both solve a system whose
+    /// condition number is at most `1 + 16λ` (DᵀD's largest eigenvalue is below 16); at λ ≤ 10⁴
+    /// that is 1.6·10⁵, so either solution carries relative errors up to about
+    /// 1.6·10⁵ · 2.2·10⁻¹⁶ · n ≈ 3·10⁻⁹ for n = 80; 10⁻⁸ of the data's scale bounds both.
+    #[test]
+    fn banded_smoother_equals_the_dense_solve(p in polyline(), lambda in 0.0f64..1.0e4) {
+        let fast = smooth_positions(&p, lambda);
+        let slow = dense_smooth(&p, lambda);
+        prop_assert_eq!(fast[0], p[0]);
+        prop_assert_eq!(fast[p.len() - 1], p[p.len() - 1]);
+        for (a, b) in fast.iter().zip(&slow) {
+            for c in 0..2 {
+                prop_assert!((a[c] - b[c]).abs() <= 1e-8 * 3.0, "{:?} against {:?}", a, b);
+            }
+        }
+    }
+
+    /// A re-timed path starts and ends where the path does, every sample lies on the path in
+    /// order, and the speed along the path stays within the limits: at most `v_max`, and
+    /// changing by at most `a_max·Δt` from one step to the next (the profile's slope bound,
+    /// averaged over a step; 10⁻⁹ covers rounding).
+    #[test]
+    fn retimed_paths_keep_their_limits(
+        p in polyline(), v_max in 0.5f64..5.0, a_max in 1.0f64..20.0, v0 in 0.0f64..6.0,
+    ) {
+        let t = retime(&p, v0, v_max, a_max);
+        prop_assert_eq!(t.positions[0], p[0]);
+        prop_assert_eq!(*t.positions.last().unwrap(), p[p.len() - 1]);
+        prop_assert!(t.arc.windows(2).all(|w| w[0] <= w[1]));
+        let speeds: Vec<f64> = t.arc.windows(2).map(|w| (w[1] - w[0]) / DT).collect();
+        for &v in &speeds {
+            prop_assert!(v <= v_max * (1.0 + 1e-9), "speed {} above {}", v, v_max);
+        }
+        for w in speeds.windows(2).take(speeds.len().saturating_sub(2)) {
+            prop_assert!((w[1] - w[0]).abs() <= a_max * DT * (1.0 + 1e-9) + 1e-9,
+                "speed change {} above {}", (w[1] - w[0]).abs(), a_max * DT);
+        }
+        // Every sample is on the polyline: its distance to the nearest segment is rounding.
+        for q in &t.positions {
+            let d = p.windows(2).map(|s| point_segment(*q, s[0], s[1])).fold(f64::INFINITY, f64::min);
+            prop_assert!(d < 1e-9, "sample {:?} is {} off the path", q, d);
+        }
+    }
+}
+
+fn point_segment(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let w = if len2 > 0.0 {
+        (((q[0] - a[0]) * dx + (q[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    (q[0] - a[0] - w * dx).hypot(q[1] - a[1] - w * dy)
+}
+
+/// The states the D4RL controller drives from `start` to `goal`: a trackable plan.
+fn expert_plan(start: [f64; 2], goal: [f64; 2]) -> Vec<[f64; 4]> {
+    let layout = Layout::named(LayoutName::Large);
+    let mut env = MazeEnv::new(&layout);
+    env.reset_to(State::new(start, [0.0, 0.0])).unwrap();
+    let mut ctrl = WaypointController::new(QIterationPlanner::new(&layout));
+    let mut rng = ChaCha8Rng::seed_from_u64(0);
+    let mut states = vec![env.state().to_array()];
+    for _ in 0..800 {
+        let s = env.state();
+        let out = ctrl.act(s.pos, s.vel, goal, &mut rng).unwrap();
+        states.push(env.step(out.action).unwrap().state.to_array());
+        if out.done {
+            break;
+        }
+    }
+    let last = states.len() - 1;
+    states[last] = [goal[0], goal[1], 0.0, 0.0];
+    states
+}
+
+/// The failure the refinement addresses, made on purpose: positions carry white noise of
+/// `sigma` and the velocities are scaled by `gain` (the shipped denoiser's plans carry about
+/// 0.05 of position noise, and their velocities integrate to about 0.6 of their displacement).
+fn corrupted(states: &[[f64; 4]], sigma: f64, gain: f64, seed: u64) -> Vec<[f64; 4]> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, sigma).unwrap();
+    let n = states.len();
+    states
+        .iter()
+        .enumerate()
+        .map(|(i, s)| {
+            if i == 0 || i + 1 == n {
+                *s
+            } else {
+                [
+                    s[0] + noise.sample(&mut rng),
+                    s[1] + noise.sample(&mut rng),
+                    s[2] * gain,
+                    s[3] * gain,
+                ]
+            }
+        })
+        .collect()
+}
+
+fn plan_of(states: Vec<[f64; 4]>) -> Plan {
+    Plan {
+        segment_starts: vec![0],
+        anchors: vec![states[0], *states.last().unwrap()],
+        states,
+        route: None,
+        timings: PhaseTimings::default(),
+        safety: None,
+        grounding: AnchorGrounding::None,
+        refinement: None,
+    }
+}
+
+const QUERIES: [([f64; 2], [f64; 2]); 4] = [
+    ([1.0, 1.0], [3.0, 4.0]),
+    ([3.0, 1.0], [5.0, 4.0]),
+    ([1.0, 10.0], [3.0, 6.0]),
+    ([5.0, 6.0], [7.0, 9.0]),
+];
+
+#[test]
+fn refinement_makes_corrupted_plans_trackable() {
+    let scene = Scene::load("paper").unwrap();
+    let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
+    let r = KinematicRefinement::default();
+    let (mut plain_ok, mut refined_ok, mut cases) = (0, 0, 0);
+    for (q, &(start, goal)) in QUERIES.iter().enumerate() {
+        let expert = expert_plan(start, goal);
+        let episode = Episode {
+            index: q,
+            seed: 0,
+            start,
+            goal,
+            grid_distance: 0,
+        };
+        // Control: the uncorrupted expert plan is tracked to the goal.
+        let clean = rollout(&scene, &episode, &plan_of(expert.clone()), limit, false);
+        assert_eq!(
+            clean.outcome,
+            Outcome::Success,
+            "query {q}: the expert plan itself"
+        );
+        for seed in 0..3 {
+            let bad = plan_of(corrupted(&expert, 0.05, 0.6, seed));
+            let plain = rollout(&scene, &episode, &bad, limit, false);
+            let refined = r.apply(&bad).unwrap();
+            let tracked = rollout(&scene, &episode, &refined, limit, false);
+            cases += 1;
+            plain_ok += usize::from(plain.outcome == Outcome::Success);
+            refined_ok += usize::from(tracked.outcome == Outcome::Success);
+            assert_eq!(
+                tracked.outcome,
+                Outcome::Success,
+                "query {q}, seed {seed}: the refined plan fails ({:?})",
+                tracked.outcome
+            );
+        }
+    }
+    assert_eq!(refined_ok, cases);
+    // Must-fail control: without the refinement most corrupted plans fail.
+    assert!(
+        plain_ok * 2 < cases,
+        "{plain_ok} of {cases} corrupted plans were tracked without refinement: the corruption \
+         does not exercise the refinement"
+    );
+}
+
+#[test]
+fn refined_plans_are_certified_and_tampering_is_rejected() {
+    let scene = Scene::load("paper").unwrap();
+    let (start, goal) = QUERIES[0];
+    let bad = plan_of(corrupted(&expert_plan(start, goal), 0.05, 0.6, 7));
+    let r = KinematicRefinement::default();
+    let plan = r.apply(&bad).unwrap();
+    assert_eq!(plan.refinement, Some(r));
+    let s0 = State::new(start, [0.0, 0.0]);
+    let cert = PlanCertificate::issue("test+refined", &scene, &s0, goal, &plan, None);
+    let v = check_plan(&cert, None, &scene);
+    assert!(v.valid, "{v:?}");
+
+    // A velocity that is not its positions' Euler difference.
+    let mut t = cert.clone();
+    t.states[40][2] += 1e-3;
+    let v = check_plan(&t, None, &scene);
+    assert_eq!(v.failed_claim.as_deref(), Some("kinematics"), "{v:?}");
+
+    // Faster than the stated top speed (the certificate claims a lower one).
+    let mut t = cert.clone();
+    t.refinement = Some(KinematicRefinement {
+        max_speed: 1.0,
+        ..r
+    });
+    let v = check_plan(&t, None, &scene);
+    assert_eq!(v.failed_claim.as_deref(), Some("kinematics"), "{v:?}");
+
+    // Settings outside their ranges.
+    let mut t = cert.clone();
+    t.refinement = Some(KinematicRefinement {
+        max_accel: 100.0,
+        ..r
+    });
+    let v = check_plan(&t, None, &scene);
+    assert_eq!(v.failed_claim.as_deref(), Some("kinematics"), "{v:?}");
+
+    // Hiding the refinement: stated as unrefined, the plan's joints must be its anchors.
+    let expert = expert_plan(start, goal);
+    let mut two = plan_of(corrupted(&expert, 0.05, 0.6, 8));
+    let k = two.states.len() / 2;
+    two.segment_starts = vec![0, k];
+    two.anchors = vec![
+        two.states[0],
+        two.states[k - 1],
+        *two.states.last().unwrap(),
+    ];
+    two.grounding = AnchorGrounding::Sampled;
+    let refined = r.apply(&two).unwrap();
+    let c2 = PlanCertificate::issue("test+refined", &scene, &s0, goal, &refined, None);
+    assert!(check_plan(&c2, None, &scene).valid);
+    let mut t = c2;
+    t.refinement = None;
+    let v = check_plan(&t, None, &scene);
+    assert_eq!(v.failed_claim.as_deref(), Some("endpoints"), "{v:?}");
+
+    // Not ending at the goal at rest.
+    let mut t = cert;
+    let n = t.states.len();
+    t.states[n - 1][2] = 0.5;
+    let v = check_plan(&t, None, &scene);
+    assert_eq!(v.failed_claim.as_deref(), Some("endpoints"), "{v:?}");
+}
+
+#[test]
+fn bad_settings_and_non_finite_plans_are_refused() {
+    let plan = plan_of(vec![
+        [1.0, 1.0, 0.0, 0.0],
+        [1.5, 1.0, 0.0, 0.0],
+        [2.0, 1.0, 0.0, 0.0],
+    ]);
+    for bad in [
+        KinematicRefinement {
+            smoothing: -1.0,
+            ..Default::default()
+        },
+        KinematicRefinement {
+            smoothing: f64::NAN,
+            ..Default::default()
+        },
+        KinematicRefinement {
+            max_speed: 6.0,
+            ..Default::default()
+        },
+        KinematicRefinement {
+            max_speed: 0.0,
+            ..Default::default()
+        },
+        KinematicRefinement {
+            max_accel: 30.0,
+            ..Default::default()
+        },
+    ] {
+        let err = bad.apply(&plan).unwrap_err().to_string();
+        assert!(err.contains("outside"), "{err}");
+    }
+    let mut nan = plan.clone();
+    nan.states[1][0] = f64::NAN;
+    let err = KinematicRefinement::default()
+        .apply(&nan)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("not finite"), "{err}");
+}
