@@ -461,3 +461,84 @@ fn g2sd_variant_options_refuse_bad_values() {
         assert!(err.contains(needle), "{extra:?}: {err}");
     }
 }
+
+/// `plan --refine` on the shipped models: episode 9's plan, refined, starts and ends at the
+/// query, keeps within the stated top speed, and its certificate passes the checker; a velocity
+/// changed in the certificate is rejected at the kinematics claim. Bad refinement settings, and
+/// settings without `--refine`, are refused with the fix named.
+#[test]
+fn refined_plans_are_certified_through_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let cert = dir
+        .path()
+        .join("refined.json")
+        .to_str()
+        .unwrap()
+        .to_string();
+    let out = g2sd(&[
+        "plan",
+        "--start",
+        START,
+        "--goal",
+        GOAL,
+        "--seed",
+        "9",
+        "--json",
+        "--refine",
+        "--certificate",
+        &cert,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let a: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let states = a["states"].as_array().unwrap();
+    assert_eq!(states[0][0], 3.6048);
+    let last = states.last().unwrap();
+    assert_eq!(
+        (last[1].as_f64(), last[2].as_f64()),
+        (Some(5.7732), Some(0.0))
+    );
+    for s in &states[1..states.len() - 1] {
+        let v = s[2].as_f64().unwrap().hypot(s[3].as_f64().unwrap());
+        assert!(v <= 3.0 + 1e-9, "speed {v}");
+    }
+    let certified = g2sd(&["certify", &cert]);
+    assert!(
+        certified.status.success(),
+        "{}",
+        String::from_utf8_lossy(&certified.stdout)
+    );
+    let mut c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cert).unwrap()).unwrap();
+    assert_eq!(c["refinement"]["max_speed"], 3.0);
+    let v = c["states"][30][2].as_f64().unwrap();
+    c["states"][30][2] = serde_json::json!(v + 1e-3);
+    std::fs::write(&cert, serde_json::to_string(&c).unwrap()).unwrap();
+    let rejected = g2sd(&["certify", &cert]);
+    assert_eq!(rejected.status.code(), Some(1));
+    let verdict: serde_json::Value = serde_json::from_slice(&rejected.stdout).unwrap();
+    assert_eq!(verdict["failed_claim"], "kinematics", "{verdict}");
+
+    for (extra, needle) in [
+        (
+            &["--refine", "--refine-max-speed", "7"][..],
+            "velocity clip",
+        ),
+        (
+            &["--refine", "--refine-max-accel", "40"][..],
+            "top acceleration",
+        ),
+        (&["--refine", "--refine-smoothing=-1"][..], "smoothing"),
+        (&["--refine-max-speed", "2"][..], "need --refine"),
+    ] {
+        let mut args = vec!["plan", "--start", START, "--goal", GOAL];
+        args.extend(extra);
+        let out = g2sd(&args);
+        assert_eq!(out.status.code(), Some(1), "{extra:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    }
+}
