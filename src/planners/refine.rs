@@ -47,8 +47,8 @@ pub struct KinematicRefinement {
 }
 
 impl Default for KinematicRefinement {
-    /// `λ = 300` (the smoother's half-power period is `2π·λ^{1/4} ≈ 26` states, about the length
-    /// of one segment), a top speed of 3 (three fifths of the environment's velocity clip of 5)
+    /// `λ = 300` (the smoother keeps half the amplitude of an oscillation with a period of
+    /// `2π·λ^{1/4} ≈ 26` states, about one segment's length), a top speed of 3 (three fifths of the environment's velocity clip of 5)
     /// and an acceleration of 6 (a quarter of the actuator's `gear/mass ≈ 23.9`), leaving the
     /// controller's feedback terms room to correct. On the 50 selection episodes (seed 1) every
     /// λ in 100–1000 with every (speed, acceleration) in {(3, 6), (2.5, 5), (3, 3), (2, 4)} gave
