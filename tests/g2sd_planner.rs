@@ -4,26 +4,17 @@
 
 use g2sd::dataset::{Dataset, GeneratorConfig, generate};
 use g2sd::diffusion::{DiffusionPreset, TrainingRun};
-use g2sd::env::{Layout, LayoutName, MazeEnv, QIterationPlanner, Scene, State, WaypointController};
+use g2sd::env::{Scene, State};
 use g2sd::eval::{CLEARANCE, Episode, Outcome, make_episodes, rollout, summarize};
 use g2sd::graph::{GraphConfig, LatentGraph, NoRoute, PruneConfig};
-use g2sd::planners::{G2sdConfig, G2sdPlanner, PhaseTimings, Plan, PlanError, Planner, Query};
+use g2sd::planners::{G2sdConfig, G2sdPlanner, PlanError, Planner, Query};
 use g2sd::vq::{VqVaeConfig, dataset_states, train};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-fn plan_of(states: Vec<[f64; 4]>) -> Plan {
-    Plan {
-        segment_starts: vec![0],
-        anchors: vec![states[0], *states.last().unwrap()],
-        states,
-        route: None,
-        timings: PhaseTimings::default(),
-        safety: None,
-        grounding: g2sd::planners::AnchorGrounding::None,
-        refinement: None,
-    }
-}
+#[path = "common/plans.rs"]
+mod plans;
+use plans::{expert_plan, plan_of};
 
 fn episode(start: [f64; 2], goal: [f64; 2]) -> Episode {
     Episode {
@@ -33,26 +24,6 @@ fn episode(start: [f64; 2], goal: [f64; 2]) -> Episode {
         goal,
         grid_distance: 0,
     }
-}
-
-/// The positions and velocities the D4RL controller actually drives from `start` to `goal`: a
-/// dynamically feasible plan.
-fn expert_plan(start: [f64; 2], goal: [f64; 2]) -> Vec<[f64; 4]> {
-    let layout = Layout::named(LayoutName::Large);
-    let mut env = MazeEnv::new(&layout);
-    env.reset_to(State::new(start, [0.0, 0.0])).unwrap();
-    let mut ctrl = WaypointController::new(QIterationPlanner::new(&layout));
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let mut states = vec![env.state().to_array()];
-    for _ in 0..800 {
-        let s = env.state();
-        let out = ctrl.act(s.pos, s.vel, goal, &mut rng).unwrap();
-        states.push(env.step(out.action).unwrap().state.to_array());
-        if out.done {
-            break;
-        }
-    }
-    states
 }
 
 #[test]

@@ -4,14 +4,18 @@
 
 use g2sd::certify::{PlanCertificate, check_plan};
 use g2sd::env::physics::DT;
-use g2sd::env::{Layout, LayoutName, MazeEnv, QIterationPlanner, Scene, State, WaypointController};
+use g2sd::env::{Scene, State};
 use g2sd::eval::{Episode, Outcome, rollout};
+use g2sd::planners::AnchorGrounding;
 use g2sd::planners::refine::{KinematicRefinement, retime, smooth_positions};
-use g2sd::planners::{AnchorGrounding, PhaseTimings, Plan};
 use proptest::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+
+#[path = "common/plans.rs"]
+mod plans;
+use plans::{expert_plan, plan_of};
 
 /// Dense Gaussian elimination with partial pivoting: the oracle's linear solver.
 fn dense_solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
@@ -119,6 +123,9 @@ proptest! {
         for &v in &speeds {
             prop_assert!(v <= v_max * (1.0 + 1e-9), "speed {} above {}", v, v_max);
         }
+        // The last sample sits at the profile's end time, less than Δt after the one before it,
+        // so the last speed (a distance over a full Δt) understates the motion; its change is
+        // left out.
         for w in speeds.windows(2).take(speeds.len().saturating_sub(2)) {
             prop_assert!((w[1] - w[0]).abs() <= a_max * DT * (1.0 + 1e-9) + 1e-9,
                 "speed change {} above {}", (w[1] - w[0]).abs(), a_max * DT);
@@ -142,22 +149,9 @@ fn point_segment(q: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     (q[0] - a[0] - w * dx).hypot(q[1] - a[1] - w * dy)
 }
 
-/// The states the D4RL controller drives from `start` to `goal`: a trackable plan.
-fn expert_plan(start: [f64; 2], goal: [f64; 2]) -> Vec<[f64; 4]> {
-    let layout = Layout::named(LayoutName::Large);
-    let mut env = MazeEnv::new(&layout);
-    env.reset_to(State::new(start, [0.0, 0.0])).unwrap();
-    let mut ctrl = WaypointController::new(QIterationPlanner::new(&layout));
-    let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let mut states = vec![env.state().to_array()];
-    for _ in 0..800 {
-        let s = env.state();
-        let out = ctrl.act(s.pos, s.vel, goal, &mut rng).unwrap();
-        states.push(env.step(out.action).unwrap().state.to_array());
-        if out.done {
-            break;
-        }
-    }
+/// The D4RL controller's trajectory from `start` to `goal`, ending at the goal at rest.
+fn expert_plan_to_rest(start: [f64; 2], goal: [f64; 2]) -> Vec<[f64; 4]> {
+    let mut states = expert_plan(start, goal);
     let last = states.len() - 1;
     states[last] = [goal[0], goal[1], 0.0, 0.0];
     states
@@ -188,19 +182,6 @@ fn corrupted(states: &[[f64; 4]], sigma: f64, gain: f64, seed: u64) -> Vec<[f64;
         .collect()
 }
 
-fn plan_of(states: Vec<[f64; 4]>) -> Plan {
-    Plan {
-        segment_starts: vec![0],
-        anchors: vec![states[0], *states.last().unwrap()],
-        states,
-        route: None,
-        timings: PhaseTimings::default(),
-        safety: None,
-        grounding: AnchorGrounding::None,
-        refinement: None,
-    }
-}
-
 const QUERIES: [([f64; 2], [f64; 2]); 4] = [
     ([1.0, 1.0], [3.0, 4.0]),
     ([3.0, 1.0], [5.0, 4.0]),
@@ -213,9 +194,9 @@ fn refinement_makes_corrupted_plans_trackable() {
     let scene = Scene::load("paper").unwrap();
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
     let r = KinematicRefinement::default();
-    let (mut plain_ok, mut refined_ok, mut cases) = (0, 0, 0);
+    let (mut plain_ok, mut cases) = (0, 0);
     for (q, &(start, goal)) in QUERIES.iter().enumerate() {
-        let expert = expert_plan(start, goal);
+        let expert = expert_plan_to_rest(start, goal);
         let episode = Episode {
             index: q,
             seed: 0,
@@ -237,7 +218,6 @@ fn refinement_makes_corrupted_plans_trackable() {
             let tracked = rollout(&scene, &episode, &refined, limit, false);
             cases += 1;
             plain_ok += usize::from(plain.outcome == Outcome::Success);
-            refined_ok += usize::from(tracked.outcome == Outcome::Success);
             assert_eq!(
                 tracked.outcome,
                 Outcome::Success,
@@ -246,7 +226,6 @@ fn refinement_makes_corrupted_plans_trackable() {
             );
         }
     }
-    assert_eq!(refined_ok, cases);
     // Must-fail control: without the refinement most corrupted plans fail.
     assert!(
         plain_ok * 2 < cases,
@@ -259,7 +238,7 @@ fn refinement_makes_corrupted_plans_trackable() {
 fn refined_plans_are_certified_and_tampering_is_rejected() {
     let scene = Scene::load("paper").unwrap();
     let (start, goal) = QUERIES[0];
-    let bad = plan_of(corrupted(&expert_plan(start, goal), 0.05, 0.6, 7));
+    let bad = plan_of(corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 7));
     let r = KinematicRefinement::default();
     let plan = r.apply(&bad).unwrap();
     assert_eq!(plan.refinement, Some(r));
@@ -293,7 +272,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
     assert_eq!(v.failed_claim.as_deref(), Some("kinematics"), "{v:?}");
 
     // Hiding the refinement: stated as unrefined, the plan's joints must be its anchors.
-    let expert = expert_plan(start, goal);
+    let expert = expert_plan_to_rest(start, goal);
     let mut two = plan_of(corrupted(&expert, 0.05, 0.6, 8));
     let k = two.states.len() / 2;
     two.segment_starts = vec![0, k];

@@ -360,25 +360,37 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
     }
 }
 
+/// One segment start per segment, the first 0, strictly increasing, all inside the plan.
+fn check_segment_starts(cert: &PlanCertificate) -> Option<Verdict> {
+    let (n, starts, m) = (
+        cert.states.len(),
+        &cert.segment_starts,
+        cert.anchors.len() - 1,
+    );
+    let increasing = starts.windows(2).all(|w| w[0] < w[1]);
+    if starts.len() != m || starts.first() != Some(&0) || !increasing || starts[m - 1] >= n {
+        return Some(Verdict::fail(
+            "endpoints",
+            format!(
+                "{} segment starts {starts:?} for {m} segments of a {n}-state plan",
+                starts.len()
+            ),
+        ));
+    }
+    None
+}
+
 /// Claim 3 for a refined plan: start and end, segment starts in order, valid settings, and
 /// kinematics consistent with the environment's Euler step and the stated top speed.
 fn check_refined(cert: &PlanCertificate, r: &KinematicRefinement) -> Option<Verdict> {
     if let Err(e) = r.validate() {
         return Some(Verdict::fail("kinematics", e.to_string()));
     }
-    let (s, starts, a) = (&cert.states, &cert.segment_starts, &cert.anchors);
-    let m = a.len() - 1;
-    let increasing = starts.windows(2).all(|w| w[0] < w[1]);
-    if starts.len() != m || starts.first() != Some(&0) || !increasing || starts[m - 1] >= s.len() {
-        return Some(Verdict::fail(
-            "endpoints",
-            format!(
-                "{} segment starts {starts:?} for {m} segments of a {}-state plan",
-                starts.len(),
-                s.len()
-            ),
-        ));
+    if let Some(v) = check_segment_starts(cert) {
+        return Some(v);
     }
+    let (s, a) = (&cert.states, &cert.anchors);
+    let m = a.len() - 1;
     if s[0] != cert.start || s[s.len() - 1] != a[m] {
         return Some(Verdict::fail(
             "endpoints",
@@ -423,19 +435,11 @@ fn check_refined(cert: &PlanCertificate, r: &KinematicRefinement) -> Option<Verd
 }
 
 fn check_endpoints(cert: &PlanCertificate) -> Option<Verdict> {
+    if let Some(v) = check_segment_starts(cert) {
+        return Some(v);
+    }
     let (s, starts, a) = (&cert.states, &cert.segment_starts, &cert.anchors);
     let m = a.len() - 1;
-    let increasing = starts.windows(2).all(|w| w[0] < w[1]);
-    if starts.len() != m || starts.first() != Some(&0) || !increasing || starts[m - 1] >= s.len() {
-        return Some(Verdict::fail(
-            "endpoints",
-            format!(
-                "{} segment starts {starts:?} for {m} segments of a {}-state plan",
-                starts.len(),
-                s.len()
-            ),
-        ));
-    }
     let far =
         |x: &[f64; 4], y: &[f64; 4]| x.iter().zip(y).any(|(u, v)| (u - v).abs() > ENDPOINT_TOL);
     // Stitched segments share their ends: segment k ≥ 1 lists its states after the shared

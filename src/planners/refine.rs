@@ -141,16 +141,17 @@ impl KinematicRefinement {
             let n = states.len();
             states[n - 1] = [last[0], last[1], 0.0, 0.0];
         }
-        let mut segment_starts = Vec::with_capacity(plan.segment_starts.len());
-        let mut j = 0;
-        for (k, &i) in plan.segment_starts.iter().enumerate() {
+        // Each segment starts at the first re-timed state at or beyond its arc length, and at
+        // least one state after the previous segment's start.
+        let last_index = states.len() - 1;
+        let mut segment_starts: Vec<usize> = Vec::with_capacity(plan.segment_starts.len());
+        for &i in &plan.segment_starts {
             let s = timed.vertex_arc[i.min(timed.vertex_arc.len() - 1)];
-            while j < timed.arc.len() && timed.arc[j] < s {
-                j += 1;
-            }
-            let prev = segment_starts.last().map_or(0, |&p: &usize| p + 1);
-            let at = if k == 0 { 0 } else { j.max(prev) };
-            segment_starts.push(at.min(states.len().saturating_sub(1)));
+            let at = match segment_starts.last() {
+                None => 0,
+                Some(&prev) => timed.arc.partition_point(|&a| a < s).max(prev + 1),
+            };
+            segment_starts.push(at.min(last_index));
         }
         let mut out = plan.clone();
         out.states = states;
