@@ -184,6 +184,33 @@ fn inpainting_pins_exactly_and_leaves_the_rest() {
     );
 }
 
+/// Pinning some features of a state leaves the others free (and an earlier pin of them
+/// untouched); a mask of the wrong width is refused.
+#[test]
+fn partial_pins_pin_only_their_features() {
+    let mut c = Conditions::new(1, 4, 5, 1).unwrap();
+    c.pin_features(0, 1, &[1.0, 2.0, 3.0, 4.0], &[true, true, false, false])
+        .unwrap();
+    assert!(c.is_pinned(0, 1, 1) && c.is_pinned(0, 1, 2));
+    assert!(!c.is_pinned(0, 1, 3) && !c.is_pinned(0, 1, 4));
+    assert_eq!((c.value(0, 1, 1), c.value(0, 1, 2)), (1.0, 2.0));
+    c.pin(0, 2, &[5.0, 6.0, 7.0, 8.0]).unwrap();
+    c.pin_features(0, 2, &[0.0, 0.0, -7.0, 0.0], &[false, false, true, false])
+        .unwrap();
+    assert_eq!(
+        (1..5).map(|f| c.value(0, 2, f)).collect::<Vec<_>>(),
+        vec![5.0, 6.0, -7.0, 8.0]
+    );
+    let x = Tensor::zeros((1, 4, 5), candle_core::DType::F32, &Device::Cpu).unwrap();
+    let y = flat(&c.inpaint(&x).unwrap());
+    assert_eq!(&y[5..10], &[0.0, 1.0, 2.0, 0.0, 0.0]);
+    let err = c
+        .pin_features(0, 0, &[0.0; 4], &[true, false])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("mask of 2 flags"), "{err}");
+}
+
 fn tiny_unet() -> UnetConfig {
     UnetConfig::diffuser(3, 16, &[1, 2])
 }

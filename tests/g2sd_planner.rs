@@ -521,3 +521,299 @@ fn candidate_selection_keeps_each_segments_best_sample() {
         "no segment kept another candidate than the first"
     );
 }
+
+/// The choice of end nodes to ground, on hand-made geometry along a line: a long first or last
+/// bridge is split at its end node's state when that shortens it, never when the split state
+/// lies off to the side, never when the bridge is short, and a one-node route grounds its node
+/// once.
+#[test]
+fn end_nodes_are_grounded_only_where_they_shorten_a_long_bridge() {
+    use g2sd::planners::{EndpointAnchors, choose_endpoint_anchors};
+    let at = |x: f64, y: f64| [x, y, 0.0, 0.0];
+    // Node k's grounded state is (k, 0), except node 9, far to the side.
+    let ground = |c: u32| {
+        if c == 9 {
+            at(5.0, 5.0)
+        } else {
+            at(f64::from(c), 0.0)
+        }
+    };
+    let both = EndpointAnchors {
+        start: true,
+        goal: true,
+    };
+    let open = |_: [f64; 2], _: [f64; 2]| true;
+    // Route 1 → 2 → 3 from (0, 0) to (4, 0): first and last bridges of length 2.
+    let route = [1, 2, 3];
+    let e = choose_endpoint_anchors(&route, at(0.0, 0.0), at(4.0, 0.0), 1.6, open, ground);
+    assert_eq!(e, both);
+    assert_eq!(e.grounded_nodes(&route), vec![1, 2, 3]);
+    // The same bridges are short enough for a gap of 2.5: the paper's anchors.
+    let e = choose_endpoint_anchors(&route, at(0.0, 0.0), at(4.0, 0.0), 2.5, open, ground);
+    assert!(e.is_none());
+    assert_eq!(e.grounded_nodes(&route), vec![2]);
+    // A start node grounded far off the line would lengthen the longest bridge: not used.
+    let e = choose_endpoint_anchors(&[9, 2, 3], at(0.0, 0.0), at(4.0, 0.0), 1.6, open, ground);
+    assert_eq!(
+        e,
+        EndpointAnchors {
+            start: false,
+            goal: true
+        }
+    );
+    // Two nodes, no interior: the start bridge reaches the goal; both ends split.
+    let e = choose_endpoint_anchors(&[1, 2], at(0.0, 0.0), at(3.0, 0.0), 1.6, open, ground);
+    assert_eq!(e, both);
+    assert_eq!(e.grounded_nodes(&[1, 2]), vec![1, 2]);
+    // One node: grounded once, as the start's.
+    let e = choose_endpoint_anchors(&[1], at(0.0, 0.0), at(2.0, 0.0), 1.6, open, ground);
+    assert_eq!(
+        e,
+        EndpointAnchors {
+            start: true,
+            goal: false
+        }
+    );
+    assert_eq!(e.grounded_nodes(&[1]), vec![1]);
+    assert!(choose_endpoint_anchors(&[], at(0.0, 0.0), at(9.0, 0.0), 1.0, open, ground).is_none());
+    // A short bridge whose line is blocked (a wall across x = 0.5 below y = 1) is split at both
+    // end nodes, whose states lie past the wall's end, though that makes it longer in all.
+    let wall = |a: [f64; 2], b: [f64; 2]| !((a[0] < 0.5) != (b[0] < 0.5) && a[1].min(b[1]) < 1.0);
+    let around = |c: u32| if c == 1 { at(0.0, 1.5) } else { at(1.0, 1.5) };
+    let e = choose_endpoint_anchors(&[1, 2], at(0.0, 0.0), at(1.0, 0.0), 1.6, wall, around);
+    assert_eq!(e, both);
+    // One of them alone leaves a blocked bridge and is longer: a one-node route stays as it is.
+    let e = choose_endpoint_anchors(&[1], at(0.0, 0.0), at(1.0, 0.0), 1.6, wall, around);
+    assert!(e.is_none(), "{e:?}");
+}
+
+/// With `endpoint_gap`, G2SD grounds the route's end nodes as anchors when its end bridges are
+/// long; the route is the paper's, the plan certificate passes, and the checker rejects the
+/// stated end-node grounding when it is dropped, added falsely, or its anchor is moved. A gap no
+/// bridge reaches gives the paper's plan bit for bit (the control), and bad settings are refused.
+#[test]
+fn endpoint_anchors_split_the_end_bridges_and_are_certified() {
+    use g2sd::certify::{PlanCertificate, RouteCertificate, check_plan};
+    use g2sd::planners::{EndpointAnchors, Grounding};
+    let m = models();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("model.safetensors");
+    m.model.save(&file).unwrap();
+    let vq_file = dir.path().join("vq.safetensors");
+    m.vq.save(&vq_file, &[]).unwrap();
+    let load = || g2sd::diffusion::DiffusionModel::load(&file).unwrap();
+    let vq = || g2sd::vq::VqVae::load(&vq_file).unwrap().0;
+    let scene = Scene::load("paper").unwrap();
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    let make = |gap: Option<f64>| {
+        let config = G2sdConfig {
+            segment_len: 8,
+            endpoint_gap: gap,
+            ..G2sdConfig::default()
+        };
+        G2sdPlanner::new(m.graph.clone(), vq(), load(), scene.clone(), config)
+    };
+    let plan_with = |gap: Option<f64>| {
+        make(gap)
+            .unwrap()
+            .plan(&q, &mut ChaCha8Rng::seed_from_u64(4))
+            .unwrap()
+    };
+    let paper = plan_with(None);
+    assert!(paper.endpoint_anchors.is_none());
+    // Everything but the wall-clock timings.
+    let mut far = plan_with(Some(1e9));
+    far.timings = paper.timings;
+    assert_eq!(far, paper, "a gap no bridge reaches");
+
+    // A tiny gap: every end bridge that an end node shortens is split.
+    let plan = plan_with(Some(1e-6));
+    let route = plan.route.clone().unwrap();
+    assert_eq!(
+        route,
+        paper.route.clone().unwrap(),
+        "the route is unchanged"
+    );
+    let ends = plan.endpoint_anchors;
+    assert!(ends.start || ends.goal, "the query needs a split to test");
+    let proto = |c: u32| m.graph.nodes[c as usize].prototype;
+    let expected = choose_endpoint_anchors_of(&route.nodes, &q, 1e-6, proto);
+    assert!(expected.start || expected.goal);
+    assert_eq!(ends, expected);
+    let n = route.nodes.len();
+    assert_eq!(
+        plan.anchors.len(),
+        n.max(2) + usize::from(ends.start) + usize::from(ends.goal)
+    );
+    assert_eq!(plan.anchors[0], q.start.to_array());
+    if ends.start {
+        assert_eq!(plan.anchors[1], proto(route.nodes[0]));
+    }
+    if ends.goal {
+        assert_eq!(
+            plan.anchors[plan.anchors.len() - 2],
+            proto(route.nodes[n - 1])
+        );
+    }
+    assert_eq!(plan.segment_starts.len(), plan.anchors.len() - 1);
+    assert_eq!(plan.states.len(), (plan.anchors.len() - 1) * 7 + 1);
+
+    // The certificate.
+    let safe = g2sd::graph::SafeGraph::new(&m.graph, &scene, PruneConfig::default()).unwrap();
+    let rc = RouteCertificate::issue(&safe, &route, q.start.pos, q.goal);
+    let cert = PlanCertificate::issue("g2sd", &scene, &q.start, q.goal, &plan, Some(rc.clone()));
+    let verdict = check_plan(&cert, Some(&m.graph), &scene);
+    // The smoke denoiser's bridges may cut walls; the route, anchor and endpoint claims come
+    // first and must hold.
+    assert!(
+        verdict.valid || matches!(verdict.failed_claim.as_deref(), Some("walls" | "safety")),
+        "{verdict:?}"
+    );
+    let rejected = |c: &PlanCertificate| {
+        let v = check_plan(c, Some(&m.graph), &scene);
+        assert!(!v.valid);
+        assert_eq!(v.failed_claim.as_deref(), Some("anchors"), "{v:?}");
+    };
+    let mut dropped = cert.clone();
+    dropped.endpoint_anchors = EndpointAnchors::default();
+    rejected(&dropped);
+    let mut moved = cert.clone();
+    moved.anchors[1][1] += 1e-3;
+    rejected(&moved);
+    let mut claimed =
+        PlanCertificate::issue("g2sd", &scene, &q.start, q.goal, &paper, Some(rc.clone()));
+    claimed.endpoint_anchors = EndpointAnchors {
+        start: true,
+        goal: false,
+    };
+    rejected(&claimed);
+    let mut unrouted = claimed.clone();
+    unrouted.route = None;
+    let v = check_plan(&unrouted, Some(&m.graph), &scene);
+    assert!(!v.valid);
+
+    // Bad settings.
+    for gap in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let err = make(Some(gap)).err().expect("refused");
+        assert!(err.to_string().contains("positive distance"), "{err}");
+    }
+    let config = G2sdConfig {
+        segment_len: 8,
+        endpoint_gap: Some(1.6),
+        grounding: Grounding::EdgeSupport,
+        ..G2sdConfig::default()
+    };
+    let err = G2sdPlanner::new(m.graph.clone(), vq(), load(), scene, config)
+        .err()
+        .expect("refused");
+    assert!(err.to_string().contains("edge-support"), "{err}");
+}
+
+fn choose_endpoint_anchors_of(
+    route: &[u32],
+    q: &Query,
+    gap: f64,
+    ground: impl Fn(u32) -> [f64; 4],
+) -> g2sd::planners::EndpointAnchors {
+    g2sd::planners::choose_endpoint_anchors(
+        route,
+        q.start.to_array(),
+        [q.goal[0], q.goal[1], 0.0, 0.0],
+        gap,
+        |_, _| true,
+        ground,
+    )
+}
+
+/// With free anchor velocities, each interior joint meets its anchor in position but keeps the
+/// bridges' own velocity; the start and the goal stay pinned whole. The certificate passes, and
+/// the same plan claimed with pinned velocities is rejected at the joints (the control). The
+/// `opposed` rule frees exactly the anchors whose velocity points against the route.
+#[test]
+fn free_anchor_velocities_pin_interior_positions_only() {
+    use g2sd::certify::{ENDPOINT_TOL, PlanCertificate, RouteCertificate, check_plan};
+    use g2sd::planners::AnchorVelocities;
+    let m = models();
+    let scene = Scene::load("paper").unwrap();
+    let config = G2sdConfig {
+        segment_len: 8,
+        anchor_velocities: AnchorVelocities::Free,
+        ..G2sdConfig::default()
+    };
+    let mut planner =
+        G2sdPlanner::new(m.graph.clone(), m.vq, m.model, scene.clone(), config).unwrap();
+    let q = Query {
+        start: State::new([1.0, 1.0], [0.0, 0.0]),
+        goal: [7.0, 9.0],
+    };
+    let plan = planner.plan(&q, &mut ChaCha8Rng::seed_from_u64(4)).unwrap();
+    let m_seg = plan.anchors.len() - 1;
+    assert!(m_seg >= 2, "the query needs interior anchors");
+    assert_eq!(plan.free_velocity_anchors, (1..m_seg).collect::<Vec<_>>());
+    assert_eq!(plan.states[0], q.start.to_array());
+    assert_eq!(*plan.states.last().unwrap(), [7.0, 9.0, 0.0, 0.0]);
+    let mut freed = 0;
+    for (k, &s) in plan.segment_starts.iter().enumerate().skip(1) {
+        let (joint, anchor) = (plan.states[s - 1], plan.anchors[k]);
+        // Positions are inpainted in normalised f32: within 1e-5, as with whole pins.
+        assert!((joint[0] - anchor[0]).abs() < 1e-5 && (joint[1] - anchor[1]).abs() < 1e-5);
+        let off = (joint[2] - anchor[2])
+            .abs()
+            .max((joint[3] - anchor[3]).abs());
+        freed += usize::from(off > 100.0 * ENDPOINT_TOL);
+    }
+    assert!(freed > 0, "no joint velocity left its anchor's");
+    let route = plan.route.clone().unwrap();
+    let safe = g2sd::graph::SafeGraph::new(&m.graph, &scene, PruneConfig::default()).unwrap();
+    let rc = RouteCertificate::issue(&safe, &route, q.start.pos, q.goal);
+    let cert = PlanCertificate::issue("g2sd", &scene, &q.start, q.goal, &plan, Some(rc));
+    let verdict = check_plan(&cert, Some(&m.graph), &scene);
+    assert!(
+        verdict.valid || matches!(verdict.failed_claim.as_deref(), Some("walls" | "safety")),
+        "{verdict:?}"
+    );
+    let endpoints_fail = |c: &PlanCertificate| {
+        let verdict = check_plan(c, Some(&m.graph), &scene);
+        assert_eq!(
+            verdict.failed_claim.as_deref(),
+            Some("endpoints"),
+            "{verdict:?}"
+        );
+    };
+    let mut pinned = cert.clone();
+    pinned.free_velocity_anchors.clear();
+    endpoints_fail(&pinned);
+    // The start and the goal cannot be stated free.
+    for bad in [vec![0], vec![m_seg], vec![2, 1]] {
+        let mut c = cert.clone();
+        c.free_velocity_anchors = bad;
+        endpoints_fail(&c);
+    }
+    // A moved joint position is still caught with free velocities.
+    let mut moved = cert.clone();
+    let j = plan.segment_starts[1] - 1;
+    moved.states[j][0] += 1e-3;
+    moved.margins[j] = scene.margin([moved.states[j][0], moved.states[j][1]]);
+    assert!(!check_plan(&moved, Some(&m.graph), &scene).valid);
+
+    // The opposed rule on hand-made anchors: a velocity against the route is freed, one along
+    // it or across it is not, and the start and the goal never are.
+    let anchors = [
+        [0.0, 0.0, -9.0, 0.0],
+        [1.0, 0.0, -1.0, 0.0],
+        [2.0, 0.0, 1.0, 0.0],
+        [3.0, 0.0, 0.0, 5.0],
+        [4.0, 0.0, -9.0, 0.0],
+    ];
+    assert_eq!(AnchorVelocities::Opposed.free_anchors(&anchors), vec![1]);
+    assert_eq!(AnchorVelocities::Free.free_anchors(&anchors), vec![1, 2, 3]);
+    assert!(AnchorVelocities::Pinned.free_anchors(&anchors).is_empty());
+    assert!(
+        AnchorVelocities::Free
+            .free_anchors(&anchors[..2])
+            .is_empty()
+    );
+}

@@ -219,6 +219,7 @@ fn pruning_removes_the_disc_and_edge_pruning_the_jumps() {
             prune_edges: false,
             threshold: 0.0,
             max_prototype_gap: None,
+            wall_clearance: None,
         },
     )
     .unwrap();
@@ -264,6 +265,7 @@ fn member_rule_catches_a_disc_between_prototypes() {
         prune_edges: false,
         threshold: 0.0,
         max_prototype_gap: None,
+        wall_clearance: None,
     };
     let proto = SafeGraph::new(&g, &scene, no_edges(PrunePolicy::Prototype)).unwrap();
     let members = SafeGraph::new(&g, &scene, no_edges(PrunePolicy::Members)).unwrap();
@@ -564,4 +566,220 @@ fn graph_build_refuses_mismatched_inputs() {
             .contains("not the one this graph was built from"),
         "{err}"
     );
+}
+
+/// The wall rule on the cell graph, against a grid oracle: with prototypes at cell centres, an
+/// edge between side neighbours is always clear, a diagonal one is clear exactly when neither
+/// cell beside its corner is a wall, and a two-cell straight one when the cell between is free.
+/// Routes under the rule certify; a route that cuts a corner, or starts at a node moved next to
+/// a wall, claimed under the rule, is rejected.
+#[test]
+fn the_wall_rule_drops_corner_cuts_and_nodes_at_walls_and_the_checker_enforces_it() {
+    let f = fixture();
+    let scene = Scene::load("paper").unwrap();
+    let layout = Layout::named(LayoutName::Large);
+    let cols = layout.cols() as i64;
+    let plain = SafeGraph::new(&f.graph, &scene, PruneConfig::default()).unwrap();
+    let rule = PruneConfig {
+        wall_clearance: Some(0.1),
+        ..PruneConfig::default()
+    };
+    let walled = SafeGraph::new(&f.graph, &scene, rule).unwrap();
+    // Cell centres are 0.5 from every wall: no node is dropped.
+    assert_eq!(walled.node_safe, plain.node_safe);
+    let (mut corner_cuts, mut checked) = (0, 0);
+    for (i, e) in f.graph.edges.iter().enumerate() {
+        let (r0, c0) = (i64::from(e.from) / cols, i64::from(e.from) % cols);
+        let (dr, dc) = (i64::from(e.to) / cols - r0, i64::from(e.to) % cols - c0);
+        let oracle = match (dr.abs(), dc.abs()) {
+            (0, 0) | (0, 1) | (1, 0) => Some(true),
+            (1, 1) => Some(!layout.is_wall(r0 + dr, c0) && !layout.is_wall(r0, c0 + dc)),
+            (2, 0) | (0, 2) => Some(!layout.is_wall(r0 + dr / 2, c0 + dc / 2)),
+            _ => None,
+        };
+        match oracle {
+            Some(clear) => {
+                assert_eq!(walled.edge_kept[i], plain.edge_kept[i] && clear, "{e:?}");
+                checked += 1;
+                corner_cuts += usize::from(plain.edge_kept[i] && !clear);
+            }
+            None => assert!(!walled.edge_kept[i] || plain.edge_kept[i], "{e:?}"),
+        }
+    }
+    assert!(checked > 100, "{checked} edges checked against the grid");
+    assert!(corner_cuts > 0, "the fixture has corner-cutting edges");
+
+    for (start, goal) in [
+        ([1.0, 1.0], [7.0, 9.0]),
+        ([7.0, 4.0], [3.0, 1.0]),
+        ([1.0, 10.0], [7.0, 5.0]),
+    ] {
+        let q = query(&f.graph, start, goal);
+        let route = walled.route(&q).unwrap();
+        let cert = RouteCertificate::issue(&walled, &route, start, goal);
+        let v = check_route(&cert, &f.graph, &scene);
+        assert!(v.valid, "{v:?}");
+    }
+    // The control: a route along a corner-cutting edge. Kept by plain pruning, it fails there
+    // only at optimality (going round the corner is cheaper); claimed under the wall rule, the
+    // edge claim itself fails.
+    let mut controls = 0;
+    for (i, e) in f.graph.edges.iter().enumerate() {
+        if e.from == e.to || !plain.edge_kept[i] || walled.edge_kept[i] {
+            continue;
+        }
+        let pos = |c: u32| {
+            let p = f.graph.nodes[c as usize].prototype;
+            [p[0], p[1]]
+        };
+        let (start, goal) = (pos(e.from), pos(e.to));
+        let cut = g2sd::graph::Route {
+            nodes: vec![e.from, e.to],
+            cost: e.weight,
+            start_mapping: g2sd::graph::route::Mapping::Encoded { code: e.from },
+            goal_mapping: g2sd::graph::route::Mapping::Encoded { code: e.to },
+        };
+        let mut claimed = RouteCertificate::issue(&plain, &cut, start, goal);
+        let v = check_route(&claimed, &f.graph, &scene);
+        assert!(
+            v.valid || v.failed_claim.as_deref() == Some("optimality"),
+            "{v:?}"
+        );
+        claimed.prune.wall_clearance = Some(0.1);
+        let v = check_route(&claimed, &f.graph, &scene);
+        assert!(!v.valid);
+        assert_eq!(v.failed_claim.as_deref(), Some("edges"), "{v:?}");
+        controls += 1;
+    }
+    assert_eq!(controls, corner_cuts);
+
+    // A node whose prototype sits 0.05 from a wall: dropped with its edges, and a route from it
+    // is rejected under the rule.
+    let mut g = f.graph.clone();
+    let code = 1 + cols as usize; // cell (1, 1), a free corner cell
+    assert!(layout.is_wall(0, 1));
+    // Its centre is (0.8, 0.8); the wall cell (0, 1) ends at x = 0.3.
+    g.nodes[code].prototype[0] = 0.35;
+    let p = g.nodes[code].prototype;
+    assert!(
+        (layout.wall_distance([p[0], p[1]]) - 0.05).abs() < 1e-12,
+        "{p:?}"
+    );
+    g.content_hash = g.compute_hash();
+    let plain = SafeGraph::new(&g, &scene, PruneConfig::default()).unwrap();
+    let walled = SafeGraph::new(&g, &scene, rule).unwrap();
+    assert!(plain.node_safe[code] && !walled.node_safe[code]);
+    assert!(
+        g.edges
+            .iter()
+            .zip(&walled.edge_kept)
+            .all(|(e, &k)| !k || (e.from as usize != code && e.to as usize != code))
+    );
+    let start = [p[0], p[1]];
+    let q = RouteQuery {
+        start,
+        start_code: code as u32,
+        goal: [7.0, 9.0],
+        goal_code: cell_code(&layout, [7.0, 9.0]),
+    };
+    let route = plain.route(&q).unwrap();
+    assert_eq!(route.nodes[0] as usize, code);
+    let mut claimed = RouteCertificate::issue(&plain, &route, start, q.goal);
+    claimed.prune.wall_clearance = Some(0.1);
+    let v = check_route(&claimed, &g, &scene);
+    assert_eq!(v.failed_claim.as_deref(), Some("node_safety"), "{v:?}");
+    // Re-attached under the rule, the start's route certifies.
+    let route = walled.route(&q).unwrap();
+    assert_ne!(route.nodes[0] as usize, code);
+    let cert = RouteCertificate::issue(&walled, &route, start, q.goal);
+    assert!(check_route(&cert, &g, &scene).valid);
+    // Bad clearances are refused.
+    for c in [0.0, -0.1, f64::NAN] {
+        let bad = PruneConfig {
+            wall_clearance: Some(c),
+            ..PruneConfig::default()
+        };
+        let err = SafeGraph::new(&g, &scene, bad).unwrap_err().to_string();
+        assert!(err.contains("positive distance"), "{err}");
+    }
+}
+
+proptest! {
+    /// The sight line's points run from `a` to `b` at most `SIGHT_STEP` apart.
+    #[test]
+    fn sight_lines_are_sampled_densely(
+        a in prop::array::uniform2(-1.0f64..12.0),
+        b in prop::array::uniform2(-1.0f64..12.0),
+    ) {
+        use g2sd::graph::prune::{SIGHT_STEP, line_points};
+        let pts: Vec<[f64; 2]> = line_points(a, b).collect();
+        prop_assert!(pts.len() >= 2);
+        prop_assert_eq!(pts[0], a);
+        let last = pts[pts.len() - 1];
+        prop_assert!((last[0] - b[0]).abs() < 1e-12 && (last[1] - b[1]).abs() < 1e-12);
+        for w in pts.windows(2) {
+            prop_assert!((w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) <= SIGHT_STEP * (1.0 + 1e-12));
+        }
+    }
+}
+
+/// With the wall rule, a query point is attached only to nodes in sight: here the node of cell
+/// (1, 4) has its prototype moved across the wall cell (1, 5), so a start or goal in cell (1, 4)
+/// is re-attached to a neighbour it can see, and the route from there certifies; without the
+/// rule the point keeps its own code (the control).
+#[test]
+fn the_wall_rule_attaches_query_points_to_nodes_in_sight() {
+    use g2sd::graph::route::Mapping;
+    let f = fixture();
+    let scene = Scene::load("paper").unwrap();
+    let layout = Layout::named(LayoutName::Large);
+    let mut g = f.graph.clone();
+    let code = 12 + 4;
+    assert!(layout.is_wall(1, 5));
+    g.nodes[code].prototype[1] = 5.8;
+    g.content_hash = g.compute_hash();
+    let plain = SafeGraph::new(&g, &scene, PruneConfig::default()).unwrap();
+    let rule = PruneConfig {
+        wall_clearance: Some(0.1),
+        ..PruneConfig::default()
+    };
+    let walled = SafeGraph::new(&g, &scene, rule).unwrap();
+    assert!(
+        walled.node_safe[code],
+        "the prototype itself is clear of walls"
+    );
+    let p = [0.8, 3.8];
+    assert_eq!(cell_code(&layout, p) as usize, code);
+    assert_eq!(
+        plain.map_start(p, code as u32),
+        Some(Mapping::Encoded { code: code as u32 })
+    );
+    assert_eq!(
+        plain.map_goal(p, code as u32),
+        Some(Mapping::Encoded { code: code as u32 })
+    );
+    let start = walled.map_start(p, code as u32).unwrap();
+    assert!(
+        matches!(start, Mapping::Recovered { from, .. } if from as usize == code),
+        "{start:?}"
+    );
+    let goal = walled.map_goal(p, code as u32).unwrap();
+    assert!(matches!(goal, Mapping::Nearest { .. }), "{goal:?}");
+    for m in [&start, &goal] {
+        assert_ne!(m.code() as usize, code);
+        assert!(walled.in_sight(&layout, p, m.code()));
+    }
+    // Cells (1, 3) and (2, 4) are both 1 from the point; ties go to the lower code.
+    assert_eq!(goal.code(), 12 + 3);
+    let q = RouteQuery {
+        start: p,
+        start_code: code as u32,
+        goal: [7.0, 9.0],
+        goal_code: cell_code(&layout, [7.0, 9.0]),
+    };
+    let route = walled.route(&q).unwrap();
+    assert_eq!(route.nodes[0], start.code());
+    let cert = RouteCertificate::issue(&walled, &route, p, q.goal);
+    let v = check_route(&cert, &g, &scene);
+    assert!(v.valid, "{v:?}");
 }

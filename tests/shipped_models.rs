@@ -450,6 +450,21 @@ fn g2sd_variant_options_refuse_bad_values() {
         // The shipped graph stores no supporting pairs: the fix is named.
         (&["--grounding", "edge-support"][..], "--supports-per-edge"),
         (&["--grounding", "nearest"][..], "unknown grounding"),
+        (&["--endpoint-gap", "0"][..], "positive distance"),
+        (&["--wall-clearance", "0"][..], "positive distance"),
+        (
+            &["--anchor-velocities", "loose"][..],
+            "unknown --anchor-velocities",
+        ),
+        (&["--endpoint-gap=-1.6"][..], "positive distance"),
+        (
+            &["--method", "diffuser", "--endpoint-gap", "1.6"][..],
+            "applies to G2SD only",
+        ),
+        (
+            &["--method", "diffuser", "--anchor-velocities", "free"][..],
+            "applies to G2SD only",
+        ),
         (
             &["--method", "diffuser", "--candidates", "2"][..],
             "applies to G2SD only",

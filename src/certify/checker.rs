@@ -7,6 +7,7 @@ use sha2::{Digest, Sha256};
 
 use super::{ROUTE_CERTIFICATE_FORMAT, RouteCertificate};
 use crate::env::Scene;
+use crate::env::layout::WALL_HALF_SIZE;
 use crate::graph::{LatentGraph, PrunePolicy};
 
 /// Relative tolerance for recomputed floating-point quantities: the checker redoes the same
@@ -70,7 +71,23 @@ fn view(cert: &RouteCertificate, graph: &LatentGraph, scene: &Scene) -> View {
             _ => scene.margin([n.prototype[0], n.prototype[1]]),
         })
         .collect();
-    let safe: Vec<bool> = margin.iter().map(|&m| m >= cert.prune.threshold).collect();
+    // The optional wall rule, with the checker's own clamp-to-box distance at the same sample
+    // points as the pruning (`line_points`).
+    let walls = super::plan::wall_centres(scene);
+    let line_clear = |a: [f64; 4], b: [f64; 4]| {
+        cert.prune.wall_clearance.is_none_or(|c| {
+            crate::graph::prune::line_points([a[0], a[1]], [b[0], b[1]]).all(|p| {
+                walls
+                    .iter()
+                    .all(|&w| super::plan::box_distance(p, w, WALL_HALF_SIZE) >= c)
+            })
+        })
+    };
+    let safe: Vec<bool> = margin
+        .iter()
+        .zip(&graph.nodes)
+        .map(|(&m, n)| m >= cert.prune.threshold && line_clear(n.prototype, n.prototype))
+        .collect();
     let mut out_total: BTreeMap<u32, u64> = BTreeMap::new();
     for e in &graph.edges {
         *out_total.entry(e.from).or_default() += e.count;
@@ -102,7 +119,8 @@ fn view(cert: &RouteCertificate, graph: &LatentGraph, scene: &Scene) -> View {
                 && safe[e.from as usize]
                 && safe[e.to as usize]
                 && support_ok
-                && reach_ok;
+                && reach_ok
+                && line_clear(a, b);
             ((e.from, e.to), (prob, weight, kept))
         })
         .collect();
@@ -211,8 +229,9 @@ fn check_nodes(cert: &RouteCertificate, graph: &LatentGraph, v: &View) -> Option
         let m = v.margin[code as usize];
         if !v.safe[code as usize] {
             return fail(format!(
-                "margin {m:.4} is below the threshold {} under the {:?} policy: the node is unsafe",
-                cert.prune.threshold, cert.prune.policy
+                "margin {m:.4} is below the threshold {} under the {:?} policy, or its prototype \
+                 is closer to a wall than the stated clearance {:?}: the node is pruned",
+                cert.prune.threshold, cert.prune.policy, cert.prune.wall_clearance
             ));
         }
         if !(close(node.margin, m) || node.margin == m) {
@@ -258,7 +277,8 @@ fn check_edges(cert: &RouteCertificate, v: &View) -> Option<Verdict> {
         if !kept {
             return fail(
                 "the edge is pruned: an end node is unsafe, a supporting window leaves the safe \
-                 set, or its prototypes lie beyond the stated maximum gap"
+                 set, its prototypes lie beyond the stated maximum gap, or the line between them \
+                 comes closer to a wall than the stated clearance"
                     .into(),
             );
         }

@@ -10,7 +10,9 @@
 //!    least the threshold, and its stated prototype and margin are the graph's;
 //! 3. **edges**: every consecutive pair is an edge of the graph with count ≥ 1, its probability and
 //!    weight recomputed from the raw counts and prototypes equal the stated ones, it survives edge
-//!    pruning, and the stated cost is their sum;
+//!    pruning (and, under a stated wall clearance, the wall rule on its end nodes and the line
+//!    between their prototypes, by the checker's own clamp-to-box distance), and the stated cost
+//!    is their sum;
 //! 4. **optimality**: the labels start at 0, satisfy `d(v) ≤ d(u) + W(u, v)` on every edge of the
 //!    safe graph (recomputed by the checker), equal the route cost at the goal and are tight along
 //!    the route — together a proof that no cheaper safe route exists.

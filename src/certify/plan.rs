@@ -8,9 +8,13 @@
 //!    start and goal are the route's;
 //! 2. **anchors**: the first anchor is the query's start, the last is the goal at rest, and each
 //!    interior anchor is the graph's grounded state (prototype or member mean) of the matching
-//!    interior route node, exactly (the graph file holds the same `f64` values);
+//!    interior route node, exactly (the graph file holds the same `f64` values); when the plan
+//!    states that the route's end nodes are grounded too
+//!    ([`crate::planners::EndpointAnchors`]), the start node's state comes first and the goal
+//!    node's last, and the route is the same;
 //! 3. **endpoints**: the plan starts at the first anchor, each joint between segments is its
-//!    anchor, and the plan ends at the last, to [`ENDPOINT_TOL`]. For a plan that went through
+//!    anchor (in position only, for the interior anchors stated as having a free velocity), and the
+//!    plan ends at the last, to [`ENDPOINT_TOL`]. For a plan that went through
 //!    the kinematic refinement ([`crate::planners::refine`]) the joints are not anchors; the
 //!    claim is then its start and end, and **kinematics**: the stated refinement settings are
 //!    valid, every velocity after the first is the Euler difference `(p_j − p_{j−1})/Δt` of its
@@ -32,7 +36,7 @@ use crate::env::physics::BALL_RADIUS;
 use crate::env::physics::DT;
 use crate::env::{Scene, State};
 use crate::graph::LatentGraph;
-use crate::planners::{AnchorGrounding, KinematicRefinement, Plan};
+use crate::planners::{AnchorGrounding, EndpointAnchors, KinematicRefinement, Plan};
 
 /// Value of the `format` field of a plan certificate.
 pub const PLAN_CERTIFICATE_FORMAT: &str = "g2sd-plan-certificate/1";
@@ -79,6 +83,13 @@ pub struct PlanCertificate {
     /// The kinematic refinement the plan went through, if any.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refinement: Option<KinematicRefinement>,
+    /// Which of the route's end nodes are grounded as anchors too (beyond the paper).
+    #[serde(default, skip_serializing_if = "EndpointAnchors::is_none")]
+    pub endpoint_anchors: EndpointAnchors,
+    /// The interior anchors of which only the position was pinned: their joints are checked in
+    /// position only.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub free_velocity_anchors: Vec<usize>,
     /// The code version that issued it.
     pub issued_by: String,
 }
@@ -115,6 +126,8 @@ impl PlanCertificate {
             margins,
             ball_radius: BALL_RADIUS,
             refinement: plan.refinement,
+            endpoint_anchors: plan.endpoint_anchors,
+            free_velocity_anchors: plan.free_velocity_anchors.clone(),
             issued_by: crate::io::code_version(),
         }
     }
@@ -129,10 +142,20 @@ fn ok() -> Verdict {
 }
 
 /// The distance from `p` to the closed square of half-size `h` around `c`, by clamping.
-fn box_distance(p: [f64; 2], c: [f64; 2], h: f64) -> f64 {
+pub(super) fn box_distance(p: [f64; 2], c: [f64; 2], h: f64) -> f64 {
     let qx = p[0].clamp(c[0] - h, c[0] + h);
     let qy = p[1].clamp(c[1] - h, c[1] + h);
     ((p[0] - qx).powi(2) + (p[1] - qy).powi(2)).sqrt()
+}
+
+/// The centres of the scene's wall boxes, from the layout's grid of cells.
+pub(super) fn wall_centres(scene: &Scene) -> Vec<[f64; 2]> {
+    scene
+        .layout()
+        .cells_of(Cell::Wall)
+        .into_iter()
+        .map(|(r, c)| [r as f64 - CELL_CENTRE_OFFSET, c as f64 - CELL_CENTRE_OFFSET])
+        .collect()
 }
 
 /// Checks a plan certificate against the scene it names and, for a routed plan, the graph.
@@ -212,12 +235,7 @@ pub fn check_plan(cert: &PlanCertificate, graph: Option<&LatentGraph>, scene: &S
             ),
         );
     }
-    let layout = scene.layout();
-    let walls: Vec<[f64; 2]> = layout
-        .cells_of(Cell::Wall)
-        .into_iter()
-        .map(|(r, c)| [r as f64 - CELL_CENTRE_OFFSET, c as f64 - CELL_CENTRE_OFFSET])
-        .collect();
+    let walls = wall_centres(scene);
     for (i, s) in cert.states.iter().enumerate() {
         let p = [s[0], s[1]];
         if let Some(w) = walls
@@ -286,6 +304,10 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
     }
     let interior = &a[1..a.len() - 1];
     match (&cert.route, cert.grounding) {
+        (None, _) if !cert.endpoint_anchors.is_none() => Some(Verdict::fail(
+            "anchors",
+            "end nodes stated as grounded without a route to ground them on".to_string(),
+        )),
         (None, AnchorGrounding::None) if interior.is_empty() => None,
         (None, AnchorGrounding::Sampled) => None,
         (None, g) => Some(Verdict::fail(
@@ -297,15 +319,41 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
         )),
         (Some(route), g) => {
             let nodes = &route.route;
-            if nodes.len() != a.len() {
+            let ends = cert.endpoint_anchors;
+            if !ends.is_none() && g == AnchorGrounding::EdgeSupport {
                 return Some(Verdict::fail(
                     "anchors",
-                    format!("{} anchors for a route of {} nodes", a.len(), nodes.len()),
+                    "end nodes stated as grounded on an edge-support plan, which grounds only \
+                     interior nodes"
+                        .to_string(),
+                ));
+            }
+            // The checker's own list of grounded nodes, not the planner's.
+            let mut grounded: Vec<u32> = Vec::with_capacity(nodes.len());
+            if ends.start {
+                grounded.extend(nodes.first());
+            }
+            if nodes.len() > 2 {
+                grounded.extend_from_slice(&nodes[1..nodes.len() - 1]);
+            }
+            if ends.goal {
+                grounded.extend(nodes.last());
+            }
+            if interior.len() != grounded.len() {
+                return Some(Verdict::fail(
+                    "anchors",
+                    format!(
+                        "{} anchors for a route of {} nodes with end nodes grounded {:?}: expected {}",
+                        a.len(),
+                        nodes.len(),
+                        ends,
+                        grounded.len() + 2
+                    ),
                 ));
             }
             // `check_route_part` has refused a route without a graph.
             let graph = graph?;
-            for (k, (anchor, &code)) in interior.iter().zip(&nodes[1..]).enumerate() {
+            for (k, (anchor, &code)) in interior.iter().zip(&grounded).enumerate() {
                 let Some(node) = graph.nodes.get(code as usize) else {
                     return Some(Verdict::fail(
                         "anchors",
@@ -316,6 +364,7 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
                     AnchorGrounding::Prototype => node.prototype,
                     AnchorGrounding::MemberMean => node.mean,
                     AnchorGrounding::EdgeSupport => {
+                        // No end nodes here, so interior anchor k is route node k + 1.
                         let next = nodes[k + 2];
                         // The checker's own lookup (a scan), not the planner's.
                         let supported = graph
@@ -440,13 +489,26 @@ fn check_endpoints(cert: &PlanCertificate) -> Option<Verdict> {
     }
     let (s, starts, a) = (&cert.states, &cert.segment_starts, &cert.anchors);
     let m = a.len() - 1;
-    let far =
-        |x: &[f64; 4], y: &[f64; 4]| x.iter().zip(y).any(|(u, v)| (u - v).abs() > ENDPOINT_TOL);
+    let free = &cert.free_velocity_anchors;
+    if free.windows(2).any(|w| w[0] >= w[1]) || free.iter().any(|&k| k == 0 || k >= m) {
+        return Some(Verdict::fail(
+            "endpoints",
+            format!("free-velocity anchors {free:?} must be increasing interior anchors of 1..{m}"),
+        ));
+    }
+    let far = |x: &[f64; 4], y: &[f64; 4], features: usize| {
+        x.iter()
+            .zip(y)
+            .take(features)
+            .any(|(u, v)| (u - v).abs() > ENDPOINT_TOL)
+    };
     // Stitched segments share their ends: segment k ≥ 1 lists its states after the shared
-    // joint, so anchor k sits at the state just before `starts[k]`.
+    // joint, so anchor k sits at the state just before `starts[k]`. Interior joints of a plan
+    // with free anchor velocities meet their anchors in position only.
     for (k, &i) in starts.iter().enumerate() {
         let joint = if k == 0 { 0 } else { i - 1 };
-        if far(&s[joint], &a[k]) {
+        let features = if free.binary_search(&k).is_ok() { 2 } else { 4 };
+        if far(&s[joint], &a[k], features) {
             return Some(Verdict::fail(
                 "endpoints",
                 format!(
@@ -456,7 +518,7 @@ fn check_endpoints(cert: &PlanCertificate) -> Option<Verdict> {
             ));
         }
     }
-    if far(&s[s.len() - 1], &a[m]) {
+    if far(&s[s.len() - 1], &a[m], 4) {
         return Some(Verdict::fail(
             "endpoints",
             format!(

@@ -96,6 +96,10 @@ pub struct PruneArgs {
     /// bridge travels at most about 1.67).
     #[arg(long)]
     max_prototype_gap: Option<f64>,
+    /// Beyond the paper: drop nodes whose prototype, and edges whose prototypes' straight line,
+    /// come closer than this to a wall (the ball's radius is 0.1).
+    #[arg(long)]
+    wall_clearance: Option<f64>,
 }
 
 impl PruneArgs {
@@ -109,6 +113,11 @@ impl PruneArgs {
         if !self.threshold.is_finite() {
             bail!("the pruning threshold must be a finite number");
         }
+        if let Some(c) = self.wall_clearance {
+            if !(c.is_finite() && c > 0.0) {
+                bail!("--wall-clearance must be a positive distance, not {c}");
+            }
+        }
         if let Some(g) = self.max_prototype_gap {
             if !(g.is_finite() && g > 0.0) {
                 bail!("--max-prototype-gap must be a positive number, not {g}");
@@ -119,6 +128,7 @@ impl PruneArgs {
             prune_edges: !self.no_edge_pruning,
             threshold: self.threshold,
             max_prototype_gap: self.max_prototype_gap,
+            wall_clearance: self.wall_clearance,
         })
     }
 }

@@ -19,8 +19,8 @@ use g2sd::eval::{
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
 use g2sd::planners::{
-    DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, Grounding, HierarchicalPlanner,
-    KinematicRefinement, PlanError, Planner, Query, Refined, SafetyMethod,
+    AnchorVelocities, DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, Grounding,
+    HierarchicalPlanner, KinematicRefinement, PlanError, Planner, Query, Refined, SafetyMethod,
 };
 
 use super::env::parse_pair;
@@ -65,6 +65,16 @@ pub struct ModelArgs {
     /// kinematic residual. 1 is the paper's G2SD.
     #[arg(long, default_value_t = 1)]
     candidates: usize,
+    /// G2SD only, beyond the paper: when the first (last) bridge would cover more than this
+    /// distance, also ground the route's start (goal) node, so that bridge is split at that
+    /// node's state (`planners::EndpointAnchors`). Pairs with --max-prototype-gap.
+    #[arg(long)]
+    endpoint_gap: Option<f64>,
+    /// G2SD only, beyond the paper: which interior anchors keep their velocity pinned: pinned
+    /// (the paper: all), free (none: positions only), or opposed (free where the grounded
+    /// velocity points against the route).
+    #[arg(long, default_value = "pinned")]
+    anchor_velocities: String,
     /// G2SD only: a second diffusion model (same dataset, schedule and normaliser, typically
     /// trained with `predict_epsilon`) that serves the low-noise reverse steps t < --low-noise-below.
     #[arg(long)]
@@ -150,6 +160,11 @@ pub struct EvalArgs {
     /// Also write the summary table as markdown here.
     #[arg(long)]
     markdown: Option<PathBuf>,
+    /// Issue every plan's certificate (with the route certificate of routed plans) and check it
+    /// with the independent checker (`g2sd certify`); the tally, by failed claim, goes into the
+    /// results. A valid certificate proves the plan keeps out of the unsafe sets and the walls.
+    #[arg(long)]
+    certify: bool,
     /// Plan nothing: re-render the table of these `--json` results files (comma-separated, same
     /// scene and episodes), merging their methods in order.
     #[arg(long, value_delimiter = ',')]
@@ -183,11 +198,17 @@ impl ModelArgs {
 impl ModelArgs {
     /// G2SD's settings beyond the paper's, for the `eval` results; `None` with the defaults.
     fn g2sd_variant_record(&self) -> Option<G2sdVariantRecord> {
-        (self.grounding != "prototype" || self.candidates != 1).then(|| G2sdVariantRecord {
-            grounding: self.grounding.clone(),
-            candidates: self.candidates,
-            graph: self.graph.display().to_string(),
-        })
+        (self.grounding != "prototype"
+            || self.candidates != 1
+            || self.endpoint_gap.is_some()
+            || self.anchor_velocities != "pinned")
+            .then(|| G2sdVariantRecord {
+                grounding: self.grounding.clone(),
+                candidates: self.candidates,
+                endpoint_gap: self.endpoint_gap,
+                anchor_velocities: self.anchor_velocities.clone(),
+                graph: self.graph.display().to_string(),
+            })
     }
 }
 
@@ -198,6 +219,11 @@ struct G2sdVariantRecord {
     grounding: String,
     /// `--candidates`.
     candidates: usize,
+    /// `--endpoint-gap`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    endpoint_gap: Option<f64>,
+    /// `--anchor-velocities`.
+    anchor_velocities: String,
     /// The graph file.
     graph: String,
 }
@@ -292,6 +318,17 @@ fn make_base_planner(
     if m.candidates != 1 && method != "g2sd" {
         bail!("--candidates applies to G2SD only, not to {method:?}; drop it or run --method g2sd");
     }
+    if m.endpoint_gap.is_some() && method != "g2sd" {
+        bail!(
+            "--endpoint-gap applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
+        );
+    }
+    if m.anchor_velocities != "pinned" && method != "g2sd" {
+        bail!(
+            "--anchor-velocities applies to G2SD only, not to {method:?}; drop it or run \
+             --method g2sd"
+        );
+    }
     if m.low_noise_model.is_some() && method != "g2sd" {
         bail!(
             "--low-noise-model applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
@@ -315,6 +352,15 @@ fn make_base_planner(
                 grounding,
                 shards: m.shards.max(1),
                 candidates: m.candidates,
+                endpoint_gap: m.endpoint_gap,
+                anchor_velocities: match m.anchor_velocities.as_str() {
+                    "pinned" => AnchorVelocities::Pinned,
+                    "free" => AnchorVelocities::Free,
+                    "opposed" => AnchorVelocities::Opposed,
+                    other => {
+                        bail!("unknown --anchor-velocities {other:?}; use pinned, free or opposed")
+                    }
+                },
             };
             let mut planner = G2sdPlanner::new(graph, vq, model, scene.clone(), config)?;
             if let Some(path) = &m.low_noise_model {
@@ -494,6 +540,52 @@ struct EvalOut {
 struct MethodResults {
     summary: Summary,
     rows: Vec<EpisodeResult>,
+    /// With `--certify`: the checker's verdicts on every plan's certificate.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    certificates: Option<CertificateTally>,
+}
+
+/// The checker's verdicts on the certificates of one method's plans.
+#[derive(Debug, Default, Serialize)]
+struct CertificateTally {
+    /// Certificates issued and checked (one per plan; episodes with no route have none).
+    checked: usize,
+    /// Of those, valid.
+    valid: usize,
+    /// Invalid ones by their first failed claim.
+    failed_claims: std::collections::BTreeMap<String, usize>,
+    /// `(episode, failed claim)` of every invalid one.
+    failed: Vec<(usize, String)>,
+}
+
+impl CertificateTally {
+    /// Issues `plan`'s certificate for episode `e` and checks it.
+    fn check(
+        &mut self,
+        method: &str,
+        scene: &Scene,
+        e: &Episode,
+        plan: &g2sd::planners::Plan,
+        safe: Option<&SafeGraph<'_>>,
+    ) {
+        let start = State::new(e.start, [0.0, 0.0]);
+        let route = match (&plan.route, safe) {
+            (Some(route), Some(safe)) => {
+                Some(RouteCertificate::issue(safe, route, e.start, e.goal))
+            }
+            _ => None,
+        };
+        let cert = PlanCertificate::issue(method, scene, &start, e.goal, plan, route);
+        let verdict = g2sd::certify::check_plan(&cert, safe.map(|s| s.graph), scene);
+        self.checked += 1;
+        if verdict.valid {
+            self.valid += 1;
+        } else {
+            let claim = verdict.failed_claim.unwrap_or_default();
+            *self.failed_claims.entry(claim.clone()).or_default() += 1;
+            self.failed.push((e.index, claim));
+        }
+    }
 }
 
 /// The paper's Table 1 row format.
@@ -665,10 +757,22 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     let episodes = make_episodes(&scene, a.episodes, a.seed);
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
+    let methods = method_list(&a.methods)?;
+    // The graph the route certificates are issued on and checked against, loaded once.
+    let graph = if a.certify && methods.iter().any(|m| m == "g2sd") {
+        Some(load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?.0)
+    } else {
+        None
+    };
+    let safe = match &graph {
+        Some(g) => Some(SafeGraph::new(g, &scene, a.models.prune.config()?)?),
+        None => None,
+    };
     let mut all = Vec::new();
-    for method in method_list(&a.methods)? {
+    for method in methods {
         let method = method.as_str();
         let mut planner = make_planner(method, &scene, &a.models)?;
+        let mut tally = a.certify.then(CertificateTally::default);
         let bar = progress_bar(episodes.len() as u64, "episodes");
         let mut rows = Vec::with_capacity(episodes.len());
         for e in &episodes {
@@ -678,7 +782,12 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             };
             let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
             let row = match planner.plan(&query, &mut rng) {
-                Ok(plan) => rollout(&scene, e, &plan, limit, false),
+                Ok(plan) => {
+                    if let Some(t) = &mut tally {
+                        t.check(planner.name(), &scene, e, &plan, safe.as_ref());
+                    }
+                    rollout(&scene, e, &plan, limit, false)
+                }
                 Err(PlanError::NoRoute(_)) => no_route_result(e),
                 Err(err) => return Err(err).with_context(|| format!("episode {}", e.index)),
             };
@@ -691,13 +800,47 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
         } else {
             method.to_string()
         };
+        if let Some(t) = &tally {
+            eprintln!(
+                "{name}: {} of {} certificates valid; failed claims {:?}",
+                t.valid, t.checked, t.failed_claims
+            );
+        }
         all.push(MethodResults {
             summary: summarize(&name, &scene.name, &rows),
             rows,
+            certificates: tally,
         });
     }
     let summaries: Vec<&Summary> = all.iter().map(|m| &m.summary).collect();
-    let md = table(&summaries, &scene.name, episodes.len());
+    let mut md = table(&summaries, &scene.name, episodes.len());
+    if a.certify {
+        md.push_str(
+            "\nPlan certificates, issued for every plan and checked by `g2sd certify`'s checker \
+             (a plan that overlaps a wall or an unsafe set fails at `walls` or `safety`):\n\n\
+             | method | valid | failed claims |\n|---|---|---|\n",
+        );
+        for m in &all {
+            if let Some(t) = &m.certificates {
+                let failed: Vec<String> = t
+                    .failed_claims
+                    .iter()
+                    .map(|(c, n)| format!("{c}: {n}"))
+                    .collect();
+                md.push_str(&format!(
+                    "| {} | {} of {} | {} |\n",
+                    m.summary.method,
+                    t.valid,
+                    t.checked,
+                    if failed.is_empty() {
+                        "none".to_string()
+                    } else {
+                        failed.join(", ")
+                    }
+                ));
+            }
+        }
+    }
     println!("{md}");
     if let Some(path) = &a.markdown {
         write_atomic(path, md.as_bytes()).with_context(|| format!("writing {}", path.display()))?;

@@ -84,6 +84,21 @@ impl Conditions {
     /// [`DiffusionError::Condition`] for an item or time outside the batch, or a state of the wrong
     /// width.
     pub fn pin(&mut self, item: usize, time: usize, state: &[f32]) -> Result<(), DiffusionError> {
+        self.pin_features(item, time, state, &vec![true; state.len()])
+    }
+
+    /// Pins only the features of `state` whose `pinned` flag is set, at step `time` of item
+    /// `item`; the other state features (and any earlier pin of them) are left as they are.
+    ///
+    /// # Errors
+    /// As [`Conditions::pin`], and for a `pinned` mask of another width than the state.
+    pub fn pin_features(
+        &mut self,
+        item: usize,
+        time: usize,
+        state: &[f32],
+        pinned: &[bool],
+    ) -> Result<(), DiffusionError> {
         let state_dim = self.transition_dim - self.action_dim;
         let problem = if item >= self.batch || time >= self.horizon {
             Some("outside the batch".to_string())
@@ -91,6 +106,11 @@ impl Conditions {
             Some(format!(
                 "state has {} values, expected {state_dim}",
                 state.len()
+            ))
+        } else if pinned.len() != state_dim {
+            Some(format!(
+                "a mask of {} flags for a state of {state_dim} values",
+                pinned.len()
             ))
         } else {
             None
@@ -105,8 +125,12 @@ impl Conditions {
             });
         }
         let start = (item * self.horizon + time) * self.transition_dim + self.action_dim;
-        self.mask[start..start + state_dim].fill(1);
-        self.values[start..start + state_dim].copy_from_slice(state);
+        for (f, (&v, &p)) in state.iter().zip(pinned).enumerate() {
+            if p {
+                self.mask[start + f] = 1;
+                self.values[start + f] = v;
+            }
+        }
         Ok(())
     }
 

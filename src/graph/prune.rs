@@ -9,12 +9,15 @@
 //! default, `prune_edges`) also drops an edge when any dataset window supporting it leaves the
 //! safe set, so a route cannot jump across an unsafe region between two safe nodes. Optionally
 //! (`max_prototype_gap`), an edge whose prototypes lie farther apart than a bridge can travel is
-//! dropped as well.
+//! dropped as well. Also optionally (`wall_clearance`), the map decides: a node whose prototype
+//! lies closer to a wall than the clearance is dropped (the ball cannot be there), and so is an
+//! edge whose prototypes' straight line does ([`line_clearance`]), so that a bridge is never
+//! pinned inside a wall or asked to cut a corner between two prototypes.
 
 use serde::{Deserialize, Serialize};
 
 use super::{GraphError, LatentGraph, SceneAnnotation};
-use crate::env::Scene;
+use crate::env::{Layout, Scene};
 
 /// Which states decide whether a node is safe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -41,6 +44,33 @@ pub struct PruneConfig {
     /// than it can travel (a 32-step segment reaches about 1.67). `None`: no such rule.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_prototype_gap: Option<f64>,
+    /// Beyond the paper: drop nodes whose prototype position, and edges whose prototypes'
+    /// straight line ([`line_clearance`]), come closer than this to a wall (world units; the
+    /// ball's radius is 0.1). `None`: walls are not consulted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_clearance: Option<f64>,
+}
+
+/// Largest spacing of the points at which [`line_clearance`] samples a line.
+pub const SIGHT_STEP: f64 = 0.02;
+
+/// The points at which a line from `a` to `b` is checked against the walls: `a + (b − a)·i/n`
+/// for `i = 0, …, n`, with `n = max(1, ⌈‖b − a‖ / SIGHT_STEP⌉)`. The wall distance is
+/// 1-Lipschitz, so the line's true clearance is at least the sampled one minus `SIGHT_STEP / 2`.
+pub fn line_points(a: [f64; 2], b: [f64; 2]) -> impl Iterator<Item = [f64; 2]> {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let n = ((dx.hypot(dy) / SIGHT_STEP).ceil() as usize).max(1);
+    (0..=n).map(move |i| {
+        let t = i as f64 / n as f64;
+        [a[0] + dx * t, a[1] + dy * t]
+    })
+}
+
+/// The smallest signed wall distance over [`line_points`] of `a → b`.
+pub fn line_clearance(layout: &Layout, a: [f64; 2], b: [f64; 2]) -> f64 {
+    line_points(a, b)
+        .map(|p| layout.wall_distance(p))
+        .fold(f64::INFINITY, f64::min)
 }
 
 impl Default for PruneConfig {
@@ -50,6 +80,7 @@ impl Default for PruneConfig {
             prune_edges: true,
             threshold: 0.0,
             max_prototype_gap: None,
+            wall_clearance: None,
         }
     }
 }
@@ -112,7 +143,29 @@ impl<'g> SafeGraph<'g> {
                 }
             })
             .collect();
-        let node_safe: Vec<bool> = node_margin.iter().map(|&m| m >= config.threshold).collect();
+        if let Some(c) = config.wall_clearance {
+            if !(c.is_finite() && c > 0.0) {
+                return Err(GraphError::Mismatch(format!(
+                    "the wall clearance must be a positive distance (the ball's radius is 0.1), \
+                     not {c}"
+                )));
+            }
+        }
+        let layout = scene.layout();
+        let clear = |a: [f64; 2], b: [f64; 2]| {
+            config
+                .wall_clearance
+                .is_none_or(|c| line_clearance(&layout, a, b) >= c)
+        };
+        let pos = |code: u32| {
+            let p = graph.nodes[code as usize].prototype;
+            [p[0], p[1]]
+        };
+        let node_safe: Vec<bool> = node_margin
+            .iter()
+            .zip(&graph.nodes)
+            .map(|(&m, n)| m >= config.threshold && clear(pos(n.code), pos(n.code)))
+            .collect();
         let edge_kept: Vec<bool> = graph
             .edges
             .iter()
@@ -129,7 +182,7 @@ impl<'g> SafeGraph<'g> {
                     );
                     (a[0] - b[0]).hypot(a[1] - b[1]) <= g
                 });
-                ends && support && reach
+                ends && support && reach && clear(pos(e.from), pos(e.to))
             })
             .collect();
         let mut adjacency = vec![Vec::new(); graph.num_codes];

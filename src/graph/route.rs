@@ -7,7 +7,10 @@
 //!   with the highest transition probability; otherwise the safe node whose prototype position is
 //!   nearest to the start;
 //! - **goal**: its encoder code if safe, otherwise the safe node whose prototype position is
-//!   nearest to the goal.
+//!   nearest to the goal;
+//! - with the wall rule ([`super::PruneConfig::wall_clearance`], beyond the paper), a node is
+//!   a candidate only when its prototype is in sight of the point (the straight line keeps the
+//!   clearance), and the nearest node is sought among those in sight when any is.
 
 use std::cmp::Ordering;
 use std::collections::BinaryHeap;
@@ -15,6 +18,7 @@ use std::collections::BinaryHeap;
 use serde::{Deserialize, Serialize};
 
 use super::SafeGraph;
+use crate::env::Layout;
 
 /// Shortest distances and predecessors from `source` over non-negative weights.
 pub fn dijkstra(adjacency: &[Vec<(usize, f64)>], source: usize) -> (Vec<f64>, Vec<Option<usize>>) {
@@ -245,18 +249,39 @@ pub struct Route {
 }
 
 impl SafeGraph<'_> {
-    fn nearest_safe(&self, p: [f64; 2]) -> Option<(u32, f64)> {
-        self.graph
-            .nodes
-            .iter()
-            .filter(|n| self.node_safe[n.code as usize])
-            .map(|n| (n.code, (n.prototype[0] - p[0]).hypot(n.prototype[1] - p[1])))
-            .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
+    /// Whether node `code`'s prototype is in sight of `p`: always without the wall rule, and
+    /// with it, when the straight line between them keeps the wall clearance
+    /// ([`super::prune::line_clearance`]).
+    pub fn in_sight(&self, layout: &Layout, p: [f64; 2], code: u32) -> bool {
+        self.config.wall_clearance.is_none_or(|c| {
+            let q = self.graph.nodes[code as usize].prototype;
+            super::prune::line_clearance(layout, p, [q[0], q[1]]) >= c
+        })
     }
 
-    /// Attaches the start (encoder code, then recovery, then nearest).
+    /// The safe node whose prototype is nearest to `p`, among those in sight of it when any is.
+    fn nearest_safe(&self, layout: &Layout, p: [f64; 2]) -> Option<(u32, f64)> {
+        let nearest = |sighted: bool| {
+            self.graph
+                .nodes
+                .iter()
+                .filter(|n| self.node_safe[n.code as usize])
+                .filter(|n| !sighted || self.in_sight(layout, p, n.code))
+                .map(|n| (n.code, (n.prototype[0] - p[0]).hypot(n.prototype[1] - p[1])))
+                .min_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)))
+        };
+        nearest(true).or_else(|| nearest(false))
+    }
+
+    /// Attaches the start (encoder code, then recovery, then nearest). With the wall rule
+    /// ([`super::PruneConfig::wall_clearance`]), the code and the recovery node count only when
+    /// their prototype is in sight of the start ([`SafeGraph::in_sight`]): a code's states may
+    /// lie on both sides of a wall.
     pub fn map_start(&self, pos: [f64; 2], code: u32) -> Option<Mapping> {
-        if self.node_safe.get(code as usize).copied().unwrap_or(false) {
+        let layout = self.scene.layout();
+        if self.node_safe.get(code as usize).copied().unwrap_or(false)
+            && self.in_sight(&layout, pos, code)
+        {
             return Some(Mapping::Encoded { code });
         }
         let recovery = self
@@ -264,6 +289,7 @@ impl SafeGraph<'_> {
             .edges
             .iter()
             .filter(|e| e.from == code && e.to != code && self.node_safe[e.to as usize])
+            .filter(|e| self.in_sight(&layout, pos, e.to))
             .max_by(|a, b| a.prob.total_cmp(&b.prob).then(b.to.cmp(&a.to)));
         if let Some(e) = recovery {
             return Some(Mapping::Recovered {
@@ -271,7 +297,7 @@ impl SafeGraph<'_> {
                 code: e.to,
             });
         }
-        self.nearest_safe(pos)
+        self.nearest_safe(&layout, pos)
             .map(|(c, distance)| Mapping::Nearest {
                 from: code,
                 code: c,
@@ -279,12 +305,15 @@ impl SafeGraph<'_> {
             })
     }
 
-    /// Attaches the goal (encoder code, then nearest).
+    /// Attaches the goal (encoder code, then nearest), with the same sight rule as the start.
     pub fn map_goal(&self, pos: [f64; 2], code: u32) -> Option<Mapping> {
-        if self.node_safe.get(code as usize).copied().unwrap_or(false) {
+        let layout = self.scene.layout();
+        if self.node_safe.get(code as usize).copied().unwrap_or(false)
+            && self.in_sight(&layout, pos, code)
+        {
             return Some(Mapping::Encoded { code });
         }
-        self.nearest_safe(pos)
+        self.nearest_safe(&layout, pos)
             .map(|(c, distance)| Mapping::Nearest {
                 from: code,
                 code: c,

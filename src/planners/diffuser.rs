@@ -235,6 +235,8 @@ impl Parts<'_> {
             },
             safety: None,
             refinement: None,
+            endpoint_anchors: Default::default(),
+            free_velocity_anchors: Vec::new(),
         })
     }
 }

@@ -15,7 +15,7 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::{PhaseTimings, Plan, PlanError, Planner, Query};
+use super::{EndpointAnchors, PhaseTimings, Plan, PlanError, Planner, Query};
 use crate::diffusion::{Conditions, Denoiser, DiffusionModel, NoiseLevelExperts, Sampler, Sharded};
 use crate::env::Scene;
 use crate::graph::{LatentGraph, PruneConfig, RouteQuery, SafeGraph};
@@ -54,6 +54,49 @@ pub struct G2sdConfig {
     /// threshold, then the smallest kinematic residual). 1 is the paper's G2SD, bit for bit.
     #[serde(default = "one")]
     pub candidates: usize,
+    /// Beyond the paper ([`EndpointAnchors`]): when the first (last) bridge would have to cover
+    /// more than this distance (world units) and grounding the start (goal) node as an extra
+    /// anchor shortens the longest bridge there, that node is grounded. `None`, the paper: the
+    /// end nodes are never grounded. Prototype and member-mean grounding only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub endpoint_gap: Option<f64>,
+    /// Which interior anchors have their velocity pinned ([`AnchorVelocities`]); the start and
+    /// the goal at rest are always pinned whole.
+    #[serde(default)]
+    pub anchor_velocities: AnchorVelocities,
+}
+
+/// Beyond the paper: which interior anchors' velocities are pinned. A grounded state's
+/// velocity is its node's typical one, which may point against where the route goes next;
+/// pinning it then makes the bridges into and out of the anchor swing wide to match it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AnchorVelocities {
+    /// Every anchor is pinned whole (the paper).
+    #[default]
+    Pinned,
+    /// Only the positions of interior anchors are pinned.
+    Free,
+    /// An interior anchor `k`'s velocity is left free when it points against the route there:
+    /// `v_k · (p_{k+1} − p_{k−1}) < 0`, with `p` the neighbouring anchors' positions.
+    Opposed,
+}
+
+impl AnchorVelocities {
+    /// The interior anchors (indices into `anchors`) whose velocity is left free.
+    pub fn free_anchors(self, anchors: &[[f64; 4]]) -> Vec<usize> {
+        let interior = 1..anchors.len().saturating_sub(1);
+        match self {
+            AnchorVelocities::Pinned => Vec::new(),
+            AnchorVelocities::Free => interior.collect(),
+            AnchorVelocities::Opposed => interior
+                .filter(|&k| {
+                    let (a, v, b) = (anchors[k - 1], anchors[k], anchors[k + 1]);
+                    v[2] * (b[0] - a[0]) + v[3] * (b[1] - a[1]) < 0.0
+                })
+                .collect(),
+        }
+    }
 }
 
 fn one() -> usize {
@@ -68,6 +111,8 @@ impl Default for G2sdConfig {
             grounding: Grounding::Prototype,
             shards: 1,
             candidates: 1,
+            endpoint_gap: None,
+            anchor_velocities: AnchorVelocities::Pinned,
         }
     }
 }
@@ -84,6 +129,17 @@ pub struct G2sdPlanner {
     /// The main network and a low-noise expert, when one is given
     /// ([`G2sdPlanner::with_low_noise_expert`]); `sampler` is then the composite's.
     experts: Option<NoiseLevelExperts>,
+    /// The safe graph's margins, kept nodes and edges and adjacency, pruned once: the graph,
+    /// scene and rules do not change between plans, and the wall rule's sight lines are costly.
+    pruned: Pruned,
+}
+
+/// The owned parts of a [`SafeGraph`].
+struct Pruned {
+    node_margin: Vec<f64>,
+    node_safe: Vec<bool>,
+    edge_kept: Vec<bool>,
+    adjacency: Vec<Vec<(usize, f64)>>,
 }
 
 impl G2sdPlanner {
@@ -117,14 +173,36 @@ impl G2sdPlanner {
                 "G2SD needs at least one candidate per segment".into(),
             ));
         }
+        if let Some(gap) = config.endpoint_gap {
+            if !(gap.is_finite() && gap > 0.0) {
+                return Err(PlanError::Mismatch(format!(
+                    "the endpoint gap must be a positive distance, not {gap}"
+                )));
+            }
+            if config.grounding == Grounding::EdgeSupport {
+                return Err(PlanError::Mismatch(
+                    "endpoint anchors need prototype or member-mean grounding; edge-support \
+                     grounding already chooses its first and last anchors from the route's edges"
+                        .into(),
+                ));
+            }
+        }
         if config.segment_len < 2 {
             return Err(PlanError::Mismatch(
                 "a segment needs at least 2 states".into(),
             ));
         }
-        // Validate pruning once here so that `plan` cannot fail on it.
-        SafeGraph::new(&graph, &scene, config.prune)
-            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        // Prune once here, so that `plan` cannot fail on it.
+        let pruned = {
+            let safe = SafeGraph::new(&graph, &scene, config.prune)
+                .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+            Pruned {
+                node_margin: safe.node_margin,
+                node_safe: safe.node_safe,
+                edge_kept: safe.edge_kept,
+                adjacency: safe.adjacency,
+            }
+        };
         let network = model.network()?;
         let sampler = model.sampler()?;
         Ok(Self {
@@ -136,6 +214,7 @@ impl G2sdPlanner {
             sampler,
             config,
             experts: None,
+            pruned,
         })
     }
 
@@ -207,8 +286,15 @@ impl G2sdPlanner {
         hook: Option<&mut dyn crate::diffusion::StepHook>,
     ) -> Result<Plan, PlanError> {
         let t0 = Instant::now();
-        let safe = SafeGraph::new(&self.graph, &self.scene, self.config.prune)
-            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
+        let safe = SafeGraph {
+            graph: &self.graph,
+            scene: self.scene.clone(),
+            config: self.config.prune,
+            node_margin: self.pruned.node_margin.clone(),
+            node_safe: self.pruned.node_safe.clone(),
+            edge_kept: self.pruned.edge_kept.clone(),
+            adjacency: self.pruned.adjacency.clone(),
+        };
         let s = query.start.to_array();
         let goal = [query.goal[0], query.goal[1], 0.0, 0.0];
         let codes = self.vq.encode(&[s, goal])?;
@@ -220,6 +306,7 @@ impl G2sdPlanner {
                 goal_code: codes[1],
             })
             .map_err(PlanError::NoRoute)?;
+        let mut endpoint_anchors = EndpointAnchors::default();
         let anchors = match self.config.grounding {
             Grounding::EdgeSupport => super::grounding::edge_support_anchors(
                 &self.graph,
@@ -231,15 +318,30 @@ impl G2sdPlanner {
                 self.config.segment_len,
             )?,
             g => {
-                let mut anchors = vec![s];
-                let interior = route.nodes.len().saturating_sub(2);
-                for &n in route.nodes.iter().skip(1).take(interior) {
-                    let node = &self.graph.nodes[n as usize];
-                    anchors.push(match g {
+                let ground = |code: u32| {
+                    let node = &self.graph.nodes[code as usize];
+                    match g {
                         Grounding::MemberMean => node.mean,
                         _ => node.prototype,
-                    });
+                    }
+                };
+                if let Some(gap) = self.config.endpoint_gap {
+                    let layout = self.scene.layout();
+                    let clearance = self.config.prune.wall_clearance;
+                    let clear = |a, b| {
+                        clearance
+                            .is_none_or(|c| crate::graph::prune::line_clearance(&layout, a, b) >= c)
+                    };
+                    endpoint_anchors =
+                        choose_endpoint_anchors(&route.nodes, s, goal, gap, clear, ground);
                 }
+                let mut anchors = vec![s];
+                anchors.extend(
+                    endpoint_anchors
+                        .grounded_nodes(&route.nodes)
+                        .into_iter()
+                        .map(ground),
+                );
                 anchors.push(goal);
                 anchors
             }
@@ -253,12 +355,19 @@ impl G2sdPlanner {
         let r = self.config.candidates;
         // Item `k·r + j` is candidate `j` of segment `k`.
         let mut conditions = Conditions::new(m * r, n, 6, 2)?;
+        let free = self.config.anchor_velocities.free_anchors(&anchors);
+        // Which features of anchor k are pinned: the positions only of those with a free
+        // velocity, every feature of the others.
+        let mask = |k: usize| {
+            let whole = !free.contains(&k);
+            [true, true, whole, whole]
+        };
         for k in 0..m {
             let a = norm.normalize_obs(anchors[k]).map(|v| v as f32);
             let b = norm.normalize_obs(anchors[k + 1]).map(|v| v as f32);
             for j in 0..r {
-                conditions.pin(k * r + j, 0, &a)?;
-                conditions.pin(k * r + j, n - 1, &b)?;
+                conditions.pin_features(k * r + j, 0, &a, &mask(k))?;
+                conditions.pin_features(k * r + j, n - 1, &b, &mask(k + 1))?;
             }
         }
         // One shard passes the batch through whole.
@@ -294,8 +403,81 @@ impl G2sdPlanner {
             },
             safety: None,
             refinement: None,
+            endpoint_anchors,
+            free_velocity_anchors: free,
         })
     }
+}
+
+/// Which end nodes of `route` to ground ([`G2sdConfig::endpoint_gap`]).
+///
+/// A bridge from `a` to `b` is *too long* when `‖a − b‖ > gap`, and *blocked* when `clear(a, b)`
+/// is false (its straight line comes too close to a wall; with no map rule, `clear` is always
+/// true). A chain of bridges scores `(blocked bridges, longest bridge)`, compared in that order.
+/// Only the *end chains* differ between the choices: from the start to the first interior route
+/// node's anchor, and from the last one's to the goal. With interior nodes the two are decided
+/// apart: an end node is grounded when its chain, as the paper pins it, has a blocked or too long
+/// bridge, and grounding it scores lower. Without interior nodes the start and the goal share
+/// one chain, and of none, start, goal and both (none and start for a one-node route) the first
+/// lowest score is taken, again only when the paper's chain has a blocked or too long bridge.
+pub fn choose_endpoint_anchors(
+    route: &[u32],
+    start: [f64; 4],
+    goal: [f64; 4],
+    gap: f64,
+    clear: impl Fn([f64; 2], [f64; 2]) -> bool,
+    ground: impl Fn(u32) -> [f64; 4],
+) -> EndpointAnchors {
+    let score = |chain: &[[f64; 4]]| {
+        let mut blocked = 0usize;
+        let mut longest = 0.0f64;
+        for w in chain.windows(2) {
+            blocked += usize::from(!clear([w[0][0], w[0][1]], [w[1][0], w[1][1]]));
+            longest = longest.max((w[0][0] - w[1][0]).hypot(w[0][1] - w[1][1]));
+        }
+        (blocked, longest)
+    };
+    let bad = |(blocked, longest): (usize, f64)| blocked > 0 || longest > gap;
+    let lower = |a: (usize, f64), b: (usize, f64)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
+    let Some((&first, &last)) = route.first().zip(route.last()) else {
+        return EndpointAnchors::default();
+    };
+    if route.len() > 2 {
+        let (i, j) = (ground(route[1]), ground(route[route.len() - 2]));
+        let split = |a: [f64; 4], c: [f64; 4], b: [f64; 4]| {
+            let paper = score(&[a, b]);
+            bad(paper) && lower(score(&[a, c, b]), paper)
+        };
+        return EndpointAnchors {
+            start: split(start, ground(first), i),
+            goal: split(j, ground(last), goal),
+        };
+    }
+    let chain = |ends: EndpointAnchors| {
+        let mut c = vec![start];
+        c.extend(ends.start.then(|| ground(first)));
+        c.extend(ends.goal.then(|| ground(last)));
+        c.push(goal);
+        score(&c)
+    };
+    let paper = EndpointAnchors::default();
+    let mut best = (paper, chain(paper));
+    if !bad(best.1) {
+        return paper;
+    }
+    let options: &[(bool, bool)] = if route.len() == 1 {
+        &[(true, false)]
+    } else {
+        &[(true, false), (false, true), (true, true)]
+    };
+    for &(start, goal) in options {
+        let ends = EndpointAnchors { start, goal };
+        let sc = chain(ends);
+        if lower(sc, best.1) {
+            best = (ends, sc);
+        }
+    }
+    best.0
 }
 
 /// How far a sampled segment is from a trackable, safe motion, compared lexicographically:

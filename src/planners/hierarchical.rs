@@ -163,6 +163,8 @@ impl Planner for HierarchicalPlanner {
             },
             safety: None,
             refinement: None,
+            endpoint_anchors: Default::default(),
+            free_velocity_anchors: Vec::new(),
         })
     }
 }

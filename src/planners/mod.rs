@@ -24,7 +24,7 @@ use crate::graph::{NoRoute, Route};
 
 pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
 pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
-pub use g2sd::{G2sdConfig, G2sdPlanner, Grounding};
+pub use g2sd::{AnchorVelocities, G2sdConfig, G2sdPlanner, Grounding, choose_endpoint_anchors};
 pub use hierarchical::HierarchicalPlanner;
 pub use refine::{KinematicRefinement, Refined};
 pub use safediffuser::{
@@ -76,6 +76,56 @@ pub struct Plan {
     /// joints are not its anchors.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub refinement: Option<KinematicRefinement>,
+    /// Which of the route's end nodes were grounded as anchors too ([`EndpointAnchors`]).
+    #[serde(default, skip_serializing_if = "EndpointAnchors::is_none")]
+    pub endpoint_anchors: EndpointAnchors,
+    /// The interior anchors (indices into `anchors`) of which only the position was pinned
+    /// (beyond the paper): their joints meet them in position and carry the bridges' own
+    /// velocities.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub free_velocity_anchors: Vec<usize>,
+}
+
+/// Beyond the paper: whether a routed plan also grounds its route's **end** nodes.
+///
+/// The paper pins a route's first bridge to the query's start and the next node's grounded state,
+/// and its last bridge to the previous node's grounded state and the goal; the start and goal
+/// nodes themselves are not grounded. A bound on the gap between route nodes (the reach rule,
+/// [`crate::graph::PruneConfig::max_prototype_gap`]) then leaves these two bridges unbounded: the
+/// start lies anywhere in its node's cell. With `start` set, the start node's grounded state is
+/// the first interior anchor, so the first bridge joins the start to its own node and the second
+/// follows a graph edge; `goal` does the same at the other end. The route is unchanged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct EndpointAnchors {
+    /// The route's first node is grounded, right after the start.
+    pub start: bool,
+    /// The route's last node is grounded, right before the goal.
+    pub goal: bool,
+}
+
+impl EndpointAnchors {
+    /// Neither end node is grounded (the paper).
+    pub fn is_none(&self) -> bool {
+        !self.start && !self.goal
+    }
+
+    /// The route nodes whose grounded states are the plan's interior anchors, in order: the
+    /// route's interior nodes, with its first node before them when `start` is set and its last
+    /// node after them when `goal` is set (a one-node route's node counts as both).
+    pub fn grounded_nodes(&self, route: &[u32]) -> Vec<u32> {
+        let n = route.len();
+        let mut out = Vec::with_capacity(n);
+        if self.start && n > 0 {
+            out.push(route[0]);
+        }
+        if n > 2 {
+            out.extend_from_slice(&route[1..n - 1]);
+        }
+        if self.goal && n > 0 {
+            out.push(route[n - 1]);
+        }
+        out
+    }
 }
 
 /// How a plan's interior anchors were chosen.

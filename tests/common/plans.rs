@@ -17,6 +17,8 @@ pub fn plan_of(states: Vec<[f64; 4]>) -> Plan {
         safety: None,
         grounding: AnchorGrounding::None,
         refinement: None,
+        endpoint_anchors: Default::default(),
+        free_velocity_anchors: Vec::new(),
     }
 }
 
