@@ -326,6 +326,14 @@ fn bad_settings_and_non_finite_plans_are_refused() {
             max_accel: 30.0,
             ..Default::default()
         },
+        KinematicRefinement {
+            max_lateral_accel: Some(0.0),
+            ..Default::default()
+        },
+        KinematicRefinement {
+            max_lateral_accel: Some(f64::NAN),
+            ..Default::default()
+        },
     ] {
         let err = bad.apply(&plan).unwrap_err().to_string();
         assert!(err.contains("outside"), "{err}");
@@ -337,4 +345,49 @@ fn bad_settings_and_non_finite_plans_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("not finite"), "{err}");
+}
+
+/// The curvature caps: on a circle of radius r sampled finely, every interior cap is √(a·r) to
+/// within the discretisation, and a re-timed circle keeps its speed at or below it (with the
+/// along-path limit too); a straight line has no cap.
+#[test]
+fn lateral_limits_slow_turns_to_the_curvature_speed() {
+    use g2sd::env::physics::DT;
+    use g2sd::planners::refine::{curvature_caps, retime_capped};
+    let (r, a) = (0.5, 4.0);
+    let n = 400;
+    let circle: Vec<[f64; 2]> = (0..=n)
+        .map(|i| {
+            let t = std::f64::consts::PI * i as f64 / n as f64;
+            [r * t.cos(), r * t.sin()]
+        })
+        .collect();
+    let caps = curvature_caps(&circle, a);
+    let expect = (a * r).sqrt();
+    assert!(caps[0].is_infinite() && caps[n].is_infinite());
+    for &c in &caps[1..n] {
+        // Chord over arc and angle over chord agree with 1/r to O(h²), h = π r / n.
+        assert!((c - expect).abs() < 1e-4 * expect, "{c} vs {expect}");
+    }
+    let line: Vec<[f64; 2]> = (0..=50).map(|i| [i as f64 * 0.02, 0.3]).collect();
+    assert!(curvature_caps(&line, a).iter().all(|c| c.is_infinite()));
+    let t = retime_capped(&circle, 0.0, 3.0, 6.0, &caps);
+    let speeds: Vec<f64> = t
+        .positions
+        .windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / DT)
+        .collect();
+    let top = speeds.iter().copied().fold(0.0, f64::max);
+    assert!(
+        top <= expect * (1.0 + 1e-6),
+        "top speed {top} above the cap {expect}"
+    );
+    // The must-fail control: without the caps the same circle is run faster than the cap.
+    let free = g2sd::planners::refine::retime(&circle, 0.0, 3.0, 6.0);
+    let top_free = free
+        .positions
+        .windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / DT)
+        .fold(0.0, f64::max);
+    assert!(top_free > 1.2 * expect, "{top_free}");
 }

@@ -548,6 +548,11 @@ fn refined_plans_are_certified_through_the_cli() {
         ),
         (&["--refine", "--refine-smoothing=-1"][..], "smoothing"),
         (&["--refine-max-speed", "2"][..], "need --refine"),
+        (&["--refine-max-lateral-accel", "6"][..], "need --refine"),
+        (
+            &["--refine", "--refine-max-lateral-accel", "30"][..],
+            "lateral acceleration",
+        ),
     ] {
         let mut args = vec!["plan", "--start", START, "--goal", GOAL];
         args.extend(extra);

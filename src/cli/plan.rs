@@ -98,6 +98,10 @@ pub struct ModelArgs {
     /// With `--refine`: largest change of speed along the path (world units/s², below 23.9).
     #[arg(long, default_value_t = KinematicRefinement::default().max_accel)]
     refine_max_accel: f64,
+    /// With `--refine`: also limit the acceleration across the path (world units/s², below
+    /// 23.9), slowing tight turns to √(a/κ). Off unless given.
+    #[arg(long)]
+    refine_max_lateral_accel: Option<f64>,
 }
 
 /// Arguments of `plan`.
@@ -183,6 +187,7 @@ impl ModelArgs {
             smoothing: self.refine_smoothing,
             max_speed: self.refine_max_speed,
             max_accel: self.refine_max_accel,
+            max_lateral_accel: self.refine_max_lateral_accel,
         })
     }
 
@@ -294,13 +299,19 @@ pub(crate) fn make_planner(
 ) -> anyhow::Result<Box<dyn Planner>> {
     let refinement = m.refinement();
     if let Some(r) = &refinement {
-        r.validate()
-            .context("--refine-smoothing, --refine-max-speed, --refine-max-accel")?;
-    } else if m.refine_smoothing != KinematicRefinement::default().smoothing
+        r.validate().context(
+            "--refine-smoothing, --refine-max-speed, --refine-max-accel, \
+                 --refine-max-lateral-accel",
+        )?;
+    } else if m.refine_max_lateral_accel.is_some()
+        || m.refine_smoothing != KinematicRefinement::default().smoothing
         || m.refine_max_speed != KinematicRefinement::default().max_speed
         || m.refine_max_accel != KinematicRefinement::default().max_accel
     {
-        bail!("--refine-smoothing, --refine-max-speed and --refine-max-accel need --refine");
+        bail!(
+            "--refine-smoothing, --refine-max-speed, --refine-max-accel and \
+             --refine-max-lateral-accel need --refine"
+        );
     }
     let planner = make_base_planner(method, scene, m)?;
     Ok(match refinement {

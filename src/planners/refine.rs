@@ -18,7 +18,10 @@
 //!    `max_accel` along the path (the forward–backward pass of time-optimal path
 //!    parameterisation, on a grid of 0.005 world units). The path is then sampled every `Δt`, and
 //!    each velocity is the Euler-consistent `v_j = (p_j − p_{j−1})/Δt` of the environment's
-//!    integrator (`q' = q + Δt·v'`). See [`retime`].
+//!    integrator (`q' = q + Δt·v'`). See [`retime`]. Optionally (`max_lateral_accel`), the
+//!    speed is also capped at `√(a/κ)` where the path's discrete curvature is `κ`
+//!    ([`curvature_caps`], [`retime_capped`]), so the acceleration across the path stays below
+//!    `a` as well.
 //!
 //! The refined plan starts at the query's start state and ends at the goal at rest, both exactly;
 //! its length follows from the path and the speed limit, not from the segment count. The
@@ -44,6 +47,11 @@ pub struct KinematicRefinement {
     pub max_speed: f64,
     /// Largest change of speed along the path (world units per second²).
     pub max_accel: f64,
+    /// Beyond the first version: the largest acceleration **across** the path, `v²κ` at
+    /// curvature `κ`, so the speed drops in tight turns to `√(a/κ)` ([`curvature_caps`]).
+    /// `None`: only the speed along the path is limited.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_lateral_accel: Option<f64>,
 }
 
 impl Default for KinematicRefinement {
@@ -58,6 +66,7 @@ impl Default for KinematicRefinement {
             smoothing: 300.0,
             max_speed: 3.0,
             max_accel: 6.0,
+            max_lateral_accel: None,
         }
     }
 }
@@ -97,6 +106,15 @@ impl KinematicRefinement {
                 format!("(0, {a:.2}), the actuator's top acceleration"),
             );
         }
+        if let Some(l) = self.max_lateral_accel {
+            if !(l > 0.0 && l < a) {
+                return bad(
+                    "max lateral acceleration",
+                    l,
+                    format!("(0, {a:.2}), the actuator's top acceleration"),
+                );
+            }
+        }
         Ok(())
     }
 
@@ -125,7 +143,11 @@ impl KinematicRefinement {
         let positions: Vec<[f64; 2]> = plan.states.iter().map(|s| [s[0], s[1]]).collect();
         let smooth = smooth_positions(&positions, self.smoothing);
         let v_start = first[2].hypot(first[3]);
-        let timed = retime(&smooth, v_start, self.max_speed, self.max_accel);
+        let caps = match self.max_lateral_accel {
+            Some(a) => curvature_caps(&smooth, a),
+            None => Vec::new(),
+        };
+        let timed = retime_capped(&smooth, v_start, self.max_speed, self.max_accel, &caps);
         let mut states: Vec<[f64; 4]> = Vec::with_capacity(timed.positions.len());
         for (j, p) in timed.positions.iter().enumerate() {
             let v = if j == 0 {
@@ -267,6 +289,41 @@ pub struct Timed {
 /// and changes at most `a_max` per unit time; the samples' arc-length differences are averages
 /// of it over one `Δt`, and bounded likewise. A path of zero length gives its two ends.
 pub fn retime(path: &[[f64; 2]], v_start: f64, v_max: f64, a_max: f64) -> Timed {
+    retime_capped(path, v_start, v_max, a_max, &[])
+}
+
+/// Per-vertex speed caps `√(a_lat / κ_i)` of a polyline, where `κ_i` is the turning angle at
+/// vertex `i` over half the length of its two edges (a discrete curvature; `+∞` caps at the ends,
+/// on straight stretches and at repeated points).
+pub fn curvature_caps(path: &[[f64; 2]], a_lat: f64) -> Vec<f64> {
+    let mut caps = vec![f64::INFINITY; path.len()];
+    for i in 1..path.len().saturating_sub(1) {
+        let (a, b, c) = (path[i - 1], path[i], path[i + 1]);
+        let (u, w) = ([b[0] - a[0], b[1] - a[1]], [c[0] - b[0], c[1] - b[1]]);
+        let (lu, lw) = (u[0].hypot(u[1]), w[0].hypot(w[1]));
+        if lu <= 0.0 || lw <= 0.0 {
+            continue;
+        }
+        let angle = (u[0] * w[1] - u[1] * w[0])
+            .atan2(u[0] * w[0] + u[1] * w[1])
+            .abs();
+        let kappa = angle / (0.5 * (lu + lw));
+        if kappa > 0.0 {
+            caps[i] = (a_lat / kappa).sqrt();
+        }
+    }
+    caps
+}
+
+/// [`retime`] with a speed cap per path vertex (empty: none): the cap at an arc length is the
+/// smaller of its two neighbouring vertices' caps.
+pub fn retime_capped(
+    path: &[[f64; 2]],
+    v_start: f64,
+    v_max: f64,
+    a_max: f64,
+    vertex_caps: &[f64],
+) -> Timed {
     let mut vertex_arc = Vec::with_capacity(path.len());
     let mut s = 0.0;
     for (i, p) in path.iter().enumerate() {
@@ -293,6 +350,16 @@ pub fn retime(path: &[[f64; 2]], v_start: f64, v_max: f64, a_max: f64) -> Timed 
     let k = ((total / PROFILE_STEP).ceil() as usize).max(2);
     let ds = total / k as f64;
     let mut speed = vec![v_max; k + 1];
+    if vertex_caps.len() == path.len() {
+        let mut v = 0;
+        for (i, s) in speed.iter_mut().enumerate() {
+            let si = i as f64 * ds;
+            while v + 2 < path.len() && vertex_arc[v + 1] < si {
+                v += 1;
+            }
+            *s = s.min(vertex_caps[v]).min(vertex_caps[v + 1]);
+        }
+    }
     speed[0] = v_start.min(v_max);
     speed[k] = 0.0;
     for i in 1..=k {
