@@ -817,3 +817,29 @@ fn free_anchor_velocities_pin_interior_positions_only() {
             .is_empty()
     );
 }
+
+/// Backtrack skipping on hand-made anchors: an anchor behind the start is skipped when the start
+/// sees the next one within the reach; not when the reach is too short or the line is blocked;
+/// never the start or the goal; and an anchor on the way is kept.
+#[test]
+fn backtracking_anchors_are_skipped_only_where_the_route_doubles_back() {
+    use g2sd::planners::backtrack_skips;
+    let at = |x: f64, y: f64| [x, y, 0.0, 0.0];
+    let anchors = [
+        at(0.0, 0.0),
+        at(-1.0, 0.0),
+        at(1.0, 0.0),
+        at(2.0, 0.0),
+        at(3.0, 0.0),
+    ];
+    let open = |_: [f64; 2], _: [f64; 2]| true;
+    assert_eq!(backtrack_skips(&anchors, 1.6, open), vec![1]);
+    assert!(backtrack_skips(&anchors, 0.5, open).is_empty());
+    assert!(backtrack_skips(&anchors, 1.6, |_, _| false).is_empty());
+    // Two reversals in a row are judged against the last kept anchor: after skipping (−1, 0),
+    // (0.5, 0) lies ahead of the start and is kept.
+    let zigzag = [at(0.0, 0.0), at(-1.0, 0.0), at(0.5, 0.0), at(1.5, 0.0)];
+    assert_eq!(backtrack_skips(&zigzag, 1.6, open), vec![1]);
+    assert!(backtrack_skips(&anchors[..2], 9.0, open).is_empty());
+    assert!(backtrack_skips(&[at(0.0, 0.0), at(-1.0, 0.0), at(0.0, 0.0)], 9.0, open) == vec![1]);
+}

@@ -452,6 +452,11 @@ fn g2sd_variant_options_refuse_bad_values() {
         (&["--grounding", "nearest"][..], "unknown grounding"),
         (&["--endpoint-gap", "0"][..], "positive distance"),
         (&["--wall-clearance", "0"][..], "positive distance"),
+        (&["--skip-backtracks", "0"][..], "positive distance"),
+        (
+            &["--method", "hd", "--skip-backtracks", "1.6"][..],
+            "applies to G2SD only",
+        ),
         (
             &["--anchor-velocities", "loose"][..],
             "unknown --anchor-velocities",
@@ -560,5 +565,66 @@ fn refined_plans_are_certified_through_the_cli() {
         assert_eq!(out.status.code(), Some(1), "{extra:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{extra:?}: {err}");
+    }
+}
+
+/// The map rules through the CLI on the shipped models, on a query whose route doubles back at
+/// its start (the 70th episode of seed 2 on `paper`): with `--skip-backtracks` the plan skips
+/// anchors, its certificate (end nodes, skipped anchors, free velocities, wall rule) passes
+/// `certify`, and the same certificate with the skips dropped, or with one more stated, fails
+/// at `anchors`.
+#[test]
+fn map_rule_plans_are_certified_through_the_cli() {
+    let dir = tempfile::tempdir().unwrap();
+    let cert = dir.path().join("map.json").to_str().unwrap().to_string();
+    let out = g2sd(&[
+        "plan",
+        "--start",
+        "1.0244986044406255,9.753015498312317",
+        "--goal",
+        "1.8643482498786268,3.9391399880076285",
+        "--seed",
+        "2000076",
+        "--refine",
+        "--max-prototype-gap",
+        "1.6",
+        "--endpoint-gap",
+        "1.6",
+        "--wall-clearance",
+        "0.1",
+        "--anchor-velocities",
+        "opposed",
+        "--skip-backtracks",
+        "1.6",
+        "--json",
+        "--certificate",
+        &cert,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let certified = g2sd(&["certify", &cert]);
+    assert!(
+        certified.status.success(),
+        "{}",
+        String::from_utf8_lossy(&certified.stdout)
+    );
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cert).unwrap()).unwrap();
+    let skipped = c["skipped_anchors"]
+        .as_array()
+        .expect("anchors were skipped");
+    assert!(!skipped.is_empty());
+    assert_eq!(c["route"]["prune"]["wall_clearance"], 0.1);
+    for change in [serde_json::json!([]), serde_json::json!([1, 2, 3])] {
+        let mut t = c.clone();
+        t["skipped_anchors"] = change.clone();
+        std::fs::write(&cert, serde_json::to_string(&t).unwrap()).unwrap();
+        let rejected = g2sd(&["certify", &cert]);
+        assert_eq!(rejected.status.code(), Some(1), "{change}");
+        let verdict: serde_json::Value = serde_json::from_slice(&rejected.stdout).unwrap();
+        assert_eq!(verdict["failed_claim"], "anchors", "{change}: {verdict}");
     }
 }

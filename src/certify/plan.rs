@@ -90,6 +90,10 @@ pub struct PlanCertificate {
     /// position only.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub free_velocity_anchors: Vec<usize>,
+    /// Positions, among the grounded anchors, of the interior ones skipped where the route
+    /// doubled back: the stated anchors are the grounded ones without them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub skipped_anchors: Vec<usize>,
     /// The code version that issued it.
     pub issued_by: String,
 }
@@ -128,6 +132,7 @@ impl PlanCertificate {
             refinement: plan.refinement,
             endpoint_anchors: plan.endpoint_anchors,
             free_velocity_anchors: plan.free_velocity_anchors.clone(),
+            skipped_anchors: plan.skipped_anchors.clone(),
             issued_by: crate::io::code_version(),
         }
     }
@@ -338,6 +343,29 @@ fn check_anchors(cert: &PlanCertificate, graph: Option<&LatentGraph>) -> Option<
             }
             if ends.goal {
                 grounded.extend(nodes.last());
+            }
+            // Skipped anchors: positions 1..=grounded.len() among start, grounded, goal.
+            let skipped = &cert.skipped_anchors;
+            if !skipped.is_empty() {
+                let n = grounded.len();
+                if g == AnchorGrounding::EdgeSupport
+                    || skipped.windows(2).any(|w| w[0] >= w[1])
+                    || skipped.iter().any(|&k| k == 0 || k > n)
+                {
+                    return Some(Verdict::fail(
+                        "anchors",
+                        format!(
+                            "skipped anchors {skipped:?} must be increasing positions among the \
+                             {n} grounded interior anchors of a prototype or member-mean plan"
+                        ),
+                    ));
+                }
+                grounded = grounded
+                    .into_iter()
+                    .enumerate()
+                    .filter(|(i, _)| skipped.binary_search(&(i + 1)).is_err())
+                    .map(|(_, c)| c)
+                    .collect();
             }
             if interior.len() != grounded.len() {
                 return Some(Verdict::fail(

@@ -75,6 +75,10 @@ pub struct ModelArgs {
     /// velocity points against the route).
     #[arg(long, default_value = "pinned")]
     anchor_velocities: String,
+    /// G2SD only, beyond the paper: skip an interior anchor where the route doubles back, when
+    /// its neighbours lie within this distance and (under --wall-clearance) see each other.
+    #[arg(long)]
+    skip_backtracks: Option<f64>,
     /// G2SD only: a second diffusion model (same dataset, schedule and normaliser, typically
     /// trained with `predict_epsilon`) that serves the low-noise reverse steps t < --low-noise-below.
     #[arg(long)]
@@ -206,14 +210,16 @@ impl ModelArgs {
         (self.grounding != "prototype"
             || self.candidates != 1
             || self.endpoint_gap.is_some()
-            || self.anchor_velocities != "pinned")
-            .then(|| G2sdVariantRecord {
-                grounding: self.grounding.clone(),
-                candidates: self.candidates,
-                endpoint_gap: self.endpoint_gap,
-                anchor_velocities: self.anchor_velocities.clone(),
-                graph: self.graph.display().to_string(),
-            })
+            || self.anchor_velocities != "pinned"
+            || self.skip_backtracks.is_some())
+        .then(|| G2sdVariantRecord {
+            grounding: self.grounding.clone(),
+            candidates: self.candidates,
+            endpoint_gap: self.endpoint_gap,
+            anchor_velocities: self.anchor_velocities.clone(),
+            skip_backtracks: self.skip_backtracks,
+            graph: self.graph.display().to_string(),
+        })
     }
 }
 
@@ -229,6 +235,9 @@ struct G2sdVariantRecord {
     endpoint_gap: Option<f64>,
     /// `--anchor-velocities`.
     anchor_velocities: String,
+    /// `--skip-backtracks`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    skip_backtracks: Option<f64>,
     /// The graph file.
     graph: String,
 }
@@ -334,6 +343,11 @@ fn make_base_planner(
             "--endpoint-gap applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
         );
     }
+    if m.skip_backtracks.is_some() && method != "g2sd" {
+        bail!(
+            "--skip-backtracks applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
+        );
+    }
     if m.anchor_velocities != "pinned" && method != "g2sd" {
         bail!(
             "--anchor-velocities applies to G2SD only, not to {method:?}; drop it or run \
@@ -372,6 +386,7 @@ fn make_base_planner(
                         bail!("unknown --anchor-velocities {other:?}; use pinned, free or opposed")
                     }
                 },
+                skip_backtracks: m.skip_backtracks,
             };
             let mut planner = G2sdPlanner::new(graph, vq, model, scene.clone(), config)?;
             if let Some(path) = &m.low_noise_model {

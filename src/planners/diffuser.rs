@@ -237,6 +237,7 @@ impl Parts<'_> {
             refinement: None,
             endpoint_anchors: Default::default(),
             free_velocity_anchors: Vec::new(),
+            skipped_anchors: Vec::new(),
         })
     }
 }

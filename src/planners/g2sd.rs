@@ -64,6 +64,12 @@ pub struct G2sdConfig {
     /// the goal at rest are always pinned whole.
     #[serde(default)]
     pub anchor_velocities: AnchorVelocities,
+    /// Beyond the paper: skip an interior anchor where the route doubles back on itself in
+    /// space, when its two neighbours lie within this distance of each other and, under the wall
+    /// rule, see each other ([`backtrack_skips`]). `None`, the paper: every route node is an
+    /// anchor. Prototype and member-mean grounding only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub skip_backtracks: Option<f64>,
 }
 
 /// Beyond the paper: which interior anchors' velocities are pinned. A grounded state's
@@ -113,6 +119,7 @@ impl Default for G2sdConfig {
             candidates: 1,
             endpoint_gap: None,
             anchor_velocities: AnchorVelocities::Pinned,
+            skip_backtracks: None,
         }
     }
 }
@@ -172,6 +179,18 @@ impl G2sdPlanner {
             return Err(PlanError::Mismatch(
                 "G2SD needs at least one candidate per segment".into(),
             ));
+        }
+        if let Some(gap) = config.skip_backtracks {
+            if !(gap.is_finite() && gap > 0.0) {
+                return Err(PlanError::Mismatch(format!(
+                    "the backtrack reach must be a positive distance, not {gap}"
+                )));
+            }
+            if config.grounding == Grounding::EdgeSupport {
+                return Err(PlanError::Mismatch(
+                    "skipping backtracks needs prototype or member-mean grounding".into(),
+                ));
+            }
         }
         if let Some(gap) = config.endpoint_gap {
             if !(gap.is_finite() && gap > 0.0) {
@@ -307,6 +326,7 @@ impl G2sdPlanner {
             })
             .map_err(PlanError::NoRoute)?;
         let mut endpoint_anchors = EndpointAnchors::default();
+        let mut skipped_anchors = Vec::new();
         let anchors = match self.config.grounding {
             Grounding::EdgeSupport => super::grounding::edge_support_anchors(
                 &self.graph,
@@ -325,13 +345,13 @@ impl G2sdPlanner {
                         _ => node.prototype,
                     }
                 };
+                let layout = self.scene.layout();
+                let clearance = self.config.prune.wall_clearance;
+                let clear = |a, b| {
+                    clearance
+                        .is_none_or(|c| crate::graph::prune::line_clearance(&layout, a, b) >= c)
+                };
                 if let Some(gap) = self.config.endpoint_gap {
-                    let layout = self.scene.layout();
-                    let clearance = self.config.prune.wall_clearance;
-                    let clear = |a, b| {
-                        clearance
-                            .is_none_or(|c| crate::graph::prune::line_clearance(&layout, a, b) >= c)
-                    };
                     endpoint_anchors =
                         choose_endpoint_anchors(&route.nodes, s, goal, gap, clear, ground);
                 }
@@ -343,6 +363,14 @@ impl G2sdPlanner {
                         .map(ground),
                 );
                 anchors.push(goal);
+                if let Some(reach) = self.config.skip_backtracks {
+                    skipped_anchors = backtrack_skips(&anchors, reach, clear);
+                    let mut k = 0;
+                    anchors.retain(|_| {
+                        k += 1;
+                        !skipped_anchors.contains(&(k - 1))
+                    });
+                }
                 anchors
             }
         };
@@ -405,6 +433,7 @@ impl G2sdPlanner {
             refinement: None,
             endpoint_anchors,
             free_velocity_anchors: free,
+            skipped_anchors,
         })
     }
 }
@@ -478,6 +507,31 @@ pub fn choose_endpoint_anchors(
         }
     }
     best.0
+}
+
+/// The interior anchors to skip where the anchor sequence doubles back
+/// ([`G2sdConfig::skip_backtracks`]), as indices into `anchors`: scanning left to right over the
+/// anchors kept so far, anchor `k` is skipped when the direction from its kept predecessor `a`
+/// to it and from it to its successor `b` reverse (`(p_k − a)·(b − p_k) < 0`), `‖a − b‖ ≤ reach`,
+/// and `clear(a, b)`. The start and the goal are never skipped.
+pub fn backtrack_skips(
+    anchors: &[[f64; 4]],
+    reach: f64,
+    clear: impl Fn([f64; 2], [f64; 2]) -> bool,
+) -> Vec<usize> {
+    let mut skipped = Vec::new();
+    let mut prev = 0;
+    for k in 1..anchors.len().saturating_sub(1) {
+        let (a, p, b) = (anchors[prev], anchors[k], anchors[k + 1]);
+        let back = (p[0] - a[0]) * (b[0] - p[0]) + (p[1] - a[1]) * (b[1] - p[1]) < 0.0;
+        let near = (a[0] - b[0]).hypot(a[1] - b[1]) <= reach;
+        if back && near && clear([a[0], a[1]], [b[0], b[1]]) {
+            skipped.push(k);
+        } else {
+            prev = k;
+        }
+    }
+    skipped
 }
 
 /// How far a sampled segment is from a trackable, safe motion, compared lexicographically:

@@ -165,6 +165,7 @@ impl Planner for HierarchicalPlanner {
             refinement: None,
             endpoint_anchors: Default::default(),
             free_velocity_anchors: Vec::new(),
+            skipped_anchors: Vec::new(),
         })
     }
 }

@@ -24,7 +24,9 @@ use crate::graph::{NoRoute, Route};
 
 pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
 pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
-pub use g2sd::{AnchorVelocities, G2sdConfig, G2sdPlanner, Grounding, choose_endpoint_anchors};
+pub use g2sd::{
+    AnchorVelocities, G2sdConfig, G2sdPlanner, Grounding, backtrack_skips, choose_endpoint_anchors,
+};
 pub use hierarchical::HierarchicalPlanner;
 pub use refine::{KinematicRefinement, Refined};
 pub use safediffuser::{
@@ -84,6 +86,11 @@ pub struct Plan {
     /// velocities.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub free_velocity_anchors: Vec<usize>,
+    /// Positions, in the list of grounded anchors (start, grounded nodes, goal), of the interior
+    /// anchors skipped because the route doubled back there (beyond the paper); `anchors` holds
+    /// the rest.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub skipped_anchors: Vec<usize>,
 }
 
 /// Beyond the paper: whether a routed plan also grounds its route's **end** nodes.

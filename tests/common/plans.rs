@@ -19,6 +19,7 @@ pub fn plan_of(states: Vec<[f64; 4]>) -> Plan {
         refinement: None,
         endpoint_anchors: Default::default(),
         free_velocity_anchors: Vec::new(),
+        skipped_anchors: Vec::new(),
     }
 }
 
