@@ -171,6 +171,39 @@ fn models() -> Models {
     }
 }
 
+/// The test models saved once, for tests that assemble several planners (a planner takes its
+/// VQ-VAE and denoiser by value, and neither is `Clone`).
+struct Saved {
+    _dir: tempfile::TempDir,
+    model: std::path::PathBuf,
+    vq: std::path::PathBuf,
+}
+
+impl Saved {
+    fn new(m: &Models) -> Self {
+        let dir = tempfile::tempdir().unwrap();
+        let (model, vq) = (
+            dir.path().join("model.safetensors"),
+            dir.path().join("vq.safetensors"),
+        );
+        m.model.save(&model).unwrap();
+        m.vq.save(&vq, &[]).unwrap();
+        Self {
+            _dir: dir,
+            model,
+            vq,
+        }
+    }
+
+    fn model(&self) -> g2sd::diffusion::DiffusionModel {
+        g2sd::diffusion::DiffusionModel::load(&self.model).unwrap()
+    }
+
+    fn vq(&self) -> g2sd::vq::VqVae {
+        g2sd::vq::VqVae::load(&self.vq).unwrap().0
+    }
+}
+
 #[test]
 fn g2sd_plans_are_stitched_bridges_between_route_anchors() {
     let m = models();
@@ -242,13 +275,8 @@ fn g2sd_plans_are_stitched_bridges_between_route_anchors() {
 #[test]
 fn a_low_noise_expert_changes_only_the_steps_it_serves() {
     let m = models();
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("model.safetensors");
-    m.model.save(&file).unwrap();
-    let vq_file = dir.path().join("vq.safetensors");
-    m.vq.save(&vq_file, &[]).unwrap();
-    let load = || g2sd::diffusion::DiffusionModel::load(&file).unwrap();
-    let vq = || g2sd::vq::VqVae::load(&vq_file).unwrap().0;
+    let saved = Saved::new(&m);
+    let (load, vq) = (|| saved.model(), || saved.vq());
     let scene = Scene::load("paper").unwrap();
     let config = G2sdConfig {
         segment_len: 8,
@@ -596,13 +624,8 @@ fn endpoint_anchors_split_the_end_bridges_and_are_certified() {
     use g2sd::certify::{PlanCertificate, RouteCertificate, check_plan};
     use g2sd::planners::{EndpointAnchors, Grounding};
     let m = models();
-    let dir = tempfile::tempdir().unwrap();
-    let file = dir.path().join("model.safetensors");
-    m.model.save(&file).unwrap();
-    let vq_file = dir.path().join("vq.safetensors");
-    m.vq.save(&vq_file, &[]).unwrap();
-    let load = || g2sd::diffusion::DiffusionModel::load(&file).unwrap();
-    let vq = || g2sd::vq::VqVae::load(&vq_file).unwrap().0;
+    let saved = Saved::new(&m);
+    let (load, vq) = (|| saved.model(), || saved.vq());
     let scene = Scene::load("paper").unwrap();
     let q = Query {
         start: State::new([1.0, 1.0], [0.0, 0.0]),
@@ -841,5 +864,8 @@ fn backtracking_anchors_are_skipped_only_where_the_route_doubles_back() {
     let zigzag = [at(0.0, 0.0), at(-1.0, 0.0), at(0.5, 0.0), at(1.5, 0.0)];
     assert_eq!(backtrack_skips(&zigzag, 1.6, open), vec![1]);
     assert!(backtrack_skips(&anchors[..2], 9.0, open).is_empty());
-    assert!(backtrack_skips(&[at(0.0, 0.0), at(-1.0, 0.0), at(0.0, 0.0)], 9.0, open) == vec![1]);
+    assert_eq!(
+        backtrack_skips(&[at(0.0, 0.0), at(-1.0, 0.0), at(0.0, 0.0)], 9.0, open),
+        vec![1]
+    );
 }

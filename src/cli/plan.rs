@@ -335,29 +335,17 @@ fn make_base_planner(
     scene: &Scene,
     m: &ModelArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
-    if m.candidates != 1 && method != "g2sd" {
-        bail!("--candidates applies to G2SD only, not to {method:?}; drop it or run --method g2sd");
-    }
-    if m.endpoint_gap.is_some() && method != "g2sd" {
-        bail!(
-            "--endpoint-gap applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
-        );
-    }
-    if m.skip_backtracks.is_some() && method != "g2sd" {
-        bail!(
-            "--skip-backtracks applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
-        );
-    }
-    if m.anchor_velocities != "pinned" && method != "g2sd" {
-        bail!(
-            "--anchor-velocities applies to G2SD only, not to {method:?}; drop it or run \
-             --method g2sd"
-        );
-    }
-    if m.low_noise_model.is_some() && method != "g2sd" {
-        bail!(
-            "--low-noise-model applies to G2SD only, not to {method:?}; drop it or run --method g2sd"
-        );
+    let g2sd_only = [
+        ("--candidates", m.candidates != 1),
+        ("--endpoint-gap", m.endpoint_gap.is_some()),
+        ("--skip-backtracks", m.skip_backtracks.is_some()),
+        ("--anchor-velocities", m.anchor_velocities != "pinned"),
+        ("--low-noise-model", m.low_noise_model.is_some()),
+    ];
+    if method != "g2sd" {
+        if let Some((flag, _)) = g2sd_only.iter().find(|(_, set)| *set) {
+            bail!("{flag} applies to G2SD only, not to {method:?}; drop it or run --method g2sd");
+        }
     }
     match method {
         "g2sd" => {

@@ -73,6 +73,16 @@ pub fn line_clearance(layout: &Layout, a: [f64; 2], b: [f64; 2]) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+impl PruneConfig {
+    /// Whether `a` and `b` see each other under the wall rule: always without it, and with it
+    /// when the straight line between them keeps the clearance ([`line_clearance`]). A point
+    /// "sees itself" when it keeps the clearance.
+    pub fn sees(&self, layout: &Layout, a: [f64; 2], b: [f64; 2]) -> bool {
+        self.wall_clearance
+            .is_none_or(|c| line_clearance(layout, a, b) >= c)
+    }
+}
+
 impl Default for PruneConfig {
     fn default() -> Self {
         Self {
@@ -152,11 +162,7 @@ impl<'g> SafeGraph<'g> {
             }
         }
         let layout = scene.layout();
-        let clear = |a: [f64; 2], b: [f64; 2]| {
-            config
-                .wall_clearance
-                .is_none_or(|c| line_clearance(&layout, a, b) >= c)
-        };
+        let clear = |a: [f64; 2], b: [f64; 2]| config.sees(&layout, a, b);
         let pos = |code: u32| {
             let p = graph.nodes[code as usize].prototype;
             [p[0], p[1]]

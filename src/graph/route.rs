@@ -253,10 +253,8 @@ impl SafeGraph<'_> {
     /// with it, when the straight line between them keeps the wall clearance
     /// ([`super::prune::line_clearance`]).
     pub fn in_sight(&self, layout: &Layout, p: [f64; 2], code: u32) -> bool {
-        self.config.wall_clearance.is_none_or(|c| {
-            let q = self.graph.nodes[code as usize].prototype;
-            super::prune::line_clearance(layout, p, [q[0], q[1]]) >= c
-        })
+        let q = self.graph.nodes[code as usize].prototype;
+        self.config.sees(layout, p, [q[0], q[1]])
     }
 
     /// The safe node whose prototype is nearest to `p`, among those in sight of it when any is.

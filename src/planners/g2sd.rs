@@ -180,30 +180,22 @@ impl G2sdPlanner {
                 "G2SD needs at least one candidate per segment".into(),
             ));
         }
-        if let Some(gap) = config.skip_backtracks {
-            if !(gap.is_finite() && gap > 0.0) {
+        // The options that rework a prototype or member-mean route's anchors.
+        for (what, value) in [
+            ("endpoint gap", config.endpoint_gap),
+            ("backtrack reach", config.skip_backtracks),
+        ] {
+            let Some(d) = value else { continue };
+            if !(d.is_finite() && d > 0.0) {
                 return Err(PlanError::Mismatch(format!(
-                    "the backtrack reach must be a positive distance, not {gap}"
+                    "the {what} must be a positive distance, not {d}"
                 )));
             }
             if config.grounding == Grounding::EdgeSupport {
-                return Err(PlanError::Mismatch(
-                    "skipping backtracks needs prototype or member-mean grounding".into(),
-                ));
-            }
-        }
-        if let Some(gap) = config.endpoint_gap {
-            if !(gap.is_finite() && gap > 0.0) {
                 return Err(PlanError::Mismatch(format!(
-                    "the endpoint gap must be a positive distance, not {gap}"
+                    "the {what} needs prototype or member-mean grounding; edge-support grounding \
+                     chooses its anchors from the route's edges"
                 )));
-            }
-            if config.grounding == Grounding::EdgeSupport {
-                return Err(PlanError::Mismatch(
-                    "endpoint anchors need prototype or member-mean grounding; edge-support \
-                     grounding already chooses its first and last anchors from the route's edges"
-                        .into(),
-                ));
             }
         }
         if config.segment_len < 2 {
@@ -346,11 +338,7 @@ impl G2sdPlanner {
                     }
                 };
                 let layout = self.scene.layout();
-                let clearance = self.config.prune.wall_clearance;
-                let clear = |a, b| {
-                    clearance
-                        .is_none_or(|c| crate::graph::prune::line_clearance(&layout, a, b) >= c)
-                };
+                let clear = |a, b| self.config.prune.sees(&layout, a, b);
                 if let Some(gap) = self.config.endpoint_gap {
                     endpoint_anchors =
                         choose_endpoint_anchors(&route.nodes, s, goal, gap, clear, ground);
@@ -365,11 +353,10 @@ impl G2sdPlanner {
                 anchors.push(goal);
                 if let Some(reach) = self.config.skip_backtracks {
                     skipped_anchors = backtrack_skips(&anchors, reach, clear);
-                    let mut k = 0;
-                    anchors.retain(|_| {
-                        k += 1;
-                        !skipped_anchors.contains(&(k - 1))
-                    });
+                    anchors = (0..anchors.len())
+                        .filter(|k| !skipped_anchors.contains(k))
+                        .map(|k| anchors[k])
+                        .collect();
                 }
                 anchors
             }
