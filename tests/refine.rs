@@ -4,7 +4,7 @@
 
 use g2sd::certify::{PlanCertificate, check_plan};
 use g2sd::env::physics::DT;
-use g2sd::env::{Scene, State};
+use g2sd::env::{Layout, LayoutName, Scene, State};
 use g2sd::eval::{Episode, Outcome, rollout};
 use g2sd::planners::AnchorGrounding;
 use g2sd::planners::refine::{KinematicRefinement, retime, smooth_positions};
@@ -214,7 +214,7 @@ fn refinement_makes_corrupted_plans_trackable() {
         for seed in 0..3 {
             let bad = plan_of(corrupted(&expert, 0.05, 0.6, seed));
             let plain = rollout(&scene, &episode, &bad, limit, false);
-            let refined = r.apply(&bad).unwrap();
+            let refined = r.apply(&bad, &scene.layout()).unwrap();
             let tracked = rollout(&scene, &episode, &refined, limit, false);
             cases += 1;
             plain_ok += usize::from(plain.outcome == Outcome::Success);
@@ -240,7 +240,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
     let (start, goal) = QUERIES[0];
     let bad = plan_of(corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 7));
     let r = KinematicRefinement::default();
-    let plan = r.apply(&bad).unwrap();
+    let plan = r.apply(&bad, &scene.layout()).unwrap();
     assert_eq!(plan.refinement, Some(r));
     let s0 = State::new(start, [0.0, 0.0]);
     let cert = PlanCertificate::issue("test+refined", &scene, &s0, goal, &plan, None);
@@ -282,7 +282,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
         *two.states.last().unwrap(),
     ];
     two.grounding = AnchorGrounding::Sampled;
-    let refined = r.apply(&two).unwrap();
+    let refined = r.apply(&two, &scene.layout()).unwrap();
     let c2 = PlanCertificate::issue("test+refined", &scene, &s0, goal, &refined, None);
     assert!(check_plan(&c2, None, &scene).valid);
     let mut t = c2;
@@ -300,6 +300,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
 
 #[test]
 fn bad_settings_and_non_finite_plans_are_refused() {
+    let maze = Layout::named(LayoutName::Large);
     let plan = plan_of(vec![
         [1.0, 1.0, 0.0, 0.0],
         [1.5, 1.0, 0.0, 0.0],
@@ -334,14 +335,26 @@ fn bad_settings_and_non_finite_plans_are_refused() {
             max_lateral_accel: Some(f64::NAN),
             ..Default::default()
         },
+        KinematicRefinement {
+            wall_clearance: Some(0.5),
+            ..Default::default()
+        },
+        KinematicRefinement {
+            wall_clearance: Some(-0.1),
+            ..Default::default()
+        },
+        KinematicRefinement {
+            wall_clearance: Some(f64::INFINITY),
+            ..Default::default()
+        },
     ] {
-        let err = bad.apply(&plan).unwrap_err().to_string();
+        let err = bad.apply(&plan, &maze).unwrap_err().to_string();
         assert!(err.contains("outside"), "{err}");
     }
     let mut nan = plan.clone();
     nan.states[1][0] = f64::NAN;
     let err = KinematicRefinement::default()
-        .apply(&nan)
+        .apply(&nan, &maze)
         .unwrap_err()
         .to_string();
     assert!(err.contains("not finite"), "{err}");
@@ -390,4 +403,119 @@ fn lateral_limits_slow_turns_to_the_curvature_speed() {
         .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]) / DT)
         .fold(0.0, f64::max);
     assert!(top_free > 1.2 * expect, "{top_free}");
+}
+
+/// The wall normal is the gradient of the signed box distance: central differences agree away
+/// from the box's medial axis and its corners' kinks, inside and outside the box.
+#[test]
+fn wall_normals_are_the_distance_gradient() {
+    let maze = Layout::named(LayoutName::Large);
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (lo, hi) = maze.extent();
+    let h = 1e-6;
+    let mut checked = 0;
+    for _ in 0..4000 {
+        let p = [
+            rand::Rng::random_range(&mut rng, lo[0]..hi[0]),
+            rand::Rng::random_range(&mut rng, lo[1]..hi[1]),
+        ];
+        for w in maze.walls() {
+            let (d, n) = w.signed_distance_and_normal(p);
+            assert!((d - w.signed_distance(p)).abs() < 1e-12);
+            assert!((n[0].hypot(n[1]) - 1.0).abs() < 1e-12, "{n:?}");
+            let fd = |e: [f64; 2]| {
+                (w.signed_distance([p[0] + h * e[0], p[1] + h * e[1]])
+                    - w.signed_distance([p[0] - h * e[0], p[1] - h * e[1]]))
+                    / (2.0 * h)
+            };
+            let g = [fd([1.0, 0.0]), fd([0.0, 1.0])];
+            // Inside, the distance is not differentiable on the diagonals (where two faces tie).
+            let q = [(p[0] - w.centre[0]).abs(), (p[1] - w.centre[1]).abs()];
+            if d < 0.0 && (q[0] - q[1]).abs() < 1e-3 {
+                continue;
+            }
+            assert!(
+                (g[0] - n[0]).abs() < 1e-5 && (g[1] - n[1]).abs() < 1e-5,
+                "at {p:?}, box {:?}: normal {n:?}, finite differences {g:?}",
+                w.centre
+            );
+            checked += 1;
+        }
+    }
+    assert!(checked > 200_000);
+}
+
+/// `keep_clear` leaves every interior point at least the clearance from every wall, keeps both
+/// ends, and moves points only as far as the walls need; the control shows the smoothed paths
+/// it is given do come closer than the clearance.
+#[test]
+fn kept_clear_paths_hold_their_wall_clearance() {
+    use g2sd::planners::refine::keep_clear;
+    let maze = Layout::named(LayoutName::Large);
+    let mut too_close = 0;
+    for (q, &(start, goal)) in QUERIES.iter().enumerate() {
+        for seed in 0..3 {
+            let bad = corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 100 + seed);
+            let p: Vec<[f64; 2]> = bad.iter().map(|s| [s[0], s[1]]).collect();
+            let smooth = smooth_positions(&p, 300.0);
+            for c in [0.15, 0.2, 0.3] {
+                too_close += smooth[1..smooth.len() - 1]
+                    .iter()
+                    .filter(|&&x| maze.wall_distance(x) < c)
+                    .count();
+                let clear = keep_clear(&smooth, &maze, c);
+                assert_eq!(clear.len(), smooth.len());
+                assert_eq!(clear[0], smooth[0]);
+                assert_eq!(clear.last(), smooth.last());
+                for (i, x) in clear[1..clear.len() - 1].iter().enumerate() {
+                    let d = maze.wall_distance(*x);
+                    assert!(
+                        d >= c - 1e-9,
+                        "query {q}, seed {seed}, clearance {c}: point {} at {x:?} is {d} from a wall",
+                        i + 1
+                    );
+                }
+                // Far from the walls nothing moves: the path changes only near them.
+                for (a, b) in smooth.iter().zip(&clear) {
+                    if maze.wall_distance(*a) > c + 0.3 {
+                        assert!((a[0] - b[0]).hypot(a[1] - b[1]) < 0.05, "{a:?} → {b:?}");
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        too_close > 100,
+        "only {too_close} smoothed points were closer than the clearance: nothing to keep clear"
+    );
+}
+
+/// Refined plans kept 0.2 clear of the walls are tracked to the goal, and their certificates
+/// hold: the pushed path is re-timed like any other.
+#[test]
+fn wall_clear_refined_plans_are_tracked_and_certified() {
+    let scene = Scene::load("paper").unwrap();
+    let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
+    let r = KinematicRefinement {
+        wall_clearance: Some(0.2),
+        ..Default::default()
+    };
+    for (q, &(start, goal)) in QUERIES.iter().enumerate() {
+        let episode = Episode {
+            index: q,
+            seed: 0,
+            start,
+            goal,
+            grid_distance: 0,
+        };
+        let bad = plan_of(corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 3));
+        let plan = r.apply(&bad, &scene.layout()).unwrap();
+        assert_eq!(plan.refinement, Some(r));
+        let tracked = rollout(&scene, &episode, &plan, limit, false);
+        assert_eq!(tracked.outcome, Outcome::Success, "query {q}");
+        let s0 = State::new(start, [0.0, 0.0]);
+        let cert = PlanCertificate::issue("test+refined", &scene, &s0, goal, &plan, None);
+        let v = check_plan(&cert, None, &scene);
+        assert!(v.valid, "query {q}: {v:?}");
+    }
 }

@@ -106,6 +106,11 @@ pub struct ModelArgs {
     /// 23.9), slowing tight turns to √(a/κ). Off unless given.
     #[arg(long)]
     refine_max_lateral_accel: Option<f64>,
+    /// With `--refine`: keep the smoothed path's interior at least this far from every wall
+    /// (world units; the ball's radius is 0.1, and the clearance must stay at or below 0.45,
+    /// under half a corridor), pushing it out where it comes closer. Off unless given.
+    #[arg(long)]
+    refine_wall_clearance: Option<f64>,
 }
 
 /// Arguments of `plan`.
@@ -192,6 +197,7 @@ impl ModelArgs {
             max_speed: self.refine_max_speed,
             max_accel: self.refine_max_accel,
             max_lateral_accel: self.refine_max_lateral_accel,
+            wall_clearance: self.refine_wall_clearance,
         })
     }
 
@@ -310,21 +316,22 @@ pub(crate) fn make_planner(
     if let Some(r) = &refinement {
         r.validate().context(
             "--refine-smoothing, --refine-max-speed, --refine-max-accel, \
-                 --refine-max-lateral-accel",
+                 --refine-max-lateral-accel, --refine-wall-clearance",
         )?;
     } else if m.refine_max_lateral_accel.is_some()
+        || m.refine_wall_clearance.is_some()
         || m.refine_smoothing != KinematicRefinement::default().smoothing
         || m.refine_max_speed != KinematicRefinement::default().max_speed
         || m.refine_max_accel != KinematicRefinement::default().max_accel
     {
         bail!(
-            "--refine-smoothing, --refine-max-speed, --refine-max-accel and \
-             --refine-max-lateral-accel need --refine"
+            "--refine-smoothing, --refine-max-speed, --refine-max-accel, \
+             --refine-max-lateral-accel and --refine-wall-clearance need --refine"
         );
     }
     let planner = make_base_planner(method, scene, m)?;
     Ok(match refinement {
-        Some(r) => Box::new(Refined::new(planner, r)?),
+        Some(r) => Box::new(Refined::new(planner, r, scene.layout())?),
         None => planner,
     })
 }

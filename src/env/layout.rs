@@ -91,6 +91,26 @@ impl WallBox {
         let outside = dx.max(0.0).hypot(dy.max(0.0));
         outside + dx.max(dy).min(0.0)
     }
+
+    /// The signed distance ([`WallBox::signed_distance`]) and its gradient, the outward unit
+    /// normal: from the nearest boundary point towards `p` outside the box, along the axis of
+    /// least penetration inside it (a point on a tie takes the first axis, a point at the centre
+    /// the positive direction).
+    pub fn signed_distance_and_normal(&self, p: [f64; 2]) -> (f64, [f64; 2]) {
+        let q = [p[0] - self.centre[0], p[1] - self.centre[1]];
+        let sign = |v: f64| if v < 0.0 { -1.0 } else { 1.0 };
+        let dx = q[0].abs() - WALL_HALF_SIZE;
+        let dy = q[1].abs() - WALL_HALF_SIZE;
+        if dx > 0.0 || dy > 0.0 {
+            let (ox, oy) = (dx.max(0.0), dy.max(0.0));
+            let d = ox.hypot(oy);
+            (d, [sign(q[0]) * ox / d, sign(q[1]) * oy / d])
+        } else if dx >= dy {
+            (dx, [sign(q[0]), 0.0])
+        } else {
+            (dy, [0.0, sign(q[1])])
+        }
+    }
 }
 
 /// A parsed maze: the grid, its wall boxes and the ordered list of reset cells.
@@ -250,6 +270,15 @@ impl Layout {
             .iter()
             .map(|w| w.signed_distance(p))
             .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The nearest wall box's signed distance and outward normal
+    /// ([`WallBox::signed_distance_and_normal`]); `None` for a layout without walls.
+    pub fn wall_distance_and_normal(&self, p: [f64; 2]) -> Option<(f64, [f64; 2])> {
+        self.walls
+            .iter()
+            .map(|w| w.signed_distance_and_normal(p))
+            .min_by(|a, b| a.0.total_cmp(&b.0))
     }
 
     /// The qpos extent covered by the grid: `([x_min, y_min], [x_max, y_max])`.

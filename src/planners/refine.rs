@@ -23,6 +23,13 @@
 //!    ([`curvature_caps`], [`retime_capped`]), so the acceleration across the path stays below
 //!    `a` as well.
 //!
+//! Optionally (`wall_clearance`), between the two steps the smoothed path is **pushed clear of
+//! the walls**: every interior point closer than the clearance to a wall box moves out along the
+//! box's normal, the path is smoothed lightly, and so on for a few rounds, ending with a push
+//! ([`keep_clear`]). A ball tracking the plan then has the clearance minus its radius as room
+//! for its tracking error before it touches a wall. The maze is needed for this, so
+//! [`KinematicRefinement::apply`] takes the layout.
+//!
 //! The refined plan starts at the query's start state and ends at the goal at rest, both exactly;
 //! its length follows from the path and the speed limit, not from the segment count. The
 //! interior anchors keep their values (they are what the segments were sampled between), but the
@@ -32,6 +39,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Plan, PlanError, Planner, Query, StepObserver};
+use crate::env::Layout;
 use crate::env::physics::{DAMPING, DT, GEAR, MASS, MAX_SPEED};
 
 /// Arc-length resolution of the speed profile (world units): a tenth of the dataset's largest
@@ -52,6 +60,11 @@ pub struct KinematicRefinement {
     /// `None`: only the speed along the path is limited.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_lateral_accel: Option<f64>,
+    /// Beyond the first version: the least distance from the smoothed path's interior points to
+    /// any wall box ([`keep_clear`]; world units, the ball's radius is 0.1). `None`: the walls
+    /// are not consulted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_clearance: Option<f64>,
 }
 
 impl Default for KinematicRefinement {
@@ -67,9 +80,22 @@ impl Default for KinematicRefinement {
             max_speed: 3.0,
             max_accel: 6.0,
             max_lateral_accel: None,
+            wall_clearance: None,
         }
     }
 }
+
+/// Rounds of push and light smoothing in [`keep_clear`].
+pub const CLEAR_ROUNDS: usize = 10;
+
+/// Smoothing weight between pushes in [`keep_clear`]: it halves an oscillation with a period of
+/// `2π·10^{1/4} ≈ 11` states, so it rounds the kinks a push leaves without pulling the whole path
+/// tighter the way repeated smoothing at the main weight would.
+pub const CLEAR_SMOOTHING: f64 = 10.0;
+
+/// Largest clearance [`keep_clear`] accepts: below half a corridor (the maze's free cells are 1
+/// wide), so that both sides of a corridor can be kept clear at once.
+pub const MAX_WALL_CLEARANCE: f64 = 0.45;
 
 /// The actuator's largest acceleration of a ball at rest, `gear/(mass + Δt·damping)` with the
 /// action at its clip of 1.
@@ -106,6 +132,15 @@ impl KinematicRefinement {
                 format!("(0, {a:.2}), the actuator's top acceleration"),
             );
         }
+        if let Some(c) = self.wall_clearance {
+            if !(c.is_finite() && (0.0..=MAX_WALL_CLEARANCE).contains(&c)) {
+                return bad(
+                    "wall clearance",
+                    c,
+                    format!("[0, {MAX_WALL_CLEARANCE}], below half a corridor"),
+                );
+            }
+        }
         if let Some(l) = self.max_lateral_accel {
             if !(l > 0.0 && l < a) {
                 return bad(
@@ -118,13 +153,14 @@ impl KinematicRefinement {
         Ok(())
     }
 
-    /// The refined plan: smoothed path, re-timed, with Euler-consistent velocities. Segment
-    /// starts are carried over to the first re-timed state at or beyond their arc length; the
-    /// time spent is added to the plan's stitching phase.
+    /// The refined plan: smoothed path (kept clear of `layout`'s walls when `wall_clearance`
+    /// asks), re-timed, with Euler-consistent velocities. Segment starts are carried over to the
+    /// first re-timed state at or beyond their arc length; the time spent is added to the plan's
+    /// stitching phase.
     ///
     /// # Errors
     /// Bad settings ([`KinematicRefinement::validate`]) or a non-finite plan state.
-    pub fn apply(&self, plan: &Plan) -> Result<Plan, PlanError> {
+    pub fn apply(&self, plan: &Plan, layout: &Layout) -> Result<Plan, PlanError> {
         self.validate()?;
         let t0 = std::time::Instant::now();
         let (Some(first), Some(last)) = (plan.states.first(), plan.states.last()) else {
@@ -141,7 +177,10 @@ impl KinematicRefinement {
             )));
         }
         let positions: Vec<[f64; 2]> = plan.states.iter().map(|s| [s[0], s[1]]).collect();
-        let smooth = smooth_positions(&positions, self.smoothing);
+        let mut smooth = smooth_positions(&positions, self.smoothing);
+        if let Some(c) = self.wall_clearance {
+            smooth = keep_clear(&smooth, layout, c);
+        }
         let v_start = first[2].hypot(first[3]);
         let caps = match self.max_lateral_accel {
             Some(a) => curvature_caps(&smooth, a),
@@ -269,6 +308,52 @@ pub fn smooth_positions(p: &[[f64; 2]], lambda: f64) -> Vec<[f64; 2]> {
     out.extend(rhs);
     out.push(p[t - 1]);
     out
+}
+
+/// Moves `p` out along the nearest wall box's normal until it lies at least `clearance` from
+/// every box, in at most four moves (two boxes meeting at an inner corner take two); whether it
+/// moved.
+fn push_clear(p: &mut [f64; 2], layout: &Layout, clearance: f64) -> bool {
+    let mut moved = false;
+    for _ in 0..4 {
+        match layout.wall_distance_and_normal(*p) {
+            Some((d, n)) if d < clearance => {
+                p[0] += n[0] * (clearance - d);
+                p[1] += n[1] * (clearance - d);
+                moved = true;
+            }
+            _ => break,
+        }
+    }
+    moved
+}
+
+/// The path with its interior points kept at least `clearance` from every wall box where the
+/// maze allows: [`CLEAR_ROUNDS`] rounds of pushing each interior point that is too close out
+/// along its nearest box's normal and then smoothing at [`CLEAR_SMOOTHING`], stopping early when
+/// no point moved, and a last push. The two ends stay where they are, even when they lie closer
+/// than `clearance` (the query's start and goal need only clear the ball's radius).
+pub fn keep_clear(path: &[[f64; 2]], layout: &Layout, clearance: f64) -> Vec<[f64; 2]> {
+    let mut p = path.to_vec();
+    let n = p.len();
+    if n < 3 {
+        return p;
+    }
+    let push_all = |p: &mut [[f64; 2]]| {
+        let mut moved = false;
+        for q in &mut p[1..n - 1] {
+            moved |= push_clear(q, layout, clearance);
+        }
+        moved
+    };
+    for _ in 0..CLEAR_ROUNDS {
+        if !push_all(&mut p) {
+            return p;
+        }
+        p = smooth_positions(&p, CLEAR_SMOOTHING);
+    }
+    push_all(&mut p);
+    p
 }
 
 /// A path sampled in time ([`retime`]).
@@ -420,23 +505,26 @@ pub fn retime_capped(
 pub struct Refined {
     inner: Box<dyn Planner>,
     refinement: KinematicRefinement,
+    layout: Layout,
     name: String,
 }
 
 impl Refined {
-    /// Wraps `inner`.
+    /// Wraps `inner`, whose plans live in the maze `layout`.
     ///
     /// # Errors
     /// Bad settings ([`KinematicRefinement::validate`]).
     pub fn new(
         inner: Box<dyn Planner>,
         refinement: KinematicRefinement,
+        layout: Layout,
     ) -> Result<Self, PlanError> {
         refinement.validate()?;
         let name = format!("{}+refined", inner.name());
         Ok(Self {
             inner,
             refinement,
+            layout,
             name,
         })
     }
@@ -453,7 +541,7 @@ impl Planner for Refined {
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Plan, PlanError> {
         let plan = self.inner.plan(query, rng)?;
-        self.refinement.apply(&plan)
+        self.refinement.apply(&plan, &self.layout)
     }
 
     fn plan_observed(
@@ -463,7 +551,7 @@ impl Planner for Refined {
         observer: &mut dyn StepObserver,
     ) -> Result<(Plan, bool), PlanError> {
         let (plan, observed) = self.inner.plan_observed(query, rng, observer)?;
-        Ok((self.refinement.apply(&plan)?, observed))
+        Ok((self.refinement.apply(&plan, &self.layout)?, observed))
     }
 }
 
