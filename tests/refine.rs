@@ -452,14 +452,15 @@ fn wall_normals_are_the_distance_gradient() {
 fn kept_clear_paths_hold_their_wall_clearance() {
     use g2sd::planners::refine::keep_clear;
     let maze = Layout::named(LayoutName::Large);
-    let mut too_close = 0;
+    let clearances = [0.3, 0.35, 0.4];
+    let mut too_close = [0usize; 3];
     for (q, &(start, goal)) in QUERIES.iter().enumerate() {
         for seed in 0..3 {
             let bad = corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 100 + seed);
             let p: Vec<[f64; 2]> = bad.iter().map(|s| [s[0], s[1]]).collect();
             let smooth = smooth_positions(&p, 300.0);
-            for c in [0.15, 0.2, 0.3] {
-                too_close += smooth[1..smooth.len() - 1]
+            for (k, &c) in clearances.iter().enumerate() {
+                too_close[k] += smooth[1..smooth.len() - 1]
                     .iter()
                     .filter(|&&x| maze.wall_distance(x) < c)
                     .count();
@@ -484,10 +485,59 @@ fn kept_clear_paths_hold_their_wall_clearance() {
             }
         }
     }
-    assert!(
-        too_close > 100,
-        "only {too_close} smoothed points were closer than the clearance: nothing to keep clear"
-    );
+    // The control: at every clearance, some smoothed points start too close (the expert
+    // plans take corners tightly, so each count is in the tens at least).
+    for (k, &c) in clearances.iter().enumerate() {
+        assert!(
+            too_close[k] >= 10,
+            "only {} smoothed points were closer than {c}: nothing to keep clear",
+            too_close[k]
+        );
+    }
+}
+
+/// Straight lines between diagonal neighbour cells that cut a wall's corner (they touch the box)
+/// are bent around it: every interior point ends at least the clearance from every wall.
+#[test]
+fn corner_cutting_lines_are_bent_around_the_corner() {
+    use g2sd::planners::refine::keep_clear;
+    let maze = Layout::named(LayoutName::Large);
+    let centre = |r: i64, c: i64| [r as f64 - 0.2, c as f64 - 0.2];
+    let mut lines = 0;
+    for r in 0..maze.rows() as i64 - 1 {
+        for c in 0..maze.cols() as i64 - 1 {
+            // Free (r, c) and (r + 1, c + 1), with exactly one of the two cells beside the
+            // shared corner a wall.
+            if maze.is_wall(r, c) || maze.is_wall(r + 1, c + 1) {
+                continue;
+            }
+            if maze.is_wall(r + 1, c) == maze.is_wall(r, c + 1) {
+                continue;
+            }
+            let (a, b) = (centre(r, c), centre(r + 1, c + 1));
+            let n = 71;
+            let line: Vec<[f64; 2]> = (0..=n)
+                .map(|i| {
+                    let w = i as f64 / n as f64;
+                    [a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1])]
+                })
+                .collect();
+            let closest = line
+                .iter()
+                .map(|&x| maze.wall_distance(x))
+                .fold(f64::INFINITY, f64::min);
+            assert!(closest < 0.02, "the control: the line touches the corner");
+            let clear = keep_clear(&line, &maze, 0.2);
+            for x in &clear[1..n] {
+                assert!(
+                    maze.wall_distance(*x) >= 0.2 - 1e-9,
+                    "cell ({r}, {c}): {x:?}"
+                );
+            }
+            lines += 1;
+        }
+    }
+    assert!(lines >= 4, "{lines} corner-cutting lines in the maze");
 }
 
 /// Refined plans kept 0.2 clear of the walls are tracked to the goal, and their certificates
