@@ -628,3 +628,96 @@ fn map_rule_plans_are_certified_through_the_cli() {
         assert_eq!(verdict["failed_claim"], "anchors", "{change}: {verdict}");
     }
 }
+
+/// `--extended` is exactly the measured rules spelled out: the same plan as the explicit flags,
+/// certified through the CLI. Seed-0 episode 53 of the evaluation is the control: without the
+/// refinement's wall clearance its plan grazes a corner and the ball hits it; with it, the
+/// ball reaches the goal. Conflicting flags and other methods are refused.
+#[test]
+fn extended_flag_is_the_measured_rules() {
+    let dir = tempfile::tempdir().unwrap();
+    let cert = dir
+        .path()
+        .join("extended.json")
+        .to_str()
+        .unwrap()
+        .to_string();
+    let query = [
+        "plan",
+        "--start",
+        "4.58068709701713,5.848966811719807",
+        "--goal",
+        "6.083772915338512,3.8310132234085215",
+        "--seed",
+        "53",
+        "--json",
+    ];
+    let explicit = [
+        "--refine",
+        "--max-prototype-gap",
+        "1.6",
+        "--endpoint-gap",
+        "1.6",
+        "--wall-clearance",
+        "0.1",
+        "--anchor-velocities",
+        "opposed",
+    ];
+    let run = |extra: &[&str]| -> serde_json::Value {
+        let args: Vec<&str> = query.iter().chain(extra).copied().collect();
+        let out = g2sd(&args);
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    let extended = run(&["--extended", "--certificate", &cert]);
+    assert_eq!(
+        extended["result"]["outcome"], "success",
+        "{}",
+        extended["result"]
+    );
+    let spelled: Vec<&str> = explicit
+        .iter()
+        .copied()
+        .chain(["--refine-wall-clearance", "0.2"])
+        .collect();
+    let same = run(&spelled);
+    assert_eq!(
+        same["result"]["trajectory"],
+        extended["result"]["trajectory"]
+    );
+    // The control: the same rules without the wall clearance.
+    let without = run(&explicit);
+    assert_eq!(
+        without["result"]["outcome"], "fail_wall",
+        "{}",
+        without["result"]
+    );
+
+    let certified = g2sd(&["certify", &cert]);
+    assert!(
+        certified.status.success(),
+        "{}",
+        String::from_utf8_lossy(&certified.stdout)
+    );
+    let c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cert).unwrap()).unwrap();
+    assert_eq!(c["refinement"]["wall_clearance"], 0.2);
+    assert_eq!(c["route"]["prune"]["wall_clearance"], 0.1);
+    assert_eq!(c["route"]["prune"]["max_prototype_gap"], 1.6);
+
+    let clash = g2sd(&[&query[..], &["--extended", "--refine"]].concat());
+    assert_eq!(clash.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&clash.stderr).contains("cannot be used with"),
+        "{}",
+        String::from_utf8_lossy(&clash.stderr)
+    );
+    let other = g2sd(&[&query[..], &["--extended", "--method", "diffuser"]].concat());
+    assert!(!other.status.success());
+    let err = String::from_utf8_lossy(&other.stderr);
+    assert!(err.contains("--extended applies to G2SD only"), "{err}");
+}

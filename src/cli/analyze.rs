@@ -110,7 +110,7 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
     let steps = iterate_steps(abar_prev.len());
     let mut iterates: Vec<(String, Vec<(usize, f64)>)> = Vec::new();
     for method in super::plan::method_list(&a.methods)? {
-        let mut planner = super::plan::make_planner(&method, &scene, &a.models)?;
+        let mut planner = super::plan::make_planner(&method, &scene, &a.models.clone().resolved())?;
         let mut plans = Vec::new();
         let mut observer = g2sd::analysis::IterateDistances::new(
             &bank,

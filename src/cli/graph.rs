@@ -103,6 +103,16 @@ pub struct PruneArgs {
 }
 
 impl PruneArgs {
+    /// Sets the reach and wall rules (`--max-prototype-gap`, `--wall-clearance`).
+    pub(crate) fn set_map_rules(
+        &mut self,
+        max_prototype_gap: Option<f64>,
+        wall_clearance: Option<f64>,
+    ) {
+        self.max_prototype_gap = max_prototype_gap;
+        self.wall_clearance = wall_clearance;
+    }
+
     /// The pruning settings.
     pub fn config(&self) -> anyhow::Result<PruneConfig> {
         let policy = match self.policy.as_str() {

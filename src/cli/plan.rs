@@ -88,6 +88,18 @@ pub struct ModelArgs {
     low_noise_below: usize,
     #[command(flatten)]
     prune: PruneArgs,
+    /// G2SD with every rule beyond the paper that this toolkit's reports keep: the same as
+    /// `--refine --refine-wall-clearance 0.2 --max-prototype-gap 1.6 --wall-clearance 0.1
+    /// --endpoint-gap 1.6 --anchor-velocities opposed` (`G2sdConfig::extended`,
+    /// `KinematicRefinement::extended`). Without it, G2SD follows the paper.
+    #[arg(
+        long,
+        conflicts_with_all = [
+            "refine", "refine_wall_clearance", "max_prototype_gap", "wall_clearance",
+            "endpoint_gap", "anchor_velocities",
+        ]
+    )]
+    extended: bool,
     /// Refine every plan before it is tracked (an extension beyond the paper): smooth its path,
     /// re-time it within a speed and acceleration limit, and give it Euler-consistent velocities
     /// (`planners::refine`). The method is then named `<method>+refined` in results.
@@ -185,6 +197,21 @@ pub struct EvalArgs {
 }
 
 impl ModelArgs {
+    /// The arguments with `--extended` spelled out as the flags it stands for.
+    pub(crate) fn resolved(mut self) -> Self {
+        if self.extended {
+            let (g, r) = (G2sdConfig::extended(), KinematicRefinement::extended());
+            self.refine = true;
+            self.refine_wall_clearance = r.wall_clearance;
+            self.prune
+                .set_map_rules(g.prune.max_prototype_gap, g.prune.wall_clearance);
+            self.endpoint_gap = g.endpoint_gap;
+            self.anchor_velocities = "opposed".into();
+            debug_assert_eq!(g.anchor_velocities, AnchorVelocities::Opposed);
+        }
+        self
+    }
+
     /// The diffusion model's path.
     pub(crate) fn model_path(&self) -> PathBuf {
         self.model.clone()
@@ -219,6 +246,7 @@ impl ModelArgs {
             || self.anchor_velocities != "pinned"
             || self.skip_backtracks.is_some())
         .then(|| G2sdVariantRecord {
+            extended: self.extended,
             grounding: self.grounding.clone(),
             candidates: self.candidates,
             endpoint_gap: self.endpoint_gap,
@@ -232,6 +260,9 @@ impl ModelArgs {
 /// G2SD run with a non-default grounding or candidate count, as recorded in `eval` results.
 #[derive(Debug, Serialize)]
 struct G2sdVariantRecord {
+    /// `--extended`: the settings below (and the refinement) are its.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    extended: bool,
     /// `--grounding`.
     grounding: String,
     /// `--candidates`.
@@ -331,6 +362,12 @@ pub(crate) fn make_planner(
     }
     let planner = make_base_planner(method, scene, m)?;
     Ok(match refinement {
+        Some(r) if m.extended => Box::new(Refined::named(
+            planner,
+            r,
+            scene.layout(),
+            g2sd::planners::G2SD_EXTENDED,
+        )?),
         Some(r) => Box::new(Refined::new(planner, r, scene.layout())?),
         None => planner,
     })
@@ -343,6 +380,7 @@ fn make_base_planner(
     m: &ModelArgs,
 ) -> anyhow::Result<Box<dyn Planner>> {
     let g2sd_only = [
+        ("--extended", m.extended),
         ("--candidates", m.candidates != 1),
         ("--endpoint-gap", m.endpoint_gap.is_some()),
         ("--skip-backtracks", m.skip_backtracks.is_some()),
@@ -438,6 +476,10 @@ fn graph_overlay(scene: &Scene, models: &ModelArgs) -> anyhow::Result<GraphOverl
 
 /// Runs `plan`.
 pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
+    let a = PlanArgs {
+        models: a.models.resolved(),
+        ..a
+    };
     let scene = Scene::load(&a.scene)?;
     check_query_point(&scene, "start", a.start)?;
     check_query_point(&scene, "goal", a.goal)?;
@@ -769,6 +811,10 @@ fn render(files: &[PathBuf], markdown: Option<&Path>) -> anyhow::Result<ExitCode
 
 /// Runs `eval`.
 pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    let a = EvalArgs {
+        models: a.models.resolved(),
+        ..a
+    };
     if !a.render.is_empty() {
         return render(&a.render, a.markdown.as_deref());
     }
@@ -816,7 +862,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             bar.inc(1);
         }
         bar.finish_and_clear();
-        let name = if a.models.refine {
+        let name = if a.models.extended {
+            planner.name().to_string()
+        } else if a.models.refine {
             format!("{method}+refined")
         } else {
             method.to_string()

@@ -124,6 +124,33 @@ impl Default for G2sdConfig {
     }
 }
 
+/// The name of G2SD with [`G2sdConfig::extended`] and [`KinematicRefinement::extended`] in
+/// results (`--extended`).
+///
+/// [`KinematicRefinement::extended`]: crate::planners::KinematicRefinement::extended
+pub const G2SD_EXTENDED: &str = "g2sd-extended";
+
+impl G2sdConfig {
+    /// The best G2SD measured in this toolkit's reports, beyond the paper (`--extended` on the
+    /// command line; `reports/g2sd-eval/`, "Walls in the graph" and "Room to track"): the reach
+    /// rule (no edge between prototypes more than 1.6 apart, just under the 1.67 a 32-step
+    /// bridge can travel), the wall rule at the ball's radius 0.1, endpoint anchors past 1.6 and
+    /// free velocities at anchors that point against the route. Pair it with
+    /// [`crate::planners::KinematicRefinement::extended`]; everything else is the paper's.
+    pub fn extended() -> Self {
+        Self {
+            prune: PruneConfig {
+                max_prototype_gap: Some(1.6),
+                wall_clearance: Some(0.1),
+                ..PruneConfig::default()
+            },
+            endpoint_gap: Some(1.6),
+            anchor_velocities: AnchorVelocities::Opposed,
+            ..Self::default()
+        }
+    }
+}
+
 /// The G2SD planner: graph, encoder, denoiser and scene.
 pub struct G2sdPlanner {
     graph: LatentGraph,

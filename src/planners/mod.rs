@@ -25,7 +25,8 @@ use crate::graph::{NoRoute, Route};
 pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
 pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
 pub use g2sd::{
-    AnchorVelocities, G2sdConfig, G2sdPlanner, Grounding, backtrack_skips, choose_endpoint_anchors,
+    AnchorVelocities, G2SD_EXTENDED, G2sdConfig, G2sdPlanner, Grounding, backtrack_skips,
+    choose_endpoint_anchors,
 };
 pub use hierarchical::HierarchicalPlanner;
 pub use refine::{KinematicRefinement, Refined};

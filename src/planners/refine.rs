@@ -85,6 +85,18 @@ impl Default for KinematicRefinement {
     }
 }
 
+impl KinematicRefinement {
+    /// The refinement of the extended G2SD ([`crate::planners::G2sdConfig::extended`]): the
+    /// default smoothing and limits, with the path kept 0.2 from every wall (twice the ball's
+    /// radius; chosen among 0.15, 0.2 and 0.3 on development episodes, `reports/g2sd-eval/`).
+    pub fn extended() -> Self {
+        Self {
+            wall_clearance: Some(0.2),
+            ..Self::default()
+        }
+    }
+}
+
 /// Rounds of push and light smoothing in [`keep_clear`].
 pub const CLEAR_ROUNDS: usize = 10;
 
@@ -519,13 +531,26 @@ impl Refined {
         refinement: KinematicRefinement,
         layout: Layout,
     ) -> Result<Self, PlanError> {
-        refinement.validate()?;
         let name = format!("{}+refined", inner.name());
+        Self::named(inner, refinement, layout, name)
+    }
+
+    /// [`Refined::new`] under another name (e.g. [`crate::planners::G2SD_EXTENDED`]).
+    ///
+    /// # Errors
+    /// Bad settings ([`KinematicRefinement::validate`]).
+    pub fn named(
+        inner: Box<dyn Planner>,
+        refinement: KinematicRefinement,
+        layout: Layout,
+        name: impl Into<String>,
+    ) -> Result<Self, PlanError> {
+        refinement.validate()?;
         Ok(Self {
             inner,
             refinement,
             layout,
-            name,
+            name: name.into(),
         })
     }
 }

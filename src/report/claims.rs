@@ -95,7 +95,7 @@ fn table1_ranking(r: &Results) -> Claim {
     let baselines_present = r
         .planner
         .as_ref()
-        .is_some_and(|p| p.summaries.iter().any(|s| s.method != "g2sd"));
+        .is_some_and(|p| p.summaries.iter().any(|s| !s.method.starts_with("g2sd")));
     let Some(p) = r.planner.as_ref().filter(|_| baselines_present) else {
         return Claim {
             claim: claim.into(),
@@ -119,11 +119,11 @@ fn table1_ranking(r: &Results) -> Claim {
         let spec = |s: &crate::eval::Summary| s.plan_spec_min.unwrap_or(f64::NEG_INFINITY);
         let best_success = of
             .iter()
-            .filter(|s| s.method != "g2sd")
+            .filter(|s| !s.method.starts_with("g2sd"))
             .max_by(|a, b| a.success.total_cmp(&b.success));
         let best_spec = of
             .iter()
-            .filter(|s| s.method != "g2sd")
+            .filter(|s| !s.method.starts_with("g2sd"))
             .max_by(|a, b| spec(a).total_cmp(&spec(b)));
         if let (Some(bs), Some(bp)) = (best_success, best_spec) {
             holds &= g.success >= bs.success && spec(g) >= spec(bp);

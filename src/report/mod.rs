@@ -386,6 +386,19 @@ fn compose(
                 p.model,
                 p.model_step
             )));
+            if p.summaries
+                .iter()
+                .any(|s| s.method == crate::planners::G2SD_EXTENDED)
+            {
+                d.push(para(format!(
+                    "{}: G2SD with this toolkit's rules beyond the paper (`g2sd plan|eval \
+                     --extended`: the reach and wall rules on the graph, endpoint anchors, free \
+                     velocities at anchors that point against the route, and the kinematic \
+                     refinement kept 0.2 clear of the walls; reports/g2sd-eval/). It is not the \
+                     paper's method: the Table 1 claims are judged on the paper's G2SD (g2sd).",
+                    crate::planners::G2SD_EXTENDED
+                )));
+            }
             for e in &p.examples {
                 let scene = load_scene(&e.scene)?;
                 let name = format!("plans-{}", e.scene);

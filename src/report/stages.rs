@@ -577,8 +577,8 @@ pub fn planner_stage(
     use crate::diffusion::DiffusionModel;
     use crate::eval::{make_episodes, no_route_result, rollout, summarize};
     use crate::planners::{
-        DIFFUSER_HORIZON, DiffuserPlanner, G2sdConfig, G2sdPlanner, HierarchicalPlanner, PlanError,
-        Planner, Query, SafetyMethod,
+        DIFFUSER_HORIZON, DiffuserPlanner, G2SD_EXTENDED, G2sdConfig, G2sdPlanner,
+        HierarchicalPlanner, KinematicRefinement, PlanError, Planner, Query, Refined, SafetyMethod,
     };
     let err = stage_err("planner");
     let load = |p: &Path| DiffusionModel::load(p).map_err(|e| err(e.to_string()));
@@ -613,6 +613,26 @@ pub fn planner_stage(
                     .map_err(|e| err(e.to_string()))?,
             ));
         }
+        // This toolkit's G2SD beyond the paper (`--extended`), beside the paper's and last, so
+        // the example below still probes the first baseline.
+        let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
+        let extended = G2sdPlanner::new(
+            graph.clone(),
+            vq,
+            load(model)?,
+            scene.clone(),
+            G2sdConfig::extended(),
+        )
+        .map_err(|e| err(e.to_string()))?;
+        planners.push(Box::new(
+            Refined::named(
+                Box::new(extended),
+                KinematicRefinement::extended(),
+                scene.layout(),
+                G2SD_EXTENDED,
+            )
+            .map_err(|e| err(e.to_string()))?,
+        ));
         let limit = crate::env::maze_env::episode_constants(scene.layout).0;
         let set = make_episodes(scene, episodes, seed);
         // Every method's plan per episode, to pick the Figure 1 example afterwards.
@@ -654,7 +674,10 @@ pub fn planner_stage(
         }
         // The example: the episode where the first baseline's plan goes deepest into the unsafe
         // set (the situation of the paper's Figure 1), else the first episode.
-        let probe = usize::from(planners.len() > 1);
+        let probe = planners
+            .iter()
+            .position(|p| !p.name().starts_with("g2sd"))
+            .unwrap_or(0);
         let pick = (0..set.len())
             .filter(|&i| plans.iter().all(|p| p[i].is_some()))
             .min_by(|&a, &b| {
