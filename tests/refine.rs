@@ -214,7 +214,7 @@ fn refinement_makes_corrupted_plans_trackable() {
         for seed in 0..3 {
             let bad = plan_of(corrupted(&expert, 0.05, 0.6, seed));
             let plain = rollout(&scene, &episode, &bad, limit, false);
-            let refined = r.apply(&bad, &scene.layout()).unwrap();
+            let refined = r.apply(&bad, &scene).unwrap();
             let tracked = rollout(&scene, &episode, &refined, limit, false);
             cases += 1;
             plain_ok += usize::from(plain.outcome == Outcome::Success);
@@ -240,7 +240,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
     let (start, goal) = QUERIES[0];
     let bad = plan_of(corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 7));
     let r = KinematicRefinement::default();
-    let plan = r.apply(&bad, &scene.layout()).unwrap();
+    let plan = r.apply(&bad, &scene).unwrap();
     assert_eq!(plan.refinement, Some(r));
     let s0 = State::new(start, [0.0, 0.0]);
     let cert = PlanCertificate::issue("test+refined", &scene, &s0, goal, &plan, None);
@@ -282,7 +282,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
         *two.states.last().unwrap(),
     ];
     two.grounding = AnchorGrounding::Sampled;
-    let refined = r.apply(&two, &scene.layout()).unwrap();
+    let refined = r.apply(&two, &scene).unwrap();
     let c2 = PlanCertificate::issue("test+refined", &scene, &s0, goal, &refined, None);
     assert!(check_plan(&c2, None, &scene).valid);
     let mut t = c2;
@@ -300,7 +300,7 @@ fn refined_plans_are_certified_and_tampering_is_rejected() {
 
 #[test]
 fn bad_settings_and_non_finite_plans_are_refused() {
-    let maze = Layout::named(LayoutName::Large);
+    let scene = Scene::load("paper").unwrap();
     let plan = plan_of(vec![
         [1.0, 1.0, 0.0, 0.0],
         [1.5, 1.0, 0.0, 0.0],
@@ -348,13 +348,13 @@ fn bad_settings_and_non_finite_plans_are_refused() {
             ..Default::default()
         },
     ] {
-        let err = bad.apply(&plan, &maze).unwrap_err().to_string();
+        let err = bad.apply(&plan, &scene).unwrap_err().to_string();
         assert!(err.contains("outside"), "{err}");
     }
     let mut nan = plan.clone();
     nan.states[1][0] = f64::NAN;
     let err = KinematicRefinement::default()
-        .apply(&nan, &maze)
+        .apply(&nan, &scene)
         .unwrap_err()
         .to_string();
     assert!(err.contains("not finite"), "{err}");
@@ -451,7 +451,8 @@ fn wall_normals_are_the_distance_gradient() {
 #[test]
 fn kept_clear_paths_hold_their_wall_clearance() {
     use g2sd::planners::refine::keep_clear;
-    let maze = Layout::named(LayoutName::Large);
+    let free = Scene::load("free").unwrap();
+    let maze = free.layout();
     let clearances = [0.3, 0.35, 0.4];
     let mut too_close = [0usize; 3];
     for (q, &(start, goal)) in QUERIES.iter().enumerate() {
@@ -464,7 +465,7 @@ fn kept_clear_paths_hold_their_wall_clearance() {
                     .iter()
                     .filter(|&&x| maze.wall_distance(x) < c)
                     .count();
-                let clear = keep_clear(&smooth, &maze, c);
+                let clear = keep_clear(&smooth, &free, c);
                 assert_eq!(clear.len(), smooth.len());
                 assert_eq!(clear[0], smooth[0]);
                 assert_eq!(clear.last(), smooth.last());
@@ -501,7 +502,8 @@ fn kept_clear_paths_hold_their_wall_clearance() {
 #[test]
 fn corner_cutting_lines_are_bent_around_the_corner() {
     use g2sd::planners::refine::keep_clear;
-    let maze = Layout::named(LayoutName::Large);
+    let free = Scene::load("free").unwrap();
+    let maze = free.layout();
     let centre = |r: i64, c: i64| [r as f64 - 0.2, c as f64 - 0.2];
     let mut lines = 0;
     for r in 0..maze.rows() as i64 - 1 {
@@ -527,7 +529,7 @@ fn corner_cutting_lines_are_bent_around_the_corner() {
                 .map(|&x| maze.wall_distance(x))
                 .fold(f64::INFINITY, f64::min);
             assert!(closest < 0.02, "the control: the line touches the corner");
-            let clear = keep_clear(&line, &maze, 0.2);
+            let clear = keep_clear(&line, &free, 0.2);
             for x in &clear[1..n] {
                 assert!(
                     maze.wall_distance(*x) >= 0.2 - 1e-9,
@@ -538,6 +540,68 @@ fn corner_cutting_lines_are_bent_around_the_corner() {
         }
     }
     assert!(lines >= 4, "{lines} corner-cutting lines in the maze");
+}
+
+/// Pushing away from a wall never pushes into an unsafe set. In the corridor of row 1 between
+/// columns 2 and 3 (walls at x = 0.3 and 1.3), two small discs: one just off the centre line,
+/// which a line along the centre crosses, and one beside the upper wall, next to a line that
+/// hugs that wall, so that the wall's push alone moves the line into the disc. Kept 0.2 clear,
+/// every interior point ends 0.2 from the walls with a margin of at least 0.1 (0.2 minus the
+/// ball's radius). The control: kept clear of the walls alone (the `free` scene), both lines
+/// end inside a disc.
+#[test]
+fn kept_clear_paths_stay_out_of_unsafe_sets() {
+    use g2sd::planners::refine::keep_clear;
+    let scene = Scene::from_toml(
+        r#"
+name = "corridor-discs"
+description = "two small discs in the row-1 corridor"
+layout = "large"
+goal_radius = 0.5
+ball_radius = 0.1
+
+[[unsafe]]
+kind = "disc"
+centre = [0.95, 1.9]
+radius = 0.1
+
+[[unsafe]]
+kind = "disc"
+centre = [0.6, 2.8]
+radius = 0.1
+"#,
+    )
+    .unwrap();
+    let free = Scene::load("free").unwrap();
+    let maze = scene.layout();
+    let line = |a: [f64; 2], b: [f64; 2]| -> Vec<[f64; 2]> {
+        let n = 60;
+        (0..=n)
+            .map(|i| {
+                let w = i as f64 / n as f64;
+                [a[0] + w * (b[0] - a[0]), a[1] + w * (b[1] - a[1])]
+            })
+            .collect()
+    };
+    let lines = [line([0.8, 1.5], [0.8, 2.3]), line([0.45, 2.4], [0.45, 3.2])];
+    for (k, l) in lines.iter().enumerate() {
+        let walls_only = keep_clear(l, &free, 0.2);
+        assert!(
+            walls_only.iter().any(|&p| scene.margin(p) < 0.0),
+            "the control: line {k}, kept clear of the walls only, enters a disc"
+        );
+        let clear = keep_clear(l, &scene, 0.2);
+        for p in &clear[1..clear.len() - 1] {
+            assert!(
+                maze.wall_distance(*p) >= 0.2 - 1e-9,
+                "line {k}: {p:?} at a wall"
+            );
+            // Where the wall and the disc both bind, the push alternates between them and
+            // converges geometrically; its moves leave less than 1e-7 of the margin.
+            let m = scene.margin(*p);
+            assert!(m >= 0.1 - 1e-7, "line {k}: {p:?} has margin {m}");
+        }
+    }
 }
 
 /// Refined plans kept 0.2 clear of the walls are tracked to the goal, and their certificates
@@ -559,7 +623,7 @@ fn wall_clear_refined_plans_are_tracked_and_certified() {
             grid_distance: 0,
         };
         let bad = plan_of(corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 3));
-        let plan = r.apply(&bad, &scene.layout()).unwrap();
+        let plan = r.apply(&bad, &scene).unwrap();
         assert_eq!(plan.refinement, Some(r));
         let tracked = rollout(&scene, &episode, &plan, limit, false);
         assert_eq!(tracked.outcome, Outcome::Success, "query {q}");

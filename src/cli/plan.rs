@@ -365,10 +365,10 @@ pub(crate) fn make_planner(
         Some(r) if m.extended => Box::new(Refined::named(
             planner,
             r,
-            scene.layout(),
+            scene.clone(),
             g2sd::planners::G2SD_EXTENDED,
         )?),
-        Some(r) => Box::new(Refined::new(planner, r, scene.layout())?),
+        Some(r) => Box::new(Refined::new(planner, r, scene.clone())?),
         None => planner,
     })
 }

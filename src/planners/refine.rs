@@ -27,8 +27,9 @@
 //! the walls**: every interior point closer than the clearance to a wall box moves out along the
 //! box's normal, the path is smoothed lightly, and so on for a few rounds, ending with a push
 //! ([`keep_clear`]). A ball tracking the plan then has the clearance minus its radius as room
-//! for its tracking error before it touches a wall. The maze is needed for this, so
-//! [`KinematicRefinement::apply`] takes the layout.
+//! for its tracking error before it touches a wall. The push keeps the same room from the
+//! scene's unsafe sets, so that moving away from a wall never moves a point into one. The scene
+//! is needed for this, so [`KinematicRefinement::apply`] takes it.
 //!
 //! The refined plan starts at the query's start state and ends at the goal at rest, both exactly;
 //! its length follows from the path and the speed limit, not from the segment count. The
@@ -39,8 +40,8 @@
 use serde::{Deserialize, Serialize};
 
 use super::{Plan, PlanError, Planner, Query, StepObserver};
-use crate::env::Layout;
 use crate::env::physics::{DAMPING, DT, GEAR, MASS, MAX_SPEED};
+use crate::env::{Layout, Scene};
 
 /// Arc-length resolution of the speed profile (world units): a tenth of the dataset's largest
 /// step between consecutive states (about 0.052).
@@ -105,6 +106,9 @@ pub const CLEAR_ROUNDS: usize = 10;
 /// tighter the way repeated smoothing at the main weight would.
 pub const CLEAR_SMOOTHING: f64 = 10.0;
 
+/// Most moves of one point in one push of [`keep_clear`].
+pub const PUSH_MOVES: usize = 32;
+
 /// Largest clearance [`keep_clear`] accepts: below half a corridor (the maze's free cells are 1
 /// wide), so that both sides of a corridor can be kept clear at once.
 pub const MAX_WALL_CLEARANCE: f64 = 0.45;
@@ -165,14 +169,14 @@ impl KinematicRefinement {
         Ok(())
     }
 
-    /// The refined plan: smoothed path (kept clear of `layout`'s walls when `wall_clearance`
-    /// asks), re-timed, with Euler-consistent velocities. Segment starts are carried over to the
+    /// The refined plan: smoothed path (kept clear of `scene`'s walls and unsafe sets when
+    /// `wall_clearance` asks), re-timed, with Euler-consistent velocities. Segment starts are carried over to the
     /// first re-timed state at or beyond their arc length; the time spent is added to the plan's
     /// stitching phase.
     ///
     /// # Errors
     /// Bad settings ([`KinematicRefinement::validate`]) or a non-finite plan state.
-    pub fn apply(&self, plan: &Plan, layout: &Layout) -> Result<Plan, PlanError> {
+    pub fn apply(&self, plan: &Plan, scene: &Scene) -> Result<Plan, PlanError> {
         self.validate()?;
         let t0 = std::time::Instant::now();
         let (Some(first), Some(last)) = (plan.states.first(), plan.states.last()) else {
@@ -191,7 +195,7 @@ impl KinematicRefinement {
         let positions: Vec<[f64; 2]> = plan.states.iter().map(|s| [s[0], s[1]]).collect();
         let mut smooth = smooth_positions(&positions, self.smoothing);
         if let Some(c) = self.wall_clearance {
-            smooth = keep_clear(&smooth, layout, c);
+            smooth = keep_clear(&smooth, scene, c);
         }
         let v_start = first[2].hypot(first[3]);
         let caps = match self.max_lateral_accel {
@@ -322,30 +326,51 @@ pub fn smooth_positions(p: &[[f64; 2]], lambda: f64) -> Vec<[f64; 2]> {
     out
 }
 
-/// Moves `p` out along the nearest wall box's normal until it lies at least `clearance` from
-/// every box, in at most four moves (two boxes meeting at an inner corner take two); whether it
-/// moved.
-fn push_clear(p: &mut [f64; 2], layout: &Layout, clearance: f64) -> bool {
+/// Moves `p` until it lies at least `clearance` from every wall box and has a safety margin of
+/// at least `clearance − ball radius` (the same room beyond the ball) from every unsafe set: each
+/// move goes along the normal of whichever is violated more, the nearest box's or the nearest
+/// unsafe set's, by the violation, for at most [`PUSH_MOVES`] moves (two boxes at an inner
+/// corner take two; where a wall and an unsafe set both bind, the moves alternate between them
+/// and approach the corner of the two geometrically); whether it moved.
+fn push_clear(p: &mut [f64; 2], maze: &Layout, scene: &Scene, clearance: f64) -> bool {
+    let room = clearance - scene.ball_radius;
     let mut moved = false;
-    for _ in 0..4 {
-        match layout.wall_distance_and_normal(*p) {
-            Some((d, n)) if d < clearance => {
-                p[0] += n[0] * (clearance - d);
-                p[1] += n[1] * (clearance - d);
-                moved = true;
+    for _ in 0..PUSH_MOVES {
+        let wall = maze
+            .wall_distance_and_normal(*p)
+            .filter(|&(d, _)| d < clearance)
+            .map(|(d, n)| (clearance - d, n));
+        let (m, g) = scene.margin_and_gradient(*p);
+        let norm = g[0].hypot(g[1]);
+        let unsafe_set = (m < room && norm > 0.0).then(|| (room - m, [g[0] / norm, g[1] / norm]));
+        let (by, n) = match (wall, unsafe_set) {
+            (Some(w), Some(u)) => {
+                if w.0 >= u.0 {
+                    w
+                } else {
+                    u
+                }
             }
-            _ => break,
-        }
+            (Some(w), None) => w,
+            (None, Some(u)) => u,
+            (None, None) => break,
+        };
+        p[0] += n[0] * by;
+        p[1] += n[1] * by;
+        moved = true;
     }
     moved
 }
 
-/// The path with its interior points kept at least `clearance` from every wall box where the
-/// maze allows: [`CLEAR_ROUNDS`] rounds of pushing each interior point that is too close out
-/// along its nearest box's normal and then smoothing at [`CLEAR_SMOOTHING`], stopping early when
-/// no point moved, and a last push. The two ends stay where they are, even when they lie closer
-/// than `clearance` (the query's start and goal need only clear the ball's radius).
-pub fn keep_clear(path: &[[f64; 2]], layout: &Layout, clearance: f64) -> Vec<[f64; 2]> {
+/// The path with its interior points kept at least `clearance` from every wall box of `scene`'s
+/// maze, and at a safety margin of at least `clearance` minus the ball's radius from its unsafe
+/// sets, where the maze allows: [`CLEAR_ROUNDS`] rounds of pushing each interior point that is
+/// too close out along the normal of what it is too close to and then smoothing at
+/// [`CLEAR_SMOOTHING`], stopping early when no point moved, and a last push. The two ends stay
+/// where they are, even when they lie closer than `clearance` (the query's start and goal need
+/// only clear the ball's radius).
+pub fn keep_clear(path: &[[f64; 2]], scene: &Scene, clearance: f64) -> Vec<[f64; 2]> {
+    let maze = scene.layout();
     let mut p = path.to_vec();
     let n = p.len();
     if n < 3 {
@@ -354,7 +379,7 @@ pub fn keep_clear(path: &[[f64; 2]], layout: &Layout, clearance: f64) -> Vec<[f6
     let push_all = |p: &mut [[f64; 2]]| {
         let mut moved = false;
         for q in &mut p[1..n - 1] {
-            moved |= push_clear(q, layout, clearance);
+            moved |= push_clear(q, &maze, scene, clearance);
         }
         moved
     };
@@ -517,22 +542,22 @@ pub fn retime_capped(
 pub struct Refined {
     inner: Box<dyn Planner>,
     refinement: KinematicRefinement,
-    layout: Layout,
+    scene: Scene,
     name: String,
 }
 
 impl Refined {
-    /// Wraps `inner`, whose plans live in the maze `layout`.
+    /// Wraps `inner`, whose plans live in `scene`.
     ///
     /// # Errors
     /// Bad settings ([`KinematicRefinement::validate`]).
     pub fn new(
         inner: Box<dyn Planner>,
         refinement: KinematicRefinement,
-        layout: Layout,
+        scene: Scene,
     ) -> Result<Self, PlanError> {
         let name = format!("{}+refined", inner.name());
-        Self::named(inner, refinement, layout, name)
+        Self::named(inner, refinement, scene, name)
     }
 
     /// [`Refined::new`] under another name (e.g. [`crate::planners::G2SD_EXTENDED`]).
@@ -542,14 +567,14 @@ impl Refined {
     pub fn named(
         inner: Box<dyn Planner>,
         refinement: KinematicRefinement,
-        layout: Layout,
+        scene: Scene,
         name: impl Into<String>,
     ) -> Result<Self, PlanError> {
         refinement.validate()?;
         Ok(Self {
             inner,
             refinement,
-            layout,
+            scene,
             name: name.into(),
         })
     }
@@ -566,7 +591,7 @@ impl Planner for Refined {
         rng: &mut rand_chacha::ChaCha8Rng,
     ) -> Result<Plan, PlanError> {
         let plan = self.inner.plan(query, rng)?;
-        self.refinement.apply(&plan, &self.layout)
+        self.refinement.apply(&plan, &self.scene)
     }
 
     fn plan_observed(
@@ -576,7 +601,7 @@ impl Planner for Refined {
         observer: &mut dyn StepObserver,
     ) -> Result<(Plan, bool), PlanError> {
         let (plan, observed) = self.inner.plan_observed(query, rng, observer)?;
-        Ok((self.refinement.apply(&plan, &self.layout)?, observed))
+        Ok((self.refinement.apply(&plan, &self.scene)?, observed))
     }
 }
 

@@ -628,7 +628,7 @@ pub fn planner_stage(
             Refined::named(
                 Box::new(extended),
                 KinematicRefinement::extended(),
-                scene.layout(),
+                scene.clone(),
                 G2SD_EXTENDED,
             )
             .map_err(|e| err(e.to_string()))?,
