@@ -27,9 +27,10 @@
 //! the walls**: every interior point closer than the clearance to a wall box moves out along the
 //! box's normal, the path is smoothed lightly, and so on for a few rounds, ending with a push
 //! ([`keep_clear`]). A ball tracking the plan then has the clearance minus its radius as room
-//! for its tracking error before it touches a wall. The push keeps the same room from the
-//! scene's unsafe sets, so that moving away from a wall never moves a point into one. The scene
-//! is needed for this, so [`KinematicRefinement::apply`] takes it.
+//! for its tracking error before it touches a wall. Safety comes first: the push never lowers a
+//! point's margin from the scene's unsafe sets below what it was (up to the same room beyond the
+//! ball), and lifts a point inside one to its edge. The scene is needed for this, so
+//! [`KinematicRefinement::apply`] takes it.
 //!
 //! The refined plan starts at the query's start state and ends at the goal at rest, both exactly;
 //! its length follows from the path and the speed limit, not from the segment count. The
@@ -326,49 +327,58 @@ pub fn smooth_positions(p: &[[f64; 2]], lambda: f64) -> Vec<[f64; 2]> {
     out
 }
 
-/// Moves `p` until it lies at least `clearance` from every wall box and has a safety margin of
-/// at least `clearance − ball radius` (the same room beyond the ball) from every unsafe set: each
-/// move goes along the normal of whichever is violated more, the nearest box's or the nearest
-/// unsafe set's, by the violation, for at most [`PUSH_MOVES`] moves (two boxes at an inner
-/// corner take two; where a wall and an unsafe set both bind, the moves alternate between them
-/// and approach the corner of the two geometrically); whether it moved.
-fn push_clear(p: &mut [f64; 2], maze: &Layout, scene: &Scene, clearance: f64) -> bool {
-    let room = clearance - scene.ball_radius;
+/// Moves `p` away from the walls until it lies at least `clearance` from every wall box, never
+/// letting its safety margin fall below `floor`: each move goes out along the nearest box's
+/// normal by the shortfall, or, when the margin is below `floor`, out along the nearest unsafe
+/// set's normal first. The safety margin has the last word: where a wall and an unsafe set leave
+/// no room for both, the point keeps its margin and comes closer to the wall. At most
+/// [`PUSH_MOVES`] moves of each kind (two boxes at an inner corner take two; where both bind,
+/// the moves alternate and approach the corner geometrically); whether it moved.
+fn push_clear(p: &mut [f64; 2], maze: &Layout, scene: &Scene, clearance: f64, floor: f64) -> bool {
     let mut moved = false;
-    for _ in 0..PUSH_MOVES {
-        let wall = maze
-            .wall_distance_and_normal(*p)
-            .filter(|&(d, _)| d < clearance)
-            .map(|(d, n)| (clearance - d, n));
+    let mut lift = |p: &mut [f64; 2]| -> bool {
         let (m, g) = scene.margin_and_gradient(*p);
         let norm = g[0].hypot(g[1]);
-        let unsafe_set = (m < room && norm > 0.0).then(|| (room - m, [g[0] / norm, g[1] / norm]));
-        let (by, n) = match (wall, unsafe_set) {
-            (Some(w), Some(u)) => {
-                if w.0 >= u.0 {
-                    w
-                } else {
-                    u
-                }
+        if m < floor && norm > 0.0 {
+            p[0] += g[0] / norm * (floor - m);
+            p[1] += g[1] / norm * (floor - m);
+            true
+        } else {
+            false
+        }
+    };
+    for _ in 0..PUSH_MOVES {
+        if lift(p) {
+            moved = true;
+            continue;
+        }
+        match maze.wall_distance_and_normal(*p) {
+            Some((d, n)) if d < clearance => {
+                p[0] += n[0] * (clearance - d);
+                p[1] += n[1] * (clearance - d);
+                moved = true;
             }
-            (Some(w), None) => w,
-            (None, Some(u)) => u,
-            (None, None) => break,
-        };
-        p[0] += n[0] * by;
-        p[1] += n[1] * by;
+            _ => break,
+        }
+    }
+    for _ in 0..PUSH_MOVES {
+        if !lift(p) {
+            break;
+        }
         moved = true;
     }
     moved
 }
 
 /// The path with its interior points kept at least `clearance` from every wall box of `scene`'s
-/// maze, and at a safety margin of at least `clearance` minus the ball's radius from its unsafe
-/// sets, where the maze allows: [`CLEAR_ROUNDS`] rounds of pushing each interior point that is
-/// too close out along the normal of what it is too close to and then smoothing at
-/// [`CLEAR_SMOOTHING`], stopping early when no point moved, and a last push. The two ends stay
-/// where they are, even when they lie closer than `clearance` (the query's start and goal need
-/// only clear the ball's radius).
+/// maze where the maze and the unsafe sets allow: [`CLEAR_ROUNDS`] rounds of pushing each
+/// interior point that is too close out along its nearest box's normal and then smoothing at
+/// [`CLEAR_SMOOTHING`], stopping early when no point moved, and a last push. Safety comes first
+/// ([`push_clear`]): a point's safety margin never ends below the smaller of its margin in
+/// `path` and `clearance` minus the ball's radius (the same room beyond the ball as from a wall),
+/// and a point inside an unsafe set is lifted to its edge. The two ends stay where they are,
+/// even when they lie closer than `clearance` (the query's start and goal need only clear the
+/// ball's radius).
 pub fn keep_clear(path: &[[f64; 2]], scene: &Scene, clearance: f64) -> Vec<[f64; 2]> {
     let maze = scene.layout();
     let mut p = path.to_vec();
@@ -376,10 +386,15 @@ pub fn keep_clear(path: &[[f64; 2]], scene: &Scene, clearance: f64) -> Vec<[f64;
     if n < 3 {
         return p;
     }
+    let room = clearance - scene.ball_radius;
+    let floors: Vec<f64> = path
+        .iter()
+        .map(|&q| scene.margin(q).max(0.0).min(room))
+        .collect();
     let push_all = |p: &mut [[f64; 2]]| {
         let mut moved = false;
-        for q in &mut p[1..n - 1] {
-            moved |= push_clear(q, &maze, scene, clearance);
+        for (q, &floor) in p[1..n - 1].iter_mut().zip(&floors[1..n - 1]) {
+            moved |= push_clear(q, &maze, scene, clearance, floor);
         }
         moved
     };
