@@ -336,7 +336,7 @@ pub fn smooth_positions(p: &[[f64; 2]], lambda: f64) -> Vec<[f64; 2]> {
 /// the moves alternate and approach the corner geometrically); whether it moved.
 fn push_clear(p: &mut [f64; 2], maze: &Layout, scene: &Scene, clearance: f64, floor: f64) -> bool {
     let mut moved = false;
-    let mut lift = |p: &mut [f64; 2]| -> bool {
+    let lift = |p: &mut [f64; 2]| -> bool {
         let (m, g) = scene.margin_and_gradient(*p);
         let norm = g[0].hypot(g[1]);
         if m < floor && norm > 0.0 {
