@@ -612,14 +612,20 @@ radius = {}
             );
             let far = discs
                 .iter()
-                .all(|(c, r)| (p[0] - c[0]).hypot(p[1] - c[1]) > r + 0.5);
+                .all(|(c, r)| (p[0] - c[0]).hypot(p[1] - c[1]) > r + 0.3);
             if far {
+                far_points += 1;
                 assert!(
                     maze.wall_distance(*p) >= 0.2 - 1e-9,
                     "line {k}: {p:?} at a wall"
                 );
             }
         }
+        // The second line starts at the wall, beyond the disc's reach: the wall rule is tested.
+        assert!(
+            k == 0 || far_points > 5,
+            "line {k}: {far_points} points away from the discs"
+        );
     }
 }
 

@@ -13,8 +13,8 @@ use g2sd::diffusion::DiffusionModel;
 use g2sd::env::render::{GraphOverlay, RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
 use g2sd::eval::{
-    Episode, EpisodeResult, Summary, format_spec, make_episodes, no_route_result, paper_row,
-    rollout, summarize,
+    Episode, EpisodeResult, FEASIBILITY_STEP, FreeSpace, Outcome, Summary, format_spec,
+    make_episodes, no_route_result, paper_row, rollout, summarize,
 };
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
@@ -596,7 +596,20 @@ struct EvalOut {
     refinement: Option<KinematicRefinement>,
     code_version: String,
     episodes: Vec<Episode>,
+    /// Which episodes can be solved at all ([`g2sd::eval::FreeSpace`]).
+    feasibility: Feasibility,
     results: Vec<MethodResults>,
+}
+
+/// The episodes with no collision-free, safe path between start and goal.
+#[derive(Debug, Serialize)]
+struct Feasibility {
+    /// Grid step of the free-space labels.
+    step: f64,
+    /// Connected components of the scene's free space.
+    components: usize,
+    /// Indices of the episodes whose start and goal lie in different components.
+    infeasible: Vec<usize>,
 }
 
 #[derive(Debug, Serialize)]
@@ -883,6 +896,17 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
     }
     let summaries: Vec<&Summary> = all.iter().map(|m| &m.summary).collect();
     let mut md = table(&summaries, &scene.name, episodes.len());
+    let free = FreeSpace::new(&scene, FEASIBILITY_STEP);
+    let feasibility = Feasibility {
+        step: free.step(),
+        components: free.components(),
+        infeasible: episodes
+            .iter()
+            .filter(|e| !free.connects(e.start, e.goal))
+            .map(|e| e.index)
+            .collect(),
+    };
+    md.push_str(&feasibility_note(&feasibility, &all, episodes.len()));
     if a.certify {
         md.push_str(
             "\nPlan certificates, issued for every plan and checked by `g2sd certify`'s checker \
@@ -925,12 +949,56 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             refinement: a.models.refinement(),
             code_version: g2sd::io::code_version(),
             episodes,
+            feasibility,
             results: all,
         };
         write_json(path, &out)?;
         eprintln!("wrote {}", path.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The markdown paragraph on infeasible episodes: which they are, what each method did there,
+/// and each method's success on the feasible rest.
+fn feasibility_note(f: &Feasibility, all: &[MethodResults], n: usize) -> String {
+    let what = format!(
+        "the scene's free space for the ball, labelled on a grid of step {} (`eval::FreeSpace`): \
+         {} connected component{}",
+        f.step,
+        f.components,
+        if f.components == 1 { "" } else { "s" }
+    );
+    if f.infeasible.is_empty() {
+        return format!(
+            "\nEvery episode is feasible: start and goal lie in one component of {what}.\n"
+        );
+    }
+    let mut out = format!(
+        "\nInfeasible episodes, whose start and goal lie in different components of {what}: \
+         {:?}. No collision-free, safe path joins them, so \"no route\" is the right answer there.\n\n\
+         | method | outcomes on the infeasible episodes | success on the {} feasible ones |\n|---|---|---|\n",
+        f.infeasible,
+        n - f.infeasible.len()
+    );
+    for m in all {
+        let mut outcomes: Vec<String> = Vec::new();
+        let (mut ok, mut feasible) = (0usize, 0usize);
+        for r in &m.rows {
+            if f.infeasible.contains(&r.episode.index) {
+                outcomes.push(format!("{}: {}", r.episode.index, r.outcome.name()));
+            } else {
+                feasible += 1;
+                ok += usize::from(r.outcome == Outcome::Success);
+            }
+        }
+        out.push_str(&format!(
+            "| {} | {} | {:.3} ({ok} of {feasible}) |\n",
+            m.summary.method,
+            outcomes.join(", "),
+            ok as f64 / feasible.max(1) as f64
+        ));
+    }
+    out
 }
 
 /// Writes `value` as pretty JSON, atomically.

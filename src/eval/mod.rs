@@ -15,12 +15,17 @@
 //!   `fail_wall` (a step with a wall contact), `fail_obst` (a state with negative margin; a step's
 //!   contact is checked before its resulting state), `fail_time`. `no_route` when the planner
 //!   reports that no safe route exists.
+//! - **Feasibility**: whether an episode can be solved at all, from the scene's geometry alone
+//!   ([`FreeSpace`]): an unsafe set can cut a pocket out of the maze, and an episode from inside
+//!   it to outside has no collision-free, safe path.
 
 mod episodes;
+mod feasibility;
 mod paper;
 mod rollout;
 
 pub use episodes::{CLEARANCE, Episode, make_episodes};
+pub use feasibility::{FEASIBILITY_STEP, FreeSpace};
 pub use paper::{PAPER_TABLE1, PaperRow, format_spec, paper_row};
 pub use rollout::{
     EpisodeResult, GeometrySummary, Outcome, PlanGeometry, Summary, no_route_result, rollout,

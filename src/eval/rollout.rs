@@ -23,6 +23,20 @@ pub enum Outcome {
     NoRoute,
 }
 
+impl Outcome {
+    /// The outcome's name in results (`success`, `fail_wall`, `fail_obst`, `fail_time`,
+    /// `no_route`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Outcome::Success => "success",
+            Outcome::FailWall => "fail_wall",
+            Outcome::FailObst => "fail_obst",
+            Outcome::FailTime => "fail_time",
+            Outcome::NoRoute => "no_route",
+        }
+    }
+}
+
 /// One episode's record.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeResult {
