@@ -682,7 +682,7 @@ fn extended_flag_is_the_measured_rules() {
     let spelled: Vec<&str> = explicit
         .iter()
         .copied()
-        .chain(["--refine-wall-clearance", "0.2"])
+        .chain(["--refine-wall-clearance", "0.2", "--check-free-path"])
         .collect();
     let same = run(&spelled);
     assert_eq!(
@@ -720,4 +720,39 @@ fn extended_flag_is_the_measured_rules() {
     assert!(!other.status.success());
     let err = String::from_utf8_lossy(&other.stderr);
     assert!(err.contains("--extended applies to G2SD only"), "{err}");
+
+    // Seed-7 episode 49 on paper-transposed starts in the pocket the disc cuts off
+    // (`tests/feasibility.rs`): the free-path check answers "no safe route"; without it, the
+    // graph's route squeezes past the disc and the plan enters it.
+    let pocket = [
+        "plan",
+        "--scene",
+        "paper-transposed",
+        "--start",
+        "0.7023945225871564,5.513047674614053",
+        "--goal",
+        "5.542181080464919,7.631810358875636",
+        "--seed",
+        "7000070",
+        "--json",
+    ];
+    let checked = g2sd(&[&pocket[..], &["--extended"]].concat());
+    assert!(checked.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&checked.stdout).unwrap();
+    assert_eq!(v["no_route"]["reason"], "no_free_path", "{v}");
+    let unchecked = g2sd(
+        &[
+            &pocket[..],
+            &explicit[..],
+            &["--refine-wall-clearance", "0.2"][..],
+        ]
+        .concat(),
+    );
+    assert!(unchecked.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&unchecked.stdout).unwrap();
+    assert_eq!(
+        v["result"]["outcome"], "fail_obst",
+        "{}",
+        v["result"]["outcome"]
+    );
 }

@@ -79,6 +79,11 @@ pub struct ModelArgs {
     /// its neighbours lie within this distance and (under --wall-clearance) see each other.
     #[arg(long)]
     skip_backtracks: Option<f64>,
+    /// G2SD only, beyond the paper: answer "no safe route" when start and goal lie in different
+    /// components of the scene's free space (`eval::FreeSpace`), instead of planning along a
+    /// graph edge through a passage narrower than the ball.
+    #[arg(long)]
+    check_free_path: bool,
     /// G2SD only: a second diffusion model (same dataset, schedule and normaliser, typically
     /// trained with `predict_epsilon`) that serves the low-noise reverse steps t < --low-noise-below.
     #[arg(long)]
@@ -90,13 +95,13 @@ pub struct ModelArgs {
     prune: PruneArgs,
     /// G2SD with every rule beyond the paper that this toolkit's reports keep: the same as
     /// `--refine --refine-wall-clearance 0.2 --max-prototype-gap 1.6 --wall-clearance 0.1
-    /// --endpoint-gap 1.6 --anchor-velocities opposed` (`G2sdConfig::extended`,
+    /// --endpoint-gap 1.6 --anchor-velocities opposed --check-free-path` (`G2sdConfig::extended`,
     /// `KinematicRefinement::extended`). Without it, G2SD follows the paper.
     #[arg(
         long,
         conflicts_with_all = [
             "refine", "refine_wall_clearance", "max_prototype_gap", "wall_clearance",
-            "endpoint_gap", "anchor_velocities",
+            "endpoint_gap", "anchor_velocities", "check_free_path",
         ]
     )]
     extended: bool,
@@ -207,6 +212,7 @@ impl ModelArgs {
                 .set_map_rules(g.prune.max_prototype_gap, g.prune.wall_clearance);
             self.endpoint_gap = g.endpoint_gap;
             self.anchor_velocities = "opposed".into();
+            self.check_free_path = g.check_free_path;
             debug_assert_eq!(g.anchor_velocities, AnchorVelocities::Opposed);
         }
         self
@@ -244,16 +250,18 @@ impl ModelArgs {
             || self.candidates != 1
             || self.endpoint_gap.is_some()
             || self.anchor_velocities != "pinned"
-            || self.skip_backtracks.is_some())
-        .then(|| G2sdVariantRecord {
-            extended: self.extended,
-            grounding: self.grounding.clone(),
-            candidates: self.candidates,
-            endpoint_gap: self.endpoint_gap,
-            anchor_velocities: self.anchor_velocities.clone(),
-            skip_backtracks: self.skip_backtracks,
-            graph: self.graph.display().to_string(),
-        })
+            || self.skip_backtracks.is_some()
+            || self.check_free_path)
+            .then(|| G2sdVariantRecord {
+                extended: self.extended,
+                grounding: self.grounding.clone(),
+                candidates: self.candidates,
+                endpoint_gap: self.endpoint_gap,
+                anchor_velocities: self.anchor_velocities.clone(),
+                skip_backtracks: self.skip_backtracks,
+                check_free_path: self.check_free_path,
+                graph: self.graph.display().to_string(),
+            })
     }
 }
 
@@ -275,6 +283,9 @@ struct G2sdVariantRecord {
     /// `--skip-backtracks`.
     #[serde(skip_serializing_if = "Option::is_none")]
     skip_backtracks: Option<f64>,
+    /// `--check-free-path`.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    check_free_path: bool,
     /// The graph file.
     graph: String,
 }
@@ -384,6 +395,7 @@ fn make_base_planner(
         ("--candidates", m.candidates != 1),
         ("--endpoint-gap", m.endpoint_gap.is_some()),
         ("--skip-backtracks", m.skip_backtracks.is_some()),
+        ("--check-free-path", m.check_free_path),
         ("--anchor-velocities", m.anchor_velocities != "pinned"),
         ("--low-noise-model", m.low_noise_model.is_some()),
     ];
@@ -420,6 +432,7 @@ fn make_base_planner(
                     }
                 },
                 skip_backtracks: m.skip_backtracks,
+                check_free_path: m.check_free_path,
             };
             let mut planner = G2sdPlanner::new(graph, vq, model, scene.clone(), config)?;
             if let Some(path) = &m.low_noise_model {

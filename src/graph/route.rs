@@ -216,6 +216,12 @@ pub enum NoRoute {
         /// Goal node.
         goal: u32,
     },
+    /// Start and goal lie in different components of the scene's free space
+    /// ([`crate::eval::FreeSpace`]): no collision-free, safe path joins them at all.
+    NoFreePath {
+        /// Grid step of the free-space labels.
+        step: f64,
+    },
 }
 
 impl std::fmt::Display for NoRoute {
@@ -230,6 +236,12 @@ impl std::fmt::Display for NoRoute {
             NoRoute::Disconnected { start, goal } => write!(
                 f,
                 "no safe route: no path in the safe graph connects start node {start} to goal node {goal}"
+            ),
+            NoRoute::NoFreePath { step } => write!(
+                f,
+                "no safe route: start and goal lie in different components of the scene's free \
+                 space (grid step {step}), so no path keeps the ball off the walls and out of the \
+                 unsafe sets; move the start or the goal into the other's component"
             ),
         }
     }

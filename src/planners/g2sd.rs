@@ -70,6 +70,13 @@ pub struct G2sdConfig {
     /// anchor. Prototype and member-mean grounding only.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skip_backtracks: Option<f64>,
+    /// Beyond the paper: before routing, check that start and goal lie in one component of the
+    /// scene's free space ([`crate::eval::FreeSpace`] at [`crate::eval::FEASIBILITY_STEP`]), and
+    /// answer [`crate::graph::NoRoute::NoFreePath`] when they do not. The latent graph can hold
+    /// an edge through a passage narrower than the ball (its nodes are checked one by one), and
+    /// the plan along it then touches a wall or the unsafe set. `false`, the paper: no check.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub check_free_path: bool,
 }
 
 /// Beyond the paper: which interior anchors' velocities are pinned. A grounded state's
@@ -120,6 +127,7 @@ impl Default for G2sdConfig {
             endpoint_gap: None,
             anchor_velocities: AnchorVelocities::Pinned,
             skip_backtracks: None,
+            check_free_path: false,
         }
     }
 }
@@ -134,8 +142,9 @@ impl G2sdConfig {
     /// The best G2SD measured in this toolkit's reports, beyond the paper (`--extended` on the
     /// command line; `reports/g2sd-eval/`, "Walls in the graph" and "Room to track"): the reach
     /// rule (no edge between prototypes more than 1.6 apart, just under the 1.67 a 32-step
-    /// bridge can travel), the wall rule at the ball's radius 0.1, endpoint anchors past 1.6 and
-    /// free velocities at anchors that point against the route. Pair it with
+    /// bridge can travel), the wall rule at the ball's radius 0.1, endpoint anchors past 1.6,
+    /// free velocities at anchors that point against the route, and the free-path check of
+    /// start and goal. Pair it with
     /// [`crate::planners::KinematicRefinement::extended`]; everything else is the paper's.
     pub fn extended() -> Self {
         Self {
@@ -146,6 +155,7 @@ impl G2sdConfig {
             },
             endpoint_gap: Some(1.6),
             anchor_velocities: AnchorVelocities::Opposed,
+            check_free_path: true,
             ..Self::default()
         }
     }
@@ -166,6 +176,8 @@ pub struct G2sdPlanner {
     /// The safe graph's margins, kept nodes and edges and adjacency, pruned once: the graph,
     /// scene and rules do not change between plans, and the wall rule's sight lines are costly.
     pruned: Pruned,
+    /// The scene's free space, labelled once when [`G2sdConfig::check_free_path`] asks.
+    free_space: Option<crate::eval::FreeSpace>,
 }
 
 /// The owned parts of a [`SafeGraph`].
@@ -246,10 +258,13 @@ impl G2sdPlanner {
         Ok(Self {
             graph,
             vq,
-            scene,
             model,
             network,
             sampler,
+            free_space: config
+                .check_free_path
+                .then(|| crate::eval::FreeSpace::new(&scene, crate::eval::FEASIBILITY_STEP)),
+            scene,
             config,
             experts: None,
             pruned,
@@ -333,6 +348,13 @@ impl G2sdPlanner {
             edge_kept: self.pruned.edge_kept.clone(),
             adjacency: self.pruned.adjacency.clone(),
         };
+        if let Some(free) = &self.free_space {
+            if !free.connects(query.start.pos, query.goal) {
+                return Err(PlanError::NoRoute(crate::graph::NoRoute::NoFreePath {
+                    step: free.step(),
+                }));
+            }
+        }
         let s = query.start.to_array();
         let goal = [query.goal[0], query.goal[1], 0.0, 0.0];
         let codes = self.vq.encode(&[s, goal])?;
