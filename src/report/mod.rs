@@ -393,8 +393,9 @@ fn compose(
                 d.push(para(format!(
                     "{}: G2SD with this toolkit's rules beyond the paper (`g2sd plan|eval \
                      --extended`: the reach and wall rules on the graph, endpoint anchors, free \
-                     velocities at anchors that point against the route, and the kinematic \
-                     refinement kept 0.2 clear of the walls; reports/g2sd-eval/). It is not the \
+                     velocities at anchors that point against the route, the kinematic refinement \
+                     kept 0.2 clear of the walls, and the free-path check of the query; \
+                     reports/g2sd-eval/). It is not the \
                      paper's method: the Table 1 claims are judged on the paper's G2SD (g2sd).",
                     crate::planners::G2SD_EXTENDED
                 )));
