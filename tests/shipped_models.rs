@@ -737,7 +737,7 @@ fn extended_flag_is_the_measured_rules() {
         "--json",
     ];
     let checked = g2sd(&[&pocket[..], &["--extended"]].concat());
-    assert!(checked.status.success());
+    assert_eq!(checked.status.code(), Some(3), "no route exits with 3");
     let v: serde_json::Value = serde_json::from_slice(&checked.stdout).unwrap();
     assert_eq!(v["no_route"]["reason"], "no_free_path", "{v}");
     let unchecked = g2sd(
