@@ -182,6 +182,17 @@ fn corrupted(states: &[[f64; 4]], sigma: f64, gain: f64, seed: u64) -> Vec<[f64;
         .collect()
 }
 
+/// Query `q` as an evaluation episode.
+fn episode(q: usize, start: [f64; 2], goal: [f64; 2]) -> Episode {
+    Episode {
+        index: q,
+        seed: 0,
+        start,
+        goal,
+        grid_distance: 0,
+    }
+}
+
 const QUERIES: [([f64; 2], [f64; 2]); 4] = [
     ([1.0, 1.0], [3.0, 4.0]),
     ([3.0, 1.0], [5.0, 4.0]),
@@ -197,13 +208,7 @@ fn refinement_makes_corrupted_plans_trackable() {
     let (mut plain_ok, mut cases) = (0, 0);
     for (q, &(start, goal)) in QUERIES.iter().enumerate() {
         let expert = expert_plan_to_rest(start, goal);
-        let episode = Episode {
-            index: q,
-            seed: 0,
-            start,
-            goal,
-            grid_distance: 0,
-        };
+        let episode = episode(q, start, goal);
         // Control: the uncorrupted expert plan is tracked to the goal.
         let clean = rollout(&scene, &episode, &plan_of(expert.clone()), limit, false);
         assert_eq!(
@@ -640,13 +645,7 @@ fn wall_clear_refined_plans_are_tracked_and_certified() {
         ..Default::default()
     };
     for (q, &(start, goal)) in QUERIES.iter().enumerate() {
-        let episode = Episode {
-            index: q,
-            seed: 0,
-            start,
-            goal,
-            grid_distance: 0,
-        };
+        let episode = episode(q, start, goal);
         let bad = plan_of(corrupted(&expert_plan_to_rest(start, goal), 0.05, 0.6, 3));
         let plan = r.apply(&bad, &scene).unwrap();
         assert_eq!(plan.refinement, Some(r));

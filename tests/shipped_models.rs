@@ -19,6 +19,22 @@ fn model(name: &str) -> PathBuf {
         .join(name)
 }
 
+/// A file name in the temporary folder `dir`, as a string argument.
+fn temp_path(dir: &tempfile::TempDir, name: &str) -> String {
+    dir.path().join(name).to_str().unwrap().to_string()
+}
+
+/// Checks the certificate file `cert` with `g2sd certify`, which must accept it; its JSON.
+fn certified(cert: &str) -> serde_json::Value {
+    let out = g2sd(&["certify", cert]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    serde_json::from_str(&std::fs::read_to_string(cert).unwrap()).unwrap()
+}
+
 /// Runs the binary with `args`.
 fn g2sd(args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_g2sd"))
@@ -26,6 +42,20 @@ fn g2sd(args: &[&str]) -> std::process::Output {
         .output()
         .expect("the g2sd binary runs")
 }
+
+/// The map rules with the reach rule and the refinement: the best G2SD of the "Walls in the
+/// graph" report section.
+const MAP_RULES: [&str; 9] = [
+    "--refine",
+    "--max-prototype-gap",
+    "1.6",
+    "--endpoint-gap",
+    "1.6",
+    "--wall-clearance",
+    "0.1",
+    "--anchor-velocities",
+    "opposed",
+];
 
 /// Episode 9's query of the 100-episode evaluation (to four decimals), whose G2SD plan at seed
 /// 9 is wall-free and keeps a margin of 3.3 from the disc.
@@ -489,12 +519,7 @@ fn g2sd_variant_options_refuse_bad_values() {
 #[test]
 fn refined_plans_are_certified_through_the_cli() {
     let dir = tempfile::tempdir().unwrap();
-    let cert = dir
-        .path()
-        .join("refined.json")
-        .to_str()
-        .unwrap()
-        .to_string();
+    let cert = temp_path(&dir, "refined.json");
     let out = g2sd(&[
         "plan",
         "--start",
@@ -577,42 +602,32 @@ fn refined_plans_are_certified_through_the_cli() {
 fn map_rule_plans_are_certified_through_the_cli() {
     let dir = tempfile::tempdir().unwrap();
     let cert = dir.path().join("map.json").to_str().unwrap().to_string();
-    let out = g2sd(&[
-        "plan",
-        "--start",
-        "1.0244986044406255,9.753015498312317",
-        "--goal",
-        "1.8643482498786268,3.9391399880076285",
-        "--seed",
-        "2000076",
-        "--refine",
-        "--max-prototype-gap",
-        "1.6",
-        "--endpoint-gap",
-        "1.6",
-        "--wall-clearance",
-        "0.1",
-        "--anchor-velocities",
-        "opposed",
-        "--skip-backtracks",
-        "1.6",
-        "--json",
-        "--certificate",
-        &cert,
-    ]);
+    let out = g2sd(
+        &[
+            &[
+                "plan",
+                "--start",
+                "1.0244986044406255,9.753015498312317",
+                "--goal",
+                "1.8643482498786268,3.9391399880076285",
+                "--seed",
+                "2000076",
+                "--skip-backtracks",
+                "1.6",
+                "--json",
+                "--certificate",
+                &cert,
+            ][..],
+            &MAP_RULES[..],
+        ]
+        .concat(),
+    );
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let certified = g2sd(&["certify", &cert]);
-    assert!(
-        certified.status.success(),
-        "{}",
-        String::from_utf8_lossy(&certified.stdout)
-    );
-    let c: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&cert).unwrap()).unwrap();
+    let c = certified(&cert);
     let skipped = c["skipped_anchors"]
         .as_array()
         .expect("anchors were skipped");
@@ -636,12 +651,7 @@ fn map_rule_plans_are_certified_through_the_cli() {
 #[test]
 fn extended_flag_is_the_measured_rules() {
     let dir = tempfile::tempdir().unwrap();
-    let cert = dir
-        .path()
-        .join("extended.json")
-        .to_str()
-        .unwrap()
-        .to_string();
+    let cert = temp_path(&dir, "extended.json");
     let query = [
         "plan",
         "--start",
@@ -652,17 +662,7 @@ fn extended_flag_is_the_measured_rules() {
         "53",
         "--json",
     ];
-    let explicit = [
-        "--refine",
-        "--max-prototype-gap",
-        "1.6",
-        "--endpoint-gap",
-        "1.6",
-        "--wall-clearance",
-        "0.1",
-        "--anchor-velocities",
-        "opposed",
-    ];
+    let explicit = MAP_RULES;
     let run = |extra: &[&str]| -> serde_json::Value {
         let args: Vec<&str> = query.iter().chain(extra).copied().collect();
         let out = g2sd(&args);
@@ -697,14 +697,7 @@ fn extended_flag_is_the_measured_rules() {
         without["result"]
     );
 
-    let certified = g2sd(&["certify", &cert]);
-    assert!(
-        certified.status.success(),
-        "{}",
-        String::from_utf8_lossy(&certified.stdout)
-    );
-    let c: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&cert).unwrap()).unwrap();
+    let c = certified(&cert);
     assert_eq!(c["refinement"]["wall_clearance"], 0.2);
     assert_eq!(c["route"]["prune"]["wall_clearance"], 0.1);
     assert_eq!(c["route"]["prune"]["max_prototype_gap"], 1.6);
