@@ -749,3 +749,44 @@ fn extended_flag_is_the_measured_rules() {
         v["result"]["outcome"]
     );
 }
+
+/// `eval` flags the infeasible episodes: the first 14 seed-0 episodes on `paper-transposed`
+/// include episode 13, which starts in the pocket the disc cuts off (`tests/feasibility.rs`).
+/// The extended G2SD answers it with "no safe route", and the markdown says so beside the
+/// success on the other 13.
+#[test]
+fn eval_flags_infeasible_episodes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (json, md) = (temp_path(&dir, "eval.json"), temp_path(&dir, "eval.md"));
+    let out = g2sd(&[
+        "eval",
+        "--methods",
+        "g2sd",
+        "--episodes",
+        "14",
+        "--seed",
+        "0",
+        "--scene",
+        "paper-transposed",
+        "--extended",
+        "--json",
+        &json,
+        "--markdown",
+        &md,
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["feasibility"]["infeasible"], serde_json::json!([13]));
+    let rows = v["results"][0]["rows"].as_array().unwrap();
+    assert_eq!(rows[13]["outcome"], "no_route");
+    assert_eq!(v["results"][0]["summary"]["method"], "g2sd-extended");
+    let text = std::fs::read_to_string(&md).unwrap();
+    assert!(text.contains("Infeasible episodes"), "{text}");
+    assert!(text.contains("13: no_route"), "{text}");
+    assert!(text.contains("success on the 13 feasible ones"), "{text}");
+}
