@@ -609,10 +609,10 @@ radius = {}
         for (i, p) in clear.iter().enumerate().take(clear.len() - 1).skip(1) {
             let floor = scene.margin(l[i]).clamp(0.0, 0.1);
             // Where a wall and a disc both bind, the push alternates between them and converges
-            // geometrically; its moves leave less than 1e-7 of the margin.
+            // geometrically; its moves leave less than 1e-9 of the margin.
             let m = scene.margin(*p);
             assert!(
-                m >= floor - 1e-7,
+                m >= floor - 1e-9,
                 "line {k}: {p:?} has margin {m} < {floor}"
             );
             let far = discs

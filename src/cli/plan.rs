@@ -211,9 +211,8 @@ impl ModelArgs {
             self.prune
                 .set_map_rules(g.prune.max_prototype_gap, g.prune.wall_clearance);
             self.endpoint_gap = g.endpoint_gap;
-            self.anchor_velocities = "opposed".into();
+            self.anchor_velocities = g.anchor_velocities.name().into();
             self.check_free_path = g.check_free_path;
-            debug_assert_eq!(g.anchor_velocities, AnchorVelocities::Opposed);
         }
         self
     }
@@ -423,14 +422,14 @@ fn make_base_planner(
                 shards: m.shards.max(1),
                 candidates: m.candidates,
                 endpoint_gap: m.endpoint_gap,
-                anchor_velocities: match m.anchor_velocities.as_str() {
-                    "pinned" => AnchorVelocities::Pinned,
-                    "free" => AnchorVelocities::Free,
-                    "opposed" => AnchorVelocities::Opposed,
-                    other => {
-                        bail!("unknown --anchor-velocities {other:?}; use pinned, free or opposed")
-                    }
-                },
+                anchor_velocities: AnchorVelocities::from_name(&m.anchor_velocities).with_context(
+                    || {
+                        format!(
+                            "unknown --anchor-velocities {:?}; use pinned, free or opposed",
+                            m.anchor_velocities
+                        )
+                    },
+                )?,
                 skip_backtracks: m.skip_backtracks,
                 check_free_path: m.check_free_path,
             };

@@ -96,6 +96,22 @@ pub enum AnchorVelocities {
 }
 
 impl AnchorVelocities {
+    /// The rule's name on the command line and in results: `pinned`, `free` or `opposed`.
+    pub fn name(self) -> &'static str {
+        match self {
+            AnchorVelocities::Pinned => "pinned",
+            AnchorVelocities::Free => "free",
+            AnchorVelocities::Opposed => "opposed",
+        }
+    }
+
+    /// The rule named `name` ([`AnchorVelocities::name`]), if there is one.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Pinned, Self::Free, Self::Opposed]
+            .into_iter()
+            .find(|v| v.name() == name)
+    }
+
     /// The interior anchors (indices into `anchors`) whose velocity is left free.
     pub fn free_anchors(self, anchors: &[[f64; 4]]) -> Vec<usize> {
         let interior = 1..anchors.len().saturating_sub(1);
