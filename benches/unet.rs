@@ -10,15 +10,16 @@
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo bench --bench unet` (and `=2`); `G2SD_BENCH_RUNS` sets the
 //! number of timed runs (default 5 training steps and chains, 3 batch-8 sampling runs);
-//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges,packing,mish` (any subset) chooses the parts;
-//! `packing` times frozen networks with and without packed convolution weights, alternately, and
+//! `G2SD_BENCH_ONLY=train,sample,diffuser,bridges,packing,winograd,mish` (any subset) chooses the
+//! parts; `packing` times frozen networks with and without packed convolution weights,
+//! alternately, `winograd` with Winograd and with im2col convolutions, and
 //! `mish` the Mish op against the same function in a loop compiled for the baseline target.
 
 use std::time::Instant;
 
 use candle_core::{Device, Tensor};
 use g2sd::diffusion::{Batch, Conditions, Sampler, Schedule, Sharded, TrainConfig, Trainer};
-use g2sd::nn::{ParamStore, TemporalUnet, UnetConfig};
+use g2sd::nn::{ConvKernels, ParamStore, TemporalUnet, UnetConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -238,6 +239,29 @@ fn bench() {
                 "packing: batch {batch} x {horizon}, T 256, network {label}: packed weights \
                  median {p:.3} s, unpacked {u:.3} s ({:.2}x)",
                 u / p
+            );
+        }
+    }
+    if want("winograd") {
+        // Frozen networks convolve with Winograd from WINOGRAD_MIN_LEN outputs per item; the same
+        // weights with im2col everywhere, timed alternately, at the horizons of G2SD's bridges
+        // (32), Diffuser's plan (384) and in between. At 32 both run im2col: the control.
+        for (label, cfg, batch, horizon) in [
+            ("paper (1, 4, 8)", &paper_cfg, 1, 32),
+            ("paper (1, 4, 8)", &paper_cfg, 1, 64),
+            ("paper (1, 4, 8)", &paper_cfg, 1, 128),
+            ("paper (1, 4, 8)", &paper_cfg, 1, 384),
+            ("shipped (1, 2, 4)", &cfg, 1, 384),
+        ] {
+            let params = seeded_params(cfg, 14);
+            let fast =
+                TemporalUnet::with_kernels(cfg, &params, ConvKernels::Winograd).expect("network");
+            let plain =
+                TemporalUnet::with_kernels(cfg, &params, ConvKernels::Im2col).expect("network");
+            let (w, i) = chain_pair_s(&fast, &plain, batch, horizon, runs);
+            println!(
+                "winograd: batch {batch} x {horizon}, T 256, network {label}: winograd median                  {w:.3} s, im2col {i:.3} s ({:.2}x)",
+                i / w
             );
         }
     }

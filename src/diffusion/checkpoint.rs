@@ -20,7 +20,7 @@ use candle_core::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use super::{DiffusionError, DiffusionPreset, Sampler, Schedule, TrajectoryNormalizer};
-use crate::nn::{ParamStore, TemporalUnet, UnetConfig};
+use crate::nn::{ConvKernels, ParamStore, TemporalUnet, UnetConfig};
 
 /// Value of the `format` metadata key of a shipped model.
 pub const MODEL_FORMAT: &str = "g2sd-diffusion-model-v1";
@@ -198,12 +198,26 @@ impl DiffusionModel {
         self.preset.unet()
     }
 
-    /// A frozen network with these weights.
+    /// A frozen network with these weights, its convolution kernels chosen by the
+    /// `G2SD_CONV` environment variable (`winograd`, the default, or `im2col`; see
+    /// [`ConvKernels`]).
+    ///
+    /// # Errors
+    /// An unknown `G2SD_CONV` value; network construction errors (none for a loaded model).
+    pub fn network(&self) -> Result<TemporalUnet, DiffusionError> {
+        self.network_with(ConvKernels::from_env()?)
+    }
+
+    /// A frozen network with these weights and the given convolution kernels.
     ///
     /// # Errors
     /// Network construction errors (none for a loaded model).
-    pub fn network(&self) -> Result<TemporalUnet, DiffusionError> {
-        Ok(TemporalUnet::new(&self.unet(), &self.params.detached())?)
+    pub fn network_with(&self, kernels: ConvKernels) -> Result<TemporalUnet, DiffusionError> {
+        Ok(TemporalUnet::with_kernels(
+            &self.unet(),
+            &self.params.detached(),
+            kernels,
+        )?)
     }
 
     /// The cosine schedule the model was trained with.

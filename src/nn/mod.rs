@@ -30,8 +30,10 @@ mod conv_transpose1d;
 mod cpu;
 mod group_norm;
 mod mish;
+pub mod panel;
 mod params;
 pub mod temporal_unet;
+pub mod winograd;
 
 pub use conv_transpose1d::conv_transpose1d;
 pub use conv1d::{conv1d, conv1d_frozen, pack_conv1d_weight};
@@ -39,7 +41,8 @@ pub use cpu::serial_kernels;
 pub use group_norm::group_norm;
 pub use mish::{mish, mish_scalar};
 pub use params::{ParamInit, ParamSpec, ParamStore};
-pub use temporal_unet::{TemporalUnet, UnetConfig};
+pub use temporal_unet::{CONV_KERNELS_ENV, ConvKernels, TemporalUnet, UnetConfig};
+pub use winograd::{WINOGRAD_MIN_LEN, WinogradConv1d};
 
 /// Errors of the `nn` module: bad shapes, bad configurations and checkpoint problems.
 #[derive(Debug, thiserror::Error)]

@@ -24,9 +24,67 @@ use std::collections::HashMap;
 use candle_core::Tensor;
 
 use super::params::{ParamInit, ParamSpec};
+use super::winograd::{WINOGRAD_MAX_KERNEL, WINOGRAD_MIN_LEN, WinogradConv1d};
 use super::{
     NnError, conv_transpose1d, conv1d, conv1d_frozen, group_norm, mish, pack_conv1d_weight,
 };
+
+/// The environment variable [`ConvKernels::from_env`] reads.
+pub const CONV_KERNELS_ENV: &str = "G2SD_CONV";
+
+/// Which kernels the stride-1 convolutions of a frozen network use. A trainable network always
+/// uses im2col, whose backward pass is gradient-checked.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ConvKernels {
+    /// Winograd F(4, k) ([`super::winograd`]) for convolutions with at least
+    /// [`WINOGRAD_MIN_LEN`] outputs per item, im2col below: 2.5 times fewer multiply-adds on
+    /// long horizons (Diffuser's H = 384), the same bits as im2col on short ones (G2SD's
+    /// bridges). The default.
+    #[default]
+    Winograd,
+    /// im2col and one matrix product for every convolution, as in training.
+    Im2col,
+}
+
+impl ConvKernels {
+    /// Every choice, in the order of [`ConvKernels::name`]'s list.
+    pub const ALL: [ConvKernels; 2] = [ConvKernels::Winograd, ConvKernels::Im2col];
+
+    /// The name used on the command line, in the environment and in result files.
+    pub fn name(self) -> &'static str {
+        match self {
+            ConvKernels::Winograd => "winograd",
+            ConvKernels::Im2col => "im2col",
+        }
+    }
+
+    /// Parses [`ConvKernels::name`].
+    ///
+    /// # Errors
+    /// [`NnError::Config`] naming the valid choices.
+    pub fn from_name(name: &str) -> Result<Self, NnError> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name() == name)
+            .ok_or_else(|| {
+                NnError::Config(format!(
+                    "unknown convolution kernels `{name}`: use `winograd` or `im2col`"
+                ))
+            })
+    }
+
+    /// The choice in [`CONV_KERNELS_ENV`], the default when it is unset.
+    ///
+    /// # Errors
+    /// [`NnError::Config`] for an unknown value, naming the variable and the valid values.
+    pub fn from_env() -> Result<Self, NnError> {
+        match std::env::var(CONV_KERNELS_ENV) {
+            Err(_) => Ok(Self::default()),
+            Ok(v) => Self::from_name(v.trim())
+                .map_err(|e| NnError::Config(format!("{CONV_KERNELS_ENV}={v}: {e}"))),
+        }
+    }
+}
 
 /// GroupNorm's epsilon, PyTorch's default.
 const GROUP_NORM_EPS: f64 = 1e-5;
@@ -293,10 +351,12 @@ impl Specs {
     }
 }
 
-/// Looks parameters up by name, and says whether convolutions keep packed weight copies.
+/// Looks parameters up by name, and says whether convolutions keep packed weight copies and
+/// Winograd-transformed ones.
 struct Lookup<'a> {
     params: &'a HashMap<String, Tensor>,
     pack: bool,
+    winograd: bool,
 }
 
 impl Lookup<'_> {
@@ -345,6 +405,10 @@ struct Conv {
     /// the packed layout of [`pack_conv1d_weight`], used whenever the input records none either.
     /// Same outputs, bit for bit; faster at the small batches of sampling.
     packed: Option<Tensor>,
+    /// For a frozen network with [`ConvKernels::Winograd`], the Winograd-transformed weight of a
+    /// stride-1 convolution with 2 to [`WINOGRAD_MAX_KERNEL`] taps, used for untracked inputs
+    /// with at least [`WINOGRAD_MIN_LEN`] outputs per item.
+    winograd: Option<WinogradConv1d>,
 }
 
 impl Conv {
@@ -355,6 +419,13 @@ impl Conv {
         } else {
             None
         };
+        let taps = w.dim(2)?;
+        let winograd =
+            if p.pack && p.winograd && stride == 1 && (2..=WINOGRAD_MAX_KERNEL).contains(&taps) {
+                Some(WinogradConv1d::new(&w, &b, padding)?)
+            } else {
+                None
+            };
         Ok(Self {
             w,
             b,
@@ -362,6 +433,7 @@ impl Conv {
             padding,
             transposed: false,
             packed,
+            winograd,
         })
     }
 
@@ -381,12 +453,19 @@ impl Conv {
             padding,
             transposed: true,
             packed: None,
+            winograd: None,
         })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
         if self.transposed {
             return conv_transpose1d(x, &self.w, &self.b, self.stride, self.padding);
+        }
+        if let Some(wg) = &self.winograd
+            && !x.track_op()
+            && wg.len_out(x.dim(1)?).is_some_and(|l| l >= WINOGRAD_MIN_LEN)
+        {
+            return wg.forward(x);
         }
         match &self.packed {
             Some(packed) if !x.track_op() => {
@@ -494,7 +573,20 @@ impl TemporalUnet {
     /// [`NnError::Config`] for an invalid configuration; [`NnError::Param`] for a missing or
     /// misshapen parameter.
     pub fn new(config: &UnetConfig, params: &HashMap<String, Tensor>) -> Result<Self, NnError> {
-        Self::build(config, params, true)
+        Self::build(config, params, true, ConvKernels::default())
+    }
+
+    /// [`TemporalUnet::new`] with the given kernels for a frozen network's convolutions (a
+    /// trainable network uses im2col whatever is asked).
+    ///
+    /// # Errors
+    /// As [`TemporalUnet::new`].
+    pub fn with_kernels(
+        config: &UnetConfig,
+        params: &HashMap<String, Tensor>,
+        kernels: ConvKernels,
+    ) -> Result<Self, NnError> {
+        Self::build(config, params, true, kernels)
     }
 
     /// [`TemporalUnet::new`] without packed weight copies, so that every convolution reads the
@@ -507,13 +599,14 @@ impl TemporalUnet {
         config: &UnetConfig,
         params: &HashMap<String, Tensor>,
     ) -> Result<Self, NnError> {
-        Self::build(config, params, false)
+        Self::build(config, params, false, ConvKernels::Im2col)
     }
 
     fn build(
         config: &UnetConfig,
         params: &HashMap<String, Tensor>,
         pack: bool,
+        kernels: ConvKernels,
     ) -> Result<Self, NnError> {
         config.validate()?;
         for spec in config.param_specs() {
@@ -537,6 +630,7 @@ impl TemporalUnet {
         let p = Lookup {
             params,
             pack: pack && params.values().all(|t| !t.track_op()),
+            winograd: kernels == ConvKernels::Winograd,
         };
         let widths = config.widths();
         let levels = widths.len() - 1;
@@ -594,6 +688,17 @@ impl TemporalUnet {
     /// [`pack_conv1d_weight`]. Decided for all of them at once, so the head stands for every one.
     pub fn uses_packed_weights(&self) -> bool {
         self.head.packed.is_some()
+    }
+
+    /// The kernels of this network's stride-1 convolutions: [`ConvKernels::Winograd`] when
+    /// they keep Winograd-transformed weights (a frozen network built with them), im2col
+    /// otherwise. Decided for all of them at once, so the head block stands for every one.
+    pub fn kernels(&self) -> ConvKernels {
+        if self.head_block.conv.winograd.is_some() {
+            ConvKernels::Winograd
+        } else {
+            ConvKernels::Im2col
+        }
     }
 
     /// Sinusoidal embedding of the integer steps `t`: `(batch, dim)`, sines then cosines, with
