@@ -790,3 +790,31 @@ fn eval_flags_infeasible_episodes() {
     assert!(text.contains("13: no_route"), "{text}");
     assert!(text.contains("success on the 13 feasible ones"), "{text}");
 }
+
+/// An unknown `G2SD_CONV` value stops the command before any sampling, naming the variable and
+/// the valid values.
+#[test]
+fn unknown_convolution_kernels_are_named() {
+    let out = Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .env("G2SD_CONV", "fft")
+        .args([
+            "plan",
+            "--method",
+            "diffuser",
+            "--start",
+            "1,1",
+            "--goal",
+            "7,9",
+            "--model",
+            model("diffusion.safetensors").to_str().unwrap(),
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && out.stdout.is_empty());
+    assert!(
+        err.contains("G2SD_CONV=fft") && err.contains("winograd-all") && err.contains("im2col"),
+        "{err}"
+    );
+}

@@ -381,6 +381,20 @@ fn winograd_network_is_the_im2col_network() {
         forward_bits(&fast, &short, &t),
         forward_bits(&plain, &short, &t)
     );
+    // Winograd at every length: used at 32 too, within the same tolerance.
+    let all = TemporalUnet::with_kernels(&cfg, &params, ConvKernels::WinogradAll).unwrap();
+    assert_eq!(all.kernels(), ConvKernels::WinogradAll);
+    let a = forward_bits(&all, &short, &t);
+    let b = forward_bits(&plain, &short, &t);
+    let scale = b.iter().fold(0f32, |s, v| s.max(v.abs()));
+    let diff = a
+        .iter()
+        .zip(&b)
+        .fold(0f32, |s, (x, y)| s.max((x - y).abs()));
+    assert!(
+        a != b && diff <= 3e-5 * scale,
+        "winograd-all at 32: {diff} of {scale}"
+    );
 
     let long = signal(2, 128, 6);
     let a = forward_bits(&fast, &long, &t);

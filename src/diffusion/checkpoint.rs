@@ -198,14 +198,14 @@ impl DiffusionModel {
         self.preset.unet()
     }
 
-    /// A frozen network with these weights, its convolution kernels chosen by the
-    /// `G2SD_CONV` environment variable (`winograd`, the default, or `im2col`; see
+    /// A frozen network with these weights, its convolution kernels chosen by the `G2SD_CONV`
+    /// environment variable (`winograd`, the default, `winograd-all` or `im2col`; see
     /// [`ConvKernels`]).
     ///
     /// # Errors
     /// An unknown `G2SD_CONV` value; network construction errors (none for a loaded model).
     pub fn network(&self) -> Result<TemporalUnet, DiffusionError> {
-        self.network_with(ConvKernels::from_env()?)
+        self.network_with(ConvKernels::from_env(ConvKernels::Winograd)?)
     }
 
     /// A frozen network with these weights and the given convolution kernels.

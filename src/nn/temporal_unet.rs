@@ -42,19 +42,37 @@ pub enum ConvKernels {
     /// bridges). The default.
     #[default]
     Winograd,
+    /// Winograd F(4, k) for every stride-1 convolution, whatever its length: for networks that
+    /// sample short windows in large batches, where the products have rows enough (the
+    /// Hierarchical Diffuser's 25 low-level segments of 16 states).
+    WinogradAll,
     /// im2col and one matrix product for every convolution, as in training.
     Im2col,
 }
 
 impl ConvKernels {
     /// Every choice, in the order of [`ConvKernels::name`]'s list.
-    pub const ALL: [ConvKernels; 2] = [ConvKernels::Winograd, ConvKernels::Im2col];
+    pub const ALL: [ConvKernels; 3] = [
+        ConvKernels::Winograd,
+        ConvKernels::WinogradAll,
+        ConvKernels::Im2col,
+    ];
 
     /// The name used on the command line, in the environment and in result files.
     pub fn name(self) -> &'static str {
         match self {
             ConvKernels::Winograd => "winograd",
+            ConvKernels::WinogradAll => "winograd-all",
             ConvKernels::Im2col => "im2col",
+        }
+    }
+
+    /// The fewest outputs per item for which a convolution uses Winograd; `None` for im2col.
+    pub fn winograd_min_len(self) -> Option<usize> {
+        match self {
+            ConvKernels::Winograd => Some(WINOGRAD_MIN_LEN),
+            ConvKernels::WinogradAll => Some(1),
+            ConvKernels::Im2col => None,
         }
     }
 
@@ -66,22 +84,26 @@ impl ConvKernels {
         Self::ALL
             .into_iter()
             .find(|k| k.name() == name)
-            .ok_or_else(|| {
-                NnError::Config(format!(
-                    "unknown convolution kernels `{name}`: use `winograd` or `im2col`"
-                ))
-            })
+            .ok_or_else(|| NnError::Config(Self::unknown(name)))
     }
 
-    /// The choice in [`CONV_KERNELS_ENV`], the default when it is unset.
+    fn unknown(name: &str) -> String {
+        format!("unknown convolution kernels `{name}`: use `winograd`, `winograd-all` or `im2col`")
+    }
+
+    /// The choice in [`CONV_KERNELS_ENV`], or `default` when it is unset.
     ///
     /// # Errors
     /// [`NnError::Config`] for an unknown value, naming the variable and the valid values.
-    pub fn from_env() -> Result<Self, NnError> {
+    pub fn from_env(default: ConvKernels) -> Result<Self, NnError> {
         match std::env::var(CONV_KERNELS_ENV) {
-            Err(_) => Ok(Self::default()),
-            Ok(v) => Self::from_name(v.trim())
-                .map_err(|e| NnError::Config(format!("{CONV_KERNELS_ENV}={v}: {e}"))),
+            Err(_) => Ok(default),
+            Ok(v) => Self::from_name(v.trim()).map_err(|_| {
+                NnError::Config(format!(
+                    "{CONV_KERNELS_ENV}={v}: {}",
+                    Self::unknown(v.trim())
+                ))
+            }),
         }
     }
 }
@@ -356,7 +378,8 @@ impl Specs {
 struct Lookup<'a> {
     params: &'a HashMap<String, Tensor>,
     pack: bool,
-    winograd: bool,
+    /// [`ConvKernels::winograd_min_len`] of the chosen kernels.
+    winograd: Option<usize>,
 }
 
 impl Lookup<'_> {
@@ -407,8 +430,9 @@ struct Conv {
     packed: Option<Tensor>,
     /// For a frozen network with [`ConvKernels::Winograd`], the Winograd-transformed weight of a
     /// stride-1 convolution with 2 to [`WINOGRAD_MAX_KERNEL`] taps, used for untracked inputs
-    /// with at least [`WINOGRAD_MIN_LEN`] outputs per item.
+    /// with at least `winograd_min` outputs per item.
     winograd: Option<WinogradConv1d>,
+    winograd_min: usize,
 }
 
 impl Conv {
@@ -420,12 +444,16 @@ impl Conv {
             None
         };
         let taps = w.dim(2)?;
-        let winograd =
-            if p.pack && p.winograd && stride == 1 && (2..=WINOGRAD_MAX_KERNEL).contains(&taps) {
-                Some(WinogradConv1d::new(&w, &b, padding)?)
-            } else {
-                None
-            };
+        let winograd_min = p.winograd.unwrap_or(usize::MAX);
+        let winograd = if p.pack
+            && p.winograd.is_some()
+            && stride == 1
+            && (2..=WINOGRAD_MAX_KERNEL).contains(&taps)
+        {
+            Some(WinogradConv1d::new(&w, &b, padding)?)
+        } else {
+            None
+        };
         Ok(Self {
             w,
             b,
@@ -434,6 +462,7 @@ impl Conv {
             transposed: false,
             packed,
             winograd,
+            winograd_min,
         })
     }
 
@@ -454,6 +483,7 @@ impl Conv {
             transposed: true,
             packed: None,
             winograd: None,
+            winograd_min: usize::MAX,
         })
     }
 
@@ -463,7 +493,9 @@ impl Conv {
         }
         if let Some(wg) = &self.winograd
             && !x.track_op()
-            && wg.len_out(x.dim(1)?).is_some_and(|l| l >= WINOGRAD_MIN_LEN)
+            && wg
+                .len_out(x.dim(1)?)
+                .is_some_and(|l| l >= self.winograd_min)
         {
             return wg.forward(x);
         }
@@ -630,7 +662,7 @@ impl TemporalUnet {
         let p = Lookup {
             params,
             pack: pack && params.values().all(|t| !t.track_op()),
-            winograd: kernels == ConvKernels::Winograd,
+            winograd: kernels.winograd_min_len(),
         };
         let widths = config.widths();
         let levels = widths.len() - 1;
@@ -694,10 +726,11 @@ impl TemporalUnet {
     /// they keep Winograd-transformed weights (a frozen network built with them), im2col
     /// otherwise. Decided for all of them at once, so the head block stands for every one.
     pub fn kernels(&self) -> ConvKernels {
-        if self.head_block.conv.winograd.is_some() {
-            ConvKernels::Winograd
-        } else {
-            ConvKernels::Im2col
+        let conv = &self.head_block.conv;
+        match (&conv.winograd, conv.winograd_min) {
+            (Some(_), 1) => ConvKernels::WinogradAll,
+            (Some(_), _) => ConvKernels::Winograd,
+            (None, _) => ConvKernels::Im2col,
         }
     }
 

@@ -41,6 +41,8 @@
 //! per item, a rule that depends on the shape of one item alone (so a batch, a shard or a single
 //! item give the same bits), and why [`super::TemporalUnet`] can be built without it.
 
+use std::cell::Cell;
+
 use candle_core::Tensor;
 use rayon::prelude::*;
 
@@ -370,35 +372,42 @@ impl WinogradConv1d {
         };
         let y = with_slice(x, |xs| {
             // One product per point, each whole on one thread: M_ξ = V_ξ · U_ξ.
-            let mut prods = vec![0f32; alpha * rows * cout];
+            let mut prods = take_scratch(&PRODUCTS, alpha * rows * cout);
             let pieces = min_len(alpha, alpha * rows * cin * cout);
-            prods
+            let products = prods
                 .par_chunks_mut(rows * cout)
                 .with_min_len(pieces)
                 .enumerate()
                 .try_for_each(|(xi, dst)| {
-                    let mut v = vec![0f32; rows * cin];
+                    let mut v = take_scratch(&INPUTS, rows * cin);
                     input_transform(
                         xs,
                         &self.bt[xi * alpha..(xi + 1) * alpha],
                         &geometry,
                         &mut v,
                     );
-                    if let Some(panels) = &self.panels {
+                    let done = if let Some(panels) = &self.panels {
                         panels[xi].matmul(rows, &v, dst);
-                        return Ok(());
-                    }
-                    let u = &self.u[xi * cin * cout..(xi + 1) * cin * cout];
-                    matmul_serial(
-                        rows,
-                        cout,
-                        cin,
-                        dst,
-                        false,
-                        MatRef::row_major(&v, cin),
-                        MatRef::row_major(u, cout),
-                    )
-                })?;
+                        Ok(())
+                    } else {
+                        let u = &self.u[xi * cin * cout..(xi + 1) * cin * cout];
+                        matmul_serial(
+                            rows,
+                            cout,
+                            cin,
+                            dst,
+                            false,
+                            MatRef::row_major(&v, cin),
+                            MatRef::row_major(u, cout),
+                        )
+                    };
+                    INPUTS.with(|slot| slot.set(v));
+                    done
+                });
+            if let Err(e) = products {
+                PRODUCTS.with(|slot| slot.set(prods));
+                return Err(e);
+            }
             let mut y = vec![0f32; batch * len_out * cout];
             let tile = m * cout;
             let pieces = min_len(rows, alpha * rows * tile);
@@ -418,10 +427,28 @@ impl WinogradConv1d {
                         );
                     });
             }
+            PRODUCTS.with(|slot| slot.set(prods));
             Ok(y)
         })?;
         Ok(tensor_from(y, x, &[batch, len_out, cout])?)
     }
+}
+
+thread_local! {
+    /// Each thread's buffer for the transformed inputs `V_ξ` of its products.
+    static INPUTS: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+    /// The calling thread's buffer for the products `M_ξ` of one convolution.
+    static PRODUCTS: Cell<Vec<f32>> = const { Cell::new(Vec::new()) };
+}
+
+/// A thread's scratch buffer of `len` entries, taken out of `slot` (and to be put back). Its
+/// contents are stale: every user overwrites all of it before reading. Reusing the buffers saves
+/// an allocation, and the zeroing or page faults that come with it, per product: at batch 1 they
+/// were about a twentieth of a sampling step.
+fn take_scratch(slot: &'static std::thread::LocalKey<Cell<Vec<f32>>>, len: usize) -> Vec<f32> {
+    let mut buf = slot.with(Cell::take);
+    buf.resize(len, 0.0);
+    buf
 }
 
 /// The shape of one Winograd convolution's input side.

@@ -19,7 +19,7 @@ use candle_core::IndexOp;
 
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
 use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler, Sharded};
-use crate::nn::TemporalUnet;
+use crate::nn::{ConvKernels, TemporalUnet};
 
 /// Hierarchical Diffuser on its two checkpoints.
 pub struct HierarchicalPlanner {
@@ -73,9 +73,13 @@ impl HierarchicalPlanner {
         low.unet()
             .check_horizon(high.preset.jump + 1)
             .map_err(|e| PlanError::Mismatch(format!("low level: {e}")))?;
+        let kernels =
+            ConvKernels::from_env(ConvKernels::WinogradAll).map_err(DiffusionError::from)?;
         Ok(Self {
-            high_net: high.network()?,
-            low_net: low.network()?,
+            // Both levels sample short windows (26 subgoals; 25 segments of 16 states in one
+            // batch), where Winograd pays at every length (BENCHMARKS.md).
+            high_net: high.network_with(kernels)?,
+            low_net: low.network_with(kernels)?,
             high_sampler: high.sampler()?,
             low_sampler: low.sampler()?,
             high,
