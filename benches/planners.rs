@@ -5,7 +5,8 @@
 //! `hd-low` presets. Prints the machine, the thread count and the median of several runs.
 //!
 //! Run with `RAYON_NUM_THREADS=1 cargo bench --bench planners`; `G2SD_BENCH_RUNS` sets the number
-//! of timed plans per entry (default 3).
+//! of timed plans per entry (default 3), taken round robin over the five planners after one
+//! warm-up round.
 
 mod common;
 
@@ -36,18 +37,17 @@ fn random_model(like: &DiffusionModel, preset: DiffusionPreset, seed: u64) -> Di
     }
 }
 
-fn time_plans(planner: &mut dyn Planner, runs: usize) -> f64 {
+/// One plan from (1, 1) to (7, 9), its seed `seed`; seconds.
+fn time_plan(planner: &mut dyn Planner, seed: u64) -> f64 {
     let query = Query {
         start: State::new([1.0, 1.0], [0.0, 0.0]),
         goal: [7.0, 9.0],
     };
-    let mut seed = 0;
-    common::time(runs, || {
-        seed += 1;
-        planner
-            .plan(&query, &mut ChaCha8Rng::seed_from_u64(seed))
-            .expect("plan");
-    })
+    let start = std::time::Instant::now();
+    planner
+        .plan(&query, &mut ChaCha8Rng::seed_from_u64(seed))
+        .expect("plan");
+    start.elapsed().as_secs_f64()
 }
 
 fn main() {
@@ -71,25 +71,6 @@ fn bench() {
     let scene = Scene::load("paper").expect("scene");
     let ros = SafetyMethod::from_name("safediffuser").expect("method");
     let load = || DiffusionModel::load(Path::new("models/diffusion.safetensors")).expect("model");
-    for label in ["shipped (1, 2, 4)", "paper (1, 4, 8)"] {
-        let make = || {
-            if label.starts_with("paper") {
-                random_model(&shipped, DiffusionPreset::paper(), 1)
-            } else {
-                load()
-            }
-        };
-        let mut d = DiffuserPlanner::new(make(), &scene, SafetyMethod::None, DIFFUSER_HORIZON)
-            .expect("diffuser");
-        let td = time_plans(&mut d, runs);
-        let mut r =
-            DiffuserPlanner::new(make(), &scene, ros, DIFFUSER_HORIZON).expect("safediffuser");
-        let tr = time_plans(&mut r, runs);
-        println!(
-            "network {label}: diffuser {td:.3} s, safediffuser-RoS {tr:.3} s (ratio {:.2})",
-            tr / td
-        );
-    }
     let high_path = Path::new("models/hd-high.safetensors");
     let low_path = Path::new("models/hd-low.safetensors");
     let (high, low) = if high_path.exists() && low_path.exists() {
@@ -103,9 +84,50 @@ fn bench() {
             random_model(&shipped, DiffusionPreset::hd_low(), 3),
         )
     };
-    let mut hd = HierarchicalPlanner::new(high, low).expect("hd");
+    let paper = || random_model(&shipped, DiffusionPreset::paper(), 1);
+    let diffuser = |m| DiffuserPlanner::new(m, &scene, SafetyMethod::None, DIFFUSER_HORIZON);
+    let filtered = |m| DiffuserPlanner::new(m, &scene, ros, DIFFUSER_HORIZON);
+    let mut planners: Vec<(&str, Box<dyn Planner>)> = vec![
+        (
+            "diffuser, shipped (1, 2, 4)",
+            Box::new(diffuser(load()).expect("diffuser")),
+        ),
+        (
+            "safediffuser-RoS, shipped (1, 2, 4)",
+            Box::new(filtered(load()).expect("ros")),
+        ),
+        (
+            "diffuser, paper (1, 4, 8)",
+            Box::new(diffuser(paper()).expect("diffuser")),
+        ),
+        (
+            "safediffuser-RoS, paper (1, 4, 8)",
+            Box::new(filtered(paper()).expect("ros")),
+        ),
+        (
+            "hd (hd-high + hd-low)",
+            Box::new(HierarchicalPlanner::new(high, low).expect("hd")),
+        ),
+    ];
+    // Round robin, one plan of each per round after a warm-up round, so that all five see the
+    // same machine state: on a shared host the speed drifts by tens of percent within minutes.
+    let mut times = vec![Vec::new(); planners.len()];
+    for round in 0..=runs {
+        for (i, (_, planner)) in planners.iter_mut().enumerate() {
+            let t = time_plan(planner.as_mut(), round as u64 + 1);
+            if round > 0 {
+                times[i].push(t);
+            }
+        }
+    }
+    let medians: Vec<f64> = times.into_iter().map(common::median).collect();
+    for ((label, _), m) in planners.iter().zip(&medians) {
+        println!("{label}: median {m:.3} s");
+    }
     println!(
-        "hd (hd-high + hd-low presets): {:.3} s",
-        time_plans(&mut hd, runs)
+        "ratios: RoS / Diffuser {:.2} (shipped), {:.2} (paper); HD / Diffuser (shipped) {:.2}",
+        medians[1] / medians[0],
+        medians[3] / medians[2],
+        medians[4] / medians[0]
     );
 }

@@ -260,7 +260,8 @@ fn bench() {
                 TemporalUnet::with_kernels(cfg, &params, ConvKernels::Im2col).expect("network");
             let (w, i) = chain_pair_s(&fast, &plain, batch, horizon, runs);
             println!(
-                "winograd: batch {batch} x {horizon}, T 256, network {label}: winograd median                  {w:.3} s, im2col {i:.3} s ({:.2}x)",
+                "winograd: batch {batch} x {horizon}, T 256, network {label}: winograd median \
+                 {w:.3} s, im2col {i:.3} s ({:.2}x)",
                 i / w
             );
         }

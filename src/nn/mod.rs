@@ -7,6 +7,12 @@
 //! The stock candle versions of these either have no backward pass or compute it wrongly on the CPU
 //! (candle-core 0.11's `conv1d` weight gradients), are slow, or overflow (Mish's gradient).
 //!
+//! A frozen network (sampling) convolves long signals with Winograd's minimal filtering algorithm
+//! instead ([`winograd`]: 2.5 times fewer multiply-adds for the U-Net's five-tap kernels), on a
+//! matrix-product kernel that streams its weights from contiguous panels ([`panel`]). Which
+//! convolutions use it is chosen per network ([`ConvKernels`]); training always uses im2col,
+//! whose backward pass is gradient-checked.
+//!
 //! # Layout: channels last
 //!
 //! Activations are `(batch, length, channels)` tensors, the transpose of PyTorch's
@@ -21,7 +27,9 @@
 //! threads: work is split over batch items or output tiles, and partial sums per batch item are
 //! combined serially. The matrix products go through the `gemm` crate, whose threads split the
 //! output into tiles and never the inner dimension. Results are therefore bit-identical for any
-//! `RAYON_NUM_THREADS`.
+//! `RAYON_NUM_THREADS`. A Winograd convolution runs its independent per-point products on the
+//! pool's threads, each product whole on one thread, so it too gives the same bits for any thread
+//! count; its bits differ from im2col's in rounding only.
 //!
 //! All kernels are `f32` on the CPU device; other dtypes or devices are rejected with an error.
 
