@@ -8,6 +8,8 @@
 //! of timed plans per entry (default 3), taken round robin over the five planners after one
 //! warm-up round.
 
+// `common::time` serves the other benches; this one times its planners round robin.
+#[allow(dead_code)]
 mod common;
 
 use std::path::Path;

@@ -785,6 +785,10 @@ fn eval_flags_infeasible_episodes() {
     let rows = v["results"][0]["rows"].as_array().unwrap();
     assert_eq!(rows[13]["outcome"], "no_route");
     assert_eq!(v["results"][0]["summary"]["method"], "g2sd-extended");
+    assert!(
+        v.get("conv_kernels").is_none(),
+        "no G2SD_CONV override, none recorded"
+    );
     let text = std::fs::read_to_string(&md).unwrap();
     assert!(text.contains("Infeasible episodes"), "{text}");
     assert!(text.contains("13: no_route"), "{text}");
@@ -817,4 +821,32 @@ fn unknown_convolution_kernels_are_named() {
         err.contains("G2SD_CONV=fft") && err.contains("winograd-all") && err.contains("im2col"),
         "{err}"
     );
+}
+
+/// An evaluation run under a `G2SD_CONV` override records it in its results file.
+#[test]
+fn convolution_kernel_override_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = temp_path(&dir, "eval.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .env("G2SD_CONV", "im2col")
+        .args([
+            "eval",
+            "--methods",
+            "g2sd",
+            "--episodes",
+            "1",
+            "--json",
+            &json,
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["conv_kernels"], "im2col");
 }

@@ -606,6 +606,10 @@ struct EvalOut {
     g2sd_variant: Option<G2sdVariantRecord>,
     #[serde(skip_serializing_if = "Option::is_none")]
     refinement: Option<KinematicRefinement>,
+    /// The `G2SD_CONV` override of the denoisers' convolution kernels, when one was set; without
+    /// it, frozen networks use Winograd from 64 outputs per item (HD: at every length).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    conv_kernels: Option<&'static str>,
     code_version: String,
     episodes: Vec<Episode>,
     /// Which episodes can be solved at all ([`g2sd::eval::FreeSpace`]).
@@ -959,6 +963,9 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             low_noise_expert: a.models.low_noise_record(),
             g2sd_variant: a.models.g2sd_variant_record(),
             refinement: a.models.refinement(),
+            conv_kernels: std::env::var_os(g2sd::nn::CONV_KERNELS_ENV)
+                .and_then(|_| g2sd::nn::ConvKernels::from_env(Default::default()).ok())
+                .map(g2sd::nn::ConvKernels::name),
             code_version: g2sd::io::code_version(),
             episodes,
             feasibility,
