@@ -12,7 +12,7 @@
 //!
 //! The kernel computes a `6 × 16` block of the product with twelve 8-lane accumulators. Every
 //! output is one fused multiply-add chain over the inner index in increasing order, starting from
-//! zero, whatever the shapes: the result equals [`reference`]'s bit for bit (tested), and does not
+//! zero, whatever the shapes: the result equals [`reference()`]'s bit for bit (tested), and does not
 //! depend on threads.
 
 /// Columns per panel: two 8-lane vectors.
@@ -58,7 +58,7 @@ impl Panels {
     }
 
     /// Whether this CPU runs the panel kernel (x86-64 with AVX2 and FMA). Elsewhere
-    /// [`Panels::matmul`] runs [`reference`], which gives the same bits, slowly.
+    /// [`Panels::matmul`] runs [`reference()`], which gives the same bits, slowly.
     pub fn kernel_available() -> bool {
         #[cfg(target_arch = "x86_64")]
         {

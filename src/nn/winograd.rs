@@ -58,9 +58,10 @@ pub const WINOGRAD_TILE: usize = 4;
 pub const WINOGRAD_MAX_KERNEL: usize = 5;
 
 /// A frozen network uses Winograd for a convolution with at least this many outputs per batch
-/// item. At the U-Net's widths the transforms and the `α` small products pay from about this
-/// length (measured in `benches/unet.rs`, part `winograd`); below it, as in G2SD's 32-step
-/// bridges, im2col's single product is as fast and its bits are kept.
+/// item ([`super::ConvKernels::Winograd`]). It keeps G2SD's 32-step bridges, and so every stored
+/// G2SD result, on im2col's bits. At batch 1 on the paper's network (`benches/unet.rs`, part
+/// `winograd`) whole chains gain nothing at a horizon of 64, where only the first, narrowest level
+/// reaches it (0.89–1.07×), 1.06–1.16× at 128 and 1.8–2.2× at 384.
 pub const WINOGRAD_MIN_LEN: usize = 64;
 
 /// The finite interpolation points, in the order they are used; infinity is always the last.

@@ -374,7 +374,7 @@ fn push_clear(p: &mut [f64; 2], maze: &Layout, scene: &Scene, clearance: f64, fl
 /// maze where the maze and the unsafe sets allow: [`CLEAR_ROUNDS`] rounds of pushing each
 /// interior point that is too close out along its nearest box's normal and then smoothing at
 /// [`CLEAR_SMOOTHING`], stopping early when no point moved, and a last push. Safety comes first
-/// ([`push_clear`]): a point's safety margin never ends below the smaller of its margin in
+/// (`push_clear`): a point's safety margin never ends below the smaller of its margin in
 /// `path` and `clearance` minus the ball's radius (the same room beyond the ball as from a wall),
 /// and a point inside an unsafe set is lifted to its edge. The two ends stay where they are,
 /// even when they lie closer than `clearance` (the query's start and goal need only clear the
