@@ -1,6 +1,8 @@
 //! The diffusion module: schedule values, posterior identities, inpainting, the sampler's
 //! determinism across thread counts, hooks, Adam, the weight average, and a tiny U-Net that learns.
 
+mod common;
+
 use candle_core::{Device, Tensor, Var};
 use candle_nn::Optimizer;
 use g2sd::diffusion::{
@@ -228,15 +230,6 @@ fn frozen_net(cfg: &UnetConfig, seed: u64) -> g2sd::nn::TemporalUnet {
     g2sd::nn::TemporalUnet::new(cfg, &store.detached()).unwrap()
 }
 
-/// Runs `f` inside a rayon pool of `threads` threads.
-fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap()
-        .install(f)
-}
-
 fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
@@ -247,7 +240,7 @@ fn samples_are_bit_identical_across_thread_counts_and_keep_conditions() {
     let c = conditions(8, 16);
     let sampler = Sampler::new(Schedule::cosine(12).unwrap());
     let run = |threads: usize| {
-        on_threads(threads, || {
+        common::on_threads(threads, || {
             let mut rng = ChaCha8Rng::seed_from_u64(42);
             let x = sampler.sample(&net, &c, &mut rng, None).unwrap();
             assert!(
@@ -280,7 +273,7 @@ fn sharded_sampling_depends_on_the_shard_count_not_the_thread_count() {
     let c = conditions(8, 16);
     let sampler = Sampler::new(Schedule::cosine(12).unwrap());
     let run = |threads: usize, shards: usize| {
-        on_threads(threads, || {
+        common::on_threads(threads, || {
             let mut rng = ChaCha8Rng::seed_from_u64(42);
             let sharded = Sharded::new(&net, shards);
             flat(&sampler.sample(&sharded, &c, &mut rng, None).unwrap())

@@ -37,7 +37,13 @@ fn certified(cert: &str) -> serde_json::Value {
 
 /// Runs the binary with `args`.
 fn g2sd(args: &[&str]) -> std::process::Output {
+    g2sd_with(&[], args)
+}
+
+/// Runs the binary with `args` and the environment variables `vars` set.
+fn g2sd_with(vars: &[(&str, &str)], args: &[&str]) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .envs(vars.iter().copied())
         .args(args)
         .output()
         .expect("the g2sd binary runs")
@@ -799,9 +805,10 @@ fn eval_flags_infeasible_episodes() {
 /// the valid values.
 #[test]
 fn unknown_convolution_kernels_are_named() {
-    let out = Command::new(env!("CARGO_BIN_EXE_g2sd"))
-        .env("G2SD_CONV", "fft")
-        .args([
+    let diffusion = model("diffusion.safetensors");
+    let out = g2sd_with(
+        &[("G2SD_CONV", "fft")],
+        &[
             "plan",
             "--method",
             "diffuser",
@@ -810,11 +817,10 @@ fn unknown_convolution_kernels_are_named() {
             "--goal",
             "7,9",
             "--model",
-            model("diffusion.safetensors").to_str().unwrap(),
+            diffusion.to_str().unwrap(),
             "--json",
-        ])
-        .output()
-        .unwrap();
+        ],
+    );
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && out.stdout.is_empty());
     assert!(
@@ -828,9 +834,9 @@ fn unknown_convolution_kernels_are_named() {
 fn convolution_kernel_override_is_recorded() {
     let dir = tempfile::tempdir().unwrap();
     let json = temp_path(&dir, "eval.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_g2sd"))
-        .env("G2SD_CONV", "im2col")
-        .args([
+    let out = g2sd_with(
+        &[("G2SD_CONV", "im2col")],
+        &[
             "eval",
             "--methods",
             "g2sd",
@@ -838,9 +844,8 @@ fn convolution_kernel_override_is_recorded() {
             "1",
             "--json",
             &json,
-        ])
-        .output()
-        .unwrap();
+        ],
+    );
     assert!(
         out.status.success(),
         "{}",

@@ -342,14 +342,6 @@ fn signal(batch: usize, horizon: usize, seed: u64) -> Tensor {
     Tensor::from_vec(data, (batch, horizon, 6), &Device::Cpu).unwrap()
 }
 
-fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap()
-        .install(f)
-}
-
 /// A frozen network built with Winograd (the default) uses it from `WINOGRAD_MIN_LEN` outputs per
 /// item and gives the im2col network's output up to rounding: at horizon 128 (both levels use
 /// Winograd) the outputs differ, by at most `3e−5` of the output scale, about 500 `f32`
@@ -386,26 +378,18 @@ fn winograd_network_is_the_im2col_network() {
     assert_eq!(all.kernels(), ConvKernels::WinogradAll);
     let a = forward_bits(&all, &short, &t);
     let b = forward_bits(&plain, &short, &t);
-    let scale = b.iter().fold(0f32, |s, v| s.max(v.abs()));
-    let diff = a
-        .iter()
-        .zip(&b)
-        .fold(0f32, |s, (x, y)| s.max((x - y).abs()));
+    let gap = relative_gap(&a, &b);
     assert!(
-        a != b && diff <= 3e-5 * scale,
-        "winograd-all at 32: {diff} of {scale}"
+        a != b && gap <= NETWORK_TOLERANCE,
+        "winograd-all at 32: {gap}"
     );
 
     let long = signal(2, 128, 6);
     let a = forward_bits(&fast, &long, &t);
     let b = forward_bits(&plain, &long, &t);
-    let scale = b.iter().fold(0f32, |s, v| s.max(v.abs()));
-    let diff = a
-        .iter()
-        .zip(&b)
-        .fold(0f32, |s, (x, y)| s.max((x - y).abs()));
     assert!(a != b, "Winograd was not used at horizon 128");
-    assert!(diff <= 3e-5 * scale, "max difference {diff}, scale {scale}");
+    let gap = relative_gap(&a, &b);
+    assert!(gap <= NETWORK_TOLERANCE, "relative difference {gap}");
 
     let mut moved = params.clone();
     let name = "downs.0.0.blocks.0.block.0.weight";
@@ -416,15 +400,20 @@ fn winograd_network_is_the_im2col_network() {
         .unwrap();
     moved.insert(name.into(), (w + bump).unwrap());
     let control = TemporalUnet::with_kernels(&cfg, &moved, ConvKernels::Im2col).unwrap();
-    let c = forward_bits(&control, &long, &t);
-    let diff = c
-        .iter()
-        .zip(&b)
-        .fold(0f32, |s, (x, y)| s.max((x - y).abs()));
+    let gap = relative_gap(&forward_bits(&control, &long, &t), &b);
     assert!(
-        diff > 3e-5 * scale,
-        "control: perturbed weights within tolerance ({diff})"
+        gap > NETWORK_TOLERANCE,
+        "control: perturbed weights within tolerance ({gap})"
     );
+}
+
+/// See [`winograd_network_is_the_im2col_network`].
+const NETWORK_TOLERANCE: f32 = 3e-5;
+
+/// The largest difference between two outputs, relative to the largest magnitude in `b`.
+fn relative_gap(a: &[f32], b: &[f32]) -> f32 {
+    let scale = b.iter().fold(0f32, |s, v| s.max(v.abs()));
+    a.iter().zip(b).fold(0f32, |s, (x, y)| s.max((x - y).abs())) / scale
 }
 
 /// The same bits on one thread and on two, at a horizon where Winograd runs, for one item and a
@@ -435,10 +424,10 @@ fn winograd_network_bits_do_not_depend_on_threads_or_batch() {
     let net = TemporalUnet::new(&cfg, &store.detached()).unwrap();
     let x = signal(3, 128, 8);
     let t = [200, 100, 0];
-    let one = in_pool(1, || forward_bits(&net, &x, &t));
-    let two = in_pool(2, || forward_bits(&net, &x, &t));
+    let one = common::on_threads(1, || forward_bits(&net, &x, &t));
+    let two = common::on_threads(2, || forward_bits(&net, &x, &t));
     assert_eq!(one, two);
     let first = x.narrow(0, 0, 1).unwrap();
-    let alone = in_pool(2, || forward_bits(&net, &first, &t[..1]));
+    let alone = common::on_threads(2, || forward_bits(&net, &first, &t[..1]));
     assert_eq!(alone, one[..alone.len()].to_vec());
 }

@@ -963,9 +963,7 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             low_noise_expert: a.models.low_noise_record(),
             g2sd_variant: a.models.g2sd_variant_record(),
             refinement: a.models.refinement(),
-            conv_kernels: std::env::var_os(g2sd::nn::CONV_KERNELS_ENV)
-                .and_then(|_| g2sd::nn::ConvKernels::from_env(Default::default()).ok())
-                .map(g2sd::nn::ConvKernels::name),
+            conv_kernels: g2sd::nn::ConvKernels::env_override()?.map(g2sd::nn::ConvKernels::name),
             code_version: g2sd::io::code_version(),
             episodes,
             feasibility,

@@ -227,36 +227,6 @@ pub(crate) fn matmul(
     lhs: MatRef<'_>,
     rhs: MatRef<'_>,
 ) -> Result<()> {
-    let threads = rayon::current_num_threads();
-    let split = threads > 1 && !in_serial_scope() && m * n * k >= PARALLEL_MIN_GEMM;
-    product(m, n, k, dst, accumulate, lhs, rhs, split)
-}
-
-/// [`matmul`] on the calling thread, whatever its size: for callers that run several products at
-/// once on the pool's threads themselves.
-pub(crate) fn matmul_serial(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    accumulate: bool,
-    lhs: MatRef<'_>,
-    rhs: MatRef<'_>,
-) -> Result<()> {
-    product(m, n, k, dst, accumulate, lhs, rhs, false)
-}
-
-#[allow(clippy::too_many_arguments)]
-fn product(
-    m: usize,
-    n: usize,
-    k: usize,
-    dst: &mut [f32],
-    accumulate: bool,
-    lhs: MatRef<'_>,
-    rhs: MatRef<'_>,
-    split: bool,
-) -> Result<()> {
     if dst.len() != m * n || !lhs.fits(m, k) || !rhs.fits(k, n) {
         bail!("internal matmul shape error: m={m} n={n} k={k}");
     }
@@ -269,8 +239,9 @@ fn product(
         }
         return Ok(());
     }
-    let parallelism = if split {
-        gemm::Parallelism::Rayon(rayon::current_num_threads())
+    let threads = rayon::current_num_threads();
+    let parallelism = if threads > 1 && !in_serial_scope() && m * n * k >= PARALLEL_MIN_GEMM {
+        gemm::Parallelism::Rayon(threads)
     } else {
         gemm::Parallelism::None
     };

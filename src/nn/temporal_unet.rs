@@ -96,15 +96,23 @@ impl ConvKernels {
     /// # Errors
     /// [`NnError::Config`] for an unknown value, naming the variable and the valid values.
     pub fn from_env(default: ConvKernels) -> Result<Self, NnError> {
-        match std::env::var(CONV_KERNELS_ENV) {
-            Err(_) => Ok(default),
-            Ok(v) => Self::from_name(v.trim()).map_err(|_| {
-                NnError::Config(format!(
-                    "{CONV_KERNELS_ENV}={v}: {}",
-                    Self::unknown(v.trim())
-                ))
-            }),
-        }
+        Ok(Self::env_override()?.unwrap_or(default))
+    }
+
+    /// The choice in [`CONV_KERNELS_ENV`], `None` when it is unset.
+    ///
+    /// # Errors
+    /// As [`ConvKernels::from_env`].
+    pub fn env_override() -> Result<Option<Self>, NnError> {
+        let Ok(v) = std::env::var(CONV_KERNELS_ENV) else {
+            return Ok(None);
+        };
+        Self::from_name(v.trim()).map(Some).map_err(|_| {
+            NnError::Config(format!(
+                "{CONV_KERNELS_ENV}={v}: {}",
+                Self::unknown(v.trim())
+            ))
+        })
     }
 }
 
@@ -378,8 +386,8 @@ impl Specs {
 struct Lookup<'a> {
     params: &'a HashMap<String, Tensor>,
     pack: bool,
-    /// [`ConvKernels::winograd_min_len`] of the chosen kernels.
-    winograd: Option<usize>,
+    /// The kernels of the frozen convolutions: im2col unless `pack`.
+    kernels: ConvKernels,
 }
 
 impl Lookup<'_> {
@@ -428,11 +436,10 @@ struct Conv {
     /// the packed layout of [`pack_conv1d_weight`], used whenever the input records none either.
     /// Same outputs, bit for bit; faster at the small batches of sampling.
     packed: Option<Tensor>,
-    /// For a frozen network with [`ConvKernels::Winograd`], the Winograd-transformed weight of a
-    /// stride-1 convolution with 2 to [`WINOGRAD_MAX_KERNEL`] taps, used for untracked inputs
-    /// with at least `winograd_min` outputs per item.
-    winograd: Option<WinogradConv1d>,
-    winograd_min: usize,
+    /// For a frozen network with Winograd kernels, the Winograd-transformed weight of a stride-1
+    /// convolution with 2 to [`WINOGRAD_MAX_KERNEL`] taps, and the fewest outputs per item
+    /// ([`ConvKernels::winograd_min_len`]) from which untracked inputs use it.
+    winograd: Option<(WinogradConv1d, usize)>,
 }
 
 impl Conv {
@@ -444,15 +451,11 @@ impl Conv {
             None
         };
         let taps = w.dim(2)?;
-        let winograd_min = p.winograd.unwrap_or(usize::MAX);
-        let winograd = if p.pack
-            && p.winograd.is_some()
-            && stride == 1
-            && (2..=WINOGRAD_MAX_KERNEL).contains(&taps)
-        {
-            Some(WinogradConv1d::new(&w, &b, padding)?)
-        } else {
-            None
+        let winograd = match p.kernels.winograd_min_len() {
+            Some(min_len) if stride == 1 && (2..=WINOGRAD_MAX_KERNEL).contains(&taps) => {
+                Some((WinogradConv1d::new(&w, &b, padding)?, min_len))
+            }
+            _ => None,
         };
         Ok(Self {
             w,
@@ -462,7 +465,6 @@ impl Conv {
             transposed: false,
             packed,
             winograd,
-            winograd_min,
         })
     }
 
@@ -483,7 +485,6 @@ impl Conv {
             transposed: true,
             packed: None,
             winograd: None,
-            winograd_min: usize::MAX,
         })
     }
 
@@ -491,11 +492,9 @@ impl Conv {
         if self.transposed {
             return conv_transpose1d(x, &self.w, &self.b, self.stride, self.padding);
         }
-        if let Some(wg) = &self.winograd
+        if let Some((wg, min_len)) = &self.winograd
             && !x.track_op()
-            && wg
-                .len_out(x.dim(1)?)
-                .is_some_and(|l| l >= self.winograd_min)
+            && wg.len_out(x.dim(1)?).is_some_and(|l| l >= *min_len)
         {
             return wg.forward(x);
         }
@@ -585,6 +584,7 @@ struct Level {
 /// Diffuser's temporal U-Net; see the module docs.
 pub struct TemporalUnet {
     config: UnetConfig,
+    kernels: ConvKernels,
     time1: Linear,
     time2: Linear,
     downs: Vec<Level>,
@@ -658,11 +658,14 @@ impl TemporalUnet {
                 }
             }
         }
-        // Packing is decided once for the whole network: only when no parameter is tracked.
+        // Packing, and with it the kernels, is decided once for the whole network: only when no
+        // parameter is tracked.
+        let pack = pack && params.values().all(|t| !t.track_op());
+        let kernels = if pack { kernels } else { ConvKernels::Im2col };
         let p = Lookup {
             params,
-            pack: pack && params.values().all(|t| !t.track_op()),
-            winograd: kernels.winograd_min_len(),
+            pack,
+            kernels,
         };
         let widths = config.widths();
         let levels = widths.len() - 1;
@@ -700,6 +703,7 @@ impl TemporalUnet {
         }
         Ok(Self {
             config: config.clone(),
+            kernels,
             time1: Linear::new(&p, "time_mlp.1")?,
             time2: Linear::new(&p, "time_mlp.3")?,
             downs,
@@ -722,16 +726,10 @@ impl TemporalUnet {
         self.head.packed.is_some()
     }
 
-    /// The kernels of this network's stride-1 convolutions: [`ConvKernels::Winograd`] when
-    /// they keep Winograd-transformed weights (a frozen network built with them), im2col
-    /// otherwise. Decided for all of them at once, so the head block stands for every one.
+    /// The kernels of this network's stride-1 convolutions: those it was built with for a
+    /// frozen network, [`ConvKernels::Im2col`] for a trainable one or one built unpacked.
     pub fn kernels(&self) -> ConvKernels {
-        let conv = &self.head_block.conv;
-        match (&conv.winograd, conv.winograd_min) {
-            (Some(_), 1) => ConvKernels::WinogradAll,
-            (Some(_), _) => ConvKernels::Winograd,
-            (None, _) => ConvKernels::Im2col,
-        }
+        self.kernels
     }
 
     /// Sinusoidal embedding of the integer steps `t`: `(batch, dim)`, sines then cosines, with

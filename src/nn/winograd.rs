@@ -47,7 +47,7 @@ use candle_core::Tensor;
 use rayon::prelude::*;
 
 use super::NnError;
-use super::cpu::{MatRef, matmul_serial, min_len, tensor_from, widest, with_slice};
+use super::cpu::{MatRef, matmul, min_len, serial_kernels, tensor_from, widest, with_slice};
 use super::panel::Panels;
 
 /// Outputs per tile, `m`.
@@ -225,11 +225,7 @@ pub struct WinogradConv1d {
     /// `Aᵀ` and `Bᵀ` rounded to `f32`, row-major.
     at: Vec<f32>,
     bt: Vec<f32>,
-    /// `U`, `α` row-major `(in, out)` matrices one after the other.
-    u: Vec<f32>,
-    /// The same matrices as [`Panels`], where the panel kernel runs and `out` is a multiple of
-    /// its panel width; then `u` is left empty.
-    panels: Option<Vec<Panels>>,
+    u: Weights,
     bias: Vec<f32>,
     cin: usize,
     cout: usize,
@@ -244,41 +240,24 @@ impl WinogradConv1d {
     /// [`NnError::Shape`] for a misshapen weight or bias or a kernel longer than
     /// [`WINOGRAD_MAX_KERNEL`]; [`NnError::Candle`] for a non-`f32` tensor.
     pub fn new(weight: &Tensor, bias: &Tensor, padding: usize) -> Result<Self, NnError> {
-        Self::with_transform(weight, bias, padding, WINOGRAD_TILE)
-    }
-
-    /// [`WinogradConv1d::new`] with tiles of `m` outputs (`m + k − 1 ≤ 8`).
-    ///
-    /// # Errors
-    /// As [`WinogradConv1d::new`], and [`NnError::Config`] for too many points.
-    pub fn with_transform(
-        weight: &Tensor,
-        bias: &Tensor,
-        padding: usize,
-        m: usize,
-    ) -> Result<Self, NnError> {
-        let fail = |problem: String| NnError::Shape {
-            op: "winograd conv1d",
-            problem,
-        };
         let (cout, cin, k) = weight.dims3().map_err(|_| {
-            fail(format!(
+            shape_error(format!(
                 "weight must be (out, in, k), got {:?}",
                 weight.dims()
             ))
         })?;
         if bias.dims() != [cout] {
-            return Err(fail(format!(
+            return Err(shape_error(format!(
                 "bias must be ({cout}), got {:?}",
                 bias.dims()
             )));
         }
         if k == 0 || k > WINOGRAD_MAX_KERNEL {
-            return Err(fail(format!(
+            return Err(shape_error(format!(
                 "kernel of {k} taps: Winograd here takes 1 to {WINOGRAD_MAX_KERNEL}"
             )));
         }
-        let transform = ToomCook::new(m, k)?;
+        let transform = ToomCook::new(WINOGRAD_TILE, k)?;
         let alpha = transform.alpha();
         let w: Vec<f32> = weight.flatten_all()?.to_vec1()?;
         let mut u = vec![0f32; alpha * cin * cout];
@@ -292,18 +271,18 @@ impl WinogradConv1d {
                 }
             }
         }
-        let panels = if Panels::kernel_available() {
-            u.chunks(cin * cout)
-                .map(|ux| Panels::pack(ux, cin, cout))
-                .collect::<Option<Vec<_>>>()
-        } else {
-            None
+        let panels = Panels::kernel_available()
+            .then(|| {
+                u.chunks(cin * cout)
+                    .map(|ux| Panels::pack(ux, cin, cout))
+                    .collect::<Option<Vec<_>>>()
+            })
+            .flatten();
+        let u = match panels {
+            Some(p) => Weights::Panels(p),
+            None => Weights::RowMajor(u),
         };
-        if panels.is_some() {
-            u = Vec::new();
-        }
         Ok(Self {
-            panels,
             at: transform.at().iter().map(|&v| v as f32).collect(),
             bt: transform.bt().iter().map(|&v| v as f32).collect(),
             transform,
@@ -331,31 +310,27 @@ impl WinogradConv1d {
     /// [`NnError::Shape`] for another channel count, a signal shorter than the kernel or an input
     /// that records an autograd graph (this op has no backward pass).
     pub fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
-        let fail = |problem: String| NnError::Shape {
-            op: "winograd conv1d",
-            problem,
-        };
         let (batch, len, cin) = x.dims3().map_err(|_| {
-            fail(format!(
+            shape_error(format!(
                 "input must be (batch, length, channels), got {:?}",
                 x.dims()
             ))
         })?;
         if cin != self.cin {
-            return Err(fail(format!(
+            return Err(shape_error(format!(
                 "input has {cin} channels, the weight takes {}",
                 self.cin
             )));
         }
         let len_out = self.len_out(len).filter(|&l| l > 0).ok_or_else(|| {
-            fail(format!(
+            shape_error(format!(
                 "length {len} with padding {} cannot hold kernel {}",
                 self.padding,
                 self.transform.r()
             ))
         })?;
         if x.track_op() {
-            return Err(fail(
+            return Err(shape_error(
                 "the Winograd convolution is forward only: use conv1d for a tracked input".into(),
             ));
         }
@@ -387,51 +362,71 @@ impl WinogradConv1d {
                         &geometry,
                         &mut v,
                     );
-                    let done = if let Some(panels) = &self.panels {
-                        panels[xi].matmul(rows, &v, dst);
-                        Ok(())
-                    } else {
-                        let u = &self.u[xi * cin * cout..(xi + 1) * cin * cout];
-                        matmul_serial(
-                            rows,
-                            cout,
-                            cin,
-                            dst,
-                            false,
-                            MatRef::row_major(&v, cin),
-                            MatRef::row_major(u, cout),
-                        )
+                    let done = match &self.u {
+                        Weights::Panels(panels) => {
+                            panels[xi].matmul(rows, &v, dst);
+                            Ok(())
+                        }
+                        Weights::RowMajor(u) => {
+                            let u = &u[xi * cin * cout..(xi + 1) * cin * cout];
+                            // Each product whole on this thread: the points are the parallelism.
+                            serial_kernels(|| {
+                                matmul(
+                                    rows,
+                                    cout,
+                                    cin,
+                                    dst,
+                                    false,
+                                    MatRef::row_major(&v, cin),
+                                    MatRef::row_major(u, cout),
+                                )
+                            })
+                        }
                     };
                     INPUTS.with(|slot| slot.set(v));
                     done
                 });
-            if let Err(e) = products {
-                PRODUCTS.with(|slot| slot.set(prods));
-                return Err(e);
-            }
-            let mut y = vec![0f32; batch * len_out * cout];
-            let tile = m * cout;
-            let pieces = min_len(rows, alpha * rows * tile);
-            for (b, item) in y.chunks_mut(len_out * cout).enumerate() {
-                item.par_chunks_mut(tile)
-                    .with_min_len(pieces)
-                    .enumerate()
-                    .for_each(|(j, out)| {
-                        output_tile(
-                            out,
-                            &prods,
-                            &self.at,
-                            &self.bias,
-                            alpha,
-                            b * tiles + j,
-                            rows,
-                        );
-                    });
-            }
+            let y = products.map(|()| {
+                let mut y = vec![0f32; batch * len_out * cout];
+                let tile = m * cout;
+                let pieces = min_len(rows, alpha * rows * tile);
+                for (b, item) in y.chunks_mut(len_out * cout).enumerate() {
+                    item.par_chunks_mut(tile)
+                        .with_min_len(pieces)
+                        .enumerate()
+                        .for_each(|(j, out)| {
+                            output_tile(
+                                out,
+                                &prods,
+                                &self.at,
+                                &self.bias,
+                                alpha,
+                                b * tiles + j,
+                                rows,
+                            );
+                        });
+                }
+                y
+            });
             PRODUCTS.with(|slot| slot.set(prods));
-            Ok(y)
+            y
         })?;
         Ok(tensor_from(y, x, &[batch, len_out, cout])?)
+    }
+}
+
+/// The transformed weights `U`: `α` row-major `(in, out)` matrices, as [`Panels`] where the panel
+/// kernel runs and `out` is a multiple of its panel width, one after the other otherwise.
+#[derive(Clone, Debug)]
+enum Weights {
+    Panels(Vec<Panels>),
+    RowMajor(Vec<f32>),
+}
+
+fn shape_error(problem: String) -> NnError {
+    NnError::Shape {
+        op: "winograd conv1d",
+        problem,
     }
 }
 
@@ -444,8 +439,8 @@ thread_local! {
 
 /// A thread's scratch buffer of `len` entries, taken out of `slot` (and to be put back). Its
 /// contents are stale: every user overwrites all of it before reading. Reusing the buffers saves
-/// an allocation, and the zeroing or page faults that come with it, per product: at batch 1 they
-/// were about a twentieth of a sampling step.
+/// an allocation, with the zeroing or page faults that come with it, per product and per
+/// convolution.
 fn take_scratch(slot: &'static std::thread::LocalKey<Cell<Vec<f32>>>, len: usize) -> Vec<f32> {
     let mut buf = slot.with(Cell::take);
     buf.resize(len, 0.0);

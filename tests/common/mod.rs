@@ -1,5 +1,8 @@
 //! Pieces shared by the integration tests.
 
+// Each test file compiles this module and uses only some of its helpers.
+#![allow(dead_code)]
+
 use proptest::test_runner::{Config, RngSeed};
 
 /// The seed of every property test's case generator, so that a run of the suite is the same
@@ -16,4 +19,13 @@ pub fn property_config(cases: u32) -> Config {
         config.rng_seed = RngSeed::Fixed(CASE_SEED);
     }
     config
+}
+
+/// Runs `f` inside a rayon pool of `threads` threads.
+pub fn on_threads<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(f)
 }
