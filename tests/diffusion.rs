@@ -553,3 +553,81 @@ fn training_is_bit_identical_across_thread_counts() {
     assert_eq!(a1.to_bits(), a2.to_bits());
     assert_eq!(w1, w2);
 }
+
+/// A denoiser that knows the clean sample and returns the velocity `v = √ᾱ·ε − √(1 − ᾱ)·x₀` of
+/// the input it is given.
+struct VelocityOracle {
+    x0: Tensor,
+    schedule: Schedule,
+}
+
+impl Denoiser for VelocityOracle {
+    fn predict(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, DiffusionError> {
+        let coef = |c: &[f32]| {
+            Tensor::from_vec(
+                t.iter().map(|&i| c[i]).collect::<Vec<f32>>(),
+                (t.len(), 1, 1),
+                &Device::Cpu,
+            )
+        };
+        let a = coef(self.schedule.sqrt_alphas_cumprod())?;
+        let b = coef(self.schedule.sqrt_one_minus_alphas_cumprod())?;
+        // ε = (x − √ᾱ·x₀)/√(1 − ᾱ); v = √ᾱ·ε − √(1 − ᾱ)·x₀ = (√ᾱ·x − x₀)/√(1 − ᾱ).
+        let v = (x.broadcast_mul(&a)? - &self.x0)?.broadcast_div(&b)?;
+        Ok(v)
+    }
+}
+
+#[test]
+fn velocity_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_the_truth() {
+    let s = Schedule::cosine(64).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let data: Vec<f32> = (0..24).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let noise: Vec<f32> = (0..24).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let x0 = Tensor::from_vec(data.clone(), (2, 4, 3), &Device::Cpu).unwrap();
+    let eps = Tensor::from_vec(noise, (2, 4, 3), &Device::Cpu).unwrap();
+    let sampler = Sampler {
+        schedule: s.clone(),
+        prediction: Prediction::Velocity,
+        clip_denoised: false,
+    };
+    for t in [0, 10, 40, 63] {
+        let a = f64::from(s.sqrt_alphas_cumprod()[t]);
+        let b = f64::from(s.sqrt_one_minus_alphas_cumprod()[t]);
+        let x_t = (x0.affine(a, 0.0).unwrap() + eps.affine(b, 0.0).unwrap()).unwrap();
+        let v = (eps.affine(a, 0.0).unwrap() - x0.affine(b, 0.0).unwrap()).unwrap();
+        let rec = flat(&sampler.x0_hat(&x_t, &v, t).unwrap());
+        // x̂₀ = √ᾱ·x_t − √(1 − ᾱ)·v = (ᾱ + (1 − ᾱ))·x₀ exactly; the coefficients are O(1) and
+        // each product and sum rounds once, on values of size ≤ 3.
+        for (r, d) in rec.iter().zip(&data) {
+            assert!(
+                f64::from(r - d).abs() <= 16.0 * U * 3.0,
+                "t = {t}: {r} vs {d}"
+            );
+        }
+        // Control: read as an x̂₀ prediction, the same output is not the sample.
+        let wrong = flat(&Prediction::Sample.x0(&s, &x_t, &v, t).unwrap());
+        assert!(wrong.iter().zip(&data).any(|(r, d)| (r - d).abs() > 0.1));
+    }
+    // The training loss of the oracle is zero under v-prediction (up to rounding), and not
+    // under x̂₀-prediction, where the same outputs are wrong.
+    let c = conditions(2, 4);
+    let x0 = c.inpaint(&x0).unwrap();
+    let batch = g2sd::diffusion::Batch::new(x0.clone(), c);
+    let oracle = VelocityOracle {
+        x0,
+        schedule: s.clone(),
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let loss = |p: Prediction, rng: &mut ChaCha8Rng| {
+        g2sd::diffusion::diffusion_loss(&oracle, &s, p, &batch, rng)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    for _ in 0..8 {
+        let l = loss(Prediction::Velocity, &mut rng);
+        assert!(l < 1e-8, "v loss of the oracle {l}");
+        assert!(loss(Prediction::Sample, &mut rng) > 0.05);
+    }
+}

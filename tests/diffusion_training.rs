@@ -127,7 +127,7 @@ fn normaliser_round_trips_and_maps_limits_to_unit_interval() {
 
 #[test]
 fn preset_files_match_the_built_in_presets() {
-    for name in ["smoke", "default", "paper", "hd-high", "hd-low"] {
+    for name in g2sd::diffusion::presets::PRESET_NAMES {
         let path = format!(
             "{}/models/diffusion-{name}.toml",
             env!("CARGO_MANIFEST_DIR")
@@ -373,6 +373,7 @@ fn held_out(run: &TrainingRun<'_>) -> Vec<HorizonLoss> {
         m.preset.prediction(),
         data(),
         &m.normalizer,
+        m.preset.segmentation,
         m.unet().horizon_divisor(),
         &[8, 32],
         256,
@@ -500,4 +501,214 @@ fn training_gives_the_same_bits_on_any_thread_count() {
     // Control: a split batch draws its noise per part and sums its gradients in another order,
     // so it trains to other bits; the comparisons above are not between identical programs.
     assert_ne!(whole, split);
+}
+
+/// Path statistics of Diffuser's segmentation of the full default dataset, recomputed by
+/// `scripts/d4rl-paths.py` (the reference pipeline, step by step, in plain Python).
+#[derive(serde::Deserialize)]
+struct ReferencePaths {
+    dataset_hash: String,
+    rows: usize,
+    paths: usize,
+    min_length: usize,
+    max_length: usize,
+    mean_length: f64,
+    windows: std::collections::BTreeMap<String, usize>,
+}
+
+/// Path count, min, max and mean length of the paths behind a segmentation's stretches (a
+/// `d4rl-target` stretch is its path less one row).
+fn path_stats(stretches: &[std::ops::Range<usize>], extra: usize) -> (usize, usize, usize, f64) {
+    let lens: Vec<usize> = stretches.iter().map(|r| r.len() + extra).collect();
+    let mean = lens.iter().sum::<usize>() as f64 / lens.len() as f64;
+    (
+        lens.len(),
+        *lens.iter().min().unwrap(),
+        *lens.iter().max().unwrap(),
+        mean,
+    )
+}
+
+#[test]
+fn d4rl_target_segmentation_matches_the_reference_recomputation() {
+    use g2sd::diffusion::Segmentation;
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/data/maze2d/d4rl-paths.json"
+    ))
+    .unwrap();
+    let reference: ReferencePaths = serde_json::from_str(&text).unwrap();
+    // The full dataset that `g2sd dataset generate` writes by default (about a second).
+    let full = generate(&GeneratorConfig::default(), |_| {}).unwrap();
+    assert_eq!(full.meta.content_hash, reference.dataset_hash);
+    assert_eq!(full.len(), reference.rows);
+    let d4rl = Segmentation::D4rlTarget.stretches(&full);
+    let (paths, min, max, mean) = path_stats(&d4rl, 1);
+    assert_eq!(
+        (paths, min, max),
+        (reference.paths, reference.min_length, reference.max_length)
+    );
+    assert!(
+        (mean - reference.mean_length).abs() <= 1e-9 * mean,
+        "{mean}"
+    );
+    let all = WindowSampler::segmented(&full, Split::All, 1, Segmentation::D4rlTarget).unwrap();
+    for (h, &n) in &reference.windows {
+        assert_eq!(all.count(h.parse().unwrap()), n, "windows of {h} steps");
+    }
+    // Every stretch ends two rows before the ball leaves the target: at the target at its end
+    // row + 1, away from it one row later.
+    for r in &d4rl {
+        let at = |i: usize| {
+            let o = full.observation(i);
+            (f64::from(o[0]) - 7.0).hypot(f64::from(o[1]) - 9.0) < 0.5
+        };
+        assert!(at(r.end + 1) && !at(r.end + 2), "{r:?}");
+    }
+    // Control: the goal stretches cut the same data at every goal switch, into many more and
+    // much shorter paths, with far fewer long windows.
+    let goal = Segmentation::GoalStretch.stretches(&full);
+    let (goal_paths, _, goal_max, goal_mean) = path_stats(&goal, 0);
+    assert!(goal_paths > 10 * paths && goal_mean * 10.0 < mean && goal_max < max);
+    let goal_all = WindowSampler::new(&full, Split::All, 1).unwrap();
+    assert!(goal_all.count(384) * 10 < all.count(384));
+}
+
+#[test]
+fn d4rl_target_windows_lie_inside_one_path_and_the_split_is_by_path() {
+    use g2sd::diffusion::Segmentation;
+    use g2sd::diffusion::windows::split_segmented;
+    let d = data();
+    let (train, held) = split_segmented(d, Segmentation::D4rlTarget);
+    assert!(
+        !held.is_empty() && train.len() >= 5,
+        "{} paths",
+        train.len()
+    );
+    assert!(train.last().unwrap().end <= held[0].start);
+    let sampler = WindowSampler::segmented(d, Split::Train, 4, Segmentation::D4rlTarget).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    for &s in &sampler.starts(384, 2000, &mut rng).unwrap() {
+        let r = train
+            .iter()
+            .find(|r| r.contains(&s))
+            .expect("inside a path");
+        assert!(s + 384 <= r.end);
+    }
+    // A run with the segmentation trains on it and records it in its preset (and so in the
+    // checkpoint and its hash).
+    let preset = DiffusionPreset {
+        segmentation: Segmentation::D4rlTarget,
+        ..smoke(2)
+    };
+    let mut run = TrainingRun::new(d, preset).unwrap();
+    run.step().unwrap();
+    let m = run.model().unwrap();
+    assert_eq!(m.preset.segmentation, Segmentation::D4rlTarget);
+    let plain = TrainingRun::new(d, smoke(2)).unwrap().model().unwrap();
+    assert!(m.preset.to_toml().contains("d4rl-target"));
+    assert!(!plain.preset.to_toml().contains("segmentation"));
+}
+
+#[test]
+fn warm_start_copies_the_weights_converts_the_head_and_resumes_bit_for_bit() {
+    let d = data();
+    let dir = tempfile::tempdir().unwrap();
+    let mut source_run = TrainingRun::new(d, smoke(20)).unwrap();
+    for _ in 0..20 {
+        source_run.step().unwrap();
+    }
+    let source = source_run.model().unwrap();
+    let velocity = DiffusionPreset {
+        predict_velocity: true,
+        ..smoke(40)
+    };
+    let warm = TrainingRun::warm_start(d, velocity.clone(), &source).unwrap();
+    assert_eq!(warm.steps(), 0);
+    assert_eq!(
+        warm.preset().init_from.as_deref(),
+        Some(source.content_hash().unwrap().as_str())
+    );
+    // Same weights but the output convolution, which is negated (x̂₀ → v at high noise); the
+    // weight average starts from the same values.
+    let names = source.params.names();
+    let copied = warm.trainer().params();
+    let averaged = warm.model().unwrap();
+    for (k, name) in names.iter().enumerate() {
+        let a = flat(source.params.vars()[k].as_tensor());
+        let b = flat(copied.vars()[k].as_tensor());
+        let c = flat(averaged.params.vars()[k].as_tensor());
+        let expect: Vec<f32> = if name.starts_with("final_conv.1.") {
+            a.iter().map(|x| -x).collect()
+        } else {
+            a.clone()
+        };
+        assert_eq!(b, expect, "{name}");
+        assert_eq!(c, expect, "{name} (average)");
+    }
+    // Under the source's own target nothing is negated.
+    let same = TrainingRun::warm_start(d, smoke(40), &source).unwrap();
+    assert_eq!(
+        model_bits(&same.model().unwrap()),
+        model_bits(&source),
+        "a warm start with the same target copies every weight"
+    );
+    // 6 straight steps against 3 + save + resume + 3.
+    let state = dir.path().join("state.safetensors");
+    let mut straight = TrainingRun::warm_start(d, velocity.clone(), &source).unwrap();
+    let mut first = TrainingRun::warm_start(d, velocity, &source).unwrap();
+    for _ in 0..6 {
+        straight.step().unwrap();
+    }
+    for _ in 0..3 {
+        first.step().unwrap();
+    }
+    first.save_state(&state).unwrap();
+    let mut resumed = TrainingRun::resume(d, &state).unwrap();
+    for _ in 0..3 {
+        resumed.step().unwrap();
+    }
+    assert_eq!(
+        model_bits(&straight.model().unwrap()),
+        model_bits(&resumed.model().unwrap())
+    );
+    assert_eq!(resumed.preset().init_from, straight.preset().init_from);
+    // Mismatches are refused with the field named.
+    let wider = DiffusionPreset {
+        dim: 16,
+        ..smoke(4)
+    };
+    let e = TrainingRun::warm_start(d, wider, &source)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        e.contains("dim is 16") && e.contains("source model's is 8"),
+        "{e}"
+    );
+    let other = generate(
+        &GeneratorConfig {
+            steps: 20_000,
+            seed: 1,
+            ..GeneratorConfig::default()
+        },
+        |_| {},
+    )
+    .unwrap();
+    let e = TrainingRun::warm_start(&other, smoke(4), &source)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("normaliser"), "{e}");
+    let both = DiffusionPreset {
+        predict_velocity: true,
+        predict_epsilon: true,
+        ..smoke(4)
+    };
+    assert!(
+        both.validate()
+            .unwrap_err()
+            .to_string()
+            .contains("exclusive")
+    );
 }

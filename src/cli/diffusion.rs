@@ -14,7 +14,8 @@ use g2sd::dataset::Dataset;
 use g2sd::diffusion::training::{HorizonLoss, held_out_loss};
 use g2sd::diffusion::windows::{ACTION_DIM, OBS_DIM, TRANSITION_DIM};
 use g2sd::diffusion::{
-    Conditions, CurvePoint, DiffusionModel, DiffusionPreset, Split, TrainingRun, WindowSampler,
+    Conditions, CurvePoint, DiffusionModel, DiffusionPreset, Segmentation, Split, TrainingRun,
+    WindowSampler,
 };
 use g2sd::env::{Layout, LayoutName};
 
@@ -29,7 +30,7 @@ const DT: f64 = 0.01;
 /// Arguments of `train diffusion`.
 #[derive(Debug, Args)]
 pub struct TrainArgs {
-    /// Built-in preset: smoke, default, paper, hd-high or hd-low.
+    /// Built-in preset: smoke, default, paper, hd-high, hd-low or diffuser-h384.
     #[arg(long, default_value = "default")]
     preset: String,
     /// A preset as TOML (e.g. models/diffusion-default.toml); replaces --preset.
@@ -47,6 +48,10 @@ pub struct TrainArgs {
     /// Continue from the training state instead of starting afresh.
     #[arg(long)]
     resume: bool,
+    /// Start the weights (and their average) from this model instead of the seed's
+    /// initialisation; the network and normaliser must match (a warm start).
+    #[arg(long, conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
     /// Total optimiser steps to reach (default: the preset's).
     #[arg(long)]
     steps: Option<usize>,
@@ -98,7 +103,14 @@ pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
             }
             None => DiffusionPreset::named(&a.preset)?,
         };
-        TrainingRun::new(&data, preset)?
+        match &a.init_from {
+            Some(source) => {
+                let source_model = DiffusionModel::load(source)?;
+                TrainingRun::warm_start(&data, preset, &source_model)
+                    .with_context(|| format!("--init-from {}", source.display()))?
+            }
+            None => TrainingRun::new(&data, preset)?,
+        }
     };
     if let Some(text) = &a.lr_decay {
         run.set_lr_decay(g2sd::diffusion::LrDecay::parse(text)?)?;
@@ -217,9 +229,20 @@ pub struct CheckArgs {
     /// Seed of windows, diffusion steps and noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Segmentation whose held-out paths supply the windows (goal-stretch or d4rl-target)
+    /// [default: the model's own]; give the same one to compare two models on the same windows.
+    #[arg(long, value_parser = parse_segmentation)]
+    segmentation: Option<Segmentation>,
     /// Print the report as one JSON object.
     #[arg(long)]
     json: bool,
+}
+
+fn parse_segmentation(text: &str) -> Result<Segmentation, String> {
+    [Segmentation::GoalStretch, Segmentation::D4rlTarget]
+        .into_iter()
+        .find(|s| s.name() == text)
+        .ok_or_else(|| format!("unknown segmentation {text:?}; choose goal-stretch or d4rl-target"))
 }
 
 /// Kinematic and geometric statistics of a set of trajectories (world units).
@@ -260,6 +283,8 @@ struct StepError {
 struct CheckReport {
     model: String,
     preset: String,
+    /// The segmentation whose held-out paths supplied the windows.
+    segmentation: &'static str,
     step: usize,
     held_out_loss: Vec<HorizonLoss>,
     denoising_error: Vec<StepError>,
@@ -395,7 +420,8 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
     }
     horizons.retain(|h| h % divisor == 0);
     horizons.sort_unstable();
-    let held_out = WindowSampler::new(&data, Split::HeldOut, divisor)?;
+    let segmentation = a.segmentation.unwrap_or(model.preset.segmentation);
+    let held_out = WindowSampler::segmented(&data, Split::HeldOut, divisor, segmentation)?;
     horizons.retain(|&h| held_out.count(h) > 0);
     let losses = held_out_loss(
         &net,
@@ -403,6 +429,7 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
         model.preset.prediction(),
         &data,
         &model.normalizer,
+        segmentation,
         divisor,
         &horizons,
         a.eval_windows,
@@ -457,6 +484,7 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
     let report = CheckReport {
         model: a.model.display().to_string(),
         preset: model.preset.name.clone(),
+        segmentation: segmentation.name(),
         step: model.step,
         held_out_loss: losses,
         denoising_error: errors,

@@ -193,6 +193,17 @@ impl DiffusionModel {
         Self::from_meta(path, &meta, params)
     }
 
+    /// The content hash the model's file has (or would have once saved).
+    ///
+    /// # Errors
+    /// Candle errors reading the weights.
+    pub fn content_hash(&self) -> Result<String, DiffusionError> {
+        Ok(crate::io::checkpoint_hash(
+            &self.meta(MODEL_FORMAT),
+            &named_values(&self.params)?,
+        ))
+    }
+
     /// The U-Net configuration.
     pub fn unet(&self) -> UnetConfig {
         self.preset.unet()

@@ -37,7 +37,7 @@ pub use sampler::{Denoiser, Prediction, Sampler, Sharded, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
 pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss, first_action_weights};
 pub use training::TrainingRun;
-pub use windows::{ACTION_DIM, Split, TrajectoryNormalizer, WindowSampler};
+pub use windows::{ACTION_DIM, Segmentation, Split, TrajectoryNormalizer, WindowSampler};
 
 use crate::nn::NnError;
 

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use super::{DiffusionError, Prediction, TrainConfig};
 use crate::nn::UnetConfig;
 
-use super::windows::{ACTION_DIM, TRANSITION_DIM};
+use super::windows::{ACTION_DIM, Segmentation, TRANSITION_DIM};
 
 /// One horizon of the mixture and the batch size used with it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -89,6 +89,20 @@ pub struct DiffusionPreset {
     /// still inaccurate there cannot add more error than the remaining noise to the final sample.
     #[serde(default, skip_serializing_if = "is_false")]
     pub predict_epsilon: bool,
+    /// Train the network to predict the velocity `v = √ᾱ_t·ε − √(1 − ᾱ_t)·x₀` (Salimans & Ho,
+    /// 2022), from which `x̂₀ = √ᾱ_t·x_t − √(1 − ᾱ_t)·v̂`. A departure from Diffuser's Maze2D
+    /// setting: `x̂₀` tends to `x_t` at small noise as under `ε`-prediction, while at large noise
+    /// the target tends to `−x₀`, so the global shape is learnt as under `x̂₀`-prediction.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub predict_velocity: bool,
+    /// How the dataset is cut into the paths that windows lie in (default `goal-stretch`, the
+    /// project's first models; `d4rl-target` is Diffuser's `maze2d_set_terminals`).
+    #[serde(default, skip_serializing_if = "is_goal_stretch")]
+    pub segmentation: Segmentation,
+    /// The content hash of the model whose weights started the run (`--init-from`; none for a
+    /// run from the seed's initialisation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_from: Option<String>,
     /// An optional linear decay of the learning rate (none: `lr` throughout, as Diffuser).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr_decay: Option<LrDecay>,
@@ -142,6 +156,10 @@ fn is_false(v: &bool) -> bool {
     !*v
 }
 
+fn is_goal_stretch(s: &Segmentation) -> bool {
+    *s == Segmentation::GoalStretch
+}
+
 fn unit() -> f64 {
     1.0
 }
@@ -151,7 +169,14 @@ fn is_unit(v: &f64) -> bool {
 }
 
 /// Names of the built-in presets.
-pub const PRESET_NAMES: [&str; 5] = ["smoke", "default", "paper", "hd-high", "hd-low"];
+pub const PRESET_NAMES: [&str; 6] = [
+    "smoke",
+    "default",
+    "paper",
+    "hd-high",
+    "hd-low",
+    "diffuser-h384",
+];
 
 fn mixture(tokens: usize, horizons: &[usize]) -> Vec<HorizonBatch> {
     horizons
@@ -190,6 +215,9 @@ impl DiffusionPreset {
             down_kernels: None,
             up_kernels: None,
             predict_epsilon: false,
+            predict_velocity: false,
+            segmentation: Segmentation::GoalStretch,
+            init_from: None,
             lr_decay: None,
         }
     }
@@ -302,6 +330,26 @@ impl DiffusionPreset {
         }
     }
 
+    /// `diffuser-h384`: the Diffuser-family model of the baselines (Diffuser, Truncated, CG,
+    /// SafeDiffuser): the shipped network size, windows of H = 384 only, cut by Diffuser's
+    /// `maze2d_set_terminals` (`d4rl-target`), batch 8, and `v`-prediction (a departure from
+    /// Diffuser's `x̂₀`-prediction, chosen because `x̂₀`-prediction leaves the lowest noise level
+    /// worse denoised than the identity; see the model card). Meant to be warm-started from the
+    /// `default` model with `--init-from`.
+    pub fn diffuser_h384() -> Self {
+        Self {
+            name: "diffuser-h384".into(),
+            horizons: vec![HorizonBatch {
+                horizon: 384,
+                batch: 8,
+            }],
+            steps: 150_000,
+            predict_velocity: true,
+            segmentation: Segmentation::D4rlTarget,
+            ..Self::plain_windows()
+        }
+    }
+
     /// A built-in preset by name.
     ///
     /// # Errors
@@ -313,6 +361,7 @@ impl DiffusionPreset {
             "paper" => Ok(Self::paper()),
             "hd-high" => Ok(Self::hd_high()),
             "hd-low" => Ok(Self::hd_low()),
+            "diffuser-h384" => Ok(Self::diffuser_h384()),
             _ => Err(DiffusionError::Config(format!(
                 "unknown preset {name:?}; choose one of {PRESET_NAMES:?} or pass a TOML file"
             ))),
@@ -366,6 +415,8 @@ impl DiffusionPreset {
     pub fn prediction(&self) -> Prediction {
         if self.predict_epsilon {
             Prediction::Noise
+        } else if self.predict_velocity {
+            Prediction::Velocity
         } else {
             Prediction::Sample
         }
@@ -406,6 +457,11 @@ impl DiffusionPreset {
         unet.validate()?;
         if self.jump == 0 {
             return bad("jump must be at least 1".into());
+        }
+        if self.predict_epsilon && self.predict_velocity {
+            return bad(
+                "predict_epsilon and predict_velocity are exclusive; set at most one".into(),
+            );
         }
         if !(self.first_action_weight.is_finite() && self.first_action_weight > 0.0) {
             return bad(format!(

@@ -21,6 +21,9 @@ pub enum Prediction {
     Sample,
     /// The noise `ε̂`, from which `x̂₀ = √(1/ᾱ_t)·x_t − √(1/ᾱ_t − 1)·ε̂`.
     Noise,
+    /// The velocity `v̂` of Salimans & Ho (2022), `v = √ᾱ_t·ε − √(1 − ᾱ_t)·x₀`, from which
+    /// `x̂₀ = √ᾱ_t·x_t − √(1 − ᾱ_t)·v̂`.
+    Velocity,
 }
 
 impl Prediction {
@@ -40,6 +43,11 @@ impl Prediction {
             Prediction::Noise => {
                 let a = f64::from(schedule.sqrt_recip_alphas_cumprod()[t]);
                 let b = f64::from(schedule.sqrt_recipm1_alphas_cumprod()[t]);
+                (x_t.affine(a, 0.0)? - output.affine(b, 0.0)?)?
+            }
+            Prediction::Velocity => {
+                let a = f64::from(schedule.sqrt_alphas_cumprod()[t]);
+                let b = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]);
                 (x_t.affine(a, 0.0)? - output.affine(b, 0.0)?)?
             }
         })

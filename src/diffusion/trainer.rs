@@ -4,7 +4,8 @@
 //! Loss for a batch of clean windows `x₀`: `t ~ U{0, …, T−1}` per item and `ε ~ N(0, I)` (drawn in
 //! that order from the caller's generator), `x_t = √ᾱ_t·x₀ + √(1 − ᾱ_t)·ε`, inpainted; the network
 //! output at `(x_t, t)` is inpainted too, and the loss is its mean squared difference from `x₀` (or
-//! from `ε` under [`Prediction::Noise`]) over batch × horizon × transition, every weight 1 unless the
+//! from `ε` under [`Prediction::Noise`], or from `v = √ᾱ_t·ε − √(1 − ᾱ_t)·x₀`, itself inpainted,
+//! under [`Prediction::Velocity`]) over batch × horizon × transition, every weight 1 unless the
 //! batch carries [`Batch::weights`] (the mean of the weighted squares, as Diffuser's `WeightedL2`). Pinned
 //! state entries therefore contribute nothing in the `x̂₀` setting; the actions at those steps
 //! still count.
@@ -160,9 +161,19 @@ fn loss_with(
         .broadcast_mul(&per_item(schedule.sqrt_one_minus_alphas_cumprod(), t)?)?;
     let x_t = batch.conditions.inpaint(&(signal + spread)?)?;
     let output = batch.conditions.inpaint(&model.predict(&x_t, t)?)?;
+    let velocity;
     let target = match prediction {
         Prediction::Sample => &batch.x0,
         Prediction::Noise => &draws.noise,
+        Prediction::Velocity => {
+            // v = √ᾱ·ε − √(1 − ᾱ)·x₀, with the conditions inpainted as into the output, so that
+            // pinned entries contribute nothing (as under x̂₀-prediction).
+            let a = per_item(schedule.sqrt_alphas_cumprod(), t)?;
+            let b = per_item(schedule.sqrt_one_minus_alphas_cumprod(), t)?;
+            let v = (draws.noise.broadcast_mul(&a)? - batch.x0.broadcast_mul(&b)?)?;
+            velocity = batch.conditions.inpaint(&v)?;
+            &velocity
+        }
     };
     let sq = (output - target)?.sqr()?;
     Ok(match &batch.weights {

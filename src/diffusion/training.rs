@@ -7,8 +7,8 @@
 //! trainer's diffusion steps and noise. No generator state crosses a step, so a run resumed from a
 //! checkpoint at step `s` continues exactly as the uninterrupted run would.
 //!
-//! **Data.** Windows come from the training split only ([`Split::Train`]: every stretch before the
-//! held-out last 5 %), see [`crate::diffusion::windows`].
+//! **Data.** Windows come from the training split only ([`Split::Train`]: every stretch of the
+//! preset's [`Segmentation`] before the held-out last 5 %), see [`crate::diffusion::windows`].
 
 use std::path::Path;
 
@@ -18,12 +18,16 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{Named, fail, meta_json, named_values, read_file, store_from, write_file};
 use super::trainer::first_action_weights;
+use super::windows::Segmentation;
 use super::{
     Adam, Batch, Conditions, CurvePoint, Denoiser, DiffusionError, DiffusionModel, DiffusionPreset,
     Ema, Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer, WindowSampler,
     diffusion_loss,
 };
 use crate::dataset::Dataset;
+
+/// Parameter names of the U-Net's output convolution (Diffuser's `final_conv.1`).
+const HEAD_PREFIX: &str = "final_conv.1.";
 
 /// The generator of optimiser step `step`: `ChaCha8(seed)` on stream `step + 1`.
 pub fn step_rng(seed: u64, step: usize) -> ChaCha8Rng {
@@ -80,7 +84,7 @@ impl<'a> TrainingRun<'a> {
         let unet = preset.unet();
         // The preset's validation checked every horizon against the network; the sampler only
         // needs windows of each span to exist.
-        let windows = WindowSampler::new(data, Split::Train, 1)?;
+        let windows = WindowSampler::segmented(data, Split::Train, 1, preset.segmentation)?;
         for hb in &preset.horizons {
             windows.check_horizon(preset.span(hb.horizon))?;
         }
@@ -101,6 +105,96 @@ impl<'a> TrainingRun<'a> {
             interval_sum: 0.0,
             interval_steps: 0,
         })
+    }
+
+    /// A fresh run whose weights (and weight average) start from `source`'s, with a fresh
+    /// optimiser state: a warm start. The preset records `source`'s content hash in
+    /// [`DiffusionPreset::init_from`], so the model and state files say where they began, and
+    /// `--resume` continues such a run bit for bit as any other.
+    ///
+    /// The network (width, multipliers, schedule length, resampling kernels, state-only or not)
+    /// and the normaliser fitted on `data` must be `source`'s. When `source` predicts `x̂₀` and
+    /// the run predicts `v`, the output convolution is negated: as `ᾱ_t → 0`, `v → −x₀`, so the
+    /// negated `x̂₀` head already gives the run's target at high noise; the low-noise end is what
+    /// the run then learns. Any other change of target copies the weights unchanged.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] naming the first field that differs; as [`TrainingRun::new`].
+    pub fn warm_start(
+        data: &'a Dataset,
+        preset: DiffusionPreset,
+        source: &DiffusionModel,
+    ) -> Result<Self, DiffusionError> {
+        let mut preset = preset;
+        preset.init_from = Some(source.content_hash()?);
+        let mut run = Self::new(data, preset)?;
+        let (ours, theirs) = (&run.preset, &source.preset);
+        let fields: [(&str, String, String); 6] = [
+            ("dim", ours.dim.to_string(), theirs.dim.to_string()),
+            (
+                "dim_mults",
+                format!("{:?}", ours.dim_mults),
+                format!("{:?}", theirs.dim_mults),
+            ),
+            (
+                "n_diffusion_steps",
+                ours.n_diffusion_steps.to_string(),
+                theirs.n_diffusion_steps.to_string(),
+            ),
+            (
+                "states_only",
+                ours.states_only.to_string(),
+                theirs.states_only.to_string(),
+            ),
+            (
+                "down_kernels",
+                format!("{:?}", ours.unet().down_kernels),
+                format!("{:?}", theirs.unet().down_kernels),
+            ),
+            (
+                "up_kernels",
+                format!("{:?}", ours.unet().up_kernels),
+                format!("{:?}", theirs.unet().up_kernels),
+            ),
+        ];
+        for (field, a, b) in fields {
+            if a != b {
+                return Err(DiffusionError::Config(format!(
+                    "cannot warm-start: the preset's {field} is {a} but the source model's is {b}; \
+                     use a preset with the source's network or start afresh"
+                )));
+            }
+        }
+        if run.normalizer != source.normalizer {
+            return Err(DiffusionError::Config(format!(
+                "cannot warm-start: the normaliser fitted on this dataset ({:?}) is not the source \
+                 model's ({:?}); pass the dataset the source was trained on",
+                run.normalizer, source.normalizer
+            )));
+        }
+        let negate_head =
+            theirs.prediction() == Prediction::Sample && ours.prediction() == Prediction::Velocity;
+        let specs = ours.unet().param_specs();
+        let mut tensors = std::collections::HashMap::new();
+        for (name, var) in source.params.names().iter().zip(source.params.vars()) {
+            // A deep copy: the source's tensors are variables, and a variable built from one
+            // would share its storage, so that training this run would rewrite the source.
+            let t = var.as_tensor().copy()?;
+            let t = if negate_head && name.starts_with(HEAD_PREFIX) {
+                t.neg()?
+            } else {
+                t
+            };
+            tensors.insert(name.clone(), t);
+        }
+        let params = crate::nn::ParamStore::from_map(&specs, tensors)?;
+        run.trainer = Trainer::from_params(
+            &ours.unet(),
+            Schedule::cosine(ours.n_diffusion_steps)?,
+            ours.train_config(),
+            params,
+        )?;
+        Ok(run)
     }
 
     /// Resumes from a training-state file written by [`TrainingRun::save_state`]; the dataset must
@@ -157,7 +251,7 @@ impl<'a> TrainingRun<'a> {
             Adam::from_state(config.lr, adam_step, m, v)?,
             Ema::new(config.ema_decay, config.ema_every, config.ema_start, &ema),
         )?;
-        let windows = WindowSampler::new(data, Split::Train, 1)?;
+        let windows = WindowSampler::segmented(data, Split::Train, 1, preset.segmentation)?;
         let (interval_sum, interval_steps): (f64, usize) = meta_json(path, &meta, "interval")?;
         Ok(Self {
             data,
@@ -356,12 +450,13 @@ pub fn held_out_loss(
     prediction: Prediction,
     data: &Dataset,
     normalizer: &TrajectoryNormalizer,
+    segmentation: Segmentation,
     divisor: usize,
     horizons: &[usize],
     windows: usize,
     seed: u64,
 ) -> Result<Vec<HorizonLoss>, DiffusionError> {
-    let sampler = WindowSampler::new(data, Split::HeldOut, divisor)?;
+    let sampler = WindowSampler::segmented(data, Split::HeldOut, divisor, segmentation)?;
     let max_tokens = 8192;
     horizons
         .iter()

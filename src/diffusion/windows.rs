@@ -2,7 +2,7 @@
 //! and seeded sampling of trajectory windows `(normalised action, normalised state)` from inside
 //! one continuous stretch of the dataset.
 //!
-//! **Stretches** are the dataset's goal segments ([`Dataset::segments`]): row ranges that end at a
+//! **Stretches** are, by default, the dataset's goal segments ([`Dataset::segments`]): row ranges that end at a
 //! `timeouts` row. A window of horizon `H` starts at any row `s` of a stretch `[a, b)` with
 //! `s + H ≤ b`, and every such `(stretch, start)` pair is equally likely (Diffuser indexes all pairs
 //! and draws one uniformly). **Stretches shorter than `H` contribute no window**, so long horizons
@@ -124,6 +124,88 @@ impl TrajectoryNormalizer {
     }
 }
 
+/// The environment target of `maze2d-large-v1` in D4RL's cell coordinates: the single `'G'` cell,
+/// set without noise at construction and kept there (`reset_target = False`).
+pub const D4RL_TARGET: [f64; 2] = [7.0, 9.0];
+/// Distance below which `maze2d_set_terminals` counts the ball as at the target.
+pub const D4RL_TARGET_RADIUS: f64 = 0.5;
+
+/// How the dataset's single trajectory is cut into the paths that training windows lie in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Segmentation {
+    /// The dataset's goal stretches ([`Dataset::segments`]): a path ends at every `timeouts` row,
+    /// that is, at every switch of the controller's goal. The project's first models used it.
+    #[default]
+    GoalStretch,
+    /// Diffuser's preprocessing of Maze2D (`maze2d_set_terminals`, then
+    /// `process_maze2d_episode`): row `t` ends a path iff the ball is within
+    /// [`D4RL_TARGET_RADIUS`] (strictly) of the **fixed** environment target [`D4RL_TARGET`] at
+    /// `t` and not at `t + 1`; each path then loses its last row, and the rows after the last
+    /// such event form no path. A window of `H` steps starts at one of the first `L − H` rows of
+    /// a path of `L` rows (`use_padding = False`), so the stretch a window lies in is the path
+    /// without its last row.
+    D4rlTarget,
+}
+
+impl Segmentation {
+    /// The name used in presets and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::GoalStretch => "goal-stretch",
+            Self::D4rlTarget => "d4rl-target",
+        }
+    }
+
+    /// The row ranges that windows may cover under this segmentation, in file order.
+    pub fn stretches(self, data: &Dataset) -> Vec<Range<usize>> {
+        match self {
+            Self::GoalStretch => data.segments(),
+            Self::D4rlTarget => d4rl_target_stretches(data),
+        }
+    }
+}
+
+/// The rows `t` at which `maze2d_set_terminals` puts a timeout: at the target at `t`, not at
+/// `t + 1` (the last row never).
+pub fn d4rl_target_timeouts(data: &Dataset) -> Vec<usize> {
+    let at_goal = |i: usize| {
+        let o = data.observation(i);
+        let dx = f64::from(o[0]) - D4RL_TARGET[0];
+        let dy = f64::from(o[1]) - D4RL_TARGET[1];
+        (dx * dx + dy * dy).sqrt() < D4RL_TARGET_RADIUS
+    };
+    (0..data.len().saturating_sub(1))
+        .filter(|&t| at_goal(t) && !at_goal(t + 1))
+        .collect()
+}
+
+/// Stretches of [`Segmentation::D4rlTarget`]: for consecutive paths `[a, t]` ending at a row `t`
+/// that is a recomputed timeout or a dataset terminal (Diffuser's `sequence_dataset` ends a path
+/// at either; the generator writes no terminal), the rows `a .. t − 1`: the path less the row
+/// `process_maze2d_episode` drops, less the row a window may not reach.
+fn d4rl_target_stretches(data: &Dataset) -> Vec<Range<usize>> {
+    let timeouts = d4rl_target_timeouts(data);
+    let mut ends: Vec<usize> = data
+        .terminals
+        .iter()
+        .enumerate()
+        .filter_map(|(t, &done)| done.then_some(t))
+        .chain(timeouts)
+        .collect();
+    ends.sort_unstable();
+    ends.dedup();
+    let mut out = Vec::new();
+    let mut start = 0usize;
+    for t in ends {
+        if t > start + 1 {
+            out.push(start..t - 1);
+        }
+        start = t + 1;
+    }
+    out
+}
+
 /// Which stretches a sampler draws from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -138,7 +220,16 @@ pub enum Split {
 
 /// The stretches of a split: `(train, held_out)` partition of [`Dataset::segments`].
 pub fn split_stretches(data: &Dataset) -> (Vec<Range<usize>>, Vec<Range<usize>>) {
-    let mut all = data.segments();
+    split_segmented(data, Segmentation::GoalStretch)
+}
+
+/// The `(train, held_out)` partition of the stretches of `segmentation`: the held-out split is
+/// the last [`HELD_OUT_FRACTION`] of them (at least one).
+pub fn split_segmented(
+    data: &Dataset,
+    segmentation: Segmentation,
+) -> (Vec<Range<usize>>, Vec<Range<usize>>) {
+    let mut all = segmentation.stretches(data);
     if all.len() < 2 {
         return (all, Vec::new());
     }
@@ -162,16 +253,29 @@ impl WindowSampler {
     /// # Errors
     /// [`DiffusionError::Config`] for a zero divisor or a split with no stretch.
     pub fn new(data: &Dataset, split: Split, divisor: usize) -> Result<Self, DiffusionError> {
+        Self::segmented(data, split, divisor, Segmentation::GoalStretch)
+    }
+
+    /// A sampler over `split` of the stretches of `segmentation`.
+    ///
+    /// # Errors
+    /// As [`WindowSampler::new`].
+    pub fn segmented(
+        data: &Dataset,
+        split: Split,
+        divisor: usize,
+        segmentation: Segmentation,
+    ) -> Result<Self, DiffusionError> {
         if divisor == 0 {
             return Err(DiffusionError::Config(
                 "the horizon divisor must be at least 1".into(),
             ));
         }
-        let (train, held_out) = split_stretches(data);
+        let (train, held_out) = split_segmented(data, segmentation);
         let stretches = match split {
             Split::Train => train,
             Split::HeldOut => held_out,
-            Split::All => data.segments(),
+            Split::All => segmentation.stretches(data),
         };
         if stretches.is_empty() {
             return Err(DiffusionError::Config(format!(
