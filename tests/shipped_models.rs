@@ -422,7 +422,7 @@ fn low_noise_expert_flags_are_checked() {
         ]
         .concat(),
     );
-    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("applies to G2SD only"), "{err}");
     // A switch step outside 1..T is refused, naming the flag's file and the range.
@@ -433,7 +433,7 @@ fn low_noise_expert_flags_are_checked() {
         ]
         .concat(),
     );
-    assert_eq!(out.status.code(), Some(1), "{out:?}");
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("--low-noise-model") && err.contains("switch step"),
@@ -512,7 +512,7 @@ fn g2sd_variant_options_refuse_bad_values() {
         ),
     ] {
         let out = plan(extra);
-        assert_eq!(out.status.code(), Some(1), "{extra:?}");
+        assert_eq!(out.status.code(), Some(2), "{extra:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{extra:?}: {err}");
     }
@@ -593,7 +593,7 @@ fn refined_plans_are_certified_through_the_cli() {
         let mut args = vec!["plan", "--start", START, "--goal", GOAL];
         args.extend(extra);
         let out = g2sd(&args);
-        assert_eq!(out.status.code(), Some(1), "{extra:?}");
+        assert_eq!(out.status.code(), Some(2), "{extra:?}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{extra:?}: {err}");
     }

@@ -407,9 +407,12 @@ pub struct RuptureInputs {
 pub enum RuptureVerdict {
     /// The hypotheses hold and the conclusion holds.
     Confirmed,
-    /// The hypotheses hold and the conclusion fails: a counterexample to the statement read
-    /// this way.
+    /// The hypotheses hold and the conclusion fails in the limit: a counterexample to the
+    /// statement read this way.
     Refuted,
+    /// The hypotheses hold, but the extrapolated limit lies within its error estimate of the
+    /// claimed bound: the computation cannot decide.
+    Inconclusive,
     /// The hypotheses fail; the theorem says nothing (the conclusion may still hold).
     NotApplicable,
 }
@@ -437,22 +440,33 @@ pub struct RuptureReport {
     pub dominance: f64,
     /// Whether all hypotheses hold: `nᵀf > 0`, `d < ρ' < ρ`, `‖s‖ ≤ C_s`, dominance `> 0`.
     pub hypotheses_hold: bool,
-    /// The exact `(E[r(τ')] − r(τ))/η`.
+    /// The exact `(E[r(τ')] − r(τ))/η` at the `η` given.
     pub exact_increment: f64,
+    /// The `η → 0` limit of the exact increment, extrapolated from `η, η/2, …`.
+    pub limit: LimitEstimate,
     /// The first-order prediction `d nᵀg + ½ Tr ∇²r`.
     pub first_order_increment: f64,
     /// The theorem's lower bound on the increment, `d(‖f_⊥‖ − C_s) − R/2` (the `o(η)` dropped).
     pub claimed_increment: f64,
-    /// Whether `exact_increment ≥ claimed_increment`.
-    pub conclusion_holds: bool,
+    /// Whether `exact_increment ≥ claimed_increment` at the `η` given. Not the theorem's
+    /// statement, which allows an `o(η)` term: reported for comparison only.
+    pub holds_at_eta: bool,
+    /// The theorem's conclusion in the limit: `Some(true)` when the extrapolated limit exceeds
+    /// the claimed bound by more than its error, `Some(false)` when it falls short by more,
+    /// `None` when it lies within the error (undecided).
+    pub conclusion_holds: Option<bool>,
     /// The verdict.
     pub verdict: RuptureVerdict,
 }
 
 /// Evaluates Theorem 1's hypotheses and conclusion at a point, with the given reading of `‖f_⊥‖`.
 ///
-/// The conclusion is judged at the finite `η` given, without the `o(η)` term: for a small `η`
-/// the exact increment differs from its limit by `O(η)` (check 17 measures that rate).
+/// The theorem's conclusion holds "up to `o(η)`", that is, in the limit: it is judged on
+/// `lim_{η→0} (E[r(τ')] − r(τ))/η`, extrapolated from the exact means at `η, η/2, …,
+/// η/2^LIMIT_LEVELS` ([`increment_limit`]), against the claimed bound, with the estimate's error
+/// as the margin of decision ([`RuptureVerdict::Inconclusive`] inside it). The comparison at the
+/// finite `η` given is reported as [`RuptureReport::holds_at_eta`] and decides nothing: a true
+/// statement can fail it by `O(η)` (check 17 measures that rate).
 pub fn evaluate_rupture<M: AnalyticManifold>(
     manifold: &M,
     inputs: &RuptureInputs,
@@ -490,11 +504,20 @@ pub fn evaluate_rupture<M: AnalyticManifold>(
         && score_norm <= c_s
         && dominance > 0.0;
     let exact_increment = (manifold.exact_one_step_mean(x, &g, eta) - manifold.r(x)) / eta;
-    let conclusion_holds = exact_increment >= dominance;
+    let limit = increment_limit(manifold, x, &g, eta)?;
+    let margin = limit.limit - dominance;
+    let conclusion_holds = if margin > limit.error {
+        Some(true)
+    } else if margin < -limit.error {
+        Some(false)
+    } else {
+        None
+    };
     let verdict = match (hypotheses_hold, conclusion_holds) {
         (false, _) => RuptureVerdict::NotApplicable,
-        (true, true) => RuptureVerdict::Confirmed,
-        (true, false) => RuptureVerdict::Refuted,
+        (true, Some(true)) => RuptureVerdict::Confirmed,
+        (true, Some(false)) => RuptureVerdict::Refuted,
+        (true, None) => RuptureVerdict::Inconclusive,
     };
     Ok(RuptureReport {
         reading,
@@ -508,10 +531,112 @@ pub fn evaluate_rupture<M: AnalyticManifold>(
         dominance,
         hypotheses_hold,
         exact_increment,
+        limit,
         first_order_increment: d * dot(&n, &g) + 0.5 * trace,
         claimed_increment: dominance,
+        holds_at_eta: exact_increment >= dominance,
         conclusion_holds,
         verdict,
+    })
+}
+
+/// Halvings of `η` in the extrapolation of Theorem 1's limit ([`increment_limit`]): the exact
+/// increment is evaluated at `η, η/2, …, η/2^LIMIT_LEVELS`.
+pub const LIMIT_LEVELS: usize = 8;
+
+/// Relative accuracy taken for the closed-form one-step means in the rounding part of
+/// [`LimitEstimate::error`]: `10⁻¹³`, the agreement measured between the special functions
+/// behind them and 50-digit references (`tests/special.rs`, `tests/manifold.rs`), with margin.
+pub const MEAN_RELATIVE_ACCURACY: f64 = 1e-13;
+
+/// The `η → 0` limit of the exact one-step increment `I(η) = (E[r(τ')] − r(τ))/η`, estimated
+/// from `I` at `η_k = η/2^k` by Richardson extrapolation.
+///
+/// `I(η)` is a power series in `η` up to exponentially small terms (the heat semigroup acting
+/// on `r` around `τ + ηg`; odd Gaussian moments vanish), so eliminating `η, η², …` in turn
+/// converges to the limit `d nᵀg + ½ Tr ∇²r` ([`RuptureReport::first_order_increment`]) without
+/// using it. The error is the remainder estimate of the column used (the difference of its two
+/// finest entries) plus a bound on the rounding of the means, magnified by the extrapolation.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct LimitEstimate {
+    /// The step sizes `η_k`, largest first.
+    pub etas: Vec<f64>,
+    /// The exact increments `I(η_k)`.
+    pub increments: Vec<f64>,
+    /// The extrapolated limit.
+    pub limit: f64,
+    /// The number of powers of `η` eliminated (the Richardson column used).
+    pub order: usize,
+    /// The estimated absolute error of `limit`: remainder plus rounding.
+    pub error: f64,
+}
+
+/// Richardson-extrapolates `I(η)` to `η → 0` from the exact means at `η/2^k`,
+/// `k = 0..=LIMIT_LEVELS`; see [`LimitEstimate`].
+///
+/// # Errors
+/// [`TheoryError`] for a non-positive `η` or a non-finite input.
+pub fn increment_limit<M: AnalyticManifold>(
+    manifold: &M,
+    x: &[f64],
+    g: &[f64],
+    eta: f64,
+) -> Result<LimitEstimate> {
+    check_point(manifold, x, g, "drift")?;
+    let eta = error::positive("eta", eta)?;
+    let r0 = manifold.r(x);
+    let mut etas = Vec::with_capacity(LIMIT_LEVELS + 1);
+    let mut increments = Vec::with_capacity(LIMIT_LEVELS + 1);
+    let mut rounding = 0.0f64;
+    for k in 0..=LIMIT_LEVELS {
+        let h = eta / f64::from(1u32 << k);
+        let mean = manifold.exact_one_step_mean(x, g, h);
+        etas.push(h);
+        increments.push((mean - r0) / h);
+        rounding = rounding.max(2.0 * MEAN_RELATIVE_ACCURACY * (mean.abs() + r0.abs()) / h);
+    }
+    if let Some(&value) = increments.iter().find(|v| !v.is_finite()) {
+        return Err(TheoryError::NotFinite {
+            name: "one-step increment",
+            value,
+        });
+    }
+    // Neville table: table[j][k] eliminates η¹..η^j using levels k - j ..= k.
+    let levels = LIMIT_LEVELS + 1;
+    let mut table = vec![increments.clone()];
+    for j in 1..levels {
+        let prev = &table[j - 1];
+        let factor = f64::from(1u32 << j) - 1.0;
+        let col: Vec<f64> = (0..levels)
+            .map(|k| {
+                if k < j {
+                    f64::NAN
+                } else {
+                    prev[k] + (prev[k] - prev[k - 1]) / factor
+                }
+            })
+            .collect();
+        table.push(col);
+    }
+    let finest = LIMIT_LEVELS;
+    let mut best = (0usize, f64::INFINITY);
+    let mut magnification = 1.0;
+    for (j, col) in table.iter().enumerate().take(levels - 1) {
+        if j > 0 {
+            magnification *= 1.0 + 2.0 / (f64::from(1u32 << j) - 1.0);
+        }
+        let remainder = (col[finest] - col[finest - 1]).abs();
+        let err = remainder + magnification * rounding;
+        if err < best.1 {
+            best = (j, err);
+        }
+    }
+    Ok(LimitEstimate {
+        etas,
+        increments,
+        limit: table[best.0][finest],
+        order: best.0,
+        error: best.1,
     })
 }
 

@@ -10,8 +10,8 @@ use g2sd_monte_carlo::bounds::SegmentModel;
 use g2sd_monte_carlo::bridge::{BridgeScale, grid_max_abs, rb_exit_probability};
 use g2sd_monte_carlo::kolmogorov;
 use g2sd_monte_carlo::manifold::{
-    AnalyticManifold, Circle3, FlatSubspace, NormalForceReading, RuptureInputs, RuptureVerdict,
-    Sphere, evaluate_rupture, one_step_monte_carlo,
+    AnalyticManifold, Circle3, FlatSubspace, LIMIT_LEVELS, NormalForceReading, RuptureInputs,
+    RuptureVerdict, Sphere, evaluate_rupture, one_step_monte_carlo,
 };
 use g2sd_monte_carlo::parallel::{self, Counts};
 use g2sd_monte_carlo::segments::count_by_segments;
@@ -67,6 +67,10 @@ pub struct BridgeTailArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Exit 1 when the check fails (the exact value outside the interval; for `rupture`, the
+    /// verdict `Refuted`), so that a script can gate on it.
+    #[arg(long)]
+    assert: bool,
 }
 
 /// Arguments of `mc segments`.
@@ -90,6 +94,10 @@ pub struct SegmentsArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Exit 1 when the check fails (the exact value outside the interval; for `rupture`, the
+    /// verdict `Refuted`), so that a script can gate on it.
+    #[arg(long)]
+    assert: bool,
 }
 
 /// Which analytic manifold `mc rupture` uses.
@@ -164,16 +172,24 @@ pub struct RuptureArgs {
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
+    /// Exit 1 when the check fails (the exact value outside the interval; for `rupture`, the
+    /// verdict `Refuted`), so that a script can gate on it.
+    #[arg(long)]
+    assert: bool,
 }
 
 /// Runs a Monte-Carlo command.
 pub fn run(cmd: McCmd) -> Result<ExitCode> {
-    match cmd {
-        McCmd::BridgeTail(args) => bridge_tail(&args),
-        McCmd::Segments(args) => segments(&args),
-        McCmd::Rupture(args) => rupture(&args),
-    }
-    .map(|()| ExitCode::SUCCESS)
+    let (passed, assert) = match cmd {
+        McCmd::BridgeTail(args) => (bridge_tail(&args)?, args.assert),
+        McCmd::Segments(args) => (segments(&args)?, args.assert),
+        McCmd::Rupture(args) => (rupture(&args)?, args.assert),
+    };
+    Ok(if assert && !passed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 #[derive(Serialize)]
@@ -196,7 +212,7 @@ fn check_samples(samples: u64) -> Result<()> {
     Ok(())
 }
 
-fn bridge_tail(args: &BridgeTailArgs) -> Result<()> {
+fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     if !(args.b.is_finite() && args.b > 0.0) {
         bail!("--b = {} is out of range; pass a finite b > 0", args.b);
     }
@@ -247,7 +263,8 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<()> {
         seed: args.seed,
     };
     if args.json {
-        return print_json(&out);
+        print_json(&out)?;
+        return Ok(out.consistent);
     }
     println!(
         "P(sup|B| > {b}) by {method}, {} paths, seed {}",
@@ -263,7 +280,7 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<()> {
         exact,
         verdict_word(out.consistent)
     );
-    Ok(())
+    Ok(out.consistent)
 }
 
 fn verdict_word(consistent: bool) -> &'static str {
@@ -290,7 +307,7 @@ struct SegmentsOutput {
     seed: u64,
 }
 
-fn segments(args: &SegmentsArgs) -> Result<()> {
+fn segments(args: &SegmentsArgs) -> Result<bool> {
     check_samples(args.samples)?;
     let model = SegmentModel::from_a(args.a)?;
     let report = model.report(args.segments)?;
@@ -311,7 +328,8 @@ fn segments(args: &SegmentsArgs) -> Result<()> {
         seed: args.seed,
     };
     if args.json {
-        return print_json(&out);
+        print_json(&out)?;
+        return Ok(out.consistent);
     }
     println!(
         "violation in some of M = {} segments, a = {}, {} paths",
@@ -329,7 +347,7 @@ fn segments(args: &SegmentsArgs) -> Result<()> {
     println!("union bound    {:.6e}", out.union);
     let note = if out.vacuous { "  (vacuous)" } else { "" };
     println!("paper's bound  {:.6e}{note}", out.bound);
-    Ok(())
+    Ok(out.consistent)
 }
 
 #[derive(Serialize)]
@@ -341,6 +359,9 @@ struct RuptureOutput {
     mc_change: f64,
     mc_std_error: f64,
     first_order_change: f64,
+    limit_change: f64,
+    limit_error: f64,
+    limit_order: usize,
     claimed_change: f64,
     dominance: f64,
     normal_force: f64,
@@ -348,14 +369,15 @@ struct RuptureOutput {
     trace_hessian: f64,
     curvature_bound: Option<f64>,
     hypotheses_hold: bool,
-    conclusion_holds: bool,
+    holds_at_eta: bool,
+    conclusion_holds: Option<bool>,
     verdict: RuptureVerdict,
     reading: NormalForceReading,
     samples: u64,
     seed: u64,
 }
 
-fn rupture(args: &RuptureArgs) -> Result<()> {
+fn rupture(args: &RuptureArgs) -> Result<bool> {
     check_samples(args.samples)?;
     let n = args.point.len();
     match args.manifold {
@@ -370,7 +392,7 @@ fn rupture(args: &RuptureArgs) -> Result<()> {
     }
 }
 
-fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs) -> Result<()> {
+fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs) -> Result<bool> {
     let n = m.ambient_dim();
     let score = if args.score.is_empty() {
         vec![0.0; n]
@@ -403,6 +425,9 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         mc_change: values.mean - r0,
         mc_std_error: values.std_error(),
         first_order_change: eta * report.first_order_increment,
+        limit_change: eta * report.limit.limit,
+        limit_error: eta * report.limit.error,
+        limit_order: report.limit.order,
         claimed_change: eta * report.claimed_increment,
         dominance: report.dominance,
         normal_force: report.normal_force,
@@ -413,6 +438,7 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
             .is_finite()
             .then_some(report.curvature_bound),
         hypotheses_hold: report.hypotheses_hold,
+        holds_at_eta: report.holds_at_eta,
         conclusion_holds: report.conclusion_holds,
         verdict: report.verdict,
         reading,
@@ -420,7 +446,8 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         seed: args.seed,
     };
     if args.json {
-        return print_json(&out);
+        print_json(&out)?;
+        return Ok(out.verdict != RuptureVerdict::Refuted);
     }
     println!(
         "one step near the {name} manifold, eta = {eta}, d = {}",
@@ -436,20 +463,25 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         out.first_order_change
     );
     println!(
+        "limit eta * lim (E[r'] - r)/eta  {:.6e} +- {:.1e} (extrapolated from eta/2^k, k = 0..{LIMIT_LEVELS}, order {})",
+        out.limit_change, out.limit_error, out.limit_order
+    );
+    println!(
         "Theorem 1's claim eta[d(|f_perp| - C_s) - R/2]  {:.6e}",
         out.claimed_change
     );
     println!(
-        "dominance {} ({:?} reading); hypotheses {}; conclusion {}; verdict {:?}",
+        "dominance {} ({:?} reading); hypotheses {}; conclusion in the limit {}; at this eta {}; verdict {:?}",
         out.dominance,
         reading,
         if out.hypotheses_hold { "hold" } else { "fail" },
-        if out.conclusion_holds {
-            "holds"
-        } else {
-            "fails"
+        match out.conclusion_holds {
+            Some(true) => "holds",
+            Some(false) => "fails",
+            None => "undecided",
         },
+        if out.holds_at_eta { "holds" } else { "fails" },
         out.verdict
     );
-    Ok(())
+    Ok(out.verdict != RuptureVerdict::Refuted)
 }

@@ -67,10 +67,18 @@ enum Noun {
     Analyze(analyze::AnalyzeCmd),
     /// Write the report (markdown, PDF, figures) from a results directory.
     Report(report::ReportArgs),
+    /// Check the claims a claims file lists and compare each verdict with the one it expects:
+    /// exit 0 when all agree, 1 when one does not, 2 on bad input.
+    Verify(report::VerifyArgs),
     /// Run every stage from the shipped files (dataset, environment, graph, routes, theory),
     /// then the report.
     Reproduce(report::ReproduceArgs),
 }
+
+/// Exit status of a command that could not run: bad input (a missing or malformed file, an
+/// argument out of range, inputs that do not belong together), named in a one-line message.
+/// A check that ran and failed exits 1; a plan with no safe route exits 3.
+pub const EXIT_BAD_INPUT: u8 = 2;
 
 /// Parses the command line, runs the command and turns errors into a one-line message.
 pub fn run() -> ExitCode {
@@ -94,12 +102,13 @@ pub fn run() -> ExitCode {
         Noun::Analyze(cmd) => analyze::run(cmd),
         Noun::Report(args) => report::report(args),
         Noun::Reproduce(args) => report::reproduce(args),
+        Noun::Verify(args) => report::verify_cmd(args),
     });
     match result {
         Ok(code) => code,
         Err(err) => {
             eprintln!("error: {}", one_line(&err));
-            ExitCode::from(1)
+            ExitCode::from(EXIT_BAD_INPUT)
         }
     }
 }

@@ -10,6 +10,7 @@ use g2sd::env::Scene;
 use g2sd::graph::LatentGraph;
 use g2sd::report::results::Provenance;
 use g2sd::report::stages::{self, Discretiser, TheoryConfig};
+use g2sd::report::verify::{ClaimsFile, Verification, verify};
 use g2sd::report::{Results, write_report};
 use g2sd::vq::{VqVae, VqVaeConfig};
 
@@ -85,6 +86,24 @@ pub struct ReproduceArgs {
     /// Seed of the route and theory stages.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Claims file whose verdicts, computed on this run, form the report's claims table.
+    #[arg(long, default_value = "claims/paper.toml")]
+    claims: PathBuf,
+}
+
+/// Arguments of `verify`.
+#[derive(Debug, Args)]
+pub struct VerifyArgs {
+    /// The claims file (TOML, format g2sd-claims/1).
+    #[arg(default_value = "claims/paper.toml")]
+    claims: PathBuf,
+    /// Results directory for the claims that read a `g2sd reproduce` run (overrides the file's
+    /// `results`).
+    #[arg(long)]
+    results: Option<PathBuf>,
+    /// Write the verdicts as one JSON object to this file (`-`: stdout, instead of the table).
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 /// Runs `report`.
@@ -271,6 +290,12 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     results.theorem1 = Some(theorem1);
     results.planner = planner;
     results.analysis = analysis;
+    let claims = ClaimsFile::load(&a.claims)?;
+    let verification = timed(&mut times, "claims", || {
+        Ok(verify(&claims, Some(&results), Path::new("."))?)
+    })?;
+    let as_expected = verification.all_as_expected;
+    results.verification = Some(verification);
     let report_dir = a.out.join("report");
     times.push(("all stages".into(), total.elapsed().as_secs_f64()));
     results.provenance.stage_seconds = times;
@@ -278,7 +303,80 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     let summary = write_report(&results, &report_dir)?;
     eprintln!("total {:.1} s", total.elapsed().as_secs_f64());
     println!("{}", summary.dir.join("report.pdf").display());
+    if !as_expected {
+        eprintln!(
+            "some verdicts differ from {}'s expectations: see the claims table, or run `g2sd \
+             verify --results {}`",
+            a.claims.display(),
+            a.out.display()
+        );
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Runs `verify`: exit 0 when every verdict is as the claims file expects, 1 when one is not
+/// (bad input is an error, exit 2).
+pub fn verify_cmd(a: VerifyArgs) -> Result<ExitCode> {
+    let file = ClaimsFile::load(&a.claims)?;
+    let base = Path::new(".");
+    let results = file.load_results(a.results.as_deref(), base)?;
+    let v = verify(&file, results.as_ref(), base)?;
+    let json = serde_json::to_string_pretty(&v)?;
+    match a.json.as_deref() {
+        Some(p) if p == Path::new("-") => println!("{json}"),
+        other => {
+            if let Some(p) = other {
+                g2sd::io::write_atomic(p, json.as_bytes())
+                    .with_context(|| format!("writing {}", p.display()))?;
+            }
+            print!("{}", verification_table(&v));
+        }
+    }
+    Ok(if v.all_as_expected {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    })
+}
+
+fn verification_table(v: &Verification) -> String {
+    let mut out = String::from("| claim | expected | verdict | |\n|---|---|---|---|\n");
+    for o in &v.outcomes {
+        out.push_str(&format!(
+            "| {} | {} | {} | {} |\n",
+            o.id,
+            o.expected,
+            o.verdict,
+            if o.as_expected {
+                "ok"
+            } else {
+                "NOT AS EXPECTED"
+            }
+        ));
+    }
+    let bad: Vec<&str> = v
+        .outcomes
+        .iter()
+        .filter(|o| !o.as_expected)
+        .map(|o| o.id.as_str())
+        .collect();
+    if bad.is_empty() {
+        out.push_str(&format!("all {} verdicts as expected\n", v.outcomes.len()));
+    } else {
+        for o in v.outcomes.iter().filter(|o| !o.as_expected) {
+            out.push_str(&format!(
+                "\n{}: expected {}, got {}\n  statement: {}\n  numbers: {}\n",
+                o.id, o.expected, o.verdict, o.statement, o.numbers
+            ));
+        }
+        out.push_str(&format!(
+            "{} of {} verdicts not as expected: {}\n",
+            bad.len(),
+            v.outcomes.len(),
+            bad.join(", ")
+        ));
+    }
+    out
 }
 
 /// Trains the denoiser and the two Hierarchical Diffuser levels from their presets into

@@ -4,12 +4,14 @@
 //! [`Results`]; a claim whose stage did not run is "not yet checked". Paper numbers are quoted
 //! with their place in the paper's source.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use super::results::{McPoint, Results, Theorem2Curve};
 
-/// The outcome of checking a claim.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+/// The outcome of checking a claim (in claims files: `holds`, `holds-as-corrected`,
+/// `does-not-hold`, `inconclusive`, `not-yet-checked`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Verdict {
     /// The statement as the paper makes it held on every case checked.
     Holds,
@@ -17,6 +19,9 @@ pub enum Verdict {
     HoldsAsCorrected,
     /// A case violated the statement.
     DoesNotHold,
+    /// The data cannot decide: a confidence interval straddles the bound, or a limit lies
+    /// within its error of it.
+    Inconclusive,
     /// The stage that checks it did not run or is not implemented yet.
     NotYetChecked,
 }
@@ -27,6 +32,7 @@ impl std::fmt::Display for Verdict {
             Verdict::Holds => "holds",
             Verdict::HoldsAsCorrected => "holds as corrected",
             Verdict::DoesNotHold => "does not hold",
+            Verdict::Inconclusive => "inconclusive",
             Verdict::NotYetChecked => "not yet checked",
         })
     }
@@ -35,6 +41,8 @@ impl std::fmt::Display for Verdict {
 /// One row of the claims table.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Claim {
+    /// A short stable name (`g2sd verify` claims files select rows by it).
+    pub id: String,
     /// The paper's claim and where it is made.
     pub claim: String,
     /// The verdict.
@@ -79,8 +87,29 @@ pub fn claims(r: &Results) -> Vec<Claim> {
     out.push(bridges_claim(r));
     out.push(table1(r));
     out.push(table1_ranking(r));
+    debug_assert_eq!(out.len(), CLAIM_IDS.len());
+    for (c, id) in out.iter_mut().zip(CLAIM_IDS) {
+        c.id = id.to_string();
+    }
     out
 }
+
+/// The ids of the rows of [`claims`], in order.
+pub const CLAIM_IDS: [&str; 13] = [
+    "lemma-bound",
+    "lemma-identity",
+    "theorem2-chain",
+    "theorem2-shape",
+    "theorem2-model-mc",
+    "theorem1-sphere",
+    "theorem1-misread",
+    "routes",
+    "valid-nodes",
+    "rupture",
+    "bridges",
+    "table1-g2sd",
+    "table1-ranking",
+];
 
 /// Table 1's comparison: G2SD has the best success rate and the best Safety-SPEC of all methods,
 /// on every scene. Holds when, per scene, G2SD's success is at least every baseline's and its
@@ -98,6 +127,7 @@ fn table1_ranking(r: &Results) -> Claim {
         .is_some_and(|p| p.summaries.iter().any(|s| !s.method.starts_with("g2sd")));
     let Some(p) = r.planner.as_ref().filter(|_| baselines_present) else {
         return Claim {
+            id: String::new(),
             claim: claim.into(),
             verdict: Verdict::NotYetChecked,
             statement,
@@ -140,6 +170,7 @@ fn table1_ranking(r: &Results) -> Claim {
         }
     }
     Claim {
+        id: String::new(),
         claim: claim.into(),
         verdict: if holds {
             Verdict::Holds
@@ -160,6 +191,7 @@ fn table1(r: &Results) -> Claim {
                  Maze2D-large-v1";
     let Some(p) = &r.planner else {
         return Claim {
+            id: String::new(),
             claim: claim.into(),
             verdict: Verdict::NotYetChecked,
             statement: "success rate and Safety-SPEC of G2SD and the five baselines over the \
@@ -196,6 +228,7 @@ fn table1(r: &Results) -> Claim {
         .collect::<Vec<_>>()
         .join("; ");
     Claim {
+        id: String::new(),
         claim: claim.into(),
         verdict: if holds {
             Verdict::Holds
@@ -214,6 +247,7 @@ fn table1(r: &Results) -> Claim {
 
 fn not_run(claim: &str, statement: &str, source: &str) -> Claim {
     Claim {
+        id: String::new(),
         claim: claim.into(),
         verdict: Verdict::NotYetChecked,
         statement: statement.into(),
@@ -241,6 +275,7 @@ fn lemma(r: &Results) -> Claim {
         .map(|p| (p.upper - p.q) / p.q)
         .fold(0.0, f64::max);
     Claim {
+        id: String::new(),
         claim: claim.into(),
         verdict: if holds {
             Verdict::Holds
@@ -264,6 +299,7 @@ fn lemma_identity(r: &Results) -> Claim {
                      Clopper–Pearson interval contains Q(b)";
     match &r.lemma {
         Some(l) if !l.monte_carlo.is_empty() => Claim {
+            id: String::new(),
             claim: claim.into(),
             verdict: if l.monte_carlo.iter().all(contains) {
                 Verdict::Holds
@@ -355,6 +391,7 @@ fn theorem2(r: &Results) -> Vec<Claim> {
         .collect();
     vec![
         Claim {
+            id: String::new(),
             claim: claim.into(),
             verdict: if chain {
                 Verdict::Holds
@@ -369,6 +406,7 @@ fn theorem2(r: &Results) -> Vec<Claim> {
             source: "g2sd theory bound; tests: monte_carlo/tests/bounds.rs (check 10)".into(),
         },
         Claim {
+            id: String::new(),
             claim: shape.into(),
             verdict: shape_verdict,
             statement: "as written: 2M e^{−cM} decreases in M. Corrected: it increases up to \
@@ -382,6 +420,7 @@ fn theorem2(r: &Results) -> Vec<Claim> {
             source: "tests: monte_carlo/tests/bounds.rs (checks 11, 12); proofs/theorem2.md".into(),
         },
         Claim {
+            id: String::new(),
             claim: mc.into(),
             verdict: if all_mc.is_empty() {
                 Verdict::NotYetChecked
@@ -456,6 +495,7 @@ fn theorem1(r: &Results) -> Vec<Claim> {
     let ce = &t.counterexample;
     vec![
         Claim {
+            id: String::new(),
             claim: claim.into(),
             verdict: if converges && mc_ok && confirmed {
                 Verdict::HoldsAsCorrected
@@ -479,6 +519,7 @@ fn theorem1(r: &Results) -> Vec<Claim> {
                 .into(),
         },
         Claim {
+            id: String::new(),
             claim: misread.into(),
             verdict: if ce.verdict_normal_space == "Refuted" {
                 Verdict::DoesNotHold
@@ -531,6 +572,7 @@ fn routes(r: &Results) -> Claim {
         })
         .collect();
     Claim {
+        id: String::new(),
         claim: claim.into(),
         verdict: if found > 0 && valid == found && unsafe_nodes == 0 {
             Verdict::Holds
@@ -564,6 +606,7 @@ fn valid_nodes(r: &Results) -> Claim {
             let ours = g.valid_nodes as f64;
             let ok = ((ours - paper) / paper).abs() <= VALID_NODES_TOLERANCE;
             Claim {
+                id: String::new(),
                 claim: claim.into(),
                 verdict: if ok {
                     Verdict::Holds
@@ -626,10 +669,15 @@ fn rupture_claim(r: &Results) -> Claim {
         .to_string();
     let statement = "for SafeDiffuser-RoS on the evaluation episodes, every episode has a \
                      constraint-active state with ‖Δ‖/(β_t‖ŝ‖) > 1 (force per unit step against \
-                     the network's Tweedie score, same two coordinates)"
+                     the network's Tweedie score, same two coordinates). This is the paper's \
+                     magnitude ratio only: it is not Theorem 1's dominance condition \
+                     d(‖f⊥‖ − C_s) > R/2, whose normal-direction estimate is listed after the \
+                     numbers, and a verdict here is no support for Theorem 1 where that \
+                     condition is rarely met"
         .to_string();
     let Some(a) = &r.analysis else {
         return Claim {
+            id: String::new(),
             claim: RUPTURE_CLAIM.into(),
             verdict: Verdict::NotYetChecked,
             statement,
@@ -658,6 +706,7 @@ fn rupture_claim(r: &Results) -> Claim {
         .find(|(m, _)| m == "safediffuser")
         .is_some_and(|(_, s)| s.episodes_active > 0 && s.fraction_dominated >= 1.0);
     Claim {
+        id: String::new(),
         claim: RUPTURE_CLAIM.into(),
         verdict: if holds {
             Verdict::Holds
@@ -689,6 +738,7 @@ fn bridges_claim(r: &Results) -> Claim {
         .to_string();
     let Some(a) = &r.analysis else {
         return Claim {
+            id: String::new(),
             claim: BRIDGES_CLAIM.into(),
             verdict: Verdict::NotYetChecked,
             statement,
@@ -699,6 +749,7 @@ fn bridges_claim(r: &Results) -> Claim {
     let b = &a.bridges;
     let holds = b.anchor_correlation_equivalent_to_zero && b.mean_profile_correlation >= 0.8;
     Claim {
+        id: String::new(),
         claim: BRIDGES_CLAIM.into(),
         verdict: if holds {
             Verdict::Holds

@@ -13,6 +13,7 @@ pub mod figures;
 pub mod pdf;
 pub mod results;
 pub mod stages;
+pub mod verify;
 
 use std::path::{Path, PathBuf};
 
@@ -63,6 +64,9 @@ pub enum ReportError {
         #[source]
         source: std::io::Error,
     },
+    /// A claims file or an input it names is malformed.
+    #[error("{0}")]
+    Invalid(String),
     /// A stage failed.
     #[error("{stage}: {message}")]
     Stage {
@@ -138,7 +142,10 @@ pub fn write_report(results: &Results, out: &Path) -> Result<ReportSummary, Repo
 fn write_into(results: &Results, dir: &Path) -> Result<ReportSummary, ReportError> {
     let fig_dir = dir.join("figures");
     std::fs::create_dir_all(&fig_dir).map_err(io_err(&fig_dir))?;
-    let claims = claims(results);
+    let claims = match &results.verification {
+        Some(v) => v.claims(),
+        None => claims(results),
+    };
     let (doc, figures) = compose(results, &claims, &fig_dir)?;
     let md = dir.join("report.md");
     crate::io::write_atomic(&md, doc.to_markdown().as_bytes()).map_err(io_err(&md))?;

@@ -43,6 +43,10 @@ pub struct Results {
     /// The empirical checks of the theory on the planner (rupture dominance, bridge diagnostics).
     #[serde(default)]
     pub analysis: Option<AnalysisSection>,
+    /// The claims file's verdicts (`g2sd verify` on this run), from which the report's claims
+    /// table is written; absent, the table is [`super::claims::claims`] of these results.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub verification: Option<super::verify::Verification>,
 }
 
 /// Rupture dominance in guided sampling and the bridge diagnostics of G2SD's segments.
@@ -337,6 +341,7 @@ impl Results {
             theorem1: None,
             planner: None,
             analysis: None,
+            verification: None,
         }
     }
 
