@@ -91,19 +91,25 @@ mod bridges {
     use g2sd::analysis::{SegmentPair, bridge_report};
     use g2sd_monte_carlo::bridge::BridgeScale;
     use g2sd_monte_carlo::gp_bridge::{Kernel, PinnedProcess};
+    use g2sd_monte_carlo::stats::ks::ks_critical_value;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     const PAIRS: usize = 40;
+    /// Pairs of the pass test: enough that each of its assertions fails on exact bridges with
+    /// probability below 1e-6 (see the test).
+    const PASS_PAIRS: usize = 100;
     const SAMPLES: usize = 50;
     const N: usize = 32;
+    /// Level of the KS assertions (the report's own verdict uses 1 %).
+    const KS_TEST_ALPHA: f64 = 1e-6;
 
     /// Independent exact bridges on both sides of the anchor (what Theorem 2 assumes), with a
     /// per-pair offset mean that the residuals remove.
-    fn brownian(seed: u64) -> Vec<SegmentPair> {
+    fn brownian(seed: u64, pairs: usize) -> Vec<SegmentPair> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let scale = BridgeScale::new(0.05, (N - 1) as f64).unwrap();
-        (0..PAIRS)
+        (0..pairs)
             .map(|k| {
                 let drift = |t: usize| 0.01 * k as f64 * t as f64;
                 let mut draw = || -> Vec<Vec<f64>> {
@@ -151,23 +157,36 @@ mod bridges {
             .collect()
     }
 
-    /// False-failure probability of the pass assertions on exact bridges, from the tests' own
-    /// sizes: TOST on the pooled Fisher z (se 1/√(40·47) = 0.023) fails with probability below
-    /// 1e-2; the QV/profile ratio leaves [0.8, 1.25] with probability below 1e-6 (the median of
-    /// 40 ratios of relative sd ≈ 0.1); more than 15 % bootstrap rejections at a 5 % level among
-    /// 40 pairs has probability 0.014 (binomial); the KS test at 1 % fails with probability
-    /// 0.01. Total below 0.04, for this fixed seed a deterministic outcome.
+    /// False-failure probability of the pass assertions on exact bridges, per change of seed,
+    /// from the test's own sizes (100 pairs of 50 samples): TOST at 5 % per side on the pooled
+    /// Fisher z (se 1/√(100·47) = 0.0146, margin atanh 0.1 = 0.1003) fails when |z| exceeds
+    /// 0.1003 − 1.645·se, i.e. 5.23 se: 1.7e-7; the QV/profile ratio leaves [0.8, 1.25] with
+    /// probability below 1e-6 (the median of 100 ratios of relative sd ≈ 0.1); the bootstrap
+    /// rejects each pair with probability exactly 4/100 (p-value (k + 1)/100 < 0.05), and more
+    /// than 16 of 100 has binomial probability 4.8e-7; the KS test at 1e-6 fails with
+    /// probability 1e-6; the σ² median leaves ±20 % with probability below 1e-9. Total below
+    /// 3e-6.
     #[test]
     fn exact_brownian_bridges_pass_every_diagnostic() {
-        let r = bridge_report(&brownian(1), 99, &mut ChaCha8Rng::seed_from_u64(2));
+        let r = bridge_report(
+            &brownian(1, PASS_PAIRS),
+            99,
+            &mut ChaCha8Rng::seed_from_u64(2),
+        );
         assert!(r.anchor_correlation_equivalent_to_zero, "{:?}", r.verdicts);
         assert!(
             (0.8..=1.25).contains(&r.median_qv_to_profile_ratio),
             "{:?}",
             r.verdicts
         );
-        assert!(r.fraction_profile_rejected <= 0.15, "{:?}", r.verdicts);
-        assert!(r.ks_statistic <= r.ks_critical, "{:?}", r.verdicts);
+        assert!(r.fraction_profile_rejected <= 0.16, "{:?}", r.verdicts);
+        let critical = ks_critical_value(PASS_PAIRS * SAMPLES, KS_TEST_ALPHA).unwrap();
+        assert!(
+            r.ks_statistic <= critical,
+            "{} {:?}",
+            r.ks_statistic,
+            r.verdicts
+        );
         assert!(
             (r.median_sigma2 / 0.0025 - 1.0).abs() < 0.2,
             "σ² {}",
@@ -193,12 +212,52 @@ mod bridges {
             "near-anchor z {}",
             r.pooled_fisher_z
         );
+        // Brownian bridges give 1; this process centres near 0.17 with a per-pair sd of about
+        // 0.025, so the median of 40 pairs exceeds 0.3 with negligible probability.
         assert!(
-            r.median_qv_to_profile_ratio < 0.2,
+            r.median_qv_to_profile_ratio < 0.3,
             "{}",
             r.median_qv_to_profile_ratio
         );
-        assert!(r.ks_statistic > r.ks_critical);
+        let critical = ks_critical_value(PAIRS * SAMPLES, KS_TEST_ALPHA).unwrap();
+        assert!(
+            r.ks_statistic > critical,
+            "{} vs {critical}",
+            r.ks_statistic
+        );
+    }
+
+    /// Must-fail control of the maxima's normalisation: residuals of exact bridges normalised
+    /// by σ instead of σ√(1 − 1/S) are too small. At S = 4 the shrinkage is 13 %, which the KS
+    /// test over 100 × 4 maxima rejects; the report's normalisation is accepted on the same draws.
+    #[test]
+    fn residual_maxima_need_the_residual_scale() {
+        use g2sd_monte_carlo::bridge::sample_sup_given_grid;
+        use g2sd_monte_carlo::kolmogorov;
+        use g2sd_monte_carlo::stats::ks::ks_statistic;
+        let s = 4;
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let sigma = 0.05;
+        let scale = BridgeScale::new(sigma, (N - 1) as f64).unwrap();
+        let (mut right, mut wrong) = (Vec::new(), Vec::new());
+        for _ in 0..1000 {
+            let paths: Vec<Vec<f64>> = (0..s).map(|_| scale.grid_path(&mut rng, N - 1)).collect();
+            let mean: Vec<f64> = (0..N)
+                .map(|t| paths.iter().map(|p| p[t]).sum::<f64>() / s as f64)
+                .collect();
+            for p in &paths {
+                let r: Vec<f64> = p.iter().zip(&mean).map(|(x, m)| x - m).collect();
+                let norm = ((N - 1) as f64).sqrt();
+                let rs = sigma * (1.0 - 1.0 / s as f64).sqrt();
+                right.push(sample_sup_given_grid(&mut rng, &r, rs, 1.0) / (rs * norm));
+                wrong.push(sample_sup_given_grid(&mut rng, &r, sigma, 1.0) / (sigma * norm));
+            }
+        }
+        let critical = ks_critical_value(right.len(), KS_TEST_ALPHA).unwrap();
+        let ks_right = ks_statistic(&mut right, kolmogorov::cdf);
+        let ks_wrong = ks_statistic(&mut wrong, kolmogorov::cdf);
+        assert!(ks_right <= critical, "{ks_right} vs {critical}");
+        assert!(ks_wrong > critical, "{ks_wrong} vs {critical}");
     }
 }
 
@@ -234,11 +293,11 @@ mod segments {
     }
 
     /// False-failure probability: the fitted σ from 3000·4·2 segments of 63 steps has relative
-    /// sd below 0.2 %, so a 3 % tolerance fails with probability < 1e-12; the model lies below the frequency's
-    /// 95 % interval by chance with probability at most 0.025, and the grid
-    /// maximum only lowers the frequency, so the lower assertion (frequency ≥ 0.75 × model, the
-    /// grid bias at 63 steps being about 10 % of the probability here) fails with probability
-    /// below 1e-4 (binomial tail, 3000 plans).
+    /// sd below 0.2 %, so a 3 % tolerance fails with probability < 1e-12. The grid maximum only
+    /// lowers the frequency (by about 10 % of the probability at 63 steps), so the model lies
+    /// below the interval's lower end only if the frequency beats the model by more than ten
+    /// standard errors (3000 plans: se ≈ 0.008), and the frequency falls below 0.75 × the model
+    /// only if it lies some fifteen standard errors below its mean: both negligible.
     #[test]
     fn exact_bridges_match_the_model_and_the_bound_covers_them() {
         let sigma = 0.06;

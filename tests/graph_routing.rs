@@ -705,6 +705,8 @@ fn the_wall_rule_drops_corner_cuts_and_nodes_at_walls_and_the_checker_enforces_i
 }
 
 proptest! {
+    #![proptest_config(common::property_config(256))]
+
     /// The sight line's points run from `a` to `b` at most `SIGHT_STEP` apart.
     #[test]
     fn sight_lines_are_sampled_densely(

@@ -2,6 +2,8 @@
 //! the same least-squares problem, the re-timed path's limits, refined plans tracked in the
 //! physics, and certificates of refined plans, with the tampered ones the checker must reject.
 
+mod common;
+
 use g2sd::certify::{PlanCertificate, check_plan};
 use g2sd::env::physics::DT;
 use g2sd::env::{Layout, LayoutName, Scene, State};
@@ -88,7 +90,7 @@ fn polyline() -> impl Strategy<Value = Vec<[f64; 2]>> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(common::property_config(64))]
 
     /// The banded Cholesky solve equals the dense elimination. Tolerance: both solve a system whose
     /// condition number is at most `1 + 16λ` (DᵀD's largest eigenvalue is below 16); at λ ≤ 10⁴

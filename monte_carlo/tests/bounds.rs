@@ -2,6 +2,8 @@
 //! paper's bound in M (non-monotone, vacuous on [M−, M+]), and the monotonicity of the exact
 //! model probability. Plus the Lemma's bound and the Lambert W function. All deterministic.
 
+mod common;
+
 use g2sd_monte_carlo::bounds::{
     SegmentModel, lemma_bound, lemma_bound_scaled, lemma_vacuity_threshold,
 };
@@ -266,6 +268,8 @@ fn report_fields() {
 }
 
 proptest! {
+    #![proptest_config(common::property_config(256))]
+
     /// The chain at random (c, M), including the log-domain bound far below the smallest double.
     #[test]
     fn prop_chain(c in 0.001f64..10.0, m in 1u64..100_000) {

@@ -126,11 +126,20 @@ fn check21_smooth_bridge_fools_profile_but_fails_qv() {
     let path = se.sample(&mut rng);
     let d = qv_check(&path, sigma, dt, Z).unwrap();
     assert!(!d.consistent, "SE-GP bridge must fail QV: {d:?}");
-    // A smooth path's QV is O(h) = O(1/n): about 1 % of the Brownian value here.
-    assert!(d.value < 0.05 * d.expected, "{d:?}");
-    // The Brownian bridge's empirical profile scores as well, so the score cannot separate them.
+    // A smooth path's QV is O(h) = O(1/n): about 2 % of the Brownian value here. One path's QV
+    // has few effective degrees of freedom (its increments are strongly correlated), so it
+    // exceeds 5 % with a probability of a few per cent; the mean over 200 paths (standard error
+    // well below 1 % of the Brownian value) does so with negligible probability.
+    let mean_qv = (0..200)
+        .map(|_| qv_check(&se.sample(&mut rng), sigma, dt, Z).unwrap().value)
+        .sum::<f64>()
+        / 200.0;
+    assert!(mean_qv < 0.05 * d.expected, "{mean_qv} vs {}", d.expected);
+    // The Brownian bridge's empirical profile scores as well, so the score cannot separate them
+    // (8000 paths: the profile's relative error is about 1.6 %, and the correlation stays above
+    // 0.99 except with negligible probability).
     let bridge = BridgeScale::new(sigma, dt).unwrap();
-    let paths: Vec<Vec<f64>> = (0..2000).map(|_| bridge.grid_path(&mut rng, n)).collect();
+    let paths: Vec<Vec<f64>> = (0..8000).map(|_| bridge.grid_path(&mut rng, n)).collect();
     let (corr_b, _) = parabolic_profile_score(&variance_profile(&paths));
     assert!(corr_b > 0.99);
 }

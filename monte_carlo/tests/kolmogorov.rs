@@ -1,6 +1,8 @@
 //! Checks 1–4 of the theory spec: the Kolmogorov distribution's values, series agreement, the
 //! Leibniz bracket, and the inverses. All deterministic.
 
+mod common;
+
 use g2sd_monte_carlo::kolmogorov::{
     self, cdf, cdf_theta_series, inverse_cdf, inverse_sf, kolmogorov, ln_cdf, ln_sf, pdf, sf,
     sf_alternating_series,
@@ -281,6 +283,8 @@ fn inverse_rejects_bad_probabilities() {
 }
 
 proptest! {
+    #![proptest_config(common::property_config(256))]
+
     /// sf + cdf = 1 to rounding, and the values are probabilities.
     #[test]
     fn prop_sf_plus_cdf_is_one(b in 0.0f64..8.0) {

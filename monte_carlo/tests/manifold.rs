@@ -1,6 +1,8 @@
 //! Checks 14–17 and 19 of the theory spec: Hessian closed forms against finite differences, the
 //! exact one-step formulas against Monte Carlo, the first-order limit, and noise-only drift.
 
+mod common;
+
 use g2sd_monte_carlo::manifold::{
     AnalyticManifold, Circle3, FlatSubspace, Sphere, chi3_mean, noncentral_chi_mean,
     one_step_monte_carlo, rice_mean,
@@ -340,6 +342,8 @@ fn manifold_bad_input() {
 }
 
 proptest::proptest! {
+    #![proptest_config(common::property_config(256))]
+
     /// Random spheres and points: the closed-form trace matches finite differences, and the
     /// eigenvalues sum to it.
     #[test]

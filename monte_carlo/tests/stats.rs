@@ -1,6 +1,8 @@
 //! The statistical layer: Clopper–Pearson against a log-space binomial tail, Wilson, the normal
 //! quantile, z-tests, zero-failure bounds, the SPRT and the assertion record.
 
+mod common;
+
 use g2sd_monte_carlo::parallel::{self, Counts, Moments};
 use g2sd_monte_carlo::special::{erf, erfc, normal_cdf, normal_quantile};
 use g2sd_monte_carlo::stats::beta::UnitPoint;
@@ -323,6 +325,8 @@ fn bad_input_messages() {
 }
 
 proptest! {
+    #![proptest_config(common::property_config(256))]
+
     /// The interval contains the point estimate and is nested as α shrinks.
     #[test]
     fn prop_cp_contains_estimate_and_nests(n in 1u64..5000, frac in 0.0f64..=1.0) {

@@ -215,7 +215,9 @@ pub fn pair_diagnostics<R: Rng + ?Sized>(
         mid_correlation: pearson(&column(&left, mid), &column(&right, mid)),
         profile_correlation,
         profile_r2,
-        sigma2_profile: sigma2_profile * correction,
+        // `profile` divides by S − 1, so the fit is already unbiased for the residuals' σ²;
+        // a second S/(S − 1) would centre it about 1/S high.
+        sigma2_profile,
         sigma2_qv,
         profile_p_value: (exceed as f64 + 1.0) / (bootstrap as f64 + 1.0),
     }
@@ -273,10 +275,14 @@ pub fn bridge_report<R: Rng + ?Sized>(
     let median_qv_to_profile_ratio = median(ratios);
     let median_sigma2 = median(per_pair.iter().map(|d| d.sigma2_profile).collect());
     // Maxima: one exact continuous-sup draw per residual path given its grid, with the pair's
-    // quadratic-variation σ̂ (the more precise estimate under the model).
+    // quadratic-variation σ̂ (the more precise estimate under the model). A residual x − x̄ of S
+    // bridges is itself a bridge of scale σ√(1 − 1/S), between the grid points too, so that is
+    // the scale of both the draw and the normalisation (σ alone shrinks the maxima by 1/(2S)
+    // and rejected 3.5 % of exact bridges at a nominal 1 %).
+    let residual_scale = (1.0 - 1.0 / s as f64).sqrt();
     let mut maxima = Vec::with_capacity(pairs.len() * s);
     for (pair, d) in pairs.iter().zip(&per_pair) {
-        let sigma = (d.sigma2_qv.max(f64::MIN_POSITIVE)).sqrt();
+        let sigma = (d.sigma2_qv.max(f64::MIN_POSITIVE)).sqrt() * residual_scale;
         for r in residuals(&pair.left) {
             let sup = sample_sup_given_grid(rng, &r, sigma, 1.0);
             maxima.push(sup / (sigma * ((n - 1) as f64).sqrt()));
