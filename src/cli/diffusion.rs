@@ -233,6 +233,14 @@ pub struct CheckArgs {
     /// [default: the model's own]; give the same one to compare two models on the same windows.
     #[arg(long, value_parser = parse_segmentation)]
     segmentation: Option<Segmentation>,
+    /// Evaluation-style queries at H = 384: start and goal at rest at positions drawn as the
+    /// benchmark draws them (free cells of `--scene`, a quarter per distance band), unlike the
+    /// held-out windows, whose endpoints are real moving states (0: none).
+    #[arg(long, default_value_t = 8)]
+    queries: usize,
+    /// Scene of the evaluation-style queries.
+    #[arg(long, default_value = "paper")]
+    scene: String,
     /// Print the report as one JSON object.
     #[arg(long)]
     json: bool,
@@ -289,6 +297,18 @@ struct CheckReport {
     held_out_loss: Vec<HorizonLoss>,
     denoising_error: Vec<StepError>,
     samples: Vec<HorizonCheck>,
+    /// Samples at H = 384 for evaluation-style queries (no data to compare with).
+    queries: Option<QueryCheck>,
+}
+
+/// Samples for evaluation-style queries: start and goal at rest.
+#[derive(Debug, Serialize)]
+struct QueryCheck {
+    scene: String,
+    horizon: usize,
+    queries: usize,
+    seconds: f64,
+    model: TrajStats,
 }
 
 /// Position error of `x̂₀ = net(x_t, t)` on `n` held-out windows of horizon `h`.
@@ -481,6 +501,42 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
             data: stats(&layout, &real_states, &ends),
         });
     }
+    let queries = if a.queries > 0 && 384 % divisor == 0 {
+        let scene = g2sd::env::Scene::load(&a.scene)?;
+        if scene.layout().name() != layout.name() {
+            bail!(
+                "scene {:?} is on another layout than the dataset; pick a scene of the {} layout",
+                a.scene,
+                data.meta.layout
+            );
+        }
+        let h = 384;
+        let started = Instant::now();
+        let episodes = g2sd::eval::make_episodes(&scene, a.queries, a.seed);
+        let norm = &model.normalizer;
+        let mut conditions = Conditions::new(episodes.len(), h, TRANSITION_DIM, ACTION_DIM)?;
+        let mut ends = Vec::with_capacity(episodes.len());
+        for (i, e) in episodes.iter().enumerate() {
+            let start = [e.start[0], e.start[1], 0.0, 0.0];
+            let goal = [e.goal[0], e.goal[1], 0.0, 0.0];
+            conditions.pin(i, 0, &norm.normalize_obs(start).map(|v| v as f32))?;
+            conditions.pin(i, h - 1, &norm.normalize_obs(goal).map(|v| v as f32))?;
+            ends.push((e.start, e.goal));
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(a.seed);
+        rng.set_stream((1u64 << 50) + h as u64);
+        let x = sampler.sample(&net, &conditions, &mut rng, None)?;
+        let sampled = states(&model, &x)?;
+        Some(QueryCheck {
+            scene: a.scene.clone(),
+            horizon: h,
+            queries: episodes.len(),
+            seconds: started.elapsed().as_secs_f64(),
+            model: stats(&layout, &sampled, &ends),
+        })
+    } else {
+        None
+    };
     let report = CheckReport {
         model: a.model.display().to_string(),
         preset: model.preset.name.clone(),
@@ -489,6 +545,7 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
         held_out_loss: losses,
         denoising_error: errors,
         samples: checks,
+        queries,
     };
     emit(a.json, &report, || {
         let mut lines = vec![format!(
@@ -519,6 +576,18 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
                 c.model.interior_free_fraction,
                 c.data.interior_free_fraction,
                 c.model.endpoint_error_max
+            ));
+        }
+        if let Some(q) = &report.queries {
+            lines.push(format!(
+                "{} evaluation-style queries on {} (H = {}): kinematic residual mean {:.4}, wall \
+                 fraction {:.3}, free interiors {:.2}",
+                q.queries,
+                q.scene,
+                q.horizon,
+                q.model.kinematic_residual_mean,
+                q.model.wall_fraction,
+                q.model.interior_free_fraction
             ));
         }
         lines.join("\n")

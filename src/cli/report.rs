@@ -23,6 +23,13 @@ pub struct ReportArgs {
     /// Report directory to write (report.md, report.pdf, figures/).
     #[arg(long)]
     out: PathBuf,
+    /// Claims file whose verdicts on these results form the claims table (unless the results
+    /// already carry a verification from `reproduce`).
+    #[arg(long, default_value = "claims/paper.toml")]
+    claims: PathBuf,
+    /// Write the built-in claims table instead of running a claims file.
+    #[arg(long, conflicts_with = "claims")]
+    no_claims: bool,
 }
 
 /// The scenes the shipped graph is annotated for (the default of `g2sd graph build`).
@@ -108,7 +115,13 @@ pub struct VerifyArgs {
 
 /// Runs `report`.
 pub fn report(a: ReportArgs) -> Result<ExitCode> {
-    let results = Results::load(&a.results)?;
+    let mut results = Results::load(&a.results)?;
+    if a.no_claims {
+        results.verification = None;
+    } else if results.verification.is_none() {
+        let claims = ClaimsFile::load(&a.claims)?;
+        results.verification = Some(verify(&claims, Some(&results), Path::new("."))?);
+    }
     let summary = write_report(&results, &a.out)?;
     println!(
         "wrote {} ({} pages, {} figures)",

@@ -184,7 +184,9 @@ fn compose(
     d.push(para(
         "What this toolkit has checked of the Graph-Guided Safe Diffuser paper \
          (g2sd-paper.tex): each claim, the precise statement checked, the numbers and the test or \
-         command that produced them. Verdicts are computed from the numbers in results.json; a \
+         command that produced them. Verdicts are computed from the numbers in results.json and, \
+         for the rows of a claims file (`g2sd verify`, claims/paper.toml by default), by the \
+         checks it lists; a statistical check that cannot decide says \"inconclusive\", and a \
          claim whose stage has not run says \"not yet checked\".",
     ));
     d.push(Block::Heading(2, "Claims".into()));
