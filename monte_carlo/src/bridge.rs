@@ -145,17 +145,48 @@ pub fn no_exit_probability(x: f64, y: f64, lower: f64, upper: f64, sigma: f64, h
     sum.clamp(0.0, 1.0)
 }
 
+/// `1 − no_exit_probability(x, y, lower, upper, sigma, h)`, computed without forming the
+/// difference from 1, so that an exit probability of 10⁻³⁰ keeps its relative precision: the
+/// series is the first image term of the upper barrier less the remaining image pairs.
+pub fn exit_probability(x: f64, y: f64, lower: f64, upper: f64, sigma: f64, h: f64) -> f64 {
+    if !(x > lower && x < upper && y > lower && y < upper) {
+        return 1.0;
+    }
+    let s = sigma * sigma * h;
+    let w = upper - lower;
+    let d = y - x;
+    let e = y + x - 2.0 * upper;
+    let term = |k: f64| {
+        let a = d + 2.0 * k * w;
+        let c = e + 2.0 * k * w;
+        (-(a * a - d * d) / (2.0 * s)).exp() - (-(c * c - d * d) / (2.0 * s)).exp()
+    };
+    // 1 − term(0) = e^{−(e² − d²)/(2s)}.
+    let mut exit = (-(e * e - d * d) / (2.0 * s)).exp();
+    for k in 1..1000 {
+        let k = f64::from(k);
+        let pair = term(k) + term(-k);
+        exit -= pair;
+        if pair.abs() < 1e-300 || (pair.abs() < 1e-18 * exit && (2.0 * k * k * w * w / s) > 40.0) {
+            break;
+        }
+    }
+    exit.clamp(0.0, 1.0)
+}
+
 /// The Rao–Blackwellised exit probability `P(sup |B| ≥ b | grid)` for a grid path with time step
-/// `h` between points: 1 if a grid point has `|x| ≥ b`, else `1 − Π_i P_i`.
+/// `h` between points: 1 if a grid point has `|x| ≥ b`, else `1 − Π_i (1 − e_i)` with `e_i` the
+/// sub-bridges' exit probabilities, computed as `−expm1(Σ ln(1 − e_i))` so that rare events
+/// (`P ≈ 10⁻⁸` and below) are not lost to rounding, as `1 − Π_i P_i` loses them.
 pub fn rb_exit_probability(path: &[f64], b: f64, sigma: f64, h: f64) -> f64 {
     if path.iter().any(|x| x.abs() >= b) {
         return 1.0;
     }
-    let stay: f64 = path
+    let ln_stay: f64 = path
         .windows(2)
-        .map(|w| no_exit_probability(w[0], w[1], -b, b, sigma, h))
-        .product();
-    1.0 - stay
+        .map(|w| (-exit_probability(w[0], w[1], -b, b, sigma, h)).ln_1p())
+        .sum();
+    -ln_stay.exp_m1()
 }
 
 /// The largest `|x|` on a grid path (the raw, downward-biased estimate of `sup |B|`).

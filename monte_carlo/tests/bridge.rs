@@ -284,3 +284,33 @@ fn check08_09_heavy() {
         assert!((counts.proportion() - pred).abs() <= 4.75 * se + 1.0 / n as f64);
     }
 }
+
+/// The direct exit probability keeps its relative precision far in the tail, where
+/// `1 − no_exit_probability` is rounding: against the Kolmogorov tail for a bridge pinned at 0
+/// (relative 1e-13, the accuracy of both series), and summing to 1 with the no-exit probability
+/// where both are of order one (4 ulp).
+#[test]
+fn exit_probability_is_precise_in_the_tail() {
+    use g2sd_monte_carlo::bridge::exit_probability;
+    for b in [0.5, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0] {
+        let e = exit_probability(0.0, 0.0, -b, b, 1.0, 1.0);
+        let q = sf(b);
+        assert!((e / q - 1.0).abs() < 1e-13, "b = {b}: {e:e} vs {q:e}");
+    }
+    for &(x, y, lo, hi) in &[
+        (0.1, -0.2, -1.0, 1.0),
+        (0.9, 0.5, -0.3, 1.2),
+        (-0.4, 0.0, -0.5, 2.0),
+    ] {
+        let sum =
+            exit_probability(x, y, lo, hi, 0.7, 0.8) + no_exit_probability(x, y, lo, hi, 0.7, 0.8);
+        assert!((sum - 1.0).abs() <= 4.0 * f64::EPSILON, "{sum}");
+    }
+    // The Rao–Blackwellised estimate of a flat path of 64 steps at b = 0.5: each sub-bridge
+    // exits with Q(0.5·8) = Q(4) ≈ 2.5e-14, so P = −expm1(64·ln(1 − Q(4))) ≈ 1.6e-12, which
+    // `1 − Π(1 − e_i)` gets wrong in the fourth digit.
+    let path = vec![0.0; 65];
+    let rb = rb_exit_probability(&path, 0.5, 1.0, 1.0 / 64.0);
+    let exact = -(64.0 * (-sf(4.0)).ln_1p()).exp_m1();
+    assert!((rb / exact - 1.0).abs() < 1e-12, "{rb:e} vs {exact:e}");
+}

@@ -338,3 +338,27 @@ proptest! {
         prop_assert!(wide.low <= narrow.low && narrow.high <= wide.high);
     }
 }
+
+/// The empirical Bernstein interval keeps a width of at least 7 ln(4/α)/(3(n − 1)) when every
+/// observation is near zero (a z-interval collapses there), nests as α shrinks, is clipped to
+/// [0, 1], and refuses moments no sample in [0, 1] has.
+#[test]
+fn empirical_bernstein_interval_keeps_its_width_for_rare_events() {
+    use g2sd_monte_carlo::stats::empirical_bernstein;
+    let n = 1_000_000u64;
+    let floor = 7.0 * (4.0f64 / 1e-6).ln() / (3.0 * (n as f64 - 1.0));
+    let ci = empirical_bernstein(2.2e-20, 1e-35, n, 1e-6).unwrap();
+    assert!(ci.low == 0.0 && ci.high >= floor, "{ci:?}");
+    // An exact rare-event value of 3e-8 lies inside, as the z-interval of the same moments
+    // ([2.2e-20 ± 4.9·3e-21]) did not.
+    assert!(ci.contains(3e-8));
+    let wide = empirical_bernstein(0.3, 0.2, 1000, 1e-9).unwrap();
+    let narrow = empirical_bernstein(0.3, 0.2, 1000, 1e-2).unwrap();
+    assert!(wide.low <= narrow.low && narrow.high <= wide.high);
+    let clipped = empirical_bernstein(0.999, 0.001, 10, 1e-6).unwrap();
+    assert_eq!(clipped.high, 1.0);
+    assert!(empirical_bernstein(0.5, 0.27, 10, 1e-6).is_ok()); // ≤ 10/36
+    assert!(empirical_bernstein(0.5, 0.27, 1000, 1e-6).is_err()); // > 1000/3996
+    assert!(empirical_bernstein(1.5, 0.0, 10, 1e-6).is_err());
+    assert!(empirical_bernstein(0.5, 0.1, 1, 1e-6).is_err());
+}

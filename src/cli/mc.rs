@@ -15,7 +15,7 @@ use g2sd_monte_carlo::manifold::{
 };
 use g2sd_monte_carlo::parallel::{self, Counts};
 use g2sd_monte_carlo::segments::count_by_segments;
-use g2sd_monte_carlo::stats::{Interval, clopper_pearson, z_threshold};
+use g2sd_monte_carlo::stats::{Interval, clopper_pearson, empirical_bernstein};
 
 use super::print_json;
 
@@ -220,7 +220,6 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     if args.grid_steps == 0 {
         bail!("--grid-steps must be at least 1");
     }
-    let threshold = z_threshold(args.alpha)?;
     let bridge = BridgeScale::new(1.0, 1.0)?;
     let (b, n) = (args.b, args.grid_steps);
     let (method, estimate, interval): (&'static str, f64, Interval) = match args.method {
@@ -242,11 +241,10 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
             let m = parallel::moments_of(args.seed, args.samples, |rng| {
                 rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h)
             });
-            let half = threshold * m.std_error();
-            let ci = Interval {
-                low: m.mean - half,
-                high: m.mean + half,
-            };
+            // The per-path values lie in [0, 1]: a bounded-mean interval keeps its width for
+            // rare events, where a z-interval around a near-zero variance collapses.
+            let variance = m.variance().clamp(0.0, f64::INFINITY);
+            let ci = empirical_bernstein(m.mean.clamp(0.0, 1.0), variance, m.n, args.alpha)?;
             ("grid-corrected", m.mean, ci)
         }
     };

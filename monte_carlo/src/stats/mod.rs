@@ -10,6 +10,7 @@
 //! Bounds are checked deterministically: exact value ≤ bound.
 
 pub mod assertion;
+pub mod bernstein;
 pub mod beta;
 pub mod binomial;
 pub mod clopper_pearson;
@@ -20,6 +21,7 @@ pub mod zero_failure;
 pub mod ztest;
 
 pub use assertion::{McAssertion, Verdict};
+pub use bernstein::empirical_bernstein;
 pub use clopper_pearson::{clopper_pearson, clopper_pearson_upper};
 pub use ks::{ks_critical_value, ks_statistic};
 pub use sprt::{Sprt, SprtDecision};
