@@ -56,6 +56,9 @@ enum Noun {
     Plan(plan::PlanArgs),
     /// The episode benchmark: every method on the same episodes, Table 1's columns.
     Eval(plan::EvalArgs),
+    /// Two methods of saved `eval` runs paired by episode: success rates with exact intervals,
+    /// gained and lost episodes, the exact McNemar p-value.
+    Compare(plan::CompareArgs),
     /// Exact values of the paper's theory: the Kolmogorov distribution, Theorem 2's bound.
     #[command(subcommand)]
     Theory(theory::TheoryCmd),
@@ -97,6 +100,7 @@ pub fn run() -> ExitCode {
         Noun::Certify(args) => graph::certify(args),
         Noun::Plan(args) => plan::plan(args),
         Noun::Eval(args) => plan::eval(args),
+        Noun::Compare(args) => plan::compare(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
         Noun::Analyze(cmd) => analyze::run(cmd),

@@ -684,10 +684,14 @@ impl CertificateTally {
 pub fn table_row(s: &Summary) -> String {
     let pct = |x: f64| format!("{:.2}", x);
     let opt = |x: Option<f64>| x.map_or("—".into(), |v| format!("{v:.3}"));
+    let successes = (s.success * s.episodes as f64).round() as u64;
+    let ci = g2sd::eval::success_interval(successes, s.episodes as u64);
     format!(
-        "| {} | ours | {} ({} / {} / {}; no route {}) | {} (mean {}) | {:.1} ± {:.1} | {:.3} |",
+        "| {} | ours | {} [{:.2}, {:.2}] ({} / {} / {}; no route {}) | {} (mean {}) | {:.1} ± {:.1} | {:.3} |",
         s.method,
         pct(s.success),
+        ci.low,
+        ci.high,
         pct(s.fail_wall),
         pct(s.fail_obst),
         pct(s.fail_time),
@@ -724,7 +728,9 @@ fn table(summaries: &[&Summary], scene: &str, episodes: usize) -> String {
          minimum margin (ball radius included), with the mean over plans; steps are plan lengths; \
          time is the median planning time per plan on this machine's CPU, the paper's on its GPU. \
          The paper does not say which scene frame its numbers use; they are repeated on every \
-         scene.\n\n| method | source | success (wall / obst / time) | Safety-SPEC min (mean) | \
+         scene. Our success rates carry their exact 95 % Clopper–Pearson interval; `g2sd \
+         compare` tests two methods paired by episode (exact McNemar).\n\n| method | source | \
+         success [95 % CI] (wall / obst / time) | Safety-SPEC min (mean) | \
          steps μ ± σ | time (s) |\n|---|---|---|---|---|---|\n"
     );
     for s in summaries {
@@ -1022,4 +1028,95 @@ fn feasibility_note(f: &Feasibility, all: &[MethodResults], n: usize) -> String 
 pub(crate) fn write_json<T: Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     write_atomic(path, serde_json::to_string_pretty(value)?.as_bytes())
         .with_context(|| format!("writing {}", path.display()))
+}
+
+/// Arguments of `compare`.
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// The reference run (`eval --json`).
+    a: PathBuf,
+    /// The other run, on the same scene and episodes (may be the same file).
+    b: PathBuf,
+    /// The method of the reference run (default: its only or first method).
+    #[arg(long)]
+    method_a: Option<String>,
+    /// The method of the other run (default: its only or first method).
+    #[arg(long)]
+    method_b: Option<String>,
+    /// Print one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One method's rows of an `eval --json` file.
+fn method_rows(
+    path: &Path,
+    method: Option<&str>,
+) -> anyhow::Result<(String, Vec<g2sd::eval::EpisodeResult>)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    if v["format"] != "g2sd-eval/1" {
+        bail!("{} is not an `eval --json` results file", path.display());
+    }
+    let results = v["results"].as_array().cloned().unwrap_or_default();
+    let names: Vec<String> = results
+        .iter()
+        .filter_map(|r| r["summary"]["method"].as_str().map(str::to_string))
+        .collect();
+    let pick = match method {
+        Some(m) => results
+            .iter()
+            .find(|r| r["summary"]["method"] == m)
+            .ok_or_else(|| {
+                anyhow::anyhow!("{} has no method {m:?}; it has {names:?}", path.display())
+            })?,
+        None => results
+            .first()
+            .ok_or_else(|| anyhow::anyhow!("{} has no results", path.display()))?,
+    };
+    let name = pick["summary"]["method"]
+        .as_str()
+        .unwrap_or("?")
+        .to_string();
+    let rows: Vec<g2sd::eval::EpisodeResult> = serde_json::from_value(pick["rows"].clone())
+        .with_context(|| format!("the rows of {name} in {}", path.display()))?;
+    Ok((name, rows))
+}
+
+/// Runs `compare`: two methods paired by episode, with the exact McNemar test.
+pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
+    let (mut name_a, rows_a) = method_rows(&a.a, a.method_a.as_deref())?;
+    let (mut name_b, rows_b) = method_rows(&a.b, a.method_b.as_deref())?;
+    if name_a == name_b {
+        name_a = format!("{name_a} ({})", a.a.display());
+        name_b = format!("{name_b} ({})", a.b.display());
+    }
+    let c = g2sd::eval::compare(&name_a, &rows_a, &name_b, &rows_b).map_err(anyhow::Error::msg)?;
+    if a.json {
+        print_json(&c)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    println!(
+        "{} episodes\n{:>24}: {} successes, {:.3} [{:.3}, {:.3}]\n{:>24}: {} successes, {:.3} \
+         [{:.3}, {:.3}]\n{} gained, {} lost by {} against {}; exact two-sided McNemar p = {:.3e}",
+        c.episodes,
+        c.a,
+        c.a_successes,
+        c.a_successes as f64 / c.episodes as f64,
+        c.a_interval.low,
+        c.a_interval.high,
+        c.b,
+        c.b_successes,
+        c.b_successes as f64 / c.episodes as f64,
+        c.b_interval.low,
+        c.b_interval.high,
+        c.gained,
+        c.lost,
+        c.b,
+        c.a,
+        c.p_value
+    );
+    Ok(ExitCode::SUCCESS)
 }

@@ -21,11 +21,13 @@
 
 mod episodes;
 mod feasibility;
+pub mod paired;
 mod paper;
 mod rollout;
 
 pub use episodes::{CLEARANCE, Episode, make_episodes};
 pub use feasibility::{FEASIBILITY_STEP, FreeSpace};
+pub use paired::{PairedComparison, compare, mcnemar_exact, success_interval};
 pub use paper::{PAPER_TABLE1, PaperRow, format_spec, paper_row};
 pub use rollout::{
     EpisodeResult, GeometrySummary, Outcome, PlanGeometry, Summary, no_route_result, rollout,
