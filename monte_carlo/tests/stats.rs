@@ -362,3 +362,41 @@ fn empirical_bernstein_interval_keeps_its_width_for_rare_events() {
     assert!(empirical_bernstein(1.5, 0.0, 10, 1e-6).is_err());
     assert!(empirical_bernstein(0.5, 0.1, 1, 1e-6).is_err());
 }
+
+/// Sample-size planning: the closed forms as stated, the Clopper–Pearson size reaching its
+/// target where half of it does not, and the zero-failure size certifying its bound.
+#[test]
+fn sample_sizes_reach_their_targets() {
+    use g2sd_monte_carlo::stats::plan_samples;
+    use g2sd_monte_carlo::stats::zero_failure::zero_failure_upper_bound;
+    let plan = plan_samples(0.27, 1e-3, 1e-6).unwrap();
+    assert_eq!(plan.hoeffding, ((2.0f64 / 1e-6).ln() / 2e-6).ceil() as u64);
+    let rel = 1e-3 / 0.27;
+    assert_eq!(
+        plan.chernoff_relative,
+        Some((3.0 * (2.0f64 / 1e-6).ln() / (rel * rel * 0.27)).ceil() as u64)
+    );
+    let half = |n: u64| {
+        let k = (n as f64 * 0.27).round() as u64;
+        let ci = clopper_pearson(k, n, 1e-6).unwrap();
+        0.5 * (ci.high - ci.low)
+    };
+    let n = plan.clopper_pearson;
+    assert!(half(n) <= 1e-3 && half(n / 2) > 1e-3, "{n}");
+    // The normal approximation z²p(1 − p)/w² with z = 4.892 is within a few per cent of it, and
+    // Hoeffding (distribution-free) is larger.
+    let normal = 4.8916_f64.powi(2) * 0.27 * 0.73 / 1e-6;
+    assert!((n as f64 / normal - 1.0).abs() < 0.05, "{n} vs {normal}");
+    assert!(plan.hoeffding > n);
+    // Zero failures: the size certifies p ≤ 1e-3 and one fewer does not.
+    let z = plan.zero_failure;
+    assert!(zero_failure_upper_bound(z, 1e-6).unwrap() <= 1e-3);
+    assert!(zero_failure_upper_bound(z - 1, 1e-6).unwrap() > 1e-3);
+    // A half-width above p has no relative Chernoff size; bad input is refused.
+    assert_eq!(
+        plan_samples(1e-4, 1e-3, 1e-6).unwrap().chernoff_relative,
+        None
+    );
+    assert!(plan_samples(0.3, 0.0, 1e-6).is_err());
+    assert!(plan_samples(1.2, 0.01, 1e-6).is_err());
+}

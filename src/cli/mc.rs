@@ -15,7 +15,7 @@ use g2sd_monte_carlo::manifold::{
 };
 use g2sd_monte_carlo::parallel::{self, Counts};
 use g2sd_monte_carlo::segments::count_by_segments;
-use g2sd_monte_carlo::stats::{Interval, clopper_pearson, empirical_bernstein};
+use g2sd_monte_carlo::stats::{Interval, clopper_pearson, empirical_bernstein, plan_samples};
 
 use super::print_json;
 
@@ -30,6 +30,26 @@ pub enum McCmd {
     /// One Euler–Maruyama step near an analytic manifold: exact and Monte-Carlo change of
     /// E[d²/2], the first-order prediction, and Theorem 1 evaluated at the point.
     Rupture(RuptureArgs),
+    /// How many samples an estimate of a probability needs: Okamoto–Hoeffding, relative
+    /// Chernoff, exact Clopper–Pearson and zero-failure sizes for a target half-width.
+    PlanSamples(PlanSamplesArgs),
+}
+
+/// Arguments of `mc plan-samples`.
+#[derive(Debug, Args)]
+pub struct PlanSamplesArgs {
+    /// The probability expected, 0 < p < 1.
+    #[arg(long, allow_hyphen_values = true)]
+    p: f64,
+    /// The target half-width of the interval (also the p_max of the zero-failure plan).
+    #[arg(long, allow_hyphen_values = true)]
+    half_width: f64,
+    /// Two-sided level.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1e-6)]
+    alpha: f64,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
 }
 
 /// How `bridge-tail` estimates the tail.
@@ -184,6 +204,10 @@ pub fn run(cmd: McCmd) -> Result<ExitCode> {
         McCmd::BridgeTail(args) => (bridge_tail(&args)?, args.assert),
         McCmd::Segments(args) => (segments(&args)?, args.assert),
         McCmd::Rupture(args) => (rupture(&args)?, args.assert),
+        McCmd::PlanSamples(args) => {
+            plan_samples_cmd(&args)?;
+            return Ok(ExitCode::SUCCESS);
+        }
     };
     Ok(if assert && !passed {
         ExitCode::from(1)
@@ -482,4 +506,36 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         out.verdict
     );
     Ok(out.verdict != RuptureVerdict::Refuted)
+}
+
+fn plan_samples_cmd(args: &PlanSamplesArgs) -> Result<()> {
+    let plan = plan_samples(args.p, args.half_width, args.alpha)?;
+    if args.json {
+        return print_json(&plan);
+    }
+    println!(
+        "estimating p = {:e} to ±{:e} at alpha = {:e}:",
+        plan.p, plan.half_width, plan.alpha
+    );
+    println!(
+        "  exact Clopper–Pearson       {:>14} samples",
+        plan.clopper_pearson
+    );
+    println!(
+        "  Okamoto–Hoeffding (any p)   {:>14} samples",
+        plan.hoeffding
+    );
+    match plan.chernoff_relative {
+        Some(n) => println!(
+            "  relative Chernoff (±{:.3} %) {:>14} samples",
+            100.0 * plan.half_width / plan.p,
+            n
+        ),
+        None => println!("  relative Chernoff           (half-width above p: not applicable)"),
+    }
+    println!(
+        "  zero failures for p ≤ {:e} {:>14} failure-free samples",
+        plan.half_width, plan.zero_failure
+    );
+    Ok(())
 }
