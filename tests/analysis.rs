@@ -127,6 +127,7 @@ mod bridges {
                 SegmentPair {
                     left: draw(),
                     right: draw(),
+                    sample_set: k,
                 }
             })
             .collect()
@@ -147,11 +148,12 @@ mod bridges {
         )
         .unwrap();
         (0..PAIRS)
-            .map(|_| {
+            .map(|k| {
                 let draws: Vec<Vec<f64>> = (0..SAMPLES).map(|_| gp.sample(&mut rng)).collect();
                 SegmentPair {
                     left: draws.iter().map(|d| d[..N].to_vec()).collect(),
                     right: draws.iter().map(|d| d[N - 1..].to_vec()).collect(),
+                    sample_set: k,
                 }
             })
             .collect()
@@ -225,6 +227,25 @@ mod bridges {
             "{} vs {critical}",
             r.ks_statistic
         );
+    }
+
+    /// Two coordinates of the same samples are one sample set: duplicating every pair within its
+    /// set leaves the pooled near-anchor standard error as it was, while declaring the copies
+    /// independent would shrink it by √2 and overstate the evidence for independence.
+    #[test]
+    fn pairs_of_one_sample_set_count_once_in_the_pooled_test() {
+        let pairs = brownian(5, 20);
+        let doubled: Vec<SegmentPair> = pairs.iter().flat_map(|p| [p.clone(), p.clone()]).collect();
+        let mut relabelled = doubled.clone();
+        for (i, p) in relabelled.iter_mut().enumerate() {
+            p.sample_set = i;
+        }
+        let se = |ps: &[SegmentPair]| {
+            bridge_report(ps, 0, &mut ChaCha8Rng::seed_from_u64(6)).pooled_fisher_se
+        };
+        let one = se(&pairs);
+        assert!((se(&doubled) - one).abs() < 1e-15);
+        assert!((se(&relabelled) * 2f64.sqrt() - one).abs() < 1e-15);
     }
 
     /// Must-fail control of the maxima's normalisation: residuals of exact bridges normalised

@@ -254,9 +254,10 @@ fn the_planner_and_analysis_sections_compute_their_verdicts_and_draw_the_plans()
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
     let scale = g2sd_monte_carlo::bridge::BridgeScale::new(0.1, 31.0).unwrap();
     let pairs: Vec<SegmentPair> = (0..4)
-        .map(|_| SegmentPair {
+        .map(|k| SegmentPair {
             left: (0..20).map(|_| scale.grid_path(&mut rng, 31)).collect(),
             right: (0..20).map(|_| scale.grid_path(&mut rng, 31)).collect(),
+            sample_set: k,
         })
         .collect();
     let rupture = RuptureSummary {

@@ -119,8 +119,11 @@ fn check07_control_sigma_off_by_five_percent() {
         .assert_fail();
 }
 
-/// Check 8 (exact part): grid maxima never exceed the continuous supremum they are coupled to,
-/// and refining a grid by exact midpoints never lowers its maximum.
+/// Check 8 (construction invariants): grid maxima never exceed the continuous supremum drawn
+/// given them, and refining a grid by exact midpoints never lowers its maximum. Both hold by
+/// construction (the draw's bisection starts at the grid maximum; refinement keeps the grid
+/// points), so this is a regression guard, not evidence: the evidence that the draws have the
+/// right law is `check08_sup_given_grid_has_kolmogorov_law` and its must-fail control.
 #[test]
 fn check08_grid_max_below_continuous_sup_pathwise() {
     let bridge = BridgeScale::new(1.0, 1.0).unwrap();
@@ -151,8 +154,36 @@ fn check08_sup_given_grid_has_kolmogorov_law() {
         .assert_pass();
 }
 
-/// Check 8 (bias): P̂_n(grid max > b) ≈ Q(b + 0.5826/√n) within 4.75 se + 1/n, and the raw
-/// estimate is far from Q(b) itself.
+/// Check 8 (law over the whole range, and its must-fail control): 20 000 suprema drawn given
+/// 4-step grids pass a KS test against the Kolmogorov distribution at 1e-6; the grid maxima of
+/// the same paths, with no between-grid correction, fail it.
+#[test]
+fn check08_sup_given_grid_law_by_ks_and_uncorrected_control() {
+    use g2sd_monte_carlo::stats::{ks_critical_value, ks_statistic};
+    let bridge = BridgeScale::new(1.0, 1.0).unwrap();
+    let h = bridge.grid_step(4);
+    let mut rng = parallel::block_rng(802, 0);
+    let (mut corrected, mut raw) = (Vec::new(), Vec::new());
+    for _ in 0..20_000 {
+        let path = bridge.grid_path(&mut rng, 4);
+        corrected.push(sample_sup_given_grid(&mut rng, &path, 1.0, h));
+        raw.push(grid_max_abs(&path));
+    }
+    let critical = ks_critical_value(20_000, ALPHA).unwrap();
+    let d = ks_statistic(&mut corrected, cdf);
+    assert!(d <= critical, "corrected: KS {d} vs {critical}");
+    let d_raw = ks_statistic(&mut raw, cdf);
+    assert!(
+        d_raw > critical,
+        "uncorrected grid maxima must fail: KS {d_raw} vs {critical}"
+    );
+}
+
+/// Check 8 (bias): P̂_n(grid max > b) ≈ Q(b + 0.5826/√n) within 4.75 se plus a tenth of the
+/// shift Q(b) − Q(b + 0.5826/√n) for the o(n^{-1/2}) remainder of the Broadie–Glasserman–Kou
+/// correction. The remainder, measured in an independent simulation with 200 000 paths per case
+/// (n = 16, 64; b = 1, 1.5), is at most 3 % of the shift (±1.3 %). Must-fail controls: the raw
+/// prediction Q(b) and the half-shift prediction Q(b + 0.2913/√n) lie outside the same tolerance.
 #[test]
 fn check08_discretisation_bias_matches_bgk_shift() {
     let bridge = BridgeScale::new(1.0, 1.0).unwrap();
@@ -166,11 +197,14 @@ fn check08_discretisation_bias_matches_bgk_shift() {
             let p = counts.proportion();
             let pred = sf(b + BETA_STAR / (n as f64).sqrt());
             let se = (pred * (1.0 - pred) / counts.trials as f64).sqrt();
-            // Spec tolerance: 4.75 se for the noise plus 1/n for the o(n^{-1/2}) remainder of the
-            // Broadie–Glasserman–Kou shift.
+            // 4.75 se for the noise plus a tenth of the shift for the remainder. (The spec's
+            // 1/n exceeded the whole probability at b = 1.5 and could not fail.)
+            let tolerance = 4.75 * se + 0.1 * (sf(b) - pred);
+            assert!((p - pred).abs() <= tolerance, "n={n} b={b}: {p} vs {pred}");
+            let half = sf(b + 0.5 * BETA_STAR / (n as f64).sqrt());
             assert!(
-                (p - pred).abs() <= 4.75 * se + 1.0 / n as f64,
-                "n={n} b={b}: {p} vs {pred}"
+                (p - half).abs() > tolerance,
+                "n={n} b={b}: half shift {half}"
             );
             // The raw estimate is biased low by many standard errors: never use it for Q.
             assert!(sf(b) - p > 10.0 * se, "n={n} b={b}");

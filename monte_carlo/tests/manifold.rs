@@ -371,3 +371,26 @@ proptest::proptest! {
         proptest::prop_assert!((fd - exact).abs() <= 1e-5 * exact.abs().max(1.0));
     }
 }
+
+/// Must-fail control of the step convention: the theorem's step is `τ + ηg + √η z`; Langevin's
+/// Euler–Maruyama step `τ + ηg + √(2η) z` doubles the noise term. Monte Carlo of the `√(2η)`
+/// step (drawn as the `√η'` step with `η' = 2η` and drift `g/2`) is rejected against the
+/// `√η` exact mean, while the `√η` step passes (flat line in ℝ³, τ = (0, 0.1, 0), η = 0.01:
+/// exact means 0.015 and 0.025, standard error about 5e-5 at 10⁵ steps).
+#[test]
+fn control_the_sqrt_two_eta_step_convention_is_rejected() {
+    let m = FlatSubspace::new(3, 1).unwrap();
+    let x = [0.0, 0.1, 0.0];
+    let g = [0.3, -0.2, 0.1];
+    let eta = 0.01;
+    let exact = m.exact_one_step_mean(&x, &g, eta);
+    let (right, _) = one_step_monte_carlo(&m, &x, &g, eta, 100_000, 1695).unwrap();
+    McAssertion::mean("sqrt(eta) step", 1695, right, exact, None, ALPHA)
+        .unwrap()
+        .assert_pass();
+    let half: Vec<f64> = g.iter().map(|v| 0.5 * v).collect();
+    let (langevin, _) = one_step_monte_carlo(&m, &x, &half, 2.0 * eta, 100_000, 1696).unwrap();
+    McAssertion::mean("sqrt(2 eta) step", 1696, langevin, exact, None, ALPHA)
+        .unwrap()
+        .assert_fail();
+}

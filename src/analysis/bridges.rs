@@ -50,6 +50,9 @@ pub struct SegmentPair {
     pub left: Vec<Vec<f64>>,
     /// Samples of the segment starting at it, in the same batch order.
     pub right: Vec<Vec<f64>>,
+    /// The sample set the pair was cut from. Pairs of one set (the x and y coordinates of the
+    /// same samples) are not independent, so the pooled near-anchor test counts each set once.
+    pub sample_set: usize,
 }
 
 /// The diagnostics of one pair.
@@ -263,7 +266,14 @@ pub fn bridge_report<R: Rng + ?Sized>(
         .map(|d| d.anchor_correlation.clamp(-0.999_999, 0.999_999).atanh())
         .collect();
     let pooled_fisher_z = z.iter().sum::<f64>() / k;
-    let pooled_fisher_se = 1.0 / (k * (s as f64 - 3.0)).sqrt();
+    // Each z has variance 1/(S − 3) under independence; pairs of one sample set may be
+    // correlated, and the mean over k pairs in G sets has variance at most 1/(G(S − 3))
+    // whatever that correlation (at least 1/(k(S − 3)) when they are independent), so the
+    // conservative G is used.
+    let mut sets: Vec<usize> = pairs.iter().map(|p| p.sample_set).collect();
+    sets.sort_unstable();
+    sets.dedup();
+    let pooled_fisher_se = 1.0 / (sets.len() as f64 * (s as f64 - 3.0)).sqrt();
     let zq = 1.644_853_626_951_472_2; // Φ⁻¹(1 − TOST_ALPHA)
     let margin = EQUIVALENCE_MARGIN.atanh();
     let equivalent = (pooled_fisher_z + margin) / pooled_fisher_se > zq
@@ -404,7 +414,7 @@ pub fn sample_segment_pairs<R: Rng + ?Sized>(
     let norm = model.normalizer;
     let (s, n) = (samples, segment_len);
     let mut out = Vec::with_capacity(2 * chosen.len());
-    for t in &chosen {
+    for (set, t) in chosen.iter().enumerate() {
         let anchor = |k: usize| {
             norm.normalize_obs(graph.nodes[t[k] as usize].prototype)
                 .map(|v| v as f32)
@@ -423,6 +433,7 @@ pub fn sample_segment_pairs<R: Rng + ?Sized>(
             out.push(SegmentPair {
                 left: (0..s).map(path).collect(),
                 right: (s..2 * s).map(path).collect(),
+                sample_set: set,
             });
         }
     }
