@@ -400,3 +400,29 @@ fn sample_sizes_reach_their_targets() {
     assert!(plan_samples(0.3, 0.0, 1e-6).is_err());
     assert!(plan_samples(1.2, 0.01, 1e-6).is_err());
 }
+
+/// The sequential runner on Bernoulli draws of known p: it accepts the side p lies on (each
+/// wrong decision has probability at most about 1e-6), stops early, and reports `Continue`
+/// when the budget runs out inside the indifference region.
+#[test]
+fn sequential_runner_decides_the_side_of_a_known_probability() {
+    use g2sd_monte_carlo::parallel;
+    use g2sd_monte_carlo::stats::SprtDecision;
+    use g2sd_monte_carlo::stats::sprt::run_sequential;
+    use rand::Rng;
+    let run = |p: f64, max: u64| {
+        run_sequential(0.2, 0.02, 1e-6, 1e-6, 1000, max, |k, n| {
+            Ok(parallel::count_events(40 + k, n, |rng| rng.random::<f64>() < p))
+        })
+        .unwrap()
+    };
+    let high = run(0.3, 1_000_000);
+    assert_eq!(high.decision, SprtDecision::AcceptAlternative);
+    assert!(high.trials < 100_000, "stops early: {high:?}");
+    let low = run(0.1, 1_000_000);
+    assert_eq!(low.decision, SprtDecision::AcceptNull);
+    // At the centre of the region with a small budget the test cannot decide.
+    let mid = run(0.2, 2000);
+    assert_eq!((mid.decision, mid.trials), (SprtDecision::Continue, 2000));
+    assert!(run_sequential(0.01, 0.02, 1e-6, 1e-6, 10, 10, |_, _| unreachable!()).is_err());
+}

@@ -15,7 +15,10 @@ use g2sd_monte_carlo::manifold::{
 };
 use g2sd_monte_carlo::parallel::{self, Counts};
 use g2sd_monte_carlo::segments::count_by_segments;
-use g2sd_monte_carlo::stats::{Interval, clopper_pearson, empirical_bernstein, plan_samples};
+use g2sd_monte_carlo::stats::sprt::run_sequential;
+use g2sd_monte_carlo::stats::{
+    Interval, SprtDecision, clopper_pearson, empirical_bernstein, plan_samples,
+};
 
 use super::print_json;
 
@@ -81,6 +84,8 @@ pub struct BridgeTailArgs {
     /// Grid steps for the grid methods.
     #[arg(long, default_value_t = 64)]
     grid_steps: usize,
+    #[command(flatten)]
+    sequential: SequentialArgs,
     /// Two-sided level of the interval.
     #[arg(long, allow_hyphen_values = true, default_value_t = 1e-6)]
     alpha: f64,
@@ -102,6 +107,8 @@ pub struct SegmentsArgs {
     /// Number of segments M ≥ 1.
     #[arg(long)]
     segments: u64,
+    #[command(flatten)]
+    sequential: SequentialArgs,
     /// Number of paths.
     #[arg(long, default_value_t = 1_000_000)]
     samples: u64,
@@ -118,6 +125,119 @@ pub struct SegmentsArgs {
     /// verdict `Refuted`), so that a script can gate on it.
     #[arg(long)]
     assert: bool,
+}
+
+/// A sequential decision instead of a fixed sample size.
+#[derive(Debug, Args)]
+pub struct SequentialArgs {
+    /// Decide sequentially whether p lies below θ − δ or above θ + δ (Wald's SPRT with error
+    /// rates --alpha and --beta, indifference region (θ − δ, θ + δ)), drawing batches until it
+    /// decides or --samples are spent.
+    #[arg(long, requires = "theta")]
+    sequential: bool,
+    /// θ, the centre of the indifference region.
+    #[arg(long, allow_hyphen_values = true)]
+    theta: Option<f64>,
+    /// δ, the half-width of the indifference region.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 0.01)]
+    delta: f64,
+    /// The SPRT's probability of accepting p ≤ θ − δ when p ≥ θ + δ.
+    #[arg(long, allow_hyphen_values = true, default_value_t = 1e-6)]
+    beta: f64,
+    /// Samples per batch (batch k draws from the stream of seed + k·0x9E3779B97F4A7C15).
+    #[arg(long, default_value_t = 10_000)]
+    batch: u64,
+}
+
+#[derive(Serialize)]
+struct SequentialOutput {
+    decision: SprtDecision,
+    /// What the decision says about p.
+    reading: String,
+    theta: f64,
+    delta: f64,
+    alpha: f64,
+    beta: f64,
+    trials: u64,
+    batches: u64,
+    estimate: f64,
+    ci_low: f64,
+    ci_high: f64,
+    exact: f64,
+    /// Whether the decision agrees with the exact value (any decision is right inside the
+    /// indifference region).
+    consistent: bool,
+    seed: u64,
+}
+
+/// Runs the SPRT on batches of `event` draws and reports it against `exact`.
+fn sequential_run<F>(
+    s: &SequentialArgs,
+    alpha: f64,
+    max: u64,
+    seed: u64,
+    exact: f64,
+    json: bool,
+    event: F,
+) -> Result<bool>
+where
+    F: Fn(&mut rand_chacha::ChaCha8Rng) -> bool + Sync,
+{
+    let theta = s.theta.unwrap_or(f64::NAN);
+    let out = run_sequential(theta, s.delta, alpha, s.beta, s.batch, max, |k, n| {
+        let batch_seed = seed.wrapping_add(k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        Ok(parallel::count_events(batch_seed, n, &event))
+    })?;
+    let ci = clopper_pearson(out.events, out.trials, alpha)?;
+    let (lo, hi) = (theta - s.delta, theta + s.delta);
+    let consistent = match out.decision {
+        SprtDecision::AcceptNull => exact < hi,
+        SprtDecision::AcceptAlternative => exact > lo,
+        SprtDecision::Continue => true,
+    };
+    let reading = match out.decision {
+        SprtDecision::AcceptNull => format!("p ≤ {lo}"),
+        SprtDecision::AcceptAlternative => format!("p ≥ {hi}"),
+        SprtDecision::Continue => format!("undecided after {} samples", out.trials),
+    };
+    let o = SequentialOutput {
+        decision: out.decision,
+        reading,
+        theta,
+        delta: s.delta,
+        alpha,
+        beta: s.beta,
+        trials: out.trials,
+        batches: out.batches,
+        estimate: out.events as f64 / out.trials as f64,
+        ci_low: ci.low,
+        ci_high: ci.high,
+        exact,
+        consistent,
+        seed,
+    };
+    if json {
+        print_json(&o)?;
+    } else {
+        println!(
+            "sequential test of p ≤ {lo} against p ≥ {hi} (alpha {alpha:e}, beta {:e}): {} after \
+             {} samples in {} batches",
+            s.beta, o.reading, o.trials, o.batches
+        );
+        println!(
+            "estimate {:.6e}, interval [{:.6e}, {:.6e}]; exact {:.6e} ({})",
+            o.estimate,
+            o.ci_low,
+            o.ci_high,
+            exact,
+            if consistent {
+                "consistent with the decision"
+            } else {
+                "CONTRADICTS the decision"
+            }
+        );
+    }
+    Ok(consistent)
 }
 
 /// Which analytic manifold `mc rupture` uses.
@@ -246,6 +366,20 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     }
     let bridge = BridgeScale::new(1.0, 1.0)?;
     let (b, n) = (args.b, args.grid_steps);
+    if args.sequential.sequential {
+        if args.method != TailMethod::Exact {
+            bail!("--sequential draws exact suprema; use it with --method exact");
+        }
+        return sequential_run(
+            &args.sequential,
+            args.alpha,
+            args.samples,
+            args.seed,
+            kolmogorov::sf(b),
+            args.json,
+            |rng| bridge.sample_sup_abs(rng) > b,
+        );
+    }
     let (method, estimate, interval): (&'static str, f64, Interval) = match args.method {
         TailMethod::Exact | TailMethod::Grid => {
             let grid = args.method == TailMethod::Grid;
@@ -333,6 +467,18 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
     check_samples(args.samples)?;
     let model = SegmentModel::from_a(args.a)?;
     let report = model.report(args.segments)?;
+    if args.sequential.sequential {
+        let (a, m) = (args.a, args.segments);
+        return sequential_run(
+            &args.sequential,
+            args.alpha,
+            args.samples,
+            args.seed,
+            report.exact,
+            args.json,
+            |rng| g2sd_monte_carlo::segments::violates_by_segments(rng, a, m),
+        );
+    }
     let counts = count_by_segments(args.a, args.segments, args.samples, args.seed)?;
     let ci = clopper_pearson(counts.hits, counts.trials, args.alpha)?;
     let out = SegmentsOutput {

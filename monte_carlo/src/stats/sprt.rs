@@ -96,3 +96,55 @@ impl Sprt {
         self.events
     }
 }
+
+/// The outcome of [`run_sequential`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SequentialOutcome {
+    /// The decision when sampling stopped (`Continue`: the sample budget ran out first).
+    pub decision: SprtDecision,
+    /// Trials drawn.
+    pub trials: u64,
+    /// Events among them.
+    pub events: u64,
+    /// Batches drawn.
+    pub batches: u64,
+}
+
+/// Draws batches of `batch` trials (`draw(k, n)` returns the counts of batch `k` of size `n`,
+/// each batch on its own random stream) until the SPRT of `p ≤ theta − delta` against
+/// `p ≥ theta + delta` decides, or `max_trials` are drawn.
+///
+/// # Errors
+/// [`TheoryError`] for an indifference region outside `(0, 1)`, a zero batch, or levels outside
+/// `(0, 1)`; and whatever `draw` returns.
+pub fn run_sequential<F>(
+    theta: f64,
+    delta: f64,
+    alpha: f64,
+    beta: f64,
+    batch: u64,
+    max_trials: u64,
+    mut draw: F,
+) -> Result<SequentialOutcome>
+where
+    F: FnMut(u64, u64) -> Result<crate::parallel::Counts>,
+{
+    error::count_at_least("batch", batch, 1, "batch >= 1")?;
+    error::positive("delta", delta)?;
+    let mut test = Sprt::new(theta - delta, theta + delta, alpha, beta)?;
+    let mut batches = 0u64;
+    while test.trials() < max_trials {
+        let n = batch.min(max_trials - test.trials());
+        let counts = draw(batches, n)?;
+        batches += 1;
+        if test.update(counts.hits, counts.trials) != SprtDecision::Continue {
+            break;
+        }
+    }
+    Ok(SequentialOutcome {
+        decision: test.decision(),
+        trials: test.trials(),
+        events: test.events(),
+        batches,
+    })
+}
