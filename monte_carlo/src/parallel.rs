@@ -133,19 +133,74 @@ where
     S: Merge,
     F: Fn(&mut ChaCha8Rng, u64) -> S + Sync,
 {
-    let blocks = samples.div_ceil(BLOCK);
-    let parts: Vec<S> = (0..blocks)
+    let parts = run_block_range(seed, samples, 0..samples.div_ceil(BLOCK), block_fn);
+    merge_in_order(parts.iter().map(|(_, s)| s))
+}
+
+/// The statistics of the blocks `blocks` of a run of `samples` draws, each with its block index:
+/// block `j` draws `min(BLOCK, samples − j·BLOCK)` values from [`block_rng`]`(seed, j)`, so any
+/// partition of the blocks over processes reproduces the whole run's draws.
+pub fn run_block_range<S, F>(
+    seed: u64,
+    samples: u64,
+    blocks: std::ops::Range<u64>,
+    block_fn: F,
+) -> Vec<(u64, S)>
+where
+    S: Merge,
+    F: Fn(&mut ChaCha8Rng, u64) -> S + Sync,
+{
+    let end = blocks.end.min(samples.div_ceil(BLOCK));
+    (blocks.start..end)
         .into_par_iter()
         .map(|j| {
             let n = BLOCK.min(samples - j * BLOCK);
-            block_fn(&mut block_rng(seed, j), n)
+            (j, block_fn(&mut block_rng(seed, j), n))
         })
-        .collect();
+        .collect()
+}
+
+/// Merges block statistics in the order given (block order for the bits of [`run_blocks`]).
+pub fn merge_in_order<'a, S: Merge + 'a>(parts: impl IntoIterator<Item = &'a S>) -> S {
     let mut total = S::empty();
-    for part in &parts {
+    for part in parts {
         total.merge(part);
     }
     total
+}
+
+/// Shard `index` of `count` (0-based) of a run split over processes: a contiguous range of its
+/// blocks, so that the shards' block statistics, merged in block order, are the one-process
+/// run's bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Shard {
+    /// Which shard, `0 ≤ index < count`.
+    pub index: u64,
+    /// How many shards.
+    pub count: u64,
+}
+
+impl Shard {
+    /// Parses `K/N` (0-based `K`, e.g. `$SLURM_ARRAY_TASK_ID/$SLURM_ARRAY_TASK_COUNT`).
+    ///
+    /// # Errors
+    /// A message for text that is not `K/N` with `0 ≤ K < N`.
+    pub fn parse(text: &str) -> std::result::Result<Self, String> {
+        let bad = || format!("shard {text:?} is not K/N with 0 <= K < N (e.g. 0/4)");
+        let (k, n) = text.split_once('/').ok_or_else(bad)?;
+        let index: u64 = k.trim().parse().map_err(|_| bad())?;
+        let count: u64 = n.trim().parse().map_err(|_| bad())?;
+        if count == 0 || index >= count {
+            return Err(bad());
+        }
+        Ok(Self { index, count })
+    }
+
+    /// The blocks of a run of `samples` draws that this shard owns.
+    pub fn blocks(&self, samples: u64) -> std::ops::Range<u64> {
+        let b = samples.div_ceil(BLOCK);
+        (b * self.index / self.count)..(b * (self.index + 1) / self.count)
+    }
 }
 
 /// Counts how often `event(rng)` is true in `samples` independent draws.

@@ -67,3 +67,24 @@ fn merge_of_parts_equals_whole() {
     assert!((left.mean - whole.mean).abs() <= 1e-12 * whole.mean.abs());
     assert!((left.m2 - whole.m2).abs() <= 1e-12 * whole.m2);
 }
+
+/// Shards partition a run's blocks: contiguous, disjoint, covering, whatever the sample count.
+#[test]
+fn shards_partition_the_blocks() {
+    use g2sd_monte_carlo::parallel::{BLOCK, Shard};
+    assert!(Shard::parse("3/3").is_err() && Shard::parse("1/0").is_err());
+    assert!(Shard::parse("a/2").is_err() && Shard::parse("1").is_err());
+    for samples in [1, BLOCK - 1, BLOCK, 5 * BLOCK + 3, 97 * BLOCK] {
+        for count in [1u64, 2, 3, 7, 200] {
+            let mut next = 0;
+            for index in 0..count {
+                let r = Shard::parse(&format!("{index}/{count}"))
+                    .unwrap()
+                    .blocks(samples);
+                assert_eq!(r.start, next);
+                next = r.end;
+            }
+            assert_eq!(next, samples.div_ceil(BLOCK));
+        }
+    }
+}

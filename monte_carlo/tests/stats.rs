@@ -412,7 +412,9 @@ fn sequential_runner_decides_the_side_of_a_known_probability() {
     use rand::Rng;
     let run = |p: f64, max: u64| {
         run_sequential(0.2, 0.02, 1e-6, 1e-6, 1000, max, |k, n| {
-            Ok(parallel::count_events(40 + k, n, |rng| rng.random::<f64>() < p))
+            Ok(parallel::count_events(40 + k, n, |rng| {
+                rng.random::<f64>() < p
+            }))
         })
         .unwrap()
     };

@@ -1,10 +1,11 @@
 //! `g2sd mc ...`: Monte-Carlo estimates of the theory's quantities, each with a confidence
 //! interval and the exact value it should match. Same seed, same output, any thread count.
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use g2sd_monte_carlo::bounds::SegmentModel;
 use g2sd_monte_carlo::bridge::{BridgeScale, grid_max_abs, rb_exit_probability};
@@ -13,8 +14,7 @@ use g2sd_monte_carlo::manifold::{
     AnalyticManifold, Circle3, FlatSubspace, LIMIT_LEVELS, NormalForceReading, RuptureInputs,
     RuptureVerdict, Sphere, evaluate_rupture, one_step_monte_carlo,
 };
-use g2sd_monte_carlo::parallel::{self, Counts};
-use g2sd_monte_carlo::segments::count_by_segments;
+use g2sd_monte_carlo::parallel::{self, Counts, Merge, Moments, Shard};
 use g2sd_monte_carlo::stats::sprt::run_sequential;
 use g2sd_monte_carlo::stats::{
     Interval, SprtDecision, clopper_pearson, empirical_bernstein, plan_samples,
@@ -56,7 +56,8 @@ pub struct PlanSamplesArgs {
 }
 
 /// How `bridge-tail` estimates the tail.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum TailMethod {
     /// Exact draws of sup|B| by inversion (unbiased).
     Exact,
@@ -86,6 +87,8 @@ pub struct BridgeTailArgs {
     grid_steps: usize,
     #[command(flatten)]
     sequential: SequentialArgs,
+    #[command(flatten)]
+    shard: ShardArgs,
     /// Two-sided level of the interval.
     #[arg(long, allow_hyphen_values = true, default_value_t = 1e-6)]
     alpha: f64,
@@ -109,6 +112,8 @@ pub struct SegmentsArgs {
     segments: u64,
     #[command(flatten)]
     sequential: SequentialArgs,
+    #[command(flatten)]
+    shard: ShardArgs,
     /// Number of paths.
     #[arg(long, default_value_t = 1_000_000)]
     samples: u64,
@@ -125,6 +130,197 @@ pub struct SegmentsArgs {
     /// verdict `Refuted`), so that a script can gate on it.
     #[arg(long)]
     assert: bool,
+}
+
+/// One shard of a run split over processes.
+#[derive(Debug, Args)]
+pub struct ShardArgs {
+    /// Draw only shard K of N (0-based K, e.g. `$SLURM_ARRAY_TASK_ID/N`): a contiguous range of
+    /// the run's random blocks; `g2sd merge` combines the N shard files into the one-process
+    /// result, bit for bit.
+    #[arg(long, value_parser = Shard::parse, requires = "out")]
+    shard: Option<Shard>,
+    /// The shard file to write (with --shard).
+    #[arg(long, requires = "shard")]
+    out: Option<PathBuf>,
+}
+
+/// One block's statistic in a shard file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+enum BlockStat {
+    /// Event counts (exact and grid estimators, segments).
+    Counts(Counts),
+    /// Moments (the grid-corrected estimator).
+    Moments(Moments),
+}
+
+/// Value of the `format` field of a shard file.
+const SHARD_FORMAT: &str = "g2sd-mc-shard/1";
+
+/// A shard file: the run's command and parameters, and the statistics of the blocks it drew.
+#[derive(Debug, Serialize, Deserialize)]
+struct ShardFile {
+    format: String,
+    command: String,
+    params: serde_json::Value,
+    samples: u64,
+    shard: Shard,
+    blocks: Vec<(u64, BlockStat)>,
+}
+
+fn write_shard(
+    a: &ShardArgs,
+    command: &str,
+    params: serde_json::Value,
+    samples: u64,
+    shard: Shard,
+    blocks: Vec<(u64, BlockStat)>,
+) -> Result<bool> {
+    let path = a.out.as_deref().expect("clap requires --out with --shard");
+    let range = shard.blocks(samples);
+    let file = ShardFile {
+        format: SHARD_FORMAT.into(),
+        command: command.into(),
+        params,
+        samples,
+        shard,
+        blocks,
+    };
+    g2sd::io::write_atomic(path, serde_json::to_string(&file)?.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))?;
+    eprintln!(
+        "wrote shard {}/{} (blocks {}..{}) to {}",
+        shard.index,
+        shard.count,
+        range.start,
+        range.end,
+        path.display()
+    );
+    Ok(true)
+}
+
+/// Merges block statistics in block order (the one-process run's order).
+fn merge_parts(parts: &[(u64, BlockStat)]) -> Result<BlockStat> {
+    let Some((_, first)) = parts.first() else {
+        bail!("no blocks to merge");
+    };
+    Ok(match first {
+        BlockStat::Counts(_) => {
+            let mut total = Counts::empty();
+            for (_, p) in parts {
+                let BlockStat::Counts(c) = p else {
+                    bail!("shards mix counts and moments");
+                };
+                total.merge(c);
+            }
+            BlockStat::Counts(total)
+        }
+        BlockStat::Moments(_) => {
+            let mut total = Moments::empty();
+            for (_, p) in parts {
+                let BlockStat::Moments(m) = p else {
+                    bail!("shards mix counts and moments");
+                };
+                total.merge(m);
+            }
+            BlockStat::Moments(total)
+        }
+    })
+}
+
+/// Arguments of `merge`.
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// The shard files (`mc bridge-tail` or `mc segments` with --shard), in any order.
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Print one JSON object on stdout.
+    #[arg(long)]
+    json: bool,
+    /// Exit 1 when the exact value falls outside the merged interval.
+    #[arg(long)]
+    assert: bool,
+}
+
+/// Runs `merge`: checks that the shard files are the shards of one run, each block once, and
+/// reports the run as one process would.
+pub fn merge(a: MergeArgs) -> Result<ExitCode> {
+    let mut files = Vec::new();
+    for path in &a.files {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let f: ShardFile = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a shard file", path.display()))?;
+        if f.format != SHARD_FORMAT {
+            bail!(
+                "{} has format {:?}, not {SHARD_FORMAT:?}; write shards with `g2sd mc … --shard K/N --out F`",
+                path.display(),
+                f.format
+            );
+        }
+        files.push((path.clone(), f));
+    }
+    let (first_path, first) = &files[0];
+    for (path, f) in &files[1..] {
+        if f.command != first.command || f.params != first.params || f.samples != first.samples {
+            bail!(
+                "{} and {} are shards of different runs (command, parameters or sample count                  differ); merge the shards of one run",
+                first_path.display(),
+                path.display()
+            );
+        }
+        if f.shard.count != first.shard.count {
+            bail!(
+                "{} is shard {}/{} but {} is of {} shards",
+                path.display(),
+                f.shard.index,
+                f.shard.count,
+                first_path.display(),
+                first.shard.count
+            );
+        }
+    }
+    let mut indices: Vec<u64> = files.iter().map(|(_, f)| f.shard.index).collect();
+    indices.sort_unstable();
+    let expected: Vec<u64> = (0..first.shard.count).collect();
+    if indices != expected {
+        bail!(
+            "shards {indices:?} given, but the run has shards 0..{}: each exactly once",
+            first.shard.count
+        );
+    }
+    let mut parts: Vec<(u64, BlockStat)> = files
+        .iter()
+        .flat_map(|(_, f)| f.blocks.iter().copied())
+        .collect();
+    parts.sort_by_key(|p| p.0);
+    let blocks = first.samples.div_ceil(parallel::BLOCK);
+    if parts.len() as u64 != blocks || parts.iter().enumerate().any(|(i, p)| p.0 != i as u64) {
+        bail!(
+            "the shards hold {} blocks, not the run's {blocks} blocks 0..{blocks} each once",
+            parts.len()
+        );
+    }
+    let stat = merge_parts(&parts)?;
+    let passed = match first.command.as_str() {
+        "bridge-tail" => finish_tail(
+            &serde_json::from_value(first.params.clone())?,
+            &stat,
+            a.json,
+        )?,
+        "segments" => finish_segments(
+            &serde_json::from_value(first.params.clone())?,
+            &stat,
+            a.json,
+        )?,
+        other => bail!("shards of an unknown command {other:?}"),
+    };
+    Ok(if a.assert && !passed {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// A sequential decision instead of a fixed sample size.
@@ -380,31 +576,102 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
             |rng| bridge.sample_sup_abs(rng) > b,
         );
     }
-    let (method, estimate, interval): (&'static str, f64, Interval) = match args.method {
+    let params = TailParams {
+        b,
+        method: args.method,
+        grid_steps: n,
+        alpha: args.alpha,
+        samples: args.samples,
+        seed: args.seed,
+    };
+    let blocks = match &args.shard.shard {
+        Some(s) => s.blocks(args.samples),
+        None => 0..u64::MAX,
+    };
+    let parts: Vec<(u64, BlockStat)> = match args.method {
         TailMethod::Exact | TailMethod::Grid => {
             let grid = args.method == TailMethod::Grid;
-            let counts: Counts = parallel::count_events(args.seed, args.samples, |rng| {
-                let sup = if grid {
-                    grid_max_abs(&bridge.grid_path(rng, n))
-                } else {
-                    bridge.sample_sup_abs(rng)
-                };
-                sup > b
-            });
-            let ci = clopper_pearson(counts.hits, counts.trials, args.alpha)?;
-            (if grid { "grid" } else { "exact" }, counts.proportion(), ci)
+            parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| {
+                let hits = (0..count)
+                    .filter(|_| {
+                        let sup = if grid {
+                            grid_max_abs(&bridge.grid_path(rng, n))
+                        } else {
+                            bridge.sample_sup_abs(rng)
+                        };
+                        sup > b
+                    })
+                    .count() as u64;
+                Counts {
+                    hits,
+                    trials: count,
+                }
+            })
+            .into_iter()
+            .map(|(j, c)| (j, BlockStat::Counts(c)))
+            .collect()
         }
         TailMethod::GridCorrected => {
             let h = bridge.grid_step(n);
-            let m = parallel::moments_of(args.seed, args.samples, |rng| {
-                rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h)
-            });
+            parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| {
+                let mut m = Moments::empty();
+                for _ in 0..count {
+                    m.push(rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h));
+                }
+                m
+            })
+            .into_iter()
+            .map(|(j, m)| (j, BlockStat::Moments(m)))
+            .collect()
+        }
+    };
+    if let Some(shard) = args.shard.shard {
+        return write_shard(
+            &args.shard,
+            "bridge-tail",
+            serde_json::to_value(&params)?,
+            args.samples,
+            shard,
+            parts,
+        );
+    }
+    finish_tail(&params, &merge_parts(&parts)?, args.json)
+}
+
+/// The parameters of a `bridge-tail` run (what a shard file records and `merge` checks).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct TailParams {
+    b: f64,
+    method: TailMethod,
+    grid_steps: usize,
+    alpha: f64,
+    samples: u64,
+    seed: u64,
+}
+
+fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
+    let b = p.b;
+    let (method, estimate, interval): (&'static str, f64, Interval) = match (p.method, stat) {
+        (TailMethod::Exact | TailMethod::Grid, BlockStat::Counts(counts)) => {
+            let ci = clopper_pearson(counts.hits, counts.trials, p.alpha)?;
+            let name = if p.method == TailMethod::Grid {
+                "grid"
+            } else {
+                "exact"
+            };
+            (name, counts.proportion(), ci)
+        }
+        (TailMethod::GridCorrected, BlockStat::Moments(m)) => {
             // The per-path values lie in [0, 1]: a bounded-mean interval keeps its width for
             // rare events, where a z-interval around a near-zero variance collapses.
             let variance = m.variance().clamp(0.0, f64::INFINITY);
-            let ci = empirical_bernstein(m.mean.clamp(0.0, 1.0), variance, m.n, args.alpha)?;
+            let ci = empirical_bernstein(m.mean.clamp(0.0, 1.0), variance, m.n, p.alpha)?;
             ("grid-corrected", m.mean, ci)
         }
+        _ => bail!(
+            "the shards' statistics do not match the method {:?}",
+            p.method
+        ),
     };
     let exact = kolmogorov::sf(b);
     let out = TailOutput {
@@ -412,13 +679,13 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
         estimate,
         ci_low: interval.low,
         ci_high: interval.high,
-        alpha: args.alpha,
+        alpha: p.alpha,
         exact,
         consistent: interval.contains(exact),
-        samples: args.samples,
-        seed: args.seed,
+        samples: p.samples,
+        seed: p.seed,
     };
-    if args.json {
+    if json {
         print_json(&out)?;
         return Ok(out.consistent);
     }
@@ -479,7 +746,58 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
             |rng| g2sd_monte_carlo::segments::violates_by_segments(rng, a, m),
         );
     }
-    let counts = count_by_segments(args.a, args.segments, args.samples, args.seed)?;
+    let params = SegParams {
+        a: args.a,
+        segments: args.segments,
+        alpha: args.alpha,
+        samples: args.samples,
+        seed: args.seed,
+    };
+    let blocks = match &args.shard.shard {
+        Some(s) => s.blocks(args.samples),
+        None => 0..u64::MAX,
+    };
+    let (a, m) = (args.a, args.segments);
+    let parts: Vec<(u64, BlockStat)> =
+        parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| Counts {
+            hits: (0..count)
+                .filter(|_| g2sd_monte_carlo::segments::violates_by_segments(rng, a, m))
+                .count() as u64,
+            trials: count,
+        })
+        .into_iter()
+        .map(|(j, c)| (j, BlockStat::Counts(c)))
+        .collect();
+    if let Some(shard) = args.shard.shard {
+        return write_shard(
+            &args.shard,
+            "segments",
+            serde_json::to_value(&params)?,
+            args.samples,
+            shard,
+            parts,
+        );
+    }
+    finish_segments(&params, &merge_parts(&parts)?, args.json)
+}
+
+/// The parameters of a `segments` run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct SegParams {
+    a: f64,
+    segments: u64,
+    alpha: f64,
+    samples: u64,
+    seed: u64,
+}
+
+fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> {
+    let BlockStat::Counts(counts) = stat else {
+        bail!("the shards' statistics are not counts");
+    };
+    let model = SegmentModel::from_a(p.a)?;
+    let report = model.report(p.segments)?;
+    let args = p;
     let ci = clopper_pearson(counts.hits, counts.trials, args.alpha)?;
     let out = SegmentsOutput {
         estimate: counts.proportion(),
@@ -495,7 +813,7 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
         samples: args.samples,
         seed: args.seed,
     };
-    if args.json {
+    if json {
         print_json(&out)?;
         return Ok(out.consistent);
     }

@@ -65,6 +65,9 @@ enum Noun {
     /// Monte-Carlo checks of the theory, each against its exact value with an interval.
     #[command(subcommand)]
     Mc(mc::McCmd),
+    /// Combine the shard files of one `mc` run (`--shard K/N --out F`) into its result, bit for
+    /// bit the one-process run's.
+    Merge(mc::MergeArgs),
     /// Empirical checks of the theory on the shipped models (rupture dominance).
     #[command(subcommand)]
     Analyze(analyze::AnalyzeCmd),
@@ -103,6 +106,7 @@ pub fn run() -> ExitCode {
         Noun::Compare(args) => plan::compare(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
+        Noun::Merge(args) => mc::merge(args),
         Noun::Analyze(cmd) => analyze::run(cmd),
         Noun::Report(args) => report::report(args),
         Noun::Reproduce(args) => report::reproduce(args),

@@ -1,0 +1,141 @@
+//! Scale-out: `mc … --shard K/N --out F` on disjoint block ranges and `g2sd merge` give the
+//! one-process result bit for bit, and shards of different runs, or an incomplete set, are
+//! refused with exit 2.
+
+use std::process::Command;
+
+fn g2sd(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_g2sd"))
+        .args(args)
+        .output()
+        .expect("the g2sd binary runs")
+}
+
+fn shards(dir: &std::path::Path, base: &[&str], n: usize) -> Vec<String> {
+    (0..n)
+        .map(|k| {
+            let out = dir.join(format!("{}-{k}.json", base[1]));
+            let path = out.to_str().unwrap().to_string();
+            let shard = format!("{k}/{n}");
+            let mut args = base.to_vec();
+            args.extend(["--shard", &shard, "--out", &path]);
+            let o = g2sd(&args);
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            path
+        })
+        .collect()
+}
+
+#[test]
+fn merged_shards_equal_the_one_process_run() {
+    let dir = tempfile::tempdir().unwrap();
+    for (base, n) in [
+        (
+            vec![
+                "mc",
+                "segments",
+                "--a",
+                "0.6",
+                "--segments",
+                "4",
+                "--samples",
+                "120000",
+            ],
+            3,
+        ),
+        (
+            vec![
+                "mc",
+                "bridge-tail",
+                "--b",
+                "1.2",
+                "--method",
+                "grid-corrected",
+                "--samples",
+                "70000",
+            ],
+            2,
+        ),
+        (
+            vec![
+                "mc",
+                "bridge-tail",
+                "--b",
+                "0.9",
+                "--samples",
+                "50000",
+                "--seed",
+                "7",
+            ],
+            4,
+        ),
+    ] {
+        let files = shards(dir.path(), &base, n);
+        let mut merge = vec!["merge", "--json"];
+        merge.extend(files.iter().rev().map(String::as_str));
+        let merged = g2sd(&merge);
+        assert!(
+            merged.status.success(),
+            "{}",
+            String::from_utf8_lossy(&merged.stderr)
+        );
+        let mut whole = base.clone();
+        whole.push("--json");
+        let one = g2sd(&whole);
+        assert_eq!(merged.stdout, one.stdout, "{base:?}");
+    }
+}
+
+#[test]
+fn incomplete_or_foreign_shards_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = shards(
+        dir.path(),
+        &[
+            "mc",
+            "segments",
+            "--a",
+            "0.6",
+            "--segments",
+            "4",
+            "--samples",
+            "60000",
+        ],
+        2,
+    );
+    let out = g2sd(&["merge", &a[0]]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("each exactly once"));
+    let other = dir.path().join("other");
+    std::fs::create_dir(&other).unwrap();
+    let b = shards(
+        &other,
+        &[
+            "mc",
+            "segments",
+            "--a",
+            "0.7",
+            "--segments",
+            "4",
+            "--samples",
+            "60000",
+        ],
+        2,
+    );
+    let out = g2sd(&["merge", &a[0], &b[1]]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("different runs"));
+    let out = g2sd(&[
+        "mc",
+        "segments",
+        "--a",
+        "0.6",
+        "--segments",
+        "4",
+        "--shard",
+        "2/2",
+        "--out",
+        "x.json",
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+}
