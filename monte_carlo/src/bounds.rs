@@ -144,6 +144,19 @@ impl SegmentModel {
         -(m as f64 * (-q).ln_1p()).exp_m1()
     }
 
+    /// `ln P_ex(M)`, also where `P_ex` is below the smallest double: `ln P_ex` itself while
+    /// `Q(a√M) > 10⁻⁸`, else `ln M + ln Q + ln(1 − (M − 1)Q/2)` with `ln Q` from
+    /// [`kolmogorov::ln_sf`] (the next term of `1 − (1 − Q)^M` is of relative order `(MQ)²`).
+    pub fn ln_exact(&self, m: u64) -> f64 {
+        let q = self.segment_probability(m);
+        if q > 1e-8 {
+            return self.exact(m).ln();
+        }
+        let ln_q = kolmogorov::ln_sf(self.a() * (m as f64).sqrt());
+        let mf = m as f64;
+        mf.ln() + ln_q + (-(mf - 1.0) * ln_q.exp() / 2.0).ln_1p()
+    }
+
     /// The union bound `min(1, M Q(a√M))`.
     pub fn union(&self, m: u64) -> f64 {
         (m as f64 * self.segment_probability(m)).min(1.0)

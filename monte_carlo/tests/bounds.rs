@@ -286,3 +286,31 @@ proptest! {
         }
     }
 }
+
+/// `ln P_ex(M)` agrees with `ln` of the direct value where that is representable (relative
+/// 1e-12 across the switch at Q = 1e-8), and stays finite, tracking `ln M + ln Q`, far below the
+/// smallest double.
+#[test]
+fn ln_exact_is_finite_where_the_probability_underflows() {
+    use g2sd_monte_carlo::bounds::SegmentModel;
+    use g2sd_monte_carlo::kolmogorov::ln_sf;
+    let model = SegmentModel::from_a(0.6).unwrap();
+    for m in [1u64, 4, 16, 40, 60, 100, 400] {
+        let direct = model.exact(m).ln();
+        let ln = model.ln_exact(m);
+        assert!(
+            (ln / direct - 1.0).abs() < 1e-12,
+            "M = {m}: {ln} vs {direct}"
+        );
+    }
+    let far = SegmentModel::from_a(3.0).unwrap();
+    let m = 200u64;
+    assert_eq!(far.exact(m), 0.0);
+    let ln = far.ln_exact(m);
+    let expected = (m as f64).ln() + ln_sf(3.0 * (m as f64).sqrt());
+    assert!(
+        ln.is_finite() && (ln - expected).abs() < 1e-9 * expected.abs(),
+        "{ln} vs {expected}"
+    );
+    assert!(ln <= far.ln_raw_bound(m as f64));
+}

@@ -540,6 +540,8 @@ struct TailOutput {
     ci_high: f64,
     alpha: f64,
     exact: f64,
+    /// `ln Q(b)`, exact where `Q(b)` underflows.
+    ln_exact: f64,
     consistent: bool,
     samples: u64,
     seed: u64,
@@ -681,6 +683,7 @@ fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
         ci_high: interval.high,
         alpha: p.alpha,
         exact,
+        ln_exact: kolmogorov::ln_sf(b),
         consistent: interval.contains(exact),
         samples: p.samples,
         seed: p.seed,
@@ -699,8 +702,9 @@ fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
         out.ci_low, out.ci_high, out.alpha
     );
     println!(
-        "exact Q   {:.6e}  ({})",
+        "exact Q   {:.6e}  (ln Q = {:.6}; {})",
         exact,
+        out.ln_exact,
         verdict_word(out.consistent)
     );
     Ok(out.consistent)
@@ -721,8 +725,12 @@ struct SegmentsOutput {
     ci_high: f64,
     alpha: f64,
     exact: f64,
+    /// `ln P_ex(M)`, finite where `P_ex` underflows.
+    ln_exact: f64,
     union: f64,
     bound: f64,
+    /// `ln(2M e^{−cM})`, the paper's bound before the cap at 1.
+    ln_bound: f64,
     vacuous: bool,
     consistent: bool,
     segments: u64,
@@ -805,8 +813,10 @@ fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> 
         ci_high: ci.high,
         alpha: args.alpha,
         exact: report.exact,
+        ln_exact: model.ln_exact(p.segments),
         union: report.union,
         bound: report.bound,
+        ln_bound: model.ln_raw_bound(p.segments as f64),
         vacuous: report.vacuous,
         consistent: ci.contains(report.exact),
         segments: args.segments,
@@ -826,8 +836,9 @@ fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> 
         out.estimate, ci.low, ci.high
     );
     println!(
-        "exact P_ex(M)  {:.6e}  ({})",
+        "exact P_ex(M)  {:.6e}  (ln P_ex = {:.6}; {})",
         out.exact,
+        out.ln_exact,
         verdict_word(out.consistent)
     );
     println!("union bound    {:.6e}", out.union);
