@@ -113,19 +113,29 @@ impl Denoiser for Oracle {
     }
 }
 
-#[test]
-fn noise_prediction_recovers_the_clean_sample() {
+/// A cosine schedule of 64 steps, a clean sample in [−1, 1] and noise in [−2, 2] of shape
+/// (2, 4, 3) drawn from `seed`, and an unclipped sampler for `prediction`.
+fn reconstruction_case(
+    seed: u64,
+    prediction: Prediction,
+) -> (Schedule, Vec<f32>, Tensor, Tensor, Sampler) {
     let s = Schedule::cosine(64).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let data: Vec<f32> = (0..24).map(|_| rng.random_range(-1.0..1.0)).collect();
     let noise: Vec<f32> = (0..24).map(|_| rng.random_range(-2.0..2.0)).collect();
     let x0 = Tensor::from_vec(data.clone(), (2, 4, 3), &Device::Cpu).unwrap();
     let eps = Tensor::from_vec(noise, (2, 4, 3), &Device::Cpu).unwrap();
     let sampler = Sampler {
         schedule: s.clone(),
-        prediction: Prediction::Noise,
+        prediction,
         clip_denoised: false,
     };
+    (s, data, x0, eps, sampler)
+}
+
+#[test]
+fn noise_prediction_recovers_the_clean_sample() {
+    let (s, data, x0, eps, sampler) = reconstruction_case(5, Prediction::Noise);
     for t in [0, 10, 40] {
         let a = f64::from(s.sqrt_alphas_cumprod()[t]);
         let b = f64::from(s.sqrt_one_minus_alphas_cumprod()[t]);
@@ -580,17 +590,7 @@ impl Denoiser for VelocityOracle {
 
 #[test]
 fn velocity_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_the_truth() {
-    let s = Schedule::cosine(64).unwrap();
-    let mut rng = ChaCha8Rng::seed_from_u64(21);
-    let data: Vec<f32> = (0..24).map(|_| rng.random_range(-1.0..1.0)).collect();
-    let noise: Vec<f32> = (0..24).map(|_| rng.random_range(-2.0..2.0)).collect();
-    let x0 = Tensor::from_vec(data.clone(), (2, 4, 3), &Device::Cpu).unwrap();
-    let eps = Tensor::from_vec(noise, (2, 4, 3), &Device::Cpu).unwrap();
-    let sampler = Sampler {
-        schedule: s.clone(),
-        prediction: Prediction::Velocity,
-        clip_denoised: false,
-    };
+    let (s, data, x0, eps, sampler) = reconstruction_case(21, Prediction::Velocity);
     for t in [0, 10, 40, 63] {
         let a = f64::from(s.sqrt_alphas_cumprod()[t]);
         let b = f64::from(s.sqrt_one_minus_alphas_cumprod()[t]);

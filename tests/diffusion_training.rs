@@ -352,15 +352,7 @@ fn damaged_foreign_and_mismatched_checkpoints_are_refused() {
     let m = message(DiffusionModel::load(&dir.path().join("absent.safetensors")));
     assert!(m.contains("cannot read"), "{m}");
     // Resuming on another dataset.
-    let other = generate(
-        &GeneratorConfig {
-            steps: 20_000,
-            seed: 1,
-            ..GeneratorConfig::default()
-        },
-        |_| {},
-    )
-    .unwrap();
+    let other = other_dataset();
     let e = TrainingRun::resume(&other, &state).err().expect("refused");
     assert!(e.to_string().contains("dataset"), "{e}");
 }
@@ -610,6 +602,19 @@ fn d4rl_target_windows_lie_inside_one_path_and_the_split_is_by_path() {
     assert!(!plain.preset.to_toml().contains("segmentation"));
 }
 
+/// A small dataset from another generator seed (another content hash).
+fn other_dataset() -> Dataset {
+    generate(
+        &GeneratorConfig {
+            steps: 20_000,
+            seed: 1,
+            ..GeneratorConfig::default()
+        },
+        |_| {},
+    )
+    .unwrap()
+}
+
 #[test]
 fn warm_start_copies_the_weights_converts_the_head_and_resumes_bit_for_bit() {
     let d = data();
@@ -686,15 +691,7 @@ fn warm_start_copies_the_weights_converts_the_head_and_resumes_bit_for_bit() {
         e.contains("dim is 16") && e.contains("source model's is 8"),
         "{e}"
     );
-    let other = generate(
-        &GeneratorConfig {
-            steps: 20_000,
-            seed: 1,
-            ..GeneratorConfig::default()
-        },
-        |_| {},
-    )
-    .unwrap();
+    let other = other_dataset();
     let e = TrainingRun::warm_start(&other, smoke(4), &source)
         .err()
         .unwrap()

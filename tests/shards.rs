@@ -11,6 +11,20 @@ fn g2sd(args: &[&str]) -> std::process::Output {
         .expect("the g2sd binary runs")
 }
 
+/// `mc segments` at a = `a`, M = 4 with `samples` paths.
+fn segments_run(a: &'static str, samples: &'static str) -> Vec<&'static str> {
+    vec![
+        "mc",
+        "segments",
+        "--a",
+        a,
+        "--segments",
+        "4",
+        "--samples",
+        samples,
+    ]
+}
+
 fn shards(dir: &std::path::Path, base: &[&str], n: usize) -> Vec<String> {
     (0..n)
         .map(|k| {
@@ -30,19 +44,7 @@ fn shards(dir: &std::path::Path, base: &[&str], n: usize) -> Vec<String> {
 fn merged_shards_equal_the_one_process_run() {
     let dir = tempfile::tempdir().unwrap();
     for (base, n) in [
-        (
-            vec![
-                "mc",
-                "segments",
-                "--a",
-                "0.6",
-                "--segments",
-                "4",
-                "--samples",
-                "120000",
-            ],
-            3,
-        ),
+        (segments_run("0.6", "120000"), 3),
         (
             vec![
                 "mc",
@@ -89,39 +91,13 @@ fn merged_shards_equal_the_one_process_run() {
 #[test]
 fn incomplete_or_foreign_shards_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let a = shards(
-        dir.path(),
-        &[
-            "mc",
-            "segments",
-            "--a",
-            "0.6",
-            "--segments",
-            "4",
-            "--samples",
-            "60000",
-        ],
-        2,
-    );
+    let a = shards(dir.path(), &segments_run("0.6", "60000"), 2);
     let out = g2sd(&["merge", &a[0]]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("each exactly once"));
     let other = dir.path().join("other");
     std::fs::create_dir(&other).unwrap();
-    let b = shards(
-        &other,
-        &[
-            "mc",
-            "segments",
-            "--a",
-            "0.7",
-            "--segments",
-            "4",
-            "--samples",
-            "60000",
-        ],
-        2,
-    );
+    let b = shards(&other, &segments_run("0.7", "60000"), 2);
     let out = g2sd(&["merge", &a[0], &b[1]]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("different runs"));

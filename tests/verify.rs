@@ -23,6 +23,13 @@ fn parse(text: &str) -> ClaimsFile {
     f
 }
 
+fn assert_all_as_expected(text: &str) {
+    let v = verify(&parse(text), None, Path::new(".")).unwrap();
+    for o in &v.outcomes {
+        assert!(o.as_expected, "{o:?}");
+    }
+}
+
 fn verdicts(text: &str, base: &Path) -> Vec<Verdict> {
     verify(&parse(text), None, base)
         .unwrap()
@@ -282,10 +289,7 @@ expect = "does-not-hold"
 seed = 5
 check = { kind = "theorem2-monte-carlo", a = 0.6, segments = [4], samples = 100000, scale = 0.8 }
 "#;
-    let v = verify(&parse(text), None, Path::new(".")).unwrap();
-    for o in &v.outcomes {
-        assert!(o.as_expected, "{o:?}");
-    }
+    assert_all_as_expected(text);
 }
 
 /// Theorem 1 in the limit, through a claims file: the review's sphere point is confirmed (a
@@ -310,8 +314,5 @@ paper = "p"
 expect = "inconclusive"
 check = { kind = "theorem1-limit", points = [{ manifold = "flat", k = 1, point = [0.0, 1.0, 0.0], force = [0.0, 0.1, 5.0], eta = 1e-3, tube_radius = 2.0 }] }
 "#;
-    let v = verify(&parse(text), None, Path::new(".")).unwrap();
-    for o in &v.outcomes {
-        assert!(o.as_expected, "{o:?}");
-    }
+    assert_all_as_expected(text);
 }

@@ -117,21 +117,51 @@ pub fn sample_pinned_max<R: Rng + ?Sized>(rng: &mut R, x: f64, y: f64, sigma: f6
     0.5 * (x + y + (d * d - 2.0 * sigma * sigma * h * u.ln()).sqrt())
 }
 
+/// The method-of-images series of a bridge from `x` to `y` over time `h` between two barriers.
+struct Images {
+    /// `σ²h`.
+    s: f64,
+    /// The barriers' distance.
+    w: f64,
+    /// `y − x`.
+    d: f64,
+    /// `x + y − 2·upper`.
+    e: f64,
+}
+
+impl Images {
+    fn new(x: f64, y: f64, lower: f64, upper: f64, sigma: f64, h: f64) -> Self {
+        Self {
+            s: sigma * sigma * h,
+            w: upper - lower,
+            d: y - x,
+            e: y + x - 2.0 * upper,
+        }
+    }
+
+    /// The image pair of order `k`.
+    fn term(&self, k: f64) -> f64 {
+        let (s, w, d) = (self.s, self.w, self.d);
+        let a = d + 2.0 * k * w;
+        let c = self.e + 2.0 * k * w;
+        (-(a * a - d * d) / (2.0 * s)).exp() - (-(c * c - d * d) / (2.0 * s)).exp()
+    }
+
+    /// `1 − term(0)`: the upper barrier's first image, `e^{−(e² − d²)/(2s)}`.
+    fn first_exit(&self) -> f64 {
+        (-(self.e * self.e - self.d * self.d) / (2.0 * self.s)).exp()
+    }
+}
+
 /// `P(lower < B_t < upper for all t ∈ [0, h])` for a bridge from `x` to `y` over time `h` with
 /// diffusion coefficient `sigma²`, by the method of images. Zero if an endpoint is outside.
 pub fn no_exit_probability(x: f64, y: f64, lower: f64, upper: f64, sigma: f64, h: f64) -> f64 {
     if !(x > lower && x < upper && y > lower && y < upper) {
         return 0.0;
     }
-    let s = sigma * sigma * h;
-    let w = upper - lower;
-    let d = y - x;
-    let e = y + x - 2.0 * upper;
-    let term = |k: f64| {
-        let a = d + 2.0 * k * w;
-        let c = e + 2.0 * k * w;
-        (-(a * a - d * d) / (2.0 * s)).exp() - (-(c * c - d * d) / (2.0 * s)).exp()
-    };
+    let images = Images::new(x, y, lower, upper, sigma, h);
+    let (w, s) = (images.w, images.s);
+    let term = |k: f64| images.term(k);
     let mut sum = term(0.0);
     for k in 1..1000 {
         let k = f64::from(k);
@@ -152,17 +182,11 @@ pub fn exit_probability(x: f64, y: f64, lower: f64, upper: f64, sigma: f64, h: f
     if !(x > lower && x < upper && y > lower && y < upper) {
         return 1.0;
     }
-    let s = sigma * sigma * h;
-    let w = upper - lower;
-    let d = y - x;
-    let e = y + x - 2.0 * upper;
-    let term = |k: f64| {
-        let a = d + 2.0 * k * w;
-        let c = e + 2.0 * k * w;
-        (-(a * a - d * d) / (2.0 * s)).exp() - (-(c * c - d * d) / (2.0 * s)).exp()
-    };
+    let images = Images::new(x, y, lower, upper, sigma, h);
+    let (w, s) = (images.w, images.s);
+    let term = |k: f64| images.term(k);
     // 1 − term(0) = e^{−(e² − d²)/(2s)}.
-    let mut exit = (-(e * e - d * d) / (2.0 * s)).exp();
+    let mut exit = images.first_exit();
     for k in 1..1000 {
         let k = f64::from(k);
         let pair = term(k) + term(-k);

@@ -2,6 +2,7 @@
 //! paper's bound in M (non-monotone, vacuous on [M−, M+]), and the monotonicity of the exact
 //! model probability. Plus the Lemma's bound and the Lambert W function. All deterministic.
 
+#[path = "../../tests/common/mod.rs"]
 mod common;
 
 use g2sd_monte_carlo::bounds::{

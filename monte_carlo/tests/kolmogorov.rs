@@ -1,6 +1,7 @@
 //! Checks 1–4 of the theory spec: the Kolmogorov distribution's values, series agreement, the
 //! Leibniz bracket, and the inverses. All deterministic.
 
+#[path = "../../tests/common/mod.rs"]
 mod common;
 
 use g2sd_monte_carlo::kolmogorov::{

@@ -1,6 +1,7 @@
 //! Checks 14–17 and 19 of the theory spec: Hessian closed forms against finite differences, the
 //! exact one-step formulas against Monte Carlo, the first-order limit, and noise-only drift.
 
+#[path = "../../tests/common/mod.rs"]
 mod common;
 
 use g2sd_monte_carlo::manifold::{

@@ -1,6 +1,7 @@
 //! The statistical layer: Clopper–Pearson against a log-space binomial tail, Wilson, the normal
 //! quantile, z-tests, zero-failure bounds, the SPRT and the assertion record.
 
+#[path = "../../tests/common/mod.rs"]
 mod common;
 
 use g2sd_monte_carlo::parallel::{self, Counts, Moments};

@@ -145,6 +145,13 @@ pub struct ShardArgs {
     out: Option<PathBuf>,
 }
 
+impl ShardArgs {
+    /// The blocks this process draws: the shard's, or all of them.
+    fn blocks(&self, samples: u64) -> std::ops::Range<u64> {
+        self.shard.map_or(0..u64::MAX, |s| s.blocks(samples))
+    }
+}
+
 /// One block's statistic in a shard file.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
@@ -169,14 +176,20 @@ struct ShardFile {
     blocks: Vec<(u64, BlockStat)>,
 }
 
-fn write_shard(
+/// With `--shard`, writes the blocks drawn to the shard file; else merges them and reports the
+/// run with `finish`.
+fn shard_or_finish<P: Serialize>(
     a: &ShardArgs,
     command: &str,
-    params: serde_json::Value,
+    params: &P,
     samples: u64,
-    shard: Shard,
     blocks: Vec<(u64, BlockStat)>,
+    finish: impl FnOnce(&BlockStat) -> Result<bool>,
 ) -> Result<bool> {
+    let Some(shard) = a.shard else {
+        return finish(&merge_parts(&blocks)?);
+    };
+    let params = serde_json::to_value(params)?;
     let path = a.out.as_deref().expect("clap requires --out with --shard");
     let range = shard.blocks(samples);
     let file = ShardFile {
@@ -202,31 +215,27 @@ fn write_shard(
 
 /// Merges block statistics in block order (the one-process run's order).
 fn merge_parts(parts: &[(u64, BlockStat)]) -> Result<BlockStat> {
-    let Some((_, first)) = parts.first() else {
-        bail!("no blocks to merge");
-    };
-    Ok(match first {
-        BlockStat::Counts(_) => {
-            let mut total = Counts::empty();
-            for (_, p) in parts {
-                let BlockStat::Counts(c) = p else {
-                    bail!("shards mix counts and moments");
-                };
-                total.merge(c);
-            }
-            BlockStat::Counts(total)
+    fn merged<S: Merge>(
+        parts: &[(u64, BlockStat)],
+        pick: impl Fn(&BlockStat) -> Option<&S>,
+    ) -> Result<S> {
+        let mut total = S::empty();
+        for (_, p) in parts {
+            total.merge(pick(p).ok_or_else(|| anyhow::anyhow!("shards mix counts and moments"))?);
         }
-        BlockStat::Moments(_) => {
-            let mut total = Moments::empty();
-            for (_, p) in parts {
-                let BlockStat::Moments(m) = p else {
-                    bail!("shards mix counts and moments");
-                };
-                total.merge(m);
-            }
-            BlockStat::Moments(total)
-        }
-    })
+        Ok(total)
+    }
+    match parts.first() {
+        None => bail!("no blocks to merge"),
+        Some((_, BlockStat::Counts(_))) => Ok(BlockStat::Counts(merged(parts, |p| match p {
+            BlockStat::Counts(c) => Some(c),
+            BlockStat::Moments(_) => None,
+        })?)),
+        Some((_, BlockStat::Moments(_))) => Ok(BlockStat::Moments(merged(parts, |p| match p {
+            BlockStat::Moments(m) => Some(m),
+            BlockStat::Counts(_) => None,
+        })?)),
+    }
 }
 
 /// Arguments of `merge`.
@@ -586,10 +595,7 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
         samples: args.samples,
         seed: args.seed,
     };
-    let blocks = match &args.shard.shard {
-        Some(s) => s.blocks(args.samples),
-        None => 0..u64::MAX,
-    };
+    let blocks = args.shard.blocks(args.samples);
     let parts: Vec<(u64, BlockStat)> = match args.method {
         TailMethod::Exact | TailMethod::Grid => {
             let grid = args.method == TailMethod::Grid;
@@ -627,17 +633,14 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
             .collect()
         }
     };
-    if let Some(shard) = args.shard.shard {
-        return write_shard(
-            &args.shard,
-            "bridge-tail",
-            serde_json::to_value(&params)?,
-            args.samples,
-            shard,
-            parts,
-        );
-    }
-    finish_tail(&params, &merge_parts(&parts)?, args.json)
+    shard_or_finish(
+        &args.shard,
+        "bridge-tail",
+        &params,
+        args.samples,
+        parts,
+        |stat| finish_tail(&params, stat, args.json),
+    )
 }
 
 /// The parameters of a `bridge-tail` run (what a shard file records and `merge` checks).
@@ -761,10 +764,7 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
         samples: args.samples,
         seed: args.seed,
     };
-    let blocks = match &args.shard.shard {
-        Some(s) => s.blocks(args.samples),
-        None => 0..u64::MAX,
-    };
+    let blocks = args.shard.blocks(args.samples);
     let (a, m) = (args.a, args.segments);
     let parts: Vec<(u64, BlockStat)> =
         parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| Counts {
@@ -776,17 +776,14 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
         .into_iter()
         .map(|(j, c)| (j, BlockStat::Counts(c)))
         .collect();
-    if let Some(shard) = args.shard.shard {
-        return write_shard(
-            &args.shard,
-            "segments",
-            serde_json::to_value(&params)?,
-            args.samples,
-            shard,
-            parts,
-        );
-    }
-    finish_segments(&params, &merge_parts(&parts)?, args.json)
+    shard_or_finish(
+        &args.shard,
+        "segments",
+        &params,
+        args.samples,
+        parts,
+        |stat| finish_segments(&params, stat, args.json),
+    )
 }
 
 /// The parameters of a `segments` run.
