@@ -348,10 +348,20 @@ fn compose(
                     rows.push(vec![
                         s.method.clone(),
                         s.scene.clone(),
-                        format!(
-                            "{:.2} ({:.2}/{:.2}/{:.2}; no route {:.2})",
-                            s.success, s.fail_wall, s.fail_obst, s.fail_time, s.no_route
-                        ),
+                        {
+                            let k = (s.success * s.episodes as f64).round() as u64;
+                            let ci = crate::eval::success_interval(k, s.episodes as u64);
+                            format!(
+                                "{:.2} [{:.2}, {:.2}] ({:.2}/{:.2}/{:.2}; no route {:.2})",
+                                s.success,
+                                ci.low,
+                                ci.high,
+                                s.fail_wall,
+                                s.fail_obst,
+                                s.fail_time,
+                                s.no_route
+                            )
+                        },
                         format!(
                             "{} (mean {})",
                             fmt_opt(s.plan_spec_min),
@@ -379,7 +389,7 @@ fn compose(
                 &[
                     "method",
                     "scene",
-                    "success (wall/obst/time)",
+                    "success [95 % CI] (wall/obst/time)",
                     "plan Safety-SPEC min",
                     "plan length",
                     "time median (s)",
