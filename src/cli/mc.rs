@@ -17,7 +17,7 @@ use g2sd_monte_carlo::manifold::{
 use g2sd_monte_carlo::parallel::{self, Counts, Merge, Moments, Shard};
 use g2sd_monte_carlo::stats::sprt::run_sequential;
 use g2sd_monte_carlo::stats::{
-    Interval, SprtDecision, clopper_pearson, empirical_bernstein, plan_samples,
+    Interval, SamplePlan, SprtDecision, clopper_pearson, empirical_bernstein, plan_samples,
 };
 
 use super::print_json;
@@ -551,6 +551,8 @@ struct TailOutput {
     exact: f64,
     /// `ln Q(b)`, exact where `Q(b)` underflows.
     ln_exact: f64,
+    /// Samples for a 10 % relative half-width at the exact value.
+    plan: Option<SamplePlan>,
     consistent: bool,
     samples: u64,
     seed: u64,
@@ -687,6 +689,7 @@ fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
         alpha: p.alpha,
         exact,
         ln_exact: kolmogorov::ln_sf(b),
+        plan: relative_plan(exact, p.alpha),
         consistent: interval.contains(exact),
         samples: p.samples,
         seed: p.seed,
@@ -710,6 +713,7 @@ fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
         out.ln_exact,
         verdict_word(out.consistent)
     );
+    print_plan(out.plan.as_ref());
     Ok(out.consistent)
 }
 
@@ -730,6 +734,8 @@ struct SegmentsOutput {
     exact: f64,
     /// `ln P_ex(M)`, finite where `P_ex` underflows.
     ln_exact: f64,
+    /// Samples for a 10 % relative half-width at the exact value.
+    plan: Option<SamplePlan>,
     union: f64,
     bound: f64,
     /// `ln(2M e^{−cM})`, the paper's bound before the cap at 1.
@@ -811,6 +817,7 @@ fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> 
         alpha: args.alpha,
         exact: report.exact,
         ln_exact: model.ln_exact(p.segments),
+        plan: relative_plan(report.exact, p.alpha),
         union: report.union,
         bound: report.bound,
         ln_bound: model.ln_raw_bound(p.segments as f64),
@@ -838,6 +845,7 @@ fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> 
         out.ln_exact,
         verdict_word(out.consistent)
     );
+    print_plan(out.plan.as_ref());
     println!("union bound    {:.6e}", out.union);
     let note = if out.vacuous { "  (vacuous)" } else { "" };
     println!("paper's bound  {:.6e}{note}", out.bound);
@@ -978,6 +986,24 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         out.verdict
     );
     Ok(out.verdict != RuptureVerdict::Refuted)
+}
+
+/// The sample sizes for a 10 % relative half-width at `p` (none outside (0, 1) or beyond 2⁶²).
+fn relative_plan(p: f64, alpha: f64) -> Option<SamplePlan> {
+    (p > 0.0 && p < 1.0)
+        .then(|| plan_samples(p, 0.1 * p, alpha).ok())
+        .flatten()
+}
+
+fn print_plan(plan: Option<&SamplePlan>) {
+    if let Some(p) = plan {
+        println!(
+            "samples for ±10 % at the exact value: {} (Clopper–Pearson), {} (relative Chernoff)",
+            p.clopper_pearson,
+            p.chernoff_relative
+                .map_or("—".to_string(), |n| n.to_string())
+        );
+    }
 }
 
 fn plan_samples_cmd(args: &PlanSamplesArgs) -> Result<()> {
