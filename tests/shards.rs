@@ -115,3 +115,76 @@ fn incomplete_or_foreign_shards_are_refused() {
     ]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// A stored 100-episode `eval` file cut into three shards (as `eval --shard K/3` writes them)
+/// merges back into the same file: episodes, rows and the summaries recomputed from the rows;
+/// certificate tallies add. A missing shard or a shard of another run is refused.
+#[test]
+fn eval_shards_merge_into_the_one_process_file() {
+    use serde_json::{Value, json};
+    let root = env!("CARGO_MANIFEST_DIR");
+    let source = format!("{root}/reports/g2sd-eval/extended/seed10/paper.json");
+    let mut whole: Value = serde_json::from_str(&std::fs::read_to_string(source).unwrap()).unwrap();
+    let n = whole["episodes"].as_array().unwrap().len();
+    // Known tallies per shard instead of the stored whole-run tally.
+    let tallies = [
+        json!({"checked": 30, "valid": 29, "failed_claims": {"walls": 1}, "failed": [[7, "walls"]]}),
+        json!({"checked": 33, "valid": 33, "failed_claims": {}, "failed": []}),
+        json!({"checked": 34, "valid": 32, "failed_claims": {"walls": 1, "safety": 1}, "failed": [[70, "safety"], [80, "walls"]]}),
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let mut paths = Vec::new();
+    for (k, tally) in tallies.iter().enumerate() {
+        let (lo, hi) = (k * n / 3, (k + 1) * n / 3);
+        let mut s = whole.clone();
+        s["shard"] = json!({"shard": {"index": k, "count": 3}, "episodes_total": n});
+        s["episodes"] = json!(whole["episodes"].as_array().unwrap()[lo..hi]);
+        let infeasible: Vec<Value> = whole["feasibility"]["infeasible"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|i| (lo..hi).contains(&(i.as_u64().unwrap() as usize)))
+            .cloned()
+            .collect();
+        s["feasibility"]["infeasible"] = json!(infeasible);
+        for r in s["results"].as_array_mut().unwrap() {
+            let rows = r["rows"].as_array().unwrap()[lo..hi].to_vec();
+            r["rows"] = json!(rows);
+            r["certificates"] = tally.clone();
+        }
+        let p = dir.path().join(format!("s{k}.json"));
+        std::fs::write(&p, s.to_string()).unwrap();
+        paths.push(p.to_str().unwrap().to_string());
+    }
+    let merged = dir.path().join("merged.json");
+    let out = g2sd(&[
+        "merge",
+        &paths[2],
+        &paths[0],
+        &paths[1],
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: Value = serde_json::from_str(&std::fs::read_to_string(&merged).unwrap()).unwrap();
+    for r in whole["results"].as_array_mut().unwrap() {
+        r["certificates"] = json!({
+            "checked": 97, "valid": 94, "failed_claims": {"safety": 1, "walls": 2},
+            "failed": [[7, "walls"], [70, "safety"], [80, "walls"]]
+        });
+    }
+    assert_eq!(got, whole);
+    let out = g2sd(&[
+        "merge",
+        &paths[0],
+        &paths[1],
+        "--out",
+        merged.to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("each exactly once"));
+}

@@ -198,8 +198,13 @@ impl Shard {
 
     /// The blocks of a run of `samples` draws that this shard owns.
     pub fn blocks(&self, samples: u64) -> std::ops::Range<u64> {
-        let b = samples.div_ceil(BLOCK);
-        (b * self.index / self.count)..(b * (self.index + 1) / self.count)
+        self.part(samples.div_ceil(BLOCK))
+    }
+
+    /// This shard's contiguous part of `n` items (blocks, episodes): the parts of the `count`
+    /// shards partition `0..n` in order.
+    pub fn part(&self, n: u64) -> std::ops::Range<u64> {
+        (n * self.index / self.count)..(n * (self.index + 1) / self.count)
     }
 }
 

@@ -241,9 +241,13 @@ fn merge_parts(parts: &[(u64, BlockStat)]) -> Result<BlockStat> {
 /// Arguments of `merge`.
 #[derive(Debug, Args)]
 pub struct MergeArgs {
-    /// The shard files (`mc bridge-tail` or `mc segments` with --shard), in any order.
+    /// The shard files (`mc bridge-tail` or `mc segments` with --shard, or `eval --shard
+    /// --json`), in any order.
     #[arg(required = true)]
     files: Vec<PathBuf>,
+    /// For `eval` shards: write the merged results file here (and print its table).
+    #[arg(long)]
+    out: Option<PathBuf>,
     /// Print one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -255,6 +259,13 @@ pub struct MergeArgs {
 /// Runs `merge`: checks that the shard files are the shards of one run, each block once, and
 /// reports the run as one process would.
 pub fn merge(a: MergeArgs) -> Result<ExitCode> {
+    let first_text = std::fs::read_to_string(&a.files[0])
+        .with_context(|| format!("reading {}", a.files[0].display()))?;
+    if serde_json::from_str::<serde_json::Value>(&first_text)
+        .is_ok_and(|v| v["format"] == "g2sd-eval/1")
+    {
+        return super::plan::merge_eval_files(&a.files, a.out.as_deref());
+    }
     let mut files = Vec::new();
     for path in &a.files {
         let text =

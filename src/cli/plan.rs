@@ -182,6 +182,11 @@ pub struct EvalArgs {
     /// Scene name or TOML file.
     #[arg(long, default_value = "paper")]
     scene: String,
+    /// Plan only shard K of N (0-based) of the episodes, a contiguous part; each episode's plan
+    /// depends on its own seed alone, so `g2sd merge` of the N `--json` files gives the one-process
+    /// run's rows.
+    #[arg(long, value_parser = g2sd_monte_carlo::parallel::Shard::parse, requires = "json")]
+    shard: Option<g2sd_monte_carlo::parallel::Shard>,
     #[command(flatten)]
     models: ModelArgs,
     /// Write the results (episodes, per-episode rows, summaries) as JSON here.
@@ -611,10 +616,20 @@ struct EvalOut {
     #[serde(skip_serializing_if = "Option::is_none")]
     conv_kernels: Option<&'static str>,
     code_version: String,
+    /// With `--shard`: which shard of how many episodes this file holds.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shard: Option<EvalShard>,
     episodes: Vec<Episode>,
     /// Which episodes can be solved at all ([`g2sd::eval::FreeSpace`]).
     feasibility: Feasibility,
     results: Vec<MethodResults>,
+}
+
+/// Which part of an episode set a sharded `eval` file holds.
+#[derive(Debug, Serialize)]
+struct EvalShard {
+    shard: g2sd_monte_carlo::parallel::Shard,
+    episodes_total: usize,
 }
 
 /// The episodes with no collision-free, safe path between start and goal.
@@ -857,7 +872,11 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
     if a.episodes == 0 {
         bail!("--episodes must be at least 1");
     }
-    let episodes = make_episodes(&scene, a.episodes, a.seed);
+    let mut episodes = make_episodes(&scene, a.episodes, a.seed);
+    if let Some(shard) = a.shard {
+        let part = shard.part(episodes.len() as u64);
+        episodes = episodes[part.start as usize..part.end as usize].to_vec();
+    }
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
     let methods = method_list(&a.methods)?;
     // The graph the route certificates are issued on and checked against, loaded once.
@@ -971,6 +990,10 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             refinement: a.models.refinement(),
             conv_kernels: g2sd::nn::ConvKernels::env_override()?.map(g2sd::nn::ConvKernels::name),
             code_version: g2sd::io::code_version(),
+            shard: a.shard.map(|shard| EvalShard {
+                shard,
+                episodes_total: a.episodes,
+            }),
             episodes,
             feasibility,
             results: all,
@@ -1119,4 +1142,154 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
         c.p_value
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// Merges the `--json` files of the shards of one `eval` run into the one-process run's file:
+/// episodes and rows in episode order, summaries recomputed from the rows, infeasible episodes
+/// and certificate tallies combined. The planning times are those the shards measured.
+///
+/// # Errors
+/// Files of different runs (scene, seed, episode count, methods, models) or an incomplete set.
+pub fn merge_eval(files: &[(PathBuf, serde_json::Value)]) -> anyhow::Result<serde_json::Value> {
+    let shard_of = |v: &serde_json::Value| -> anyhow::Result<(u64, u64, u64)> {
+        let s = &v["shard"];
+        match (
+            s["shard"]["index"].as_u64(),
+            s["shard"]["count"].as_u64(),
+            s["episodes_total"].as_u64(),
+        ) {
+            (Some(i), Some(n), Some(t)) => Ok((i, n, t)),
+            _ => bail!("not a sharded `eval --json` file (no `shard`); run eval with --shard K/N"),
+        }
+    };
+    let (first_path, first) = &files[0];
+    let (_, count, total) = shard_of(first).with_context(|| first_path.display().to_string())?;
+    let key = |v: &serde_json::Value| {
+        let mut k = v.clone();
+        for f in ["shard", "episodes", "feasibility", "results"] {
+            k.as_object_mut().map(|o| o.remove(f));
+        }
+        let methods: Vec<serde_json::Value> = v["results"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|r| r["summary"]["method"].clone())
+            .collect();
+        (k, methods)
+    };
+    let reference = key(first);
+    let mut indices = Vec::new();
+    for (path, v) in files {
+        let (i, n, t) = shard_of(v).with_context(|| path.display().to_string())?;
+        if n != count || t != total || key(v) != reference {
+            bail!(
+                "{} and {} are shards of different eval runs (scene, seed, episodes, methods or \
+                 models differ); merge the shards of one run",
+                first_path.display(),
+                path.display()
+            );
+        }
+        indices.push(i);
+    }
+    indices.sort_unstable();
+    if indices != (0..count).collect::<Vec<_>>() {
+        bail!("shards {indices:?} given, but the run has shards 0..{count}: each exactly once");
+    }
+    let mut out = first.clone();
+    let obj = out.as_object_mut().expect("an object");
+    obj.remove("shard");
+    let mut episodes: Vec<serde_json::Value> = files
+        .iter()
+        .flat_map(|(_, v)| v["episodes"].as_array().cloned().unwrap_or_default())
+        .collect();
+    episodes.sort_by_key(|e| e["index"].as_u64());
+    if episodes.len() as u64 != total
+        || episodes
+            .iter()
+            .enumerate()
+            .any(|(i, e)| e["index"].as_u64() != Some(i as u64))
+    {
+        bail!(
+            "the shards hold {} episodes, not episodes 0..{total} each once",
+            episodes.len()
+        );
+    }
+    obj.insert("episodes".into(), serde_json::Value::Array(episodes));
+    let mut infeasible: Vec<u64> = files
+        .iter()
+        .flat_map(|(_, v)| {
+            v["feasibility"]["infeasible"]
+                .as_array()
+                .cloned()
+                .unwrap_or_default()
+        })
+        .filter_map(|x| x.as_u64())
+        .collect();
+    infeasible.sort_unstable();
+    obj["feasibility"]["infeasible"] = serde_json::json!(infeasible);
+    let scene = first["scene"]["name"].as_str().unwrap_or("?").to_string();
+    let methods = reference.1.len();
+    let mut results = Vec::with_capacity(methods);
+    for m in 0..methods {
+        let name = first["results"][m]["summary"]["method"]
+            .as_str()
+            .unwrap_or("?")
+            .to_string();
+        let mut rows: Vec<g2sd::eval::EpisodeResult> = Vec::new();
+        for (path, v) in files {
+            let part: Vec<g2sd::eval::EpisodeResult> =
+                serde_json::from_value(v["results"][m]["rows"].clone())
+                    .with_context(|| format!("the rows of {name} in {}", path.display()))?;
+            rows.extend(part);
+        }
+        rows.sort_by_key(|r| r.episode.index);
+        let mut r = serde_json::json!({
+            "summary": summarize(&name, &scene, &rows),
+            "rows": rows,
+        });
+        if first["results"][m].get("certificates").is_some() {
+            let (mut checked, mut valid) = (0u64, 0u64);
+            let mut claims = std::collections::BTreeMap::<String, u64>::new();
+            let mut failed = Vec::new();
+            for (_, v) in files {
+                let c = &v["results"][m]["certificates"];
+                checked += c["checked"].as_u64().unwrap_or(0);
+                valid += c["valid"].as_u64().unwrap_or(0);
+                for (k, n) in c["failed_claims"].as_object().into_iter().flatten() {
+                    *claims.entry(k.clone()).or_default() += n.as_u64().unwrap_or(0);
+                }
+                failed.extend(c["failed"].as_array().cloned().unwrap_or_default());
+            }
+            failed.sort_by_key(|f| f[0].as_u64());
+            r["certificates"] = serde_json::json!({
+                "checked": checked, "valid": valid, "failed_claims": claims, "failed": failed
+            });
+        }
+        results.push(r);
+    }
+    obj.insert("results".into(), serde_json::Value::Array(results));
+    Ok(out)
+}
+
+/// Runs `merge` on `eval` shard files: writes the merged file to `out` and prints its table.
+pub fn merge_eval_files(paths: &[PathBuf], out: Option<&Path>) -> anyhow::Result<ExitCode> {
+    let mut files = Vec::new();
+    for p in paths {
+        let text =
+            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
+        if v["format"] != "g2sd-eval/1" {
+            bail!("{} is not an `eval --json` results file", p.display());
+        }
+        files.push((p.clone(), v));
+    }
+    let merged = merge_eval(&files)?;
+    let Some(out) = out else {
+        bail!("merging eval shards writes a results file: pass --out MERGED.json");
+    };
+    write_atomic(out, serde_json::to_string_pretty(&merged)?.as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    eprintln!("wrote {}", out.display());
+    render(&[out.to_path_buf()], None)
 }
