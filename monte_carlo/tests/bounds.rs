@@ -275,7 +275,12 @@ proptest! {
     #[test]
     fn prop_chain(c in 0.001f64..10.0, m in 1u64..100_000) {
         let model = SegmentModel::from_c(c).unwrap();
-        // (4 + 8cM) ulps, for the reason given in check 10.
+        // (4 + 8cM) ulps, for the reason given in check 10: the exponent cM = 2b² is formed two
+        // ways, each within about 2 ulp relative, and e^{−x} turns an absolute error ε in x into
+        // a relative error ε, so the two sides of the chain can differ by about 4cM ulp plus the
+        // 4 ulp of the products; the slack is twice that. (Derived, not fitted: the saved
+        // regression case c = 3.21, M = 16 has union/bound = 1 + 7.1·10⁻¹⁵, 32 ulp, against a slack of
+        // 1 + 9.2·10⁻¹⁴.)
         let slack = 1.0 + (4.0 + 8.0 * c * m as f64) * f64::EPSILON;
         prop_assert!(model.exact(m) <= model.union(m) * slack);
         prop_assert!(model.union(m) <= model.bound(m) * slack);
