@@ -424,8 +424,10 @@ fn sequential_runner_decides_the_side_of_a_known_probability() {
     assert!(high.trials < 100_000, "stops early: {high:?}");
     let low = run(0.1, 1_000_000);
     assert_eq!(low.decision, SprtDecision::AcceptNull);
-    // At the centre of the region with a small budget the test cannot decide.
-    let mid = run(0.2, 2000);
-    assert_eq!((mid.decision, mid.trials), (SprtDecision::Continue, 2000));
+    // At the centre of the region with a small budget the test cannot decide: after 200 draws
+    // the log-likelihood ratio has mean ≈ 0 and sd 1.4, against boundaries at ±13.8 (false
+    // failure far below 1e-9; with 2000 draws it would be about 2e-3).
+    let mid = run(0.2, 200);
+    assert_eq!((mid.decision, mid.trials), (SprtDecision::Continue, 200));
     assert!(run_sequential(0.01, 0.02, 1e-6, 1e-6, 10, 10, |_, _| unreachable!()).is_err());
 }
