@@ -811,18 +811,24 @@ fn table(summaries: &[&Summary], scene: &str, episodes: usize) -> String {
     t
 }
 
+/// Reads an `eval --json` results file.
+fn read_eval_file(path: &Path) -> anyhow::Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    if v["format"] != "g2sd-eval/1" {
+        bail!("{} is not an `eval --json` results file", path.display());
+    }
+    Ok(v)
+}
+
 /// Re-renders the table of one or more `eval --json` files of the same scene and episodes.
 fn render(files: &[PathBuf], markdown: Option<&Path>) -> anyhow::Result<ExitCode> {
     let mut summaries = Vec::new();
     let mut reference: Option<(serde_json::Value, serde_json::Value, PathBuf)> = None;
     for f in files {
-        let text =
-            std::fs::read_to_string(f).with_context(|| format!("reading {}", f.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", f.display()))?;
-        if v["format"] != "g2sd-eval/1" {
-            bail!("{} is not an `eval --json` results file", f.display());
-        }
+        let v = read_eval_file(f)?;
         let key = (v["scene"].clone(), v["episodes"].clone());
         match &reference {
             None => reference = Some((key.0, key.1, f.clone())),
@@ -1076,13 +1082,7 @@ fn method_rows(
     path: &Path,
     method: Option<&str>,
 ) -> anyhow::Result<(String, Vec<g2sd::eval::EpisodeResult>)> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    if v["format"] != "g2sd-eval/1" {
-        bail!("{} is not an `eval --json` results file", path.display());
-    }
+    let v = read_eval_file(path)?;
     let results = v["results"].as_array().cloned().unwrap_or_default();
     let names: Vec<String> = results
         .iter()
@@ -1273,17 +1273,10 @@ pub fn merge_eval(files: &[(PathBuf, serde_json::Value)]) -> anyhow::Result<serd
 
 /// Runs `merge` on `eval` shard files: writes the merged file to `out` and prints its table.
 pub fn merge_eval_files(paths: &[PathBuf], out: Option<&Path>) -> anyhow::Result<ExitCode> {
-    let mut files = Vec::new();
-    for p in paths {
-        let text =
-            std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-        let v: serde_json::Value =
-            serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))?;
-        if v["format"] != "g2sd-eval/1" {
-            bail!("{} is not an `eval --json` results file", p.display());
-        }
-        files.push((p.clone(), v));
-    }
+    let files = paths
+        .iter()
+        .map(|p| Ok((p.clone(), read_eval_file(p)?)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let merged = merge_eval(&files)?;
     let Some(out) = out else {
         bail!("merging eval shards writes a results file: pass --out MERGED.json");
