@@ -213,10 +213,25 @@ pub fn count_events<F>(seed: u64, samples: u64, event: F) -> Counts
 where
     F: Fn(&mut ChaCha8Rng) -> bool + Sync,
 {
-    run_blocks(seed, samples, |rng, n| {
-        let hits = (0..n).filter(|_| event(rng)).count() as u64;
-        Counts { hits, trials: n }
-    })
+    run_blocks(seed, samples, |rng, n| block_counts(rng, n, &event))
+}
+
+/// The per-block counts of [`count_events`] for the blocks `blocks` only (a shard's part).
+pub fn count_events_in<F>(
+    seed: u64,
+    samples: u64,
+    blocks: std::ops::Range<u64>,
+    event: F,
+) -> Vec<(u64, Counts)>
+where
+    F: Fn(&mut ChaCha8Rng) -> bool + Sync,
+{
+    run_block_range(seed, samples, blocks, |rng, n| block_counts(rng, n, &event))
+}
+
+fn block_counts(rng: &mut ChaCha8Rng, n: u64, event: impl Fn(&mut ChaCha8Rng) -> bool) -> Counts {
+    let hits = (0..n).filter(|_| event(rng)).count() as u64;
+    Counts { hits, trials: n }
 }
 
 /// Accumulates the moments of `value(rng)` over `samples` independent draws.
@@ -224,11 +239,28 @@ pub fn moments_of<F>(seed: u64, samples: u64, value: F) -> Moments
 where
     F: Fn(&mut ChaCha8Rng) -> f64 + Sync,
 {
-    run_blocks(seed, samples, |rng, n| {
-        let mut m = Moments::empty();
-        for _ in 0..n {
-            m.push(value(rng));
-        }
-        m
+    run_blocks(seed, samples, |rng, n| block_moments(rng, n, &value))
+}
+
+/// The per-block moments of [`moments_of`] for the blocks `blocks` only (a shard's part).
+pub fn moments_of_in<F>(
+    seed: u64,
+    samples: u64,
+    blocks: std::ops::Range<u64>,
+    value: F,
+) -> Vec<(u64, Moments)>
+where
+    F: Fn(&mut ChaCha8Rng) -> f64 + Sync,
+{
+    run_block_range(seed, samples, blocks, |rng, n| {
+        block_moments(rng, n, &value)
     })
+}
+
+fn block_moments(rng: &mut ChaCha8Rng, n: u64, value: impl Fn(&mut ChaCha8Rng) -> f64) -> Moments {
+    let mut m = Moments::empty();
+    for _ in 0..n {
+        m.push(value(rng));
+    }
+    m
 }

@@ -244,33 +244,28 @@ pub struct MergeArgs {
     /// The shard files (`mc bridge-tail` or `mc segments` with --shard, or `eval --shard
     /// --json`), in any order.
     #[arg(required = true)]
-    files: Vec<PathBuf>,
+    pub(crate) files: Vec<PathBuf>,
     /// For `eval` shards: write the merged results file here (and print its table).
     #[arg(long)]
-    out: Option<PathBuf>,
+    pub(crate) out: Option<PathBuf>,
     /// Print one JSON object on stdout.
     #[arg(long)]
-    json: bool,
+    pub(crate) json: bool,
     /// Exit 1 when the exact value falls outside the merged interval.
     #[arg(long)]
-    assert: bool,
+    pub(crate) assert: bool,
 }
 
-/// Runs `merge`: checks that the shard files are the shards of one run, each block once, and
-/// reports the run as one process would.
-pub fn merge(a: MergeArgs) -> Result<ExitCode> {
-    let first_text = std::fs::read_to_string(&a.files[0])
-        .with_context(|| format!("reading {}", a.files[0].display()))?;
-    if serde_json::from_str::<serde_json::Value>(&first_text)
-        .is_ok_and(|v| v["format"] == "g2sd-eval/1")
-    {
-        return super::plan::merge_eval_files(&a.files, a.out.as_deref());
-    }
+/// Checks that `mc` shard files are the shards of one run, each block once, and reports the
+/// run as one process would.
+pub(crate) fn merge_mc(
+    values: Vec<(PathBuf, serde_json::Value)>,
+    json: bool,
+    assert: bool,
+) -> Result<ExitCode> {
     let mut files = Vec::new();
-    for path in &a.files {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        let f: ShardFile = serde_json::from_str(&text)
+    for (path, v) in values {
+        let f: ShardFile = serde_json::from_value(v)
             .with_context(|| format!("{} is not a shard file", path.display()))?;
         if f.format != SHARD_FORMAT {
             bail!(
@@ -279,13 +274,14 @@ pub fn merge(a: MergeArgs) -> Result<ExitCode> {
                 f.format
             );
         }
-        files.push((path.clone(), f));
+        files.push((path, f));
     }
     let (first_path, first) = &files[0];
     for (path, f) in &files[1..] {
         if f.command != first.command || f.params != first.params || f.samples != first.samples {
             bail!(
-                "{} and {} are shards of different runs (command, parameters or sample count                  differ); merge the shards of one run",
+                "{} and {} are shards of different runs (command, parameters or sample count \
+                 differ); merge the shards of one run",
                 first_path.display(),
                 path.display()
             );
@@ -324,19 +320,11 @@ pub fn merge(a: MergeArgs) -> Result<ExitCode> {
     }
     let stat = merge_parts(&parts)?;
     let passed = match first.command.as_str() {
-        "bridge-tail" => finish_tail(
-            &serde_json::from_value(first.params.clone())?,
-            &stat,
-            a.json,
-        )?,
-        "segments" => finish_segments(
-            &serde_json::from_value(first.params.clone())?,
-            &stat,
-            a.json,
-        )?,
+        "bridge-tail" => finish_tail(&serde_json::from_value(first.params.clone())?, &stat, json)?,
+        "segments" => finish_segments(&serde_json::from_value(first.params.clone())?, &stat, json)?,
         other => bail!("shards of an unknown command {other:?}"),
     };
-    Ok(if a.assert && !passed {
+    Ok(if assert && !passed {
         ExitCode::from(1)
     } else {
         ExitCode::SUCCESS
@@ -612,21 +600,13 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     let parts: Vec<(u64, BlockStat)> = match args.method {
         TailMethod::Exact | TailMethod::Grid => {
             let grid = args.method == TailMethod::Grid;
-            parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| {
-                let hits = (0..count)
-                    .filter(|_| {
-                        let sup = if grid {
-                            grid_max_abs(&bridge.grid_path(rng, n))
-                        } else {
-                            bridge.sample_sup_abs(rng)
-                        };
-                        sup > b
-                    })
-                    .count() as u64;
-                Counts {
-                    hits,
-                    trials: count,
-                }
+            parallel::count_events_in(args.seed, args.samples, blocks, |rng| {
+                let sup = if grid {
+                    grid_max_abs(&bridge.grid_path(rng, n))
+                } else {
+                    bridge.sample_sup_abs(rng)
+                };
+                sup > b
             })
             .into_iter()
             .map(|(j, c)| (j, BlockStat::Counts(c)))
@@ -634,12 +614,8 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
         }
         TailMethod::GridCorrected => {
             let h = bridge.grid_step(n);
-            parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| {
-                let mut m = Moments::empty();
-                for _ in 0..count {
-                    m.push(rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h));
-                }
-                m
+            parallel::moments_of_in(args.seed, args.samples, blocks, |rng| {
+                rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h)
             })
             .into_iter()
             .map(|(j, m)| (j, BlockStat::Moments(m)))
@@ -784,11 +760,8 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
     let blocks = args.shard.blocks(args.samples);
     let (a, m) = (args.a, args.segments);
     let parts: Vec<(u64, BlockStat)> =
-        parallel::run_block_range(args.seed, args.samples, blocks, |rng, count| Counts {
-            hits: (0..count)
-                .filter(|_| g2sd_monte_carlo::segments::violates_by_segments(rng, a, m))
-                .count() as u64,
-            trials: count,
+        parallel::count_events_in(args.seed, args.samples, blocks, |rng| {
+            g2sd_monte_carlo::segments::violates_by_segments(rng, a, m)
         })
         .into_iter()
         .map(|(j, c)| (j, BlockStat::Counts(c)))

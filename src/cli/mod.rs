@@ -106,7 +106,7 @@ pub fn run() -> ExitCode {
         Noun::Compare(args) => plan::compare(args),
         Noun::Theory(cmd) => theory::run(cmd),
         Noun::Mc(cmd) => mc::run(cmd),
-        Noun::Merge(args) => mc::merge(args),
+        Noun::Merge(args) => merge(args),
         Noun::Analyze(cmd) => analyze::run(cmd),
         Noun::Report(args) => report::report(args),
         Noun::Reproduce(args) => report::reproduce(args),
@@ -118,6 +118,25 @@ pub fn run() -> ExitCode {
             eprintln!("error: {}", one_line(&err));
             ExitCode::from(EXIT_BAD_INPUT)
         }
+    }
+}
+
+/// Runs `merge`: the files are `eval` shards or `mc` shards, told apart by the first file's
+/// format; each file is read once.
+fn merge(a: mc::MergeArgs) -> anyhow::Result<ExitCode> {
+    use anyhow::Context;
+    let mut values = Vec::with_capacity(a.files.len());
+    for path in &a.files {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let v: serde_json::Value = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a JSON file", path.display()))?;
+        values.push((path.clone(), v));
+    }
+    if values[0].1["format"] == "g2sd-eval/1" {
+        plan::merge_eval_files(values, a.out.as_deref())
+    } else {
+        mc::merge_mc(values, a.json, a.assert)
     }
 }
 

@@ -1271,12 +1271,15 @@ pub fn merge_eval(files: &[(PathBuf, serde_json::Value)]) -> anyhow::Result<serd
     Ok(out)
 }
 
-/// Runs `merge` on `eval` shard files: writes the merged file to `out` and prints its table.
-pub fn merge_eval_files(paths: &[PathBuf], out: Option<&Path>) -> anyhow::Result<ExitCode> {
-    let files = paths
-        .iter()
-        .map(|p| Ok((p.clone(), read_eval_file(p)?)))
-        .collect::<anyhow::Result<Vec<_>>>()?;
+/// Runs `merge` on `eval` shard files (already read): writes the merged file to `out` and
+/// prints its table.
+pub fn merge_eval_files(
+    files: Vec<(PathBuf, serde_json::Value)>,
+    out: Option<&Path>,
+) -> anyhow::Result<ExitCode> {
+    if let Some((p, _)) = files.iter().find(|(_, v)| v["format"] != "g2sd-eval/1") {
+        bail!("{} is not an `eval --json` results file", p.display());
+    }
     let merged = merge_eval(&files)?;
     let Some(out) = out else {
         bail!("merging eval shards writes a results file: pass --out MERGED.json");

@@ -59,7 +59,8 @@ pub struct Claim {
 /// computed in floating point and a correct inequality can be off by rounding.
 const ULP_SLACK: f64 = 4.0 * f64::EPSILON;
 
-fn leq(a: f64, b: f64) -> bool {
+/// `a ≤ b` up to the 4-ulp slack of [`ULP_SLACK`].
+pub(super) fn leq(a: f64, b: f64) -> bool {
     a <= b + ULP_SLACK * b.abs().max(f64::MIN_POSITIVE)
 }
 
@@ -319,10 +320,16 @@ fn lemma_identity(r: &Results) -> Claim {
 /// two ways (`2b²` with `b = √(c/2)·√M`, and `cM`), which moves `e^{−cM}` by up to about `8cM`
 /// ulp (the same slack as the theory crate's check 10).
 fn chain_holds(c: &Theorem2Curve) -> bool {
-    c.points.iter().all(|&(m, exact, union, bound)| {
-        let slack = 1.0 + (4.0 + 8.0 * c.c * m as f64) * f64::EPSILON;
-        exact <= union * slack && union <= bound * slack
-    })
+    c.points
+        .iter()
+        .all(|&(m, exact, union, bound)| chain_link_holds(c.c, m, exact, union, bound))
+}
+
+/// One point of Theorem 2's chain, `exact ≤ union ≤ bound`, with the `(4 + 8cM)`-ulp slack of
+/// [`chain_holds`].
+pub(super) fn chain_link_holds(c: f64, m: u64, exact: f64, union: f64, bound: f64) -> bool {
+    let slack = 1.0 + (4.0 + 8.0 * c * m as f64) * f64::EPSILON;
+    exact <= union * slack && union <= bound * slack
 }
 
 fn non_increasing(values: impl Iterator<Item = f64>) -> bool {

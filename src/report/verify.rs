@@ -41,7 +41,7 @@ use g2sd_monte_carlo::segments::count_by_segments;
 use g2sd_monte_carlo::stats::{Interval, clopper_pearson};
 
 use super::ReportError;
-use super::claims::{Claim, Verdict, claims};
+use super::claims::{Claim, Verdict, chain_link_holds, claims, leq};
 use super::results::Results;
 use crate::analysis::SegmentRow;
 
@@ -511,8 +511,6 @@ fn combine(vs: &[Verdict]) -> Verdict {
     }
 }
 
-const ULP_SLACK: f64 = 4.0 * f64::EPSILON;
-
 /// The largest exponent `cM` of [`Check::Theorem2Chain`]: `e^{−700}` is still a normal double
 /// (the smallest is about `e^{−708.4}`).
 const UNDERFLOW_EXPONENT: f64 = 700.0;
@@ -526,7 +524,7 @@ fn run_check(spec: &ClaimSpec, table: Option<&[Claim]>, base: &Path) -> Result<C
             for &bi in b {
                 let q = kolmogorov::sf(bi);
                 let bound = form.lemma(bi, *scale);
-                if q > bound * (1.0 + ULP_SLACK) {
+                if !leq(q, bound) {
                     fails += 1;
                     if worst.is_none_or(|w| q / bound > w.1 / w.2) {
                         worst = Some((bi, q, bound));
@@ -596,8 +594,7 @@ fn run_check(spec: &ClaimSpec, table: Option<&[Claim]>, base: &Path) -> Result<C
                     let exact = model.exact(m);
                     let union = model.union(m);
                     let bound = (scale * model.raw_bound(m as f64)).min(1.0);
-                    let slack = 1.0 + (4.0 + 8.0 * ci * m as f64) * f64::EPSILON;
-                    if !(exact <= union * slack && union <= bound * slack) {
+                    if !chain_link_holds(ci, m, exact, union, bound) {
                         broken.push(format!(
                             "c = {ci}, M = {m}: P_ex {exact:.4e}, M·Q {union:.4e}, bound \
                              {bound:.4e}"
