@@ -545,8 +545,9 @@ pub fn evaluate_rupture<M: AnalyticManifold>(
 pub const LIMIT_LEVELS: usize = 8;
 
 /// Relative accuracy taken for the closed-form one-step means in the rounding part of
-/// [`LimitEstimate::error`]: `10⁻¹³`, the agreement measured between the special functions
-/// behind them and 50-digit references (`tests/special.rs`, `tests/manifold.rs`), with margin.
+/// [`LimitEstimate::error`]: `10⁻¹³`, the agreement the theory crate's check 16 asserts between
+/// the independent closed forms of the same means (erf against ₁F₁ to 10⁻¹⁴, Rice against ₁F₁
+/// to 10⁻¹³, `tests/manifold.rs`).
 pub const MEAN_RELATIVE_ACCURACY: f64 = 1e-13;
 
 /// The `η → 0` limit of the exact one-step increment `I(η) = (E[r(τ')] − r(τ))/η`, estimated

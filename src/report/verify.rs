@@ -235,7 +235,8 @@ pub enum Check {
         segments: PathBuf,
     },
     /// Theorem 1 judged in the `η → 0` limit at several points: refuted at one point, does not
-    /// hold; undecided at one, inconclusive; else holds (as corrected: `R` over a tube `ρ' < ρ`).
+    /// hold; undecided at one, or the hypotheses met at none, inconclusive; else holds (as
+    /// corrected: `R` over a tube `ρ' < ρ`).
     Theorem1Limit {
         /// The reading of `‖f_⊥‖`.
         #[serde(default)]
