@@ -6,10 +6,10 @@ mod common;
 use candle_core::{Device, Tensor, Var};
 use candle_nn::Optimizer;
 use g2sd::diffusion::{
-    Adam, Batch, Conditions, Denoiser, DiffusionError, Ema, Prediction, Sampler, Schedule, Sharded,
-    StepHook, StepView, TrainConfig, Trainer, cosine_betas_f64,
+    Batch, Conditions, Denoiser, DiffusionError, Prediction, Sampler, Schedule, Sharded, StepHook,
+    StepView, TrainConfig, Trainer, cosine_betas_f64,
 };
-use g2sd::nn::UnetConfig;
+use g2sd::nn::{Adam, Ema, UnetConfig};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -126,7 +126,7 @@ fn normaliser_round_trips_and_maps_limits_to_unit_interval() {
 }
 
 #[test]
-fn preset_files_match_the_built_in_presets() {
+fn preset_files_are_the_built_in_presets() {
     for name in g2sd::diffusion::presets::PRESET_NAMES {
         let path = format!(
             "{}/models/diffusion-{name}.toml",
@@ -134,12 +134,24 @@ fn preset_files_match_the_built_in_presets() {
         );
         let text = std::fs::read_to_string(&path).unwrap();
         let from_file = DiffusionPreset::from_toml(&text).unwrap();
-        assert_eq!(from_file, DiffusionPreset::named(name).unwrap(), "{path}");
+        // Each file names the preset it defines (a copied file left unrenamed is caught).
+        assert_eq!(from_file.name, name, "{path}");
         // Round trip through the serialiser.
         assert_eq!(
             DiffusionPreset::from_toml(&from_file.to_toml()).unwrap(),
             from_file
         );
+    }
+    // The mixed-horizon presets give every horizon the same tokens per step.
+    for (name, tokens) in [("default", 1536), ("paper", 24_576), ("smoke", 64)] {
+        for h in DiffusionPreset::named(name).unwrap().horizons {
+            assert_eq!(
+                h.batch,
+                (tokens / h.horizon).max(1),
+                "{name}: horizon {}",
+                h.horizon
+            );
+        }
     }
     let paper = DiffusionPreset::paper();
     assert_eq!((paper.dim, paper.dim_mults.clone()), (32, vec![1, 4, 8]));

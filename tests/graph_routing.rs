@@ -1,7 +1,7 @@
 //! The latent graph, safety pruning, routing and route certificates, on a graph built from a
 //! generated dataset with a known discretisation (code = maze cell), so the tests do not depend
-//! on a trained VQ-VAE. Independent oracles: Bellman–Ford for Dijkstra, brute-force enumeration
-//! for Yen, and the checker for the planner's certificates (with single-field mutations it must
+//! on a trained VQ-VAE. Independent oracles: petgraph's Bellman–Ford for Dijkstra and its A* for
+//! the routes on a pruned graph, brute-force enumeration for Yen, and the checker for the planner's certificates (with single-field mutations it must
 //! reject).
 
 mod common;
@@ -383,6 +383,120 @@ fn routes_avoid_the_disc_and_certificates_check() {
     }
 }
 
+/// The petgraph view holds exactly the safe graph's adjacency, and every route's interior is a
+/// shortest path between its end nodes by petgraph's A* (zero heuristic) on that view: the
+/// routing module's Dijkstra checked by an independent implementation on the real pruned graph.
+#[test]
+fn routes_are_shortest_by_petgraphs_astar_on_the_view() {
+    use petgraph::visit::EdgeRef;
+    let f = fixture();
+    for scene in ["paper", "paper-transposed", "free"] {
+        let scene = Scene::load(scene).unwrap();
+        let safe = SafeGraph::new(&f.graph, &scene, PruneConfig::default()).unwrap();
+        let view = safe.view(g2sd::graph::EdgeSelection::Kept);
+        for (code, list) in safe.adjacency.iter().enumerate() {
+            let Some(node) = view.node(code as u32) else {
+                assert!(list.is_empty(), "an unused code {code} has edges");
+                continue;
+            };
+            let mut ours: Vec<(u32, u64)> = list
+                .iter()
+                .map(|&(to, w)| (to as u32, w.to_bits()))
+                .collect();
+            let mut theirs: Vec<(u32, u64)> = view
+                .graph
+                .edges(node)
+                .map(|e| (view.graph[e.target()].code, e.weight().weight.to_bits()))
+                .collect();
+            ours.sort_unstable();
+            theirs.sort_unstable();
+            assert_eq!(ours, theirs, "code {code}");
+        }
+        let all = safe.view(g2sd::graph::EdgeSelection::All);
+        assert_eq!(all.graph.node_count(), view.graph.node_count());
+        assert!(all.graph.edge_count() >= view.graph.edge_count());
+        let mut checked = 0;
+        for (start, goal) in [
+            ([1.0, 1.0], [7.0, 9.0]),
+            ([7.0, 4.0], [3.0, 1.0]),
+            ([1.0, 10.0], [7.0, 5.0]),
+            ([5.0, 4.0], [1.0, 7.0]),
+        ] {
+            let Ok(route) = safe.route(&query(&f.graph, start, goal)) else {
+                continue;
+            };
+            let (a, b) = (route.nodes[0], *route.nodes.last().unwrap());
+            let (ia, ib) = (view.node(a).unwrap(), view.node(b).unwrap());
+            let (best, path) =
+                petgraph::algo::astar(&view.graph, ia, |n| n == ib, |e| e.weight().weight, |_| 0.0)
+                    .expect("the route's end nodes are connected in the view");
+            let along: f64 = route
+                .nodes
+                .windows(2)
+                .map(|w| {
+                    safe.adjacency[w[0] as usize]
+                        .iter()
+                        .filter(|e| e.0 == w[1] as usize)
+                        .map(|e| e.1)
+                        .fold(f64::INFINITY, f64::min)
+                })
+                .sum();
+            assert!(
+                (along - best).abs() <= 1e-9 * best.max(1.0),
+                "{}: route {a} → {b} costs {along}, A* finds {best} along {} nodes",
+                scene.name,
+                path.len()
+            );
+            // Must-fail control: a detour through a node off the optimal path costs more than
+            // the optimum by far more than the tolerance, so the comparison above rejects it.
+            let detour = view
+                .graph
+                .node_indices()
+                .filter(|n| view.graph[*n].safe && !path.contains(n))
+                .filter_map(|c| {
+                    let cost = |from, to| {
+                        petgraph::algo::astar(
+                            &view.graph,
+                            from,
+                            |n| n == to,
+                            |e| e.weight().weight,
+                            |_| 0.0,
+                        )
+                        .map(|(d, _)| d)
+                    };
+                    Some(cost(ia, c)? + cost(c, ib)?)
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(
+                detour - best > 1e-3,
+                "{}: no detour the comparison would reject ({detour} against {best})",
+                scene.name
+            );
+            checked += 1;
+        }
+        assert!(checked >= 2, "{}: too few routes checked", scene.name);
+        // The DOT export: one pinned node per used code, the pruned ones marked.
+        let dot = safe.to_dot(g2sd::graph::EdgeSelection::All);
+        assert!(dot.starts_with("digraph safe_graph {"));
+        assert_eq!(
+            dot.matches("pos=").count(),
+            view.graph.node_count(),
+            "one pinned position per used node"
+        );
+        let pruned = safe
+            .node_safe
+            .iter()
+            .zip(&f.graph.nodes)
+            .filter(|(s, n)| !**s && n.count > 0)
+            .count();
+        assert_eq!(
+            dot.matches("shape=x").count(),
+            pruned,
+            "pruned nodes marked"
+        );
+    }
+}
+
 fn valid_certificate() -> (RouteCertificate, Scene) {
     let f = fixture();
     let scene = Scene::load("paper").unwrap();
@@ -472,18 +586,16 @@ proptest! {
             }
         }
         let (dist, pred) = dijkstra(&adj, 0);
-        // Bellman–Ford: n − 1 rounds of relaxing every edge.
-        let mut bf = vec![f64::INFINITY; n];
-        bf[0] = 0.0;
-        for _ in 0..n {
-            for (u, list) in adj.iter().enumerate() {
-                for &(v, w) in list {
-                    if bf[u] + w < bf[v] {
-                        bf[v] = bf[u] + w;
-                    }
-                }
+        // The oracle: petgraph's Bellman–Ford on the same graph (parallel edges and self-loops
+        // included; weights are non-negative, so there is no negative cycle).
+        let mut g = petgraph::graph::DiGraph::<(), f64>::new();
+        let ids: Vec<_> = (0..n).map(|_| g.add_node(())).collect();
+        for (u, list) in adj.iter().enumerate() {
+            for &(v, w) in list {
+                g.add_edge(ids[u], ids[v], w);
             }
         }
+        let bf = petgraph::algo::bellman_ford(&g, ids[0]).expect("no negative cycle").distances;
         for v in 0..n {
             // Both sum the same weights along a shortest path, possibly a different one of equal
             // cost: agreement to rounding of ≤ 12 additions.

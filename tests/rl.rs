@@ -457,6 +457,22 @@ fn student_t_quantiles_match_the_table() {
     assert!((student_t_quantile(0.975, 1e7) - 1.959_964).abs() < 1e-5);
     // Control: the normal quantile is not the t quantile at ten degrees of freedom.
     assert!((student_t_quantile(0.975, 10.0) - 1.959_964).abs() > 0.2);
+    // statrs' Student-t quantile as an independent oracle over p and ν; statrs inverts its CDF
+    // numerically to about 1e-9 at the largest ν, so agreement is asked to 1e-7.
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    for nu in [1.0, 2.0, 3.5, 7.0, 19.0, 49.0, 199.0, 1000.0] {
+        let t = StudentsT::new(0.0, 1.0, nu).unwrap();
+        for p in [0.6, 0.8, 0.9, 0.95, 0.975, 0.99, 0.995, 0.999] {
+            let (ours, theirs) = (student_t_quantile(p, nu), t.inverse_cdf(p));
+            assert!(
+                (ours - theirs).abs() < 1e-7 * theirs.abs().max(1.0),
+                "ν = {nu}, p = {p}: {ours} vs statrs {theirs}"
+            );
+        }
+        // Control: a quantile at a neighbouring ν is told apart by the same comparison.
+        let other = StudentsT::new(0.0, 1.0, nu * 1.01).unwrap();
+        assert!((student_t_quantile(0.99, nu) - other.inverse_cdf(0.99)).abs() > 1e-7);
+    }
     let (m, (lo, hi)) = mean_interval(&[1.0, 2.0, 3.0]);
     assert_eq!(m, 2.0);
     // s = 1, n = 3: half-width t_{0.975,2}/√3 = 4.302653/1.732051.

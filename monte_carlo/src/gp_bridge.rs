@@ -198,3 +198,76 @@ fn pivoted_cholesky(n: usize, cov: impl Fn(usize, usize) -> f64) -> Vec<Vec<f64>
     }
     columns
 }
+
+#[cfg(test)]
+mod tests {
+    //! The factorisations against nalgebra, an independent implementation.
+    use super::{cholesky, forward_solve, pivoted_cholesky};
+    use nalgebra::{Cholesky, DMatrix};
+    use rand::{Rng, SeedableRng};
+
+    fn random_spd(n: usize, rank: usize, rng: &mut impl Rng) -> DMatrix<f64> {
+        let b = DMatrix::from_fn(n, rank, |_, _| rng.random_range(-1.0..1.0));
+        &b * b.transpose()
+    }
+
+    fn rows(m: &DMatrix<f64>) -> Vec<Vec<f64>> {
+        (0..m.nrows())
+            .map(|i| (0..m.ncols()).map(|j| m[(i, j)]).collect())
+            .collect()
+    }
+
+    #[test]
+    fn cholesky_and_forward_solve_match_nalgebra() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for n in 1..=8 {
+            let a = random_spd(n, n + 2, &mut rng);
+            let ours = cholesky(&rows(&a)).expect("positive definite");
+            let theirs = Cholesky::new(a.clone()).expect("positive definite").l();
+            for i in 0..n {
+                for j in 0..n {
+                    assert!((ours[i][j] - theirs[(i, j)]).abs() < 1e-12, "n = {n}");
+                }
+            }
+            let b: Vec<f64> = (0..n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let y = forward_solve(&ours, &b);
+            let y_theirs = theirs
+                .solve_lower_triangular(&DMatrix::from_column_slice(n, 1, &b))
+                .unwrap();
+            for i in 0..n {
+                assert!((y[i] - y_theirs[i]).abs() < 1e-10);
+            }
+        }
+        // Control: an indefinite matrix is refused by both.
+        let bad = DMatrix::from_row_slice(2, 2, &[1.0, 2.0, 2.0, 1.0]);
+        assert!(cholesky(&rows(&bad)).is_none());
+        assert!(Cholesky::new(bad).is_none());
+    }
+
+    /// The conditioned covariances are singular (the process vanishes at the anchors), so the
+    /// crate factors them by a pivoted Cholesky that stops at the numerical rank; nalgebra's
+    /// Cholesky has no pivoting. The factor's rank equals the numerical rank of nalgebra's
+    /// symmetric eigen-decomposition (eigenvalues above 1e-12 of the largest), and it
+    /// reproduces the matrix.
+    #[test]
+    fn pivoted_cholesky_finds_the_rank_of_semidefinite_matrices() {
+        use nalgebra::SymmetricEigen;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        for (n, rank) in [(6, 3), (9, 4), (12, 11), (5, 5)] {
+            let a = random_spd(n, rank, &mut rng);
+            let eig = SymmetricEigen::new(a.clone()).eigenvalues;
+            let top = eig.iter().cloned().fold(0.0, f64::max);
+            let numerical_rank = eig.iter().filter(|&&l| l > 1e-12 * top).count();
+            assert_eq!(numerical_rank, rank);
+            let cols = pivoted_cholesky(n, |i, j| a[(i, j)]);
+            assert_eq!(cols.len(), numerical_rank, "rank of the factor, n = {n}");
+            let l = DMatrix::from_fn(n, cols.len(), |i, k| cols[k][i]);
+            assert!((&l * l.transpose() - &a).amax() < 1e-10);
+            // Control: the factor of a truncated rank misses the matrix.
+            if cols.len() > 1 {
+                let short = DMatrix::from_fn(n, cols.len() - 1, |i, k| cols[k][i]);
+                assert!((&short * short.transpose() - &a).amax() > 1e-6);
+            }
+        }
+    }
+}

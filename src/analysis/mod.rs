@@ -19,6 +19,6 @@ pub use manifold::{
 };
 pub use rupture::{
     EpisodeRupture, NormalComponents, NormalProxy, ProxyStats, ProxySummary, RuptureRecorder,
-    RuptureSummary, StepForce, measure_rupture, summarize_proxy, summarize_rupture,
+    RuptureSummary, StepForce, measure_rupture, record_forces, summarize_proxy, summarize_rupture,
 };
 pub use segments::{SegmentRow, expert_reference, sample_anchored_plans, segment_row};

@@ -24,6 +24,7 @@
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
+use crate::diffusion::windows::ACTION_DIM;
 use crate::diffusion::{DiffusionError, StepHook, StepView};
 use crate::planners::SafetyFilter;
 
@@ -410,6 +411,26 @@ pub fn summarize_rupture(per_episode: &[EpisodeRupture], all: &[StepForce]) -> R
     }
 }
 
+/// Plans like [`crate::planners::Planner::plan`] (the same plan for the same generator) and also
+/// records, at every constraint-active state, the force of the safety operation against the
+/// learned score, with the normal-direction proxy when one is given. Plain Diffuser records
+/// nothing.
+///
+/// # Errors
+/// As [`crate::planners::Planner::plan`].
+pub fn record_forces(
+    planner: &mut crate::planners::DiffuserPlanner,
+    query: &crate::planners::Query,
+    rng: &mut rand_chacha::ChaCha8Rng,
+    proxy: Option<&NormalProxy>,
+) -> Result<(crate::planners::Plan, Vec<StepForce>), crate::planners::PlanError> {
+    planner.plan_wrapping_filter(query, rng, |filter, sample| {
+        let mut recorder = RuptureRecorder::new(filter, ACTION_DIM).with_proxy(proxy);
+        let plan = sample(&mut recorder)?;
+        Ok((plan, std::mem::take(&mut recorder.records)))
+    })
+}
+
 /// Plans every episode with a guided planner, recording its forces (and, with a proxy, their
 /// normal components); per-episode statistics and the summary.
 ///
@@ -420,22 +441,23 @@ pub fn measure_rupture(
     episodes: &[crate::eval::Episode],
     proxy: Option<&NormalProxy>,
 ) -> Result<(Vec<EpisodeRupture>, RuptureSummary), crate::planners::PlanError> {
-    use rand::SeedableRng;
     let mut per_episode = Vec::with_capacity(episodes.len());
     let mut all = Vec::new();
-    for e in episodes {
-        let query = crate::planners::Query {
-            start: crate::env::State::new(e.start, [0.0, 0.0]),
-            goal: e.goal,
-        };
-        let (_, records) = planner.plan_recording_forces(
-            &query,
-            &mut rand_chacha::ChaCha8Rng::seed_from_u64(e.seed),
-            proxy,
-        )?;
-        per_episode.push(EpisodeRupture::from_records(&records));
-        all.extend(records);
-    }
+    crate::eval::for_each_plan(
+        planner,
+        episodes,
+        |p, query, rng| record_forces(p, query, rng, proxy),
+        |_, planned| {
+            // A Diffuser-family planner has no graph, so it never answers "no safe route".
+            let Some((_, records)) = planned else {
+                return Ok(());
+            };
+            per_episode.push(EpisodeRupture::from_records(&records));
+            all.extend(records);
+            Ok(())
+        },
+    )
+    .map_err(|e| *e.source)?;
     let mut summary = summarize_rupture(&per_episode, &all);
     if let Some(p) = proxy {
         summary.proxy = summarize_proxy(&all, p, planner.n_steps());

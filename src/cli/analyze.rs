@@ -58,7 +58,7 @@ pub struct ManifoldArgs {
     #[arg(long, default_value_t = 20_000)]
     bank: usize,
     #[command(flatten)]
-    models: super::plan::ModelArgs,
+    models: super::args::ModelArgs,
     /// Write the statistics here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -70,8 +70,6 @@ pub struct ManifoldArgs {
 fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
     use g2sd::analysis::{WindowBank, manifold_stats};
     use g2sd::diffusion::Split;
-    use g2sd::env::State;
-    use g2sd::planners::{PlanError, Query};
     if a.episodes == 0 || a.window < 2 || a.bank == 0 {
         bail!("need --episodes ≥ 1, --window ≥ 2 and --bank ≥ 1");
     }
@@ -109,8 +107,8 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
     let abar_prev = model.schedule()?.alphas_cumprod_prev().to_vec();
     let steps = iterate_steps(abar_prev.len());
     let mut iterates: Vec<(String, Vec<(usize, f64)>)> = Vec::new();
-    for method in super::plan::method_list(&a.methods)? {
-        let mut planner = super::plan::make_planner(&method, &scene, &a.models.clone().resolved())?;
+    for method in g2sd::planners::method_list(&a.methods)? {
+        let mut planner = a.models.clone().resolved().planner(&method, &scene)?;
         let mut plans = Vec::new();
         let mut observer = g2sd::analysis::IterateDistances::new(
             &bank,
@@ -119,21 +117,18 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
             g2sd::diffusion::ACTION_DIM,
         );
         let mut observed = false;
-        for e in &episodes {
-            let query = Query {
-                start: State::new(e.start, [0.0, 0.0]),
-                goal: e.goal,
-            };
-            let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
-            match planner.plan_observed(&query, &mut rng, &mut observer) {
-                Ok((p, seen)) => {
+        g2sd::eval::for_each_plan(
+            planner.as_mut(),
+            &episodes,
+            |p, query, rng| p.plan_observed(query, rng, &mut observer),
+            |_, planned| {
+                if let Some((p, seen)) = planned {
                     plans.push(p.states);
                     observed |= seen;
                 }
-                Err(PlanError::NoRoute(_)) => {}
-                Err(err) => return Err(err).with_context(|| format!("episode {}", e.index)),
-            }
-        }
+                Ok(())
+            },
+        )?;
         if observed {
             iterates.push((method.clone(), observer.medians()));
         }
@@ -575,7 +570,7 @@ fn save_and_show<T: Serialize>(
     table: impl FnOnce(),
 ) -> anyhow::Result<()> {
     if let Some(path) = path {
-        super::plan::write_json(path, out)?;
+        super::args::write_json(path, out)?;
         eprintln!("wrote {}", path.display());
     }
     if json {

@@ -9,7 +9,7 @@ use clap::{Args, Subcommand};
 use g2sd::dataset::{Dataset, DatasetStats, GeneratorConfig, generate};
 use g2sd::env::{ContactModel, LayoutName};
 
-use super::env::emit;
+use super::args::emit;
 use super::progress_bar;
 
 /// Dataset commands.
@@ -20,7 +20,7 @@ pub enum DatasetCmd {
     /// Print summary statistics of a dataset file.
     Stats(StatsArgs),
     /// Collect a locomotion dataset (Hopper, Walker2d) with trained policies, e.g. medium-expert.
-    Locomotion(super::rl::LocomotionDatasetArgs),
+    Locomotion(LocomotionDatasetArgs),
 }
 
 /// Arguments of `dataset generate`.
@@ -94,7 +94,7 @@ pub fn run(cmd: DatasetCmd) -> anyhow::Result<ExitCode> {
             let stats = DatasetStats::of(&data);
             emit(a.json, &stats, || format_stats(&stats))
         }
-        DatasetCmd::Locomotion(a) => super::rl::dataset_locomotion(a),
+        DatasetCmd::Locomotion(a) => locomotion::dataset(a),
         DatasetCmd::Stats(a) => {
             let data = Dataset::load(&a.file)?;
             let stats = DatasetStats::of(&data);
@@ -121,4 +121,97 @@ fn format_stats(s: &DatasetStats) -> String {
         s.action_noise,
         s.content_hash
     )
+}
+
+/// Arguments of `dataset locomotion`.
+#[derive(Debug, Args)]
+pub struct LocomotionDatasetArgs {
+    /// Policy files in row order, comma-separated (medium, then expert); each file's stem labels
+    /// its rows.
+    #[arg(long, value_delimiter = ',', required = true)]
+    policies: Vec<PathBuf>,
+    /// Rows collected with each policy.
+    #[arg(long, default_value_t = 1_000_000)]
+    transitions: usize,
+    /// Output file (safetensors).
+    #[arg(long)]
+    out: PathBuf,
+    /// Standard deviation of the Gaussian noise on the policies' actions.
+    #[arg(long, default_value_t = 0.1)]
+    action_noise: f64,
+    /// Seed of the reset and noise streams.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print the dataset's summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// `dataset locomotion` without MuJoCo: it fails with the steps that enable it.
+#[cfg(not(feature = "mujoco"))]
+mod locomotion {
+    use std::process::ExitCode;
+
+    use super::super::args::NEEDS_MUJOCO;
+    use super::LocomotionDatasetArgs;
+
+    pub(super) fn dataset(_: LocomotionDatasetArgs) -> anyhow::Result<ExitCode> {
+        anyhow::bail!("{NEEDS_MUJOCO}")
+    }
+}
+
+/// `dataset locomotion`: collection with trained policies on MuJoCo.
+#[cfg(feature = "mujoco")]
+mod locomotion {
+    use std::process::ExitCode;
+
+    use g2sd::env::locomotion::Task;
+    use g2sd::rl::{CollectConfig, Policy, collect_medium_expert};
+
+    use super::super::args::emit;
+    use super::super::progress_bar;
+    use super::LocomotionDatasetArgs;
+
+    pub(super) fn dataset(a: LocomotionDatasetArgs) -> anyhow::Result<ExitCode> {
+        let mut policies = Vec::new();
+        for path in &a.policies {
+            let (policy, hash) = Policy::load(path)?;
+            let label = path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            policies.push((label, policy, hash));
+        }
+        let task = Task::parse(&policies[0].1.env)?;
+        let config = CollectConfig {
+            transitions: a.transitions,
+            action_noise: a.action_noise,
+            seed: a.seed,
+        };
+        let bar = progress_bar((a.transitions * policies.len()) as u64, "rows");
+        let mut data =
+            collect_medium_expert(task, &policies, &config, |n| bar.set_position(n as u64))?;
+        bar.finish_and_clear();
+        data.save(&a.out)?;
+        eprintln!("wrote {} ({} rows)", a.out.display(), data.len());
+        let meta = data.meta.clone();
+        emit(a.json, &meta, || {
+            let mut lines = vec![format!(
+                "{}: {} rows, content hash {}",
+                meta.env,
+                data.len(),
+                meta.content_hash
+            )];
+            for p in &meta.policies {
+                lines.push(match (p.mean_score, p.score_interval) {
+                    (Some(s), Some((lo, hi))) => format!(
+                        "{}: {} rows, {} complete episodes, normalised score {s:.3} [{lo:.3}, {hi:.3}]",
+                        p.label, p.rows, p.complete_episodes
+                    ),
+                    _ => format!("{}: {} rows, no complete episode", p.label, p.rows),
+                });
+            }
+            lines.join("\n")
+        })
+    }
 }

@@ -1,6 +1,6 @@
 //! `g2sd train diffusion` and `g2sd diffusion check`: train the trajectory denoiser with periodic,
 //! resumable checkpoints, and check a trained one on held-out data and on its own samples.
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -13,195 +13,15 @@ use serde::Serialize;
 use g2sd::dataset::Dataset;
 use g2sd::diffusion::training::{HorizonLoss, held_out_loss};
 use g2sd::diffusion::windows::{ACTION_DIM, OBS_DIM, TRANSITION_DIM};
-use g2sd::diffusion::{
-    Conditions, CurvePoint, DiffusionModel, DiffusionPreset, Segmentation, Split, TrainingRun,
-    WindowSampler,
-};
+use g2sd::diffusion::{Conditions, DiffusionModel, Segmentation, Split, WindowSampler};
 use g2sd::env::{Layout, LayoutName};
 
-use super::env::emit;
-use super::progress_bar;
+use super::args::emit;
 
 /// Ball radius of Maze2D: a waypoint closer than this to a wall box puts the ball inside it.
 const BALL_RADIUS: f64 = 0.1;
 /// Simulator time step: the data satisfy `p_{t+1} = p_t + DT·v_{t+1}` outside contacts.
 const DT: f64 = 0.01;
-
-/// Arguments of `train diffusion`.
-#[derive(Debug, Args)]
-pub struct TrainArgs {
-    /// Built-in preset: smoke, default, paper, hd-high, hd-low or diffuser-h384.
-    #[arg(long, default_value = "default")]
-    preset: String,
-    /// A preset as TOML (e.g. models/diffusion-default.toml); replaces --preset.
-    #[arg(long)]
-    config: Option<PathBuf>,
-    /// Dataset (safetensors).
-    #[arg(long, default_value = "data/maze2d-large.safetensors")]
-    dataset: PathBuf,
-    /// Output model (EMA weights, normaliser, curve), rewritten at every checkpoint.
-    #[arg(long, default_value = "models/diffusion.safetensors")]
-    out: PathBuf,
-    /// Full training state for --resume [default: runs/<out stem>.state.safetensors].
-    #[arg(long)]
-    state: Option<PathBuf>,
-    /// Continue from the training state instead of starting afresh.
-    #[arg(long)]
-    resume: bool,
-    /// Start the weights (and their average) from this model instead of the seed's
-    /// initialisation; the network and normaliser must match (a warm start).
-    #[arg(long, conflicts_with = "resume")]
-    init_from: Option<PathBuf>,
-    /// Total optimiser steps to reach (default: the preset's).
-    #[arg(long)]
-    steps: Option<usize>,
-    /// Decay the learning rate linearly from the preset's to FINAL_LR between steps START and
-    /// END (START:END:FINAL_LR, e.g. 133000:143000:2e-5); recorded in the model's preset. With
-    /// --resume, START must not lie before the state's step.
-    #[arg(long)]
-    lr_decay: Option<String>,
-    /// Print a summary as one JSON object.
-    #[arg(long)]
-    json: bool,
-}
-
-/// The state file used when `--state` is not given.
-fn default_state(out: &Path) -> PathBuf {
-    let stem = out
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "diffusion".into());
-    PathBuf::from("runs").join(format!("{stem}.state.safetensors"))
-}
-
-/// What a training run did.
-#[derive(Serialize)]
-pub(super) struct TrainSummary {
-    pub(super) preset: String,
-    pub(super) steps: usize,
-    pub(super) steps_this_run: usize,
-    pub(super) seconds: f64,
-    pub(super) steps_per_second: f64,
-    pub(super) last_curve_point: Option<CurvePoint>,
-    pub(super) model: String,
-    pub(super) model_hash: String,
-    pub(super) state: String,
-}
-
-/// Runs `train diffusion`.
-pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
-    let data = Dataset::load(&a.dataset)?;
-    let state = a.state.clone().unwrap_or_else(|| default_state(&a.out));
-    let mut run = if a.resume {
-        TrainingRun::resume(&data, &state)?
-    } else {
-        let preset = match &a.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading {}", p.display()))?;
-                DiffusionPreset::from_toml(&text).with_context(|| p.display().to_string())?
-            }
-            None => DiffusionPreset::named(&a.preset)?,
-        };
-        match &a.init_from {
-            Some(source) => {
-                let source_model = DiffusionModel::load(source)?;
-                TrainingRun::warm_start(&data, preset, &source_model)
-                    .with_context(|| format!("--init-from {}", source.display()))?
-            }
-            None => TrainingRun::new(&data, preset)?,
-        }
-    };
-    if let Some(text) = &a.lr_decay {
-        run.set_lr_decay(g2sd::diffusion::LrDecay::parse(text)?)?;
-    }
-    let target = a.steps.unwrap_or(run.preset().steps);
-    let summary = train_to(&mut run, target, &a.out, &state)?;
-    emit(a.json, &summary, || {
-        format!(
-            "{} steps ({} in this run, {:.2} steps/s); wrote {} and {}",
-            summary.steps,
-            summary.steps_this_run,
-            summary.steps_per_second,
-            summary.model,
-            summary.state
-        )
-    })
-}
-
-/// Trains `run` to step `target`, writing the model to `out` and the state to `state` at every
-/// checkpoint and at the end, with a progress bar and the loss every `curve_every` steps.
-pub(super) fn train_to(
-    run: &mut TrainingRun<'_>,
-    target: usize,
-    out: &Path,
-    state: &Path,
-) -> anyhow::Result<TrainSummary> {
-    let start_step = run.steps();
-    if start_step > target {
-        bail!("the training state is at step {start_step}, beyond the requested {target} steps");
-    }
-    let preset = run.preset().clone();
-    let params = run.trainer().params().num_params();
-    eprintln!(
-        "training preset {:?}: {params} parameters, steps {start_step} → {target}, horizons {:?}",
-        preset.name,
-        preset
-            .horizons
-            .iter()
-            .map(|h| (h.horizon, h.batch))
-            .collect::<Vec<_>>()
-    );
-    let bar = progress_bar((target - start_step) as u64, "steps");
-    let started = Instant::now();
-    let mut last_save = Instant::now();
-    let mut model_hash = String::new();
-    let save = |run: &TrainingRun<'_>| -> anyhow::Result<String> {
-        run.save_state(state)?;
-        Ok(run.save_model(out)?)
-    };
-    while run.steps() < target {
-        run.step()?;
-        bar.inc(1);
-        let s = run.steps();
-        if s % preset.curve_every == 0
-            && let Some(p) = run.curve().last()
-        {
-            let rate = (s - start_step) as f64 / started.elapsed().as_secs_f64();
-            bar.suspend(|| eprintln!("step {s:7}: loss {:.5} ({rate:.2} steps/s)", p.loss));
-        }
-        let by_time = preset.checkpoint_seconds > 0.0
-            && last_save.elapsed().as_secs_f64() >= preset.checkpoint_seconds;
-        if s % preset.checkpoint_every == 0 || by_time || s == target {
-            model_hash = save(run)?;
-            last_save = Instant::now();
-            bar.suspend(|| {
-                eprintln!(
-                    "step {s:7}: wrote {} and {}",
-                    out.display(),
-                    state.display()
-                )
-            });
-        }
-    }
-    if model_hash.is_empty() {
-        model_hash = save(run)?;
-    }
-    bar.finish_and_clear();
-    let seconds = started.elapsed().as_secs_f64();
-    let done = run.steps() - start_step;
-    Ok(TrainSummary {
-        preset: preset.name.clone(),
-        steps: run.steps(),
-        steps_this_run: done,
-        seconds,
-        steps_per_second: done as f64 / seconds.max(1e-9),
-        last_curve_point: run.curve().last().copied(),
-        model: out.display().to_string(),
-        model_hash,
-        state: state.display().to_string(),
-    })
-}
 
 /// Diffusion-model commands.
 #[derive(Debug, Subcommand)]

@@ -15,7 +15,7 @@ use g2sd::env::{
     check_position,
 };
 
-use super::print_json;
+use super::args::{emit, parse_pair};
 
 /// Environment commands.
 #[derive(Debug, Subcommand)]
@@ -139,26 +139,6 @@ pub struct RenderArgs {
     /// Image width in pixels (height follows the maze's aspect ratio).
     #[arg(long, default_value_t = 960)]
     width: u32,
-}
-
-/// Parses `x,y` into two finite numbers.
-pub fn parse_pair(s: &str) -> Result<[f64; 2], String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [a, b] = parts.as_slice() else {
-        return Err(format!("expected two numbers as x,y, got {s:?}"));
-    };
-    let parse = |t: &str| {
-        t.parse::<f64>()
-            .map_err(|_| format!("{t:?} is not a number"))
-            .and_then(|v| {
-                if v.is_finite() {
-                    Ok(v)
-                } else {
-                    Err(format!("{t:?} is not finite"))
-                }
-            })
-    };
-    Ok([parse(a)?, parse(b)?])
 }
 
 fn contact_model(name: &str) -> anyhow::Result<ContactModel> {
@@ -304,7 +284,7 @@ mod locomotion {
 
     use super::{RenderArgs, ReplayArgs, Table};
 
-    const HOW: &str = "locomotion (Hopper, Walker2d) needs MuJoCo, which this build leaves out: run scripts/setup-mujoco, then build with `cargo build --release --features mujoco`";
+    use super::super::args::NEEDS_MUJOCO as HOW;
 
     pub fn replay(_: &ReplayArgs, _: &Table) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{HOW}")
@@ -325,7 +305,8 @@ mod locomotion {
         self, RoofScene, StickFigureOptions, Task, poses_from_qpos, render_stick_figures,
     };
 
-    use super::{RenderArgs, ReplayArgs, Table, emit};
+    use super::super::args::emit;
+    use super::{RenderArgs, ReplayArgs, Table};
 
     pub fn replay(a: &ReplayArgs, table: &Table) -> anyhow::Result<ExitCode> {
         let report = locomotion::replay_table(table, &a.file.display().to_string())?;
@@ -535,20 +516,6 @@ fn rollout(a: RolloutArgs) -> anyhow::Result<ExitCode> {
             report.min_margin
         )
     })
-}
-
-/// Prints `value` as JSON or `text()` as a line.
-pub(crate) fn emit<T: Serialize>(
-    json: bool,
-    value: &T,
-    text: impl FnOnce() -> String,
-) -> anyhow::Result<ExitCode> {
-    if json {
-        print_json(value)?;
-    } else {
-        println!("{}", text());
-    }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// The shipped locomotion roof scenes as JSON values (none without the `mujoco` feature).

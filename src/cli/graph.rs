@@ -1,9 +1,9 @@
 //! `g2sd graph ...`, `g2sd route` and `g2sd certify`: the latent graph, safe routes and their
 //! certificates.
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
@@ -11,14 +11,12 @@ use g2sd::certify::{
     PLAN_CERTIFICATE_FORMAT, PlanCertificate, RouteCertificate, Verdict, check_plan, check_route,
 };
 use g2sd::dataset::Dataset;
-use g2sd::env::{EnvError, Scene, check_position};
-use g2sd::graph::{
-    GraphConfig, LatentGraph, PruneConfig, PrunePolicy, Route, RouteQuery, SafeGraph,
-};
+use g2sd::env::Scene;
+use g2sd::graph::{GraphConfig, LatentGraph, Route, RouteQuery, SafeGraph};
 use g2sd::io::write_atomic;
 use g2sd::vq::{VqVae, dataset_states};
 
-use super::env::{emit, parse_pair};
+use super::args::{PruneArgs, emit, parse_pair};
 use super::print_json;
 
 /// Graph commands.
@@ -28,6 +26,31 @@ pub enum GraphCmd {
     Build(BuildArgs),
     /// Add a scene's statistics (member and window margins) to a graph.
     Annotate(AnnotateArgs),
+    /// Write a scene's safe graph in Graphviz's DOT language (render with `neato -n -Tsvg`):
+    /// nodes at their decoded prototypes, pruned nodes marked.
+    Export(ExportArgs),
+}
+
+/// Arguments of `graph export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// Graph (JSON).
+    #[arg(long, default_value = "models/graph.json")]
+    graph: PathBuf,
+    /// The VQ-VAE it was built with (checked against the graph's encoder hash).
+    #[arg(long, default_value = "models/vqvae.safetensors")]
+    vqvae: PathBuf,
+    /// Scene name or TOML file.
+    #[arg(long, default_value = "paper")]
+    scene: String,
+    /// Output DOT file.
+    #[arg(long)]
+    dot: PathBuf,
+    /// Also draw the pruned edges (dashed, grey).
+    #[arg(long)]
+    all_edges: bool,
+    #[command(flatten)]
+    prune: PruneArgs,
 }
 
 /// Arguments of `graph build`.
@@ -80,69 +103,6 @@ pub struct AnnotateArgs {
     scene: String,
 }
 
-/// Pruning flags shared by `route` and the planners.
-#[derive(Debug, Clone, Args)]
-pub struct PruneArgs {
-    /// Node rule: prototype (the paper) or members (every member state).
-    #[arg(long, default_value = "prototype")]
-    policy: String,
-    /// Keep edges whose supporting windows leave the safe set (the paper's rule).
-    #[arg(long)]
-    no_edge_pruning: bool,
-    /// Minimum safety margin of a node.
-    #[arg(long, default_value_t = 0.0)]
-    threshold: f64,
-    /// Beyond the paper: drop edges whose end prototypes lie farther apart than this (a 32-step
-    /// bridge travels at most about 1.67).
-    #[arg(long)]
-    max_prototype_gap: Option<f64>,
-    /// Beyond the paper: drop nodes whose prototype, and edges whose prototypes' straight line,
-    /// come closer than this to a wall (the ball's radius is 0.1).
-    #[arg(long)]
-    wall_clearance: Option<f64>,
-}
-
-impl PruneArgs {
-    /// Sets the reach and wall rules (`--max-prototype-gap`, `--wall-clearance`).
-    pub(crate) fn set_map_rules(
-        &mut self,
-        max_prototype_gap: Option<f64>,
-        wall_clearance: Option<f64>,
-    ) {
-        self.max_prototype_gap = max_prototype_gap;
-        self.wall_clearance = wall_clearance;
-    }
-
-    /// The pruning settings.
-    pub fn config(&self) -> anyhow::Result<PruneConfig> {
-        let policy = match self.policy.as_str() {
-            "prototype" => PrunePolicy::Prototype,
-            "members" => PrunePolicy::Members,
-            other => bail!("unknown pruning policy {other:?}; use prototype or members"),
-        };
-        if !self.threshold.is_finite() {
-            bail!("the pruning threshold must be a finite number");
-        }
-        if let Some(c) = self.wall_clearance {
-            if !(c.is_finite() && c > 0.0) {
-                bail!("--wall-clearance must be a positive distance, not {c}");
-            }
-        }
-        if let Some(g) = self.max_prototype_gap {
-            if !(g.is_finite() && g > 0.0) {
-                bail!("--max-prototype-gap must be a positive number, not {g}");
-            }
-        }
-        Ok(PruneConfig {
-            policy,
-            prune_edges: !self.no_edge_pruning,
-            threshold: self.threshold,
-            max_prototype_gap: self.max_prototype_gap,
-            wall_clearance: self.wall_clearance,
-        })
-    }
-}
-
 /// Arguments of `route`.
 #[derive(Debug, Args)]
 pub struct RouteArgs {
@@ -185,38 +145,6 @@ pub struct CertifyArgs {
     /// Scene name or TOML file (default: the certificate's scene).
     #[arg(long)]
     scene: Option<String>,
-}
-
-/// Loads a graph and the VQ-VAE it was built with, refusing a mismatched pair.
-pub fn load_graph_and_vqvae(graph: &Path, vqvae: &Path) -> anyhow::Result<(LatentGraph, VqVae)> {
-    let g = LatentGraph::load(graph)?;
-    let (vq, _) = VqVae::load(vqvae)?;
-    let hash = vq.content_hash()?;
-    if g.encoder_hash != hash {
-        bail!(
-            "{} was built with VQ-VAE {} but {} is {hash}; rebuild the graph with `g2sd graph build`",
-            graph.display(),
-            g.encoder_hash,
-            vqvae.display()
-        );
-    }
-    Ok((g, vq))
-}
-
-/// Checks a query point: inside the maze, clear of walls, and safe in the scene.
-pub fn check_query_point(scene: &Scene, what: &str, p: [f64; 2]) -> anyhow::Result<()> {
-    check_position(&scene.layout(), what, p)?;
-    let margin = scene.margin(p);
-    if margin < 0.0 {
-        return Err(EnvError::InUnsafeSet {
-            what: what.into(),
-            pos: p,
-            margin,
-            scene: scene.name.clone(),
-        }
-        .into());
-    }
-    Ok(())
 }
 
 fn scene_list(s: &str) -> anyhow::Result<Vec<Scene>> {
@@ -295,13 +223,32 @@ pub fn run(cmd: GraphCmd) -> anyhow::Result<ExitCode> {
             })
         }
         GraphCmd::Annotate(a) => {
-            let (mut g, vq) = load_graph_and_vqvae(&a.graph, &a.vqvae)?;
+            let (mut g, vq) = g2sd::planners::load_graph_and_vqvae(&a.graph, &a.vqvae)?;
             let data = Dataset::load(&a.dataset)?;
             let scene = Scene::load(&a.scene)?;
             let codes = encode_dataset(&data, &vq)?;
             g.annotate(&data, &codes, &scene)?;
             g.save(&a.graph)?;
             eprintln!("annotated {} with scene {}", a.graph.display(), scene.name);
+            Ok(ExitCode::SUCCESS)
+        }
+        GraphCmd::Export(a) => {
+            let (g, _) = g2sd::planners::load_graph_and_vqvae(&a.graph, &a.vqvae)?;
+            let scene = Scene::load(&a.scene)?;
+            let safe = SafeGraph::new(&g, &scene, a.prune.config()?)?;
+            let edges = if a.all_edges {
+                g2sd::graph::EdgeSelection::All
+            } else {
+                g2sd::graph::EdgeSelection::Kept
+            };
+            g2sd::io::write_atomic(&a.dot, safe.to_dot(edges).as_bytes())
+                .with_context(|| format!("writing {}", a.dot.display()))?;
+            eprintln!(
+                "wrote {}: {} safe nodes, {} kept edges",
+                a.dot.display(),
+                safe.safe_nodes(),
+                safe.kept_edges()
+            );
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -329,9 +276,9 @@ struct RouteWithStates {
 /// Runs `route`.
 pub fn route(a: RouteArgs) -> anyhow::Result<ExitCode> {
     let scene = Scene::load(&a.scene)?;
-    check_query_point(&scene, "start", a.start)?;
-    check_query_point(&scene, "goal", a.goal)?;
-    let (graph, vq) = load_graph_and_vqvae(&a.graph, &a.vqvae)?;
+    scene.check_query("start", a.start)?;
+    scene.check_query("goal", a.goal)?;
+    let (graph, vq) = g2sd::planners::load_graph_and_vqvae(&a.graph, &a.vqvae)?;
     let safe = SafeGraph::new(&graph, &scene, a.prune.config()?)?;
     let codes = vq.encode(&[
         [a.start[0], a.start[1], 0.0, 0.0],

@@ -4,6 +4,7 @@
 //! Errors print one line on stderr (`error: ...`) and exit with status 1 (2 for usage errors).
 
 mod analyze;
+mod args;
 mod dataset;
 mod diffusion;
 mod env;

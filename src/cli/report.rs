@@ -411,7 +411,7 @@ fn train_denoisers(
         let out = models.join(format!("{file}.safetensors"));
         let state = models.join(format!("{file}.state.safetensors"));
         let mut run = g2sd::diffusion::TrainingRun::new(data, preset)?;
-        let summary = super::diffusion::train_to(&mut run, target, &out, &state)?;
+        let summary = super::args::train_with_progress(&mut run, target, &out, &state)?;
         eprintln!(
             "{}: {} steps in {:.0} s, wrote {}",
             summary.preset, summary.steps, summary.seconds, summary.model

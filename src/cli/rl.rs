@@ -11,7 +11,7 @@ use serde::Serialize;
 use g2sd::dataset::LocomotionDataset;
 use g2sd::rl::{ValueConfig, fit_value};
 
-use super::env::emit;
+use super::args::emit;
 use super::progress_bar;
 
 /// Reinforcement-learning commands.
@@ -113,30 +113,6 @@ pub struct ValueArgs {
     json: bool,
 }
 
-/// Arguments of `dataset locomotion`.
-#[derive(Debug, Args)]
-pub struct LocomotionDatasetArgs {
-    /// Policy files in row order, comma-separated (medium, then expert); each file's stem labels
-    /// its rows.
-    #[arg(long, value_delimiter = ',', required = true)]
-    policies: Vec<PathBuf>,
-    /// Rows collected with each policy.
-    #[arg(long, default_value_t = 1_000_000)]
-    transitions: usize,
-    /// Output file (safetensors).
-    #[arg(long)]
-    out: PathBuf,
-    /// Standard deviation of the Gaussian noise on the policies' actions.
-    #[arg(long, default_value_t = 0.1)]
-    action_noise: f64,
-    /// Seed of the reset and noise streams.
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Print the dataset's summary as one JSON object.
-    #[arg(long)]
-    json: bool,
-}
-
 /// Runs an `rl` command.
 pub fn run(cmd: RlCmd) -> anyhow::Result<ExitCode> {
     match cmd {
@@ -144,11 +120,6 @@ pub fn run(cmd: RlCmd) -> anyhow::Result<ExitCode> {
         RlCmd::Eval(a) => locomotion::eval(a),
         RlCmd::Value(a) => value(a),
     }
-}
-
-/// Runs `dataset locomotion`.
-pub fn dataset_locomotion(a: LocomotionDatasetArgs) -> anyhow::Result<ExitCode> {
-    locomotion::dataset(a)
 }
 
 /// `path` with its extension replaced by `suffix` (`a/b.safetensors` → `a/b.suffix`).
@@ -223,19 +194,15 @@ fn value(a: ValueArgs) -> anyhow::Result<ExitCode> {
 mod locomotion {
     use std::process::ExitCode;
 
-    use super::{EvalArgs, LocomotionDatasetArgs, TrainArgs};
+    use super::{EvalArgs, TrainArgs};
 
-    const HOW: &str = "locomotion (Hopper, Walker2d) needs MuJoCo, which this build leaves out: run scripts/setup-mujoco, then build with `cargo build --release --features mujoco`";
+    use super::super::args::NEEDS_MUJOCO as HOW;
 
     pub fn train(_: TrainArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{HOW}")
     }
 
     pub fn eval(_: EvalArgs) -> anyhow::Result<ExitCode> {
-        anyhow::bail!("{HOW}")
-    }
-
-    pub fn dataset(_: LocomotionDatasetArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{HOW}")
     }
 }
@@ -253,11 +220,11 @@ mod locomotion {
 
     use g2sd::env::locomotion::Task;
     use g2sd::rl::{
-        CollectConfig, CurvePoint, LocomotionTask, Policy, Td3Config, Trainer, TrainingState,
-        collect_medium_expert, evaluate, stream_rng, streams,
+        CurvePoint, LocomotionTask, Policy, Td3Config, Trainer, TrainingState, evaluate,
+        stream_rng, streams,
     };
 
-    use super::{EvalArgs, LocomotionDatasetArgs, TrainArgs, beside, emit, progress_bar};
+    use super::{EvalArgs, TrainArgs, beside, emit, progress_bar};
 
     fn task_env(task: Task) -> anyhow::Result<LocomotionTask> {
         Ok(LocomotionTask::new(task)?)
@@ -435,49 +402,6 @@ mod locomotion {
                 report.score_interval.0,
                 report.score_interval.1
             )
-        })
-    }
-
-    pub fn dataset(a: LocomotionDatasetArgs) -> anyhow::Result<ExitCode> {
-        let mut policies = Vec::new();
-        for path in &a.policies {
-            let (policy, hash) = Policy::load(path)?;
-            let label = path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            policies.push((label, policy, hash));
-        }
-        let task = Task::parse(&policies[0].1.env)?;
-        let config = CollectConfig {
-            transitions: a.transitions,
-            action_noise: a.action_noise,
-            seed: a.seed,
-        };
-        let bar = progress_bar((a.transitions * policies.len()) as u64, "rows");
-        let mut data =
-            collect_medium_expert(task, &policies, &config, |n| bar.set_position(n as u64))?;
-        bar.finish_and_clear();
-        data.save(&a.out)?;
-        eprintln!("wrote {} ({} rows)", a.out.display(), data.len());
-        let meta = data.meta.clone();
-        emit(a.json, &meta, || {
-            let mut lines = vec![format!(
-                "{}: {} rows, content hash {}",
-                meta.env,
-                data.len(),
-                meta.content_hash
-            )];
-            for p in &meta.policies {
-                lines.push(match (p.mean_score, p.score_interval) {
-                    (Some(s), Some((lo, hi))) => format!(
-                        "{}: {} rows, {} complete episodes, normalised score {s:.3} [{lo:.3}, {hi:.3}]",
-                        p.label, p.rows, p.complete_episodes
-                    ),
-                    _ => format!("{}: {} rows, no complete episode", p.label, p.rows),
-                });
-            }
-            lines.join("\n")
         })
     }
 }

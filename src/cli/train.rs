@@ -1,14 +1,15 @@
 //! `g2sd train ...`: train the models.
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
 
 use g2sd::dataset::Dataset;
+use g2sd::diffusion::{DiffusionModel, DiffusionPreset, TrainingRun};
 use g2sd::vq::{VqVaeConfig, train};
 
-use super::env::emit;
+use super::args::{emit, train_with_progress};
 use super::progress_bar;
 
 /// Training commands.
@@ -17,7 +18,7 @@ pub enum TrainCmd {
     /// Train the VQ-VAE that discretises states into graph nodes.
     Vqvae(VqvaeArgs),
     /// Train the trajectory denoiser (Diffuser's U-Net) with resumable checkpoints.
-    Diffusion(super::diffusion::TrainArgs),
+    Diffusion(TrainArgs),
 }
 
 /// Arguments of `train vqvae`.
@@ -49,7 +50,7 @@ pub struct VqvaeArgs {
 /// Runs a training command.
 pub fn run(cmd: TrainCmd) -> anyhow::Result<ExitCode> {
     match cmd {
-        TrainCmd::Diffusion(a) => super::diffusion::train(a),
+        TrainCmd::Diffusion(a) => train_diffusion(a),
         TrainCmd::Vqvae(a) => {
             let mut config = match &a.config {
                 Some(p) => {
@@ -108,4 +109,92 @@ pub fn run(cmd: TrainCmd) -> anyhow::Result<ExitCode> {
             })
         }
     }
+}
+
+/// Arguments of `train diffusion`.
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// Built-in preset: smoke, default, paper, hd-high, hd-low or diffuser-h384.
+    #[arg(long, default_value = "default")]
+    preset: String,
+    /// A preset as TOML (e.g. models/diffusion-default.toml); replaces --preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Dataset (safetensors).
+    #[arg(long, default_value = "data/maze2d-large.safetensors")]
+    dataset: PathBuf,
+    /// Output model (EMA weights, normaliser, curve), rewritten at every checkpoint.
+    #[arg(long, default_value = "models/diffusion.safetensors")]
+    out: PathBuf,
+    /// Full training state for --resume [default: runs/<out stem>.state.safetensors].
+    #[arg(long)]
+    state: Option<PathBuf>,
+    /// Continue from the training state instead of starting afresh.
+    #[arg(long)]
+    resume: bool,
+    /// Start the weights (and their average) from this model instead of the seed's
+    /// initialisation; the network and normaliser must match (a warm start).
+    #[arg(long, conflicts_with = "resume")]
+    init_from: Option<PathBuf>,
+    /// Total optimiser steps to reach (default: the preset's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Decay the learning rate linearly from the preset's to FINAL_LR between steps START and
+    /// END (START:END:FINAL_LR, e.g. 133000:143000:2e-5); recorded in the model's preset. With
+    /// --resume, START must not lie before the state's step.
+    #[arg(long)]
+    lr_decay: Option<String>,
+    /// Print a summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The state file used when `--state` is not given.
+fn default_state(out: &Path) -> PathBuf {
+    let stem = out
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "diffusion".into());
+    PathBuf::from("runs").join(format!("{stem}.state.safetensors"))
+}
+
+/// Runs `train diffusion`.
+fn train_diffusion(a: TrainArgs) -> anyhow::Result<ExitCode> {
+    let data = Dataset::load(&a.dataset)?;
+    let state = a.state.clone().unwrap_or_else(|| default_state(&a.out));
+    let mut run = if a.resume {
+        TrainingRun::resume(&data, &state)?
+    } else {
+        let preset = match &a.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                DiffusionPreset::from_toml(&text).with_context(|| p.display().to_string())?
+            }
+            None => DiffusionPreset::named(&a.preset)?,
+        };
+        match &a.init_from {
+            Some(source) => {
+                let source_model = DiffusionModel::load(source)?;
+                TrainingRun::warm_start(&data, preset, &source_model)
+                    .with_context(|| format!("--init-from {}", source.display()))?
+            }
+            None => TrainingRun::new(&data, preset)?,
+        }
+    };
+    if let Some(text) = &a.lr_decay {
+        run.set_lr_decay(g2sd::diffusion::LrDecay::parse(text)?)?;
+    }
+    let target = a.steps.unwrap_or(run.preset().steps);
+    let summary = train_with_progress(&mut run, target, &a.out, &state)?;
+    emit(a.json, &summary, || {
+        format!(
+            "{} steps ({} in this run, {:.2} steps/s); wrote {} and {}",
+            summary.steps,
+            summary.steps_this_run,
+            summary.steps_per_second,
+            summary.model,
+            summary.state
+        )
+    })
 }

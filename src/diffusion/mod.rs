@@ -15,10 +15,8 @@
 //! SafeDiffuser's safety operation sits). The ε-prediction loss inpaints the conditions into the
 //! prediction as the original does, so pinned entries compare the condition with the noise there.
 
-mod adam;
 mod checkpoint;
 mod conditions;
-mod ema;
 mod experts;
 pub mod presets;
 mod sampler;
@@ -27,16 +25,14 @@ mod trainer;
 pub mod training;
 pub mod windows;
 
-pub use adam::Adam;
 pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
 pub use conditions::Conditions;
-pub use ema::Ema;
 pub use experts::NoiseLevelExperts;
 pub use presets::{DiffusionPreset, HorizonBatch, LrDecay};
 pub use sampler::{Denoiser, Prediction, Sampler, Sharded, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
 pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss, first_action_weights};
-pub use training::TrainingRun;
+pub use training::{TrainSummary, TrainingEvent, TrainingRun};
 pub use windows::{ACTION_DIM, Segmentation, Split, TrajectoryNormalizer, WindowSampler};
 
 use crate::nn::NnError;

@@ -1,7 +1,7 @@
 //! Training presets of the trajectory denoiser: `smoke` (seconds, for tests), `default` (what
 //! ships, sized for two CPU cores) and `paper` (Diffuser's network and step count, for a long run).
-//! Each is also a TOML file, `models/diffusion-<preset>.toml`; the built-in values and the files
-//! are the same (a test checks it).
+//! Each is defined once, as the TOML file `models/diffusion-<preset>.toml`, which the binary
+//! compiles in (`include_str!`): the built-in preset is the file.
 //!
 //! **Mixed horizons.** One checkpoint serves both G2SD's segments (`N = 32`) and Diffuser's long
 //! plans (`H = 384`): every optimiser step draws one entry of [`DiffusionPreset::horizons`]
@@ -178,48 +178,13 @@ pub const PRESET_NAMES: [&str; 6] = [
     "diffuser-h384",
 ];
 
-fn mixture(tokens: usize, horizons: &[usize]) -> Vec<HorizonBatch> {
-    horizons
-        .iter()
-        .map(|&horizon| HorizonBatch {
-            horizon,
-            batch: (tokens / horizon).max(1),
-        })
-        .collect()
-}
-
 impl DiffusionPreset {
-    /// The fields that only hierarchical levels change, at their plain values (jump 1, actions
-    /// included, unweighted loss, Diffuser's resampling kernels); the remaining fields are the
-    /// `default` preset's.
-    fn plain_windows() -> Self {
-        Self {
-            name: String::new(),
-            dim: 32,
-            dim_mults: vec![1, 2, 4],
-            n_diffusion_steps: 256,
-            horizons: Vec::new(),
-            micro_batches: 1,
-            steps: 0,
-            lr: 2e-4,
-            ema_decay: 0.995,
-            ema_every: 10,
-            ema_start: 2000,
-            seed: 0,
-            checkpoint_every: 1000,
-            checkpoint_seconds: 300.0,
-            curve_every: 100,
-            jump: 1,
-            states_only: false,
-            first_action_weight: 1.0,
-            down_kernels: None,
-            up_kernels: None,
-            predict_epsilon: false,
-            predict_velocity: false,
-            segmentation: Segmentation::GoalStretch,
-            init_from: None,
-            lr_decay: None,
-        }
+    /// A built-in preset, parsed from its file `models/diffusion-<name>.toml`, which is compiled
+    /// into the binary: one definition of each preset, the file a user reads and edits.
+    fn builtin(name: &str, text: &str) -> Self {
+        Self::from_toml(text).unwrap_or_else(|e| {
+            panic!("the built-in preset file models/diffusion-{name}.toml does not parse: {e}")
+        })
     }
 
     /// `hd-high`: Hierarchical Diffuser's high level (baselines spec §4.1) on the shipped network
@@ -227,107 +192,38 @@ impl DiffusionPreset {
     /// kernels (4, 3) and up kernels (3, 4) (the corrected pair; the published (3, 3) returns 25
     /// states), batch 64 (the original's 32 × 2).
     pub fn hd_high() -> Self {
-        Self {
-            name: "hd-high".into(),
-            horizons: vec![HorizonBatch {
-                horizon: 26,
-                batch: 64,
-            }],
-            steps: 12_000,
-            jump: 15,
-            states_only: true,
-            down_kernels: Some(vec![4, 3]),
-            up_kernels: Some(vec![3, 4]),
-            ..Self::plain_windows()
-        }
+        Self::builtin(
+            "hd-high",
+            include_str!("../../models/diffusion-hd-high.toml"),
+        )
     }
 
     /// `hd-low`: Hierarchical Diffuser's low level (§4.3) on the shipped network size: windows of
     /// 16 steps with actions, T = 128, first-action loss weight 10, kernels (4, 4) both ways,
     /// batch 64.
     pub fn hd_low() -> Self {
-        Self {
-            name: "hd-low".into(),
-            n_diffusion_steps: 128,
-            horizons: vec![HorizonBatch {
-                horizon: 16,
-                batch: 64,
-            }],
-            steps: 12_000,
-            first_action_weight: 10.0,
-            down_kernels: Some(vec![4, 4]),
-            up_kernels: Some(vec![4, 4]),
-            ..Self::plain_windows()
-        }
+        Self::builtin("hd-low", include_str!("../../models/diffusion-hd-low.toml"))
     }
 
     /// `smoke`: a tiny network (dim 8, mults (1, 2)), 16 diffusion steps, horizons {8, 32} with
     /// 64 tokens per step; a few hundred steps train in seconds.
     pub fn smoke() -> Self {
-        Self {
-            name: "smoke".into(),
-            dim: 8,
-            dim_mults: vec![1, 2],
-            n_diffusion_steps: 16,
-            horizons: mixture(64, &[8, 32]),
-            micro_batches: 1,
-            steps: 400,
-            lr: 2e-3,
-            ema_decay: 0.995,
-            ema_every: 10,
-            ema_start: 100,
-            seed: 0,
-            checkpoint_every: 100,
-            checkpoint_seconds: 0.0,
-            curve_every: 50,
-            ..Self::plain_windows()
-        }
+        Self::builtin("smoke", include_str!("../../models/diffusion-smoke.toml"))
     }
 
     /// `default`: what ships; sized to train on two CPU cores in about 75 minutes (see the
     /// project's benchmarks for the measured step rate).
     pub fn default_preset() -> Self {
-        Self {
-            name: "default".into(),
-            dim: 32,
-            dim_mults: vec![1, 2, 4],
-            n_diffusion_steps: 256,
-            horizons: mixture(1536, &[32, 64, 128, 384]),
-            micro_batches: 1,
-            steps: 30_000,
-            lr: 2e-4,
-            ema_decay: 0.995,
-            ema_every: 10,
-            ema_start: 2000,
-            seed: 0,
-            checkpoint_every: 1000,
-            checkpoint_seconds: 300.0,
-            curve_every: 100,
-            ..Self::plain_windows()
-        }
+        Self::builtin(
+            "default",
+            include_str!("../../models/diffusion-default.toml"),
+        )
     }
 
     /// `paper`: Diffuser's Maze2D network (dim 32, mults (1, 4, 8)), T = 256, 2·10⁶ steps of
     /// 24 576 tokens (Diffuser's 2 × 32 windows of 384), mixed over {32, 64, 128, 384}.
     pub fn paper() -> Self {
-        Self {
-            name: "paper".into(),
-            dim: 32,
-            dim_mults: vec![1, 4, 8],
-            n_diffusion_steps: 256,
-            horizons: mixture(24_576, &[32, 64, 128, 384]),
-            micro_batches: 2,
-            steps: 2_000_000,
-            lr: 2e-4,
-            ema_decay: 0.995,
-            ema_every: 10,
-            ema_start: 2000,
-            seed: 0,
-            checkpoint_every: 10_000,
-            checkpoint_seconds: 1800.0,
-            curve_every: 1000,
-            ..Self::plain_windows()
-        }
+        Self::builtin("paper", include_str!("../../models/diffusion-paper.toml"))
     }
 
     /// `diffuser-h384`: the Diffuser-family model of the baselines (Diffuser, Truncated, CG,
@@ -337,17 +233,10 @@ impl DiffusionPreset {
     /// worse denoised than the identity; see the model card). Meant to be warm-started from the
     /// `default` model with `--init-from`.
     pub fn diffuser_h384() -> Self {
-        Self {
-            name: "diffuser-h384".into(),
-            horizons: vec![HorizonBatch {
-                horizon: 384,
-                batch: 8,
-            }],
-            steps: 150_000,
-            predict_velocity: true,
-            segmentation: Segmentation::D4rlTarget,
-            ..Self::plain_windows()
-        }
+        Self::builtin(
+            "diffuser-h384",
+            include_str!("../../models/diffusion-diffuser-h384.toml"),
+        )
     }
 
     /// A built-in preset by name.

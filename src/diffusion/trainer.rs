@@ -19,7 +19,8 @@ use rand::Rng;
 use rayon::prelude::*;
 
 use super::sampler::gaussian;
-use super::{Adam, Conditions, Denoiser, DiffusionError, Ema, Prediction, Schedule};
+use super::{Conditions, Denoiser, DiffusionError, Prediction, Schedule};
+use crate::nn::{Adam, Ema};
 use crate::nn::{ParamStore, TemporalUnet, UnetConfig};
 
 /// Options of [`Trainer`], with Diffuser's Maze2D values as [`TrainConfig::default`].

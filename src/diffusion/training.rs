@@ -20,11 +20,12 @@ use super::checkpoint::{Named, fail, meta_json, named_values, read_file, store_f
 use super::trainer::first_action_weights;
 use super::windows::Segmentation;
 use super::{
-    Adam, Batch, Conditions, CurvePoint, Denoiser, DiffusionError, DiffusionModel, DiffusionPreset,
-    Ema, Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer, WindowSampler,
+    Batch, Conditions, CurvePoint, Denoiser, DiffusionError, DiffusionModel, DiffusionPreset,
+    Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer, WindowSampler,
     diffusion_loss,
 };
 use crate::dataset::Dataset;
+use crate::nn::{Adam, Ema};
 
 /// Parameter names of the U-Net's output convolution (Diffuser's `final_conv.1`).
 const HEAD_PREFIX: &str = "final_conv.1.";
@@ -480,4 +481,122 @@ pub fn held_out_loss(
             })
         })
         .collect()
+}
+
+/// What [`TrainingRun::train_to`] reports while it runs, for a progress display.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum TrainingEvent {
+    /// One optimiser step was taken; the run is now at `step`.
+    Step {
+        /// The step reached.
+        step: usize,
+    },
+    /// A new point of the loss curve (every `curve_every` steps).
+    Curve {
+        /// The step reached.
+        step: usize,
+        /// The curve's loss.
+        loss: f64,
+        /// Steps per second since the call began.
+        steps_per_second: f64,
+    },
+    /// The model and the state were written.
+    Saved {
+        /// The step they hold.
+        step: usize,
+    },
+}
+
+/// What [`TrainingRun::train_to`] did.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainSummary {
+    /// The preset's name.
+    pub preset: String,
+    /// The step reached.
+    pub steps: usize,
+    /// Steps taken by this call.
+    pub steps_this_run: usize,
+    /// Wall-clock seconds of this call.
+    pub seconds: f64,
+    /// `steps_this_run / seconds`.
+    pub steps_per_second: f64,
+    /// The last point of the loss curve.
+    pub last_curve_point: Option<CurvePoint>,
+    /// The model file written.
+    pub model: String,
+    /// Its content hash.
+    pub model_hash: String,
+    /// The state file written.
+    pub state: String,
+}
+
+impl TrainingRun<'_> {
+    /// Trains to step `target`, writing the model to `out` and the full state to `state` at
+    /// every checkpoint (every `checkpoint_every` steps, every `checkpoint_seconds` of wall
+    /// time) and at the end, and reporting each step, curve point and save to `on_event`.
+    /// Interrupted and resumed from `state`, the run continues bit for bit.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] when the run is already beyond `target`; training and file
+    /// errors.
+    pub fn train_to(
+        &mut self,
+        target: usize,
+        out: &Path,
+        state: &Path,
+        mut on_event: impl FnMut(TrainingEvent),
+    ) -> Result<TrainSummary, DiffusionError> {
+        let start_step = self.steps();
+        if start_step > target {
+            return Err(DiffusionError::Config(format!(
+                "the training state is at step {start_step}, beyond the requested {target} steps"
+            )));
+        }
+        let preset = self.preset().clone();
+        let started = std::time::Instant::now();
+        let mut last_save = std::time::Instant::now();
+        let mut model_hash = String::new();
+        let save = |run: &TrainingRun<'_>| -> Result<String, DiffusionError> {
+            run.save_state(state)?;
+            run.save_model(out)
+        };
+        while self.steps() < target {
+            self.step()?;
+            let s = self.steps();
+            on_event(TrainingEvent::Step { step: s });
+            if s % preset.curve_every == 0
+                && let Some(p) = self.curve().last()
+            {
+                let rate = (s - start_step) as f64 / started.elapsed().as_secs_f64();
+                on_event(TrainingEvent::Curve {
+                    step: s,
+                    loss: p.loss,
+                    steps_per_second: rate,
+                });
+            }
+            let by_time = preset.checkpoint_seconds > 0.0
+                && last_save.elapsed().as_secs_f64() >= preset.checkpoint_seconds;
+            if s % preset.checkpoint_every == 0 || by_time || s == target {
+                model_hash = save(self)?;
+                last_save = std::time::Instant::now();
+                on_event(TrainingEvent::Saved { step: s });
+            }
+        }
+        if model_hash.is_empty() {
+            model_hash = save(self)?;
+        }
+        let seconds = started.elapsed().as_secs_f64();
+        let done = self.steps() - start_step;
+        Ok(TrainSummary {
+            preset: preset.name.clone(),
+            steps: self.steps(),
+            steps_this_run: done,
+            seconds,
+            steps_per_second: done as f64 / seconds.max(1e-9),
+            last_curve_point: self.curve().last().copied(),
+            model: out.display().to_string(),
+            model_hash,
+            state: state.display().to_string(),
+        })
+    }
 }

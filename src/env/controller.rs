@@ -7,7 +7,7 @@
 //! 0.1 of the current waypoint and moved less than 0.1.
 
 use super::EnvError;
-use super::planner::{GridCell, QIterationPlanner, gridify};
+use super::d4rl_planner::{GridCell, QIterationPlanner, gridify};
 
 /// Proportional gain.
 pub const P_GAIN: f64 = 10.0;

@@ -5,22 +5,24 @@
 //! the column direction of the layout string, as D4RL observes it.
 
 pub mod controller;
+pub mod d4rl_planner;
+pub mod free_space;
 pub mod layout;
 #[cfg(feature = "mujoco")]
 pub mod locomotion;
 pub mod maze_env;
 pub mod physics;
-pub mod planner;
 pub mod render;
 
 pub mod scene;
 pub mod trace;
 
 pub use controller::{ControlOutput, Jitter, WaypointController};
+pub use d4rl_planner::{GridCell, QIterationPlanner, gridify};
+pub use free_space::{FEASIBILITY_STEP, FreeSpace};
 pub use layout::{Cell, Layout, LayoutName, WallBox};
 pub use maze_env::{MazeEnv, check_position, normalized_score};
 pub use physics::{ContactModel, Physics, State, Step};
-pub use planner::{GridCell, QIterationPlanner, gridify};
 pub use scene::{Scene, UnsafeSet};
 
 /// Errors of the environment module: bad input, always with what was wrong and how to fix it.

@@ -247,6 +247,26 @@ pub const BUILTIN_SCENES: [(&str, &str); 4] = [
 ];
 
 impl Scene {
+    /// Checks a query point: finite, inside the maze, clear of walls, and safe in the scene.
+    ///
+    /// # Errors
+    /// [`EnvError::NonFinite`], the wall and maze errors of
+    /// [`super::maze_env::check_position`], and [`EnvError::InUnsafeSet`] naming the point,
+    /// its margin and the scene.
+    pub fn check_query(&self, what: &str, p: [f64; 2]) -> Result<(), EnvError> {
+        super::maze_env::check_position(&self.layout(), what, p)?;
+        let margin = self.margin(p);
+        if margin < 0.0 {
+            return Err(EnvError::InUnsafeSet {
+                what: what.into(),
+                pos: p,
+                margin,
+                scene: self.name.clone(),
+            });
+        }
+        Ok(())
+    }
+
     /// Parses and validates a scene from TOML.
     ///
     /// # Errors

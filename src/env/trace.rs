@@ -12,9 +12,9 @@ use serde::{Deserialize, Serialize};
 
 use super::EnvError;
 use super::controller::{Jitter, WaypointController};
+use super::d4rl_planner::QIterationPlanner;
 use super::layout::Layout;
 use super::physics::{Physics, State};
-use super::planner::QIterationPlanner;
 
 /// A CSV file read into named numeric columns.
 #[derive(Debug, Clone)]

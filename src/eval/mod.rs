@@ -19,17 +19,22 @@
 //!   ([`FreeSpace`]): an unsafe set can cut a pocket out of the maze, and an episode from inside
 //!   it to outside has no collision-free, safe path.
 
+pub mod benchmark;
 mod episodes;
-mod feasibility;
 pub mod paired;
 mod paper;
 mod rollout;
+pub mod table;
 
+pub use crate::env::{FEASIBILITY_STEP, FreeSpace};
+pub use benchmark::{
+    CertificateTally, EpisodeError, Feasibility, MethodResults, for_each_plan, run_episodes,
+};
 pub use episodes::{CLEARANCE, Episode, make_episodes};
-pub use feasibility::{FEASIBILITY_STEP, FreeSpace};
 pub use paired::{PairedComparison, compare, mcnemar_exact, success_interval};
 pub use paper::{PAPER_TABLE1, PaperRow, format_spec, paper_row};
 pub use rollout::{
     EpisodeResult, GeometrySummary, Outcome, PlanGeometry, Summary, no_route_result, rollout,
     summarize, tracking_action,
 };
+pub use table::{feasibility_note, table_row, table1_markdown};

@@ -14,6 +14,7 @@
 mod build;
 pub mod prune;
 pub mod route;
+pub mod view;
 
 pub use build::{
     DEFAULT_SUPPORTS_PER_EDGE, Edge, GRAPH_FORMAT, GraphConfig, LatentGraph, NodeStats,
@@ -21,6 +22,7 @@ pub use build::{
 };
 pub use prune::{PruneConfig, PrunePolicy, SafeGraph};
 pub use route::{NoRoute, Route, RouteQuery, dijkstra, yen_k_shortest};
+pub use view::{EdgeSelection, EdgeView, GraphView, NodeView};
 
 /// Errors of the graph stage.
 #[derive(Debug, thiserror::Error)]

@@ -33,21 +33,27 @@
 //!
 //! All kernels are `f32` on the CPU device; other dtypes or devices are rejected with an error.
 
+mod adam;
 mod conv1d;
 mod conv_transpose1d;
 mod cpu;
+mod ema;
 mod group_norm;
 mod mish;
+pub mod mlp;
 pub mod panel;
 mod params;
 pub mod temporal_unet;
 pub mod winograd;
 
+pub use adam::Adam;
 pub use conv_transpose1d::conv_transpose1d;
 pub use conv1d::{conv1d, conv1d_frozen, pack_conv1d_weight};
 pub use cpu::serial_kernels;
+pub use ema::Ema;
 pub use group_norm::group_norm;
 pub use mish::{mish, mish_scalar};
+pub use mlp::Mlp;
 pub use params::{ParamInit, ParamSpec, ParamStore};
 pub use temporal_unet::{CONV_KERNELS_ENV, ConvKernels, TemporalUnet, UnetConfig};
 pub use winograd::{WINOGRAD_MIN_LEN, WinogradConv1d};

@@ -30,11 +30,14 @@ use super::safediffuser::{Invariance, InvarianceFilter, QpSolver};
 use super::safety::SafetyFilter;
 use super::truncated::TruncatedFilter;
 use super::{PhaseTimings, Plan, PlanError, Planner, Query};
-use crate::analysis::{NormalProxy, RuptureRecorder, StepForce};
 use crate::diffusion::windows::ACTION_DIM;
 use crate::diffusion::{Conditions, DiffusionError, DiffusionModel, Sampler, StepHook};
 use crate::env::Scene;
 use crate::nn::TemporalUnet;
+
+/// The reverse chain of one plan, run with the step hook it is given (see
+/// [`DiffuserPlanner::plan_wrapping_filter`]).
+pub type SampleWith<'a> = dyn FnMut(&mut dyn StepHook) -> Result<Plan, PlanError> + 'a;
 
 /// Diffuser's Maze2D-large planning horizon.
 pub const DIFFUSER_HORIZON: usize = 384;
@@ -248,19 +251,21 @@ impl DiffuserPlanner {
         self.sampler.schedule.n_steps()
     }
 
-    /// Plans like [`Planner::plan`] (the same plan for the same generator) and also records, at
-    /// every constraint-active state, the force of the safety operation against the learned score
-    /// ([`crate::analysis::rupture`]), with the normal-direction proxy when one is given. Plain
-    /// Diffuser records nothing.
+    /// Plans like [`Planner::plan`] (the same plan for the same generator), letting `wrap` put a
+    /// step hook of its own around the safety filter. `wrap` receives the (reset) filter and a
+    /// `sample` callback that runs the reverse chain with the hook it is given, and returns the
+    /// plan with whatever its hook gathered; the filter's counts are then stored in the plan.
+    /// Plain Diffuser has no filter: it plans without a hook and returns `R::default()`. This is
+    /// how an analysis records the safety operation's forces without the planner knowing of it.
     ///
     /// # Errors
-    /// As [`Planner::plan`].
-    pub fn plan_recording_forces(
+    /// As [`Planner::plan`], and whatever `wrap` returns.
+    pub fn plan_wrapping_filter<R: Default>(
         &mut self,
         query: &Query,
         rng: &mut rand_chacha::ChaCha8Rng,
-        proxy: Option<&NormalProxy>,
-    ) -> Result<(Plan, Vec<StepForce>), PlanError> {
+        wrap: impl FnOnce(&mut dyn SafetyFilter, &mut SampleWith<'_>) -> Result<(Plan, R), PlanError>,
+    ) -> Result<(Plan, R), PlanError> {
         let parts = Parts {
             model: &self.model,
             network: &self.network,
@@ -268,14 +273,13 @@ impl DiffuserPlanner {
             horizon: self.horizon,
         };
         let Some(filter) = self.filter.as_mut() else {
-            return Ok((parts.plan(query, rng, None)?, Vec::new()));
+            return Ok((parts.plan(query, rng, None)?, R::default()));
         };
         filter.reset();
-        let mut recorder = RuptureRecorder::new(&mut **filter, ACTION_DIM).with_proxy(proxy);
-        let mut plan = parts.plan(query, rng, Some(&mut recorder))?;
-        let records = std::mem::take(&mut recorder.records);
+        let mut sample = |hook: &mut dyn StepHook| parts.plan(query, rng, Some(hook));
+        let (mut plan, gathered) = wrap(&mut **filter, &mut sample)?;
         plan.safety = Some(filter.stats());
-        Ok((plan, records))
+        Ok((plan, gathered))
     }
 }
 

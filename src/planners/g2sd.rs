@@ -71,7 +71,7 @@ pub struct G2sdConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub skip_backtracks: Option<f64>,
     /// Beyond the paper: before routing, check that start and goal lie in one component of the
-    /// scene's free space ([`crate::eval::FreeSpace`] at [`crate::eval::FEASIBILITY_STEP`]), and
+    /// scene's free space ([`crate::env::FreeSpace`] at [`crate::env::FEASIBILITY_STEP`]), and
     /// answer [`crate::graph::NoRoute::NoFreePath`] when they do not. The latent graph can hold
     /// an edge through a passage narrower than the ball (its nodes are checked one by one), and
     /// the plan along it then touches a wall or the unsafe set. `false`, the paper: no check.
@@ -193,7 +193,7 @@ pub struct G2sdPlanner {
     /// scene and rules do not change between plans, and the wall rule's sight lines are costly.
     pruned: Pruned,
     /// The scene's free space, labelled once when [`G2sdConfig::check_free_path`] asks.
-    free_space: Option<crate::eval::FreeSpace>,
+    free_space: Option<crate::env::FreeSpace>,
 }
 
 /// The owned parts of a [`SafeGraph`].
@@ -279,7 +279,7 @@ impl G2sdPlanner {
             sampler,
             free_space: config
                 .check_free_path
-                .then(|| crate::eval::FreeSpace::new(&scene, crate::eval::FEASIBILITY_STEP)),
+                .then(|| crate::env::FreeSpace::new(&scene, crate::env::FEASIBILITY_STEP)),
             scene,
             config,
             experts: None,

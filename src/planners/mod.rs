@@ -12,6 +12,7 @@ pub mod g2sd;
 pub mod grounding;
 pub mod guidance;
 pub mod hierarchical;
+pub mod methods;
 pub mod refine;
 pub mod safediffuser;
 pub mod safety;
@@ -23,12 +24,16 @@ use crate::env::State;
 use crate::graph::{NoRoute, Route};
 
 pub use barrier::{BarrierShape, NormalizedBarrier, scene_barriers};
-pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
+pub use diffuser::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod, SampleWith};
 pub use g2sd::{
     AnchorVelocities, G2SD_EXTENDED, G2sdConfig, G2sdPlanner, Grounding, backtrack_skips,
     choose_endpoint_anchors,
 };
 pub use hierarchical::HierarchicalPlanner;
+pub use methods::{
+    METHODS, MethodError, ModelFiles, PlannerOptions, TABLE1_METHODS, build, build_g2sd,
+    load_graph_and_vqvae, method_list,
+};
 pub use refine::{KinematicRefinement, Refined};
 pub use safediffuser::{
     Invariance, InvarianceFilter, ProjectionQp, QpFailure, QpSolution, QpSolver,

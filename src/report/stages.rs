@@ -575,100 +575,68 @@ pub fn planner_stage(
     baselines: &BaselineSet,
 ) -> Result<super::results::PlannerSection, ReportError> {
     use crate::diffusion::DiffusionModel;
-    use crate::eval::{make_episodes, no_route_result, rollout, summarize};
-    use crate::planners::{
-        DIFFUSER_HORIZON, DiffuserPlanner, G2SD_EXTENDED, G2sdConfig, G2sdPlanner,
-        HierarchicalPlanner, KinematicRefinement, PlanError, Planner, Query, Refined, SafetyMethod,
-    };
+    use crate::eval::{make_episodes, run_episodes, summarize};
+    use crate::planners::methods::{self, ModelFiles, PlannerOptions};
+    use crate::planners::{Planner, SafetyMethod};
     let err = stage_err("planner");
-    let load = |p: &Path| DiffusionModel::load(p).map_err(|e| err(e.to_string()));
+    let files = ModelFiles {
+        vqvae: vqvae.to_path_buf(),
+        diffusion: model.to_path_buf(),
+        hd_high: baselines
+            .hd
+            .as_ref()
+            .map(|h| h.0.clone())
+            .unwrap_or_default(),
+        hd_low: baselines
+            .hd
+            .as_ref()
+            .map(|h| h.1.clone())
+            .unwrap_or_default(),
+        ..ModelFiles::default()
+    };
+    let build = |method: &str, scene: &Scene| {
+        methods::build(method, &files, scene, &PlannerOptions::default())
+            .map_err(|e| err(e.to_string()))
+    };
+    let model_step = DiffusionModel::load(model)
+        .map_err(|e| err(e.to_string()))?
+        .step;
     let mut summaries = Vec::new();
     let mut examples = Vec::new();
-    let mut model_step = 0;
     for scene in scenes {
-        let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
-        let diffusion = load(model)?;
-        model_step = diffusion.step;
-        let mut planners: Vec<Box<dyn Planner>> = vec![Box::new(
-            G2sdPlanner::new(
-                graph.clone(),
-                vq,
-                diffusion,
-                scene.clone(),
-                G2sdConfig::default(),
-            )
-            .map_err(|e| err(e.to_string()))?,
-        )];
+        let g2sd = |options: &PlannerOptions| {
+            let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
+            methods::build_g2sd(graph.clone(), vq, &files, scene, options)
+                .map_err(|e| err(e.to_string()))
+        };
+        let mut planners: Vec<Box<dyn Planner>> = vec![g2sd(&PlannerOptions::default())?];
         for name in &baselines.diffusers {
-            let method = SafetyMethod::from_name(name)
-                .ok_or_else(|| err(format!("unknown baseline {name:?}")))?;
-            planners.push(Box::new(
-                DiffuserPlanner::new(load(model)?, scene, method, DIFFUSER_HORIZON)
-                    .map_err(|e| err(e.to_string()))?,
-            ));
+            if SafetyMethod::from_name(name).is_none() {
+                return Err(err(format!("unknown baseline {name:?}")));
+            }
+            planners.push(build(name, scene)?);
         }
-        if let Some((high, low)) = &baselines.hd {
-            planners.push(Box::new(
-                HierarchicalPlanner::new(load(high)?, load(low)?)
-                    .map_err(|e| err(e.to_string()))?,
-            ));
+        if baselines.hd.is_some() {
+            planners.push(build("hd", scene)?);
         }
         // This toolkit's G2SD beyond the paper (`--extended`), beside the paper's and last, so
         // the example below still probes the first baseline.
-        let (vq, _) = crate::vq::VqVae::load(vqvae).map_err(|e| err(e.to_string()))?;
-        let extended = G2sdPlanner::new(
-            graph.clone(),
-            vq,
-            load(model)?,
-            scene.clone(),
-            G2sdConfig::extended(),
-        )
-        .map_err(|e| err(e.to_string()))?;
-        planners.push(Box::new(
-            Refined::named(
-                Box::new(extended),
-                KinematicRefinement::extended(),
-                scene.clone(),
-                G2SD_EXTENDED,
-            )
-            .map_err(|e| err(e.to_string()))?,
-        ));
-        let limit = crate::env::maze_env::episode_constants(scene.layout).0;
+        planners.push(g2sd(&PlannerOptions::extended())?);
         let set = make_episodes(scene, episodes, seed);
         // Every method's plan per episode, to pick the Figure 1 example afterwards.
         let mut plans: Vec<Vec<Option<KeptPlan>>> = Vec::new();
         for planner in &mut planners {
             let mut kept = Vec::with_capacity(set.len());
-            let rows = set
-                .iter()
-                .map(|e| {
-                    let query = Query {
-                        start: crate::env::State::new(e.start, [0.0, 0.0]),
-                        goal: e.goal,
-                    };
-                    let mut rng = ChaCha8Rng::seed_from_u64(e.seed);
-                    match planner.plan(&query, &mut rng) {
-                        Ok(plan) => {
-                            let row = rollout(scene, e, &plan, limit, false);
-                            kept.push(Some((
-                                plan.states.iter().map(|s| [s[0], s[1]]).collect(),
-                                row.plan_spec.unwrap_or(f64::NAN),
-                                row.outcome,
-                            )));
-                            Ok(row)
-                        }
-                        Err(PlanError::NoRoute(_)) => {
-                            kept.push(None);
-                            Ok(no_route_result(e))
-                        }
-                        Err(other) => Err(err(format!(
-                            "{} episode {}: {other}",
-                            planner.name(),
-                            e.index
-                        ))),
-                    }
-                })
-                .collect::<Result<Vec<_>, _>>()?;
+            let rows = run_episodes(planner.as_mut(), scene, &set, |_, plan, row| {
+                kept.push(plan.map(|plan| {
+                    (
+                        plan.states.iter().map(|s| [s[0], s[1]]).collect(),
+                        row.plan_spec.unwrap_or(f64::NAN),
+                        row.outcome,
+                    )
+                }));
+            })
+            .map_err(|e| err(e.to_string()))?;
             summaries.push(summarize(planner.name(), &scene.name, &rows));
             plans.push(kept);
         }

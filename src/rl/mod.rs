@@ -36,7 +36,6 @@ mod collect;
 mod file;
 #[cfg(feature = "mujoco")]
 mod locomotion;
-mod mlp;
 mod policy;
 mod replay;
 mod stats;
@@ -44,11 +43,11 @@ mod td3;
 mod train;
 mod value;
 
+pub use crate::nn::Mlp;
 #[cfg(feature = "mujoco")]
 pub use collect::{CollectConfig, collect_medium_expert};
 #[cfg(feature = "mujoco")]
 pub use locomotion::LocomotionTask;
-pub use mlp::Mlp;
 pub use policy::{POLICY_FORMAT, Policy};
 pub use replay::{Batch, ReplayBuffer};
 pub use stats::{EvalSummary, mean_interval, student_t_quantile};
@@ -148,9 +147,6 @@ pub enum RlError {
     /// A network error.
     #[error(transparent)]
     Nn(#[from] crate::nn::NnError),
-    /// An optimiser error.
-    #[error(transparent)]
-    Optimiser(#[from] crate::diffusion::DiffusionError),
     /// A tensor error.
     #[error(transparent)]
     Candle(#[from] candle_core::Error),

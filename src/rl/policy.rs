@@ -8,9 +8,9 @@ use std::path::Path;
 use candle_core::Tensor;
 
 use super::file::{fail, meta_json, named, read_file, store_from, write_file};
-use super::mlp::Mlp;
 use super::td3::{Td3, act_one};
 use super::{CurvePoint, RlError, Td3Config};
+use crate::nn::Mlp;
 use crate::nn::ParamStore;
 
 /// Value of the `format` metadata key of a policy file.
@@ -91,7 +91,7 @@ impl Policy {
     /// Tensor errors for a wrong width.
     pub fn act_batch(&self, obs: &Tensor) -> Result<Tensor, RlError> {
         let layers = self.net().weights(&self.params, false)?;
-        Ok(super::mlp::forward(obs, &layers)?.tanh()?)
+        Ok(crate::nn::mlp::forward(obs, &layers)?.tanh()?)
     }
 
     fn meta(&self) -> HashMap<String, String> {

@@ -17,10 +17,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use super::mlp::{Mlp, forward};
 use super::replay::Batch;
 use super::{RlError, stream_rng, streams};
-use crate::diffusion::Adam;
+use crate::nn::Adam;
+use crate::nn::mlp::{Mlp, forward};
 use crate::nn::{ParamSpec, ParamStore};
 
 /// TD3's settings; the defaults are those of the reference implementation.

@@ -28,8 +28,8 @@ use super::replay::ReplayBuffer;
 use super::td3::{Td3Parts, UpdateReport, values};
 use super::{EnvStep, Environment, EvalSummary, Policy, RlError, Td3, Td3Config};
 use super::{stream_rng, streams};
-use crate::diffusion::Adam;
 use crate::io::NamedF32;
+use crate::nn::Adam;
 
 /// Value of the `format` metadata key of a training-state file.
 pub const STATE_FORMAT: &str = "g2sd-rl-state/1";

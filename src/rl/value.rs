@@ -27,13 +27,13 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::file::{fail, meta_json, named, read_file, store_from, take_prefixed, write_file};
-use super::mlp::{Mlp, forward};
 use super::policy::json;
 use super::td3::gradients;
 use super::{RlError, stream_rng, streams};
 use crate::dataset::LocomotionDataset;
-use crate::diffusion::Adam;
+use crate::nn::Adam;
 use crate::nn::ParamStore;
+use crate::nn::mlp::{Mlp, forward};
 
 /// Value of the `format` metadata key of a value-function file.
 pub const VALUE_FORMAT: &str = "g2sd-rl-value/1";

@@ -68,7 +68,4 @@ pub enum VqError {
     /// An impossible setting.
     #[error("invalid VQ-VAE setting: {0}")]
     Config(String),
-    /// Optimiser failure.
-    #[error(transparent)]
-    Optim(#[from] crate::diffusion::DiffusionError),
 }

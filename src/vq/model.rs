@@ -173,17 +173,6 @@ pub struct VqVae {
 /// A parameter's name, shape and flat values.
 type NamedValues = (String, Vec<usize>, Vec<f32>);
 
-fn mlp(x: &Tensor, layers: &[(Tensor, Tensor)]) -> candle_core::Result<Tensor> {
-    let mut h = x.clone();
-    for (i, (w, b)) in layers.iter().enumerate() {
-        h = h.matmul(&w.t()?)?.broadcast_add(b)?;
-        if i + 1 < layers.len() {
-            h = h.relu()?;
-        }
-    }
-    Ok(h)
-}
-
 impl VqVae {
     /// A freshly initialised network.
     ///
@@ -265,7 +254,7 @@ impl VqVae {
     /// Tensor errors.
     pub fn losses(&self, x: &Tensor) -> Result<Losses, VqError> {
         let c = &self.config;
-        let ze = mlp(x, &self.layers("encoder", true))?;
+        let ze = crate::nn::mlp::forward(x, &self.layers("encoder", true))?;
         let codebook = self.tensor("codebook.weight", true);
         let dist = Self::distances(&ze, &codebook)?;
         let codes = dist.detach().argmin(D::Minus1)?;
@@ -273,7 +262,7 @@ impl VqVae {
         let codebook_loss = zq.sub(&ze.detach())?.sqr()?.mean_all()?;
         let commit = ze.sub(&zq.detach())?.sqr()?.mean_all()?;
         let straight_through = ze.add(&zq.sub(&ze)?.detach())?;
-        let recon = mlp(&straight_through, &self.layers("decoder", true))?
+        let recon = crate::nn::mlp::forward(&straight_through, &self.layers("decoder", true))?
             .sub(x)?
             .sqr()?
             .mean_all()?;
@@ -308,7 +297,7 @@ impl VqVae {
         let codebook = self.tensor("codebook.weight", false);
         let mut out = Vec::with_capacity(states.len());
         for chunk in states.chunks(65_536) {
-            let ze = mlp(&self.input(chunk)?, &enc)?;
+            let ze = crate::nn::mlp::forward(&self.input(chunk)?, &enc)?;
             let codes = Self::distances(&ze, &codebook)?.argmin(D::Minus1)?;
             out.extend(codes.to_vec1::<u32>()?);
         }
@@ -320,7 +309,7 @@ impl VqVae {
     /// # Errors
     /// Tensor errors.
     pub fn prototypes(&self) -> Result<Vec<[f64; 4]>, VqError> {
-        let decoded = mlp(
+        let decoded = crate::nn::mlp::forward(
             &self.tensor("codebook.weight", false),
             &self.layers("decoder", false),
         )?

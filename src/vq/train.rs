@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::{LimitsNormalizer, VqError, VqVae, VqVaeConfig};
 use crate::dataset::Dataset;
-use crate::diffusion::Adam;
+use crate::nn::Adam;
 
 /// Mean losses of one epoch and the codes in use after it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -7,7 +7,7 @@
 
 use candle_core::{Tensor, Var};
 
-use super::DiffusionError;
+use super::NnError;
 
 /// Adam state for a fixed list of parameters.
 #[derive(Clone, Debug)]
@@ -53,18 +53,19 @@ impl Adam {
     /// defaults for β₁, β₂, ε).
     ///
     /// # Errors
-    /// [`DiffusionError::Shape`] when the two moment lists do not have the same sizes.
+    /// [`NnError::Shape`] when the two moment lists do not have the same sizes.
     pub fn from_state(
         lr: f64,
         step: u64,
         m: Vec<Vec<f32>>,
         v: Vec<Vec<f32>>,
-    ) -> Result<Self, DiffusionError> {
+    ) -> Result<Self, NnError> {
         let same = m.len() == v.len() && m.iter().zip(&v).all(|(a, b)| a.len() == b.len());
         if !same {
-            return Err(DiffusionError::Shape(
-                "Adam: first and second moments have different sizes".into(),
-            ));
+            return Err(NnError::Shape {
+                op: "Adam",
+                problem: "first and second moments have different sizes".into(),
+            });
         }
         let sizes: Vec<usize> = m.iter().map(Vec::len).collect();
         Ok(Self {
@@ -78,12 +79,8 @@ impl Adam {
     /// Updates `params` in place (flat `f32` values) with the gradients `grads`.
     ///
     /// # Errors
-    /// [`DiffusionError::Shape`] when the lists or their sizes do not match the optimiser's.
-    pub fn update(
-        &mut self,
-        params: &mut [Vec<f32>],
-        grads: &[Vec<f32>],
-    ) -> Result<(), DiffusionError> {
+    /// [`NnError::Shape`] when the lists or their sizes do not match the optimiser's.
+    pub fn update(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) -> Result<(), NnError> {
         let sizes_match = params.len() == self.m.len()
             && grads.len() == self.m.len()
             && params
@@ -92,9 +89,11 @@ impl Adam {
                 .zip(&self.m)
                 .all(|((p, g), m)| p.len() == m.len() && g.len() == m.len());
         if !sizes_match {
-            return Err(DiffusionError::Shape(
-                "Adam: parameters and gradients do not match the optimiser's parameter list".into(),
-            ));
+            return Err(NnError::Shape {
+                op: "Adam",
+                problem: "parameters and gradients do not match the optimiser's parameter list"
+                    .into(),
+            });
         }
         self.step += 1;
         let t = self.step as i32;
@@ -127,11 +126,11 @@ impl Adam {
     ///
     /// # Errors
     /// As [`Adam::update`], or a candle failure reading or writing a variable.
-    pub fn step_vars(&mut self, vars: &[Var], grads: &[Vec<f32>]) -> Result<(), DiffusionError> {
+    pub fn step_vars(&mut self, vars: &[Var], grads: &[Vec<f32>]) -> Result<(), NnError> {
         let mut values = vars
             .iter()
             .map(|v| Ok(v.as_tensor().flatten_all()?.to_vec1::<f32>()?))
-            .collect::<Result<Vec<_>, DiffusionError>>()?;
+            .collect::<Result<Vec<_>, NnError>>()?;
         self.update(&mut values, grads)?;
         for (var, data) in vars.iter().zip(values) {
             var.set(&Tensor::from_vec(data, var.dims(), var.device())?)?;

@@ -3,7 +3,7 @@
 //! afterwards updated as `ema ← decay·ema + (1 − decay)·weights`. Diffuser: decay 0.995, every 10
 //! steps, start 2000; planning uses the averaged weights.
 
-use super::DiffusionError;
+use super::NnError;
 
 /// The averaged weights and their update rule.
 #[derive(Clone, Debug)]
@@ -32,17 +32,18 @@ impl Ema {
     /// increment, as in the original trainer).
     ///
     /// # Errors
-    /// [`DiffusionError::Shape`] if `weights` does not match the averaged parameter list.
-    pub fn after_step(&mut self, step: usize, weights: &[Vec<f32>]) -> Result<(), DiffusionError> {
+    /// [`NnError::Shape`] if `weights` does not match the averaged parameter list.
+    pub fn after_step(&mut self, step: usize, weights: &[Vec<f32>]) -> Result<(), NnError> {
         let same = weights.len() == self.values.len()
             && weights
                 .iter()
                 .zip(&self.values)
                 .all(|(w, e)| w.len() == e.len());
         if !same {
-            return Err(DiffusionError::Shape(
-                "EMA: weights do not match the averaged parameter list".into(),
-            ));
+            return Err(NnError::Shape {
+                op: "EMA",
+                problem: "weights do not match the averaged parameter list".into(),
+            });
         }
         if self.every == 0 || step % self.every != 0 {
             return Ok(());

@@ -3,7 +3,7 @@
 //! A scene's unsafe sets can cut its maze apart. In `paper-transposed`, the disc at (1.5, 6.5)
 //! leaves the corridor beside it (column 6, between the wall at y = 5.3 and the disc) narrower
 //! than the ball, so cell (1, 6) is a pocket that no collision-free, safe path leaves. The
-//! episode generator only checks each point's own clearance ([`super::CLEARANCE`]), so an episode
+//! episode generator only checks each point's own clearance (`eval::CLEARANCE`), so an episode
 //! may start in such a pocket and end outside it. No planner can succeed there without touching
 //! a wall or the unsafe set, and the right answer is "no safe route".
 //!
@@ -15,7 +15,7 @@
 //! passage whose free width is below `h` may be missed, so "not connected" means: no path keeps
 //! the ball more than about one grid step away from every wall and unsafe set.
 
-use crate::env::Scene;
+use super::Scene;
 
 /// Grid step of the feasibility labels in `eval` (world units): a tenth of the ball's radius.
 pub const FEASIBILITY_STEP: f64 = 0.01;

@@ -5,8 +5,7 @@
 
 use candle_core::Tensor;
 
-use super::RlError;
-use crate::nn::{ParamInit, ParamSpec, ParamStore};
+use super::{NnError, ParamInit, ParamSpec, ParamStore};
 
 /// The shape of one network: input width, hidden widths, output width, and the parameter prefix.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -67,15 +66,16 @@ impl Mlp {
     /// `tracked`, detached copies otherwise.
     ///
     /// # Errors
-    /// [`RlError::Shape`] when the store lacks one of the parameters.
+    /// [`NnError::Shape`] when the store lacks one of the parameters.
     pub fn weights(
         &self,
         store: &ParamStore,
         tracked: bool,
-    ) -> Result<Vec<(Tensor, Tensor)>, RlError> {
-        let get = |name: String| -> Result<Tensor, RlError> {
-            let var = store.get(&name).ok_or_else(|| {
-                RlError::Shape(format!("the parameter store has no parameter {name:?}"))
+    ) -> Result<Vec<(Tensor, Tensor)>, NnError> {
+        let get = |name: String| -> Result<Tensor, NnError> {
+            let var = store.get(&name).ok_or_else(|| NnError::Shape {
+                op: "MLP",
+                problem: format!("the parameter store has no parameter {name:?}"),
             })?;
             Ok(if tracked {
                 var.as_tensor().clone()
@@ -98,7 +98,7 @@ impl Mlp {
 ///
 /// # Errors
 /// Tensor errors (mismatched widths).
-pub(crate) fn forward(x: &Tensor, layers: &[(Tensor, Tensor)]) -> candle_core::Result<Tensor> {
+pub fn forward(x: &Tensor, layers: &[(Tensor, Tensor)]) -> candle_core::Result<Tensor> {
     let mut h = x.clone();
     for (i, (w, b)) in layers.iter().enumerate() {
         h = h.matmul(&w.t()?)?.broadcast_add(b)?;
