@@ -449,12 +449,10 @@ pub fn measure_rupture(
         |p, query, rng| record_forces(p, query, rng, proxy),
         |_, planned| {
             // A Diffuser-family planner has no graph, so it never answers "no safe route".
-            let Some((_, records)) = planned else {
-                return Ok(());
-            };
-            per_episode.push(EpisodeRupture::from_records(&records));
-            all.extend(records);
-            Ok(())
+            if let Some((_, records)) = planned {
+                per_episode.push(EpisodeRupture::from_records(&records));
+                all.extend(records);
+            }
         },
     )
     .map_err(|e| *e.source)?;

@@ -126,7 +126,6 @@ fn manifold(a: ManifoldArgs) -> anyhow::Result<ExitCode> {
                     plans.push(p.states);
                     observed |= seen;
                 }
-                Ok(())
             },
         )?;
         if observed {

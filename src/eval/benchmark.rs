@@ -47,26 +47,26 @@ pub struct EpisodeError {
 /// planner answered "no safe route".
 ///
 /// # Errors
-/// The first [`EpisodeError`]: a planner error other than [`PlanError::NoRoute`], or an error
-/// `each` returns.
+/// The first [`EpisodeError`]: a planner error other than [`PlanError::NoRoute`].
 pub fn for_each_plan<P: Planner + ?Sized, T>(
     planner: &mut P,
     episodes: &[Episode],
     mut plan: impl FnMut(&mut P, &Query, &mut ChaCha8Rng) -> Result<T, PlanError>,
-    mut each: impl FnMut(&Episode, Option<T>) -> Result<(), PlanError>,
+    mut each: impl FnMut(&Episode, Option<T>),
 ) -> Result<(), EpisodeError> {
     for e in episodes {
-        let fail = |planner: &P, source| EpisodeError {
-            method: planner.name().to_string(),
-            episode: e.index,
-            source: Box::new(source),
-        };
         let planned = match plan(planner, &e.query(), &mut e.rng()) {
             Ok(p) => Some(p),
             Err(PlanError::NoRoute(_)) => None,
-            Err(err) => return Err(fail(planner, err)),
+            Err(err) => {
+                return Err(EpisodeError {
+                    method: planner.name().to_string(),
+                    episode: e.index,
+                    source: Box::new(err),
+                });
+            }
         };
-        each(e, planned).map_err(|err| fail(planner, err))?;
+        each(e, planned);
     }
     Ok(())
 }
@@ -97,7 +97,6 @@ pub fn run_episodes(
             };
             each(e, plan.as_ref(), &row);
             rows.push(row);
-            Ok(())
         },
     )?;
     Ok(rows)
