@@ -1,6 +1,8 @@
 //! g2sd: the Graph-Guided Safe Diffuser planner, its baselines, a faithful Maze2D-large
 //! environment, and machine-checked verification of the paper's theory.
 
+#![warn(missing_docs)]
+
 pub mod analysis;
 pub mod certify;
 pub mod dataset;

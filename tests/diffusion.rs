@@ -6,8 +6,8 @@ mod common;
 use candle_core::{Device, Tensor, Var};
 use candle_nn::Optimizer;
 use g2sd::diffusion::{
-    Batch, Conditions, Denoiser, DiffusionError, Prediction, Sampler, Schedule, Sharded, StepHook,
-    StepView, TrainConfig, Trainer, cosine_betas_f64,
+    Batch, Conditions, Denoiser, DiffusionError, LossWeighting, Prediction, Sampler, Schedule,
+    Sharded, StepHook, StepView, TrainConfig, Trainer, cosine_betas_f64,
 };
 use g2sd::nn::{Adam, Ema, UnetConfig};
 use rand::{Rng, SeedableRng};
@@ -620,7 +620,7 @@ fn velocity_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_the_tr
     };
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let loss = |p: Prediction, rng: &mut ChaCha8Rng| {
-        g2sd::diffusion::diffusion_loss(&oracle, &s, p, &batch, rng)
+        g2sd::diffusion::diffusion_loss(&oracle, &s, p, LossWeighting::Uniform, &batch, rng)
             .unwrap()
             .to_scalar::<f32>()
             .unwrap()
@@ -630,4 +630,167 @@ fn velocity_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_the_tr
         assert!(l < 1e-8, "v loss of the oracle {l}");
         assert!(loss(Prediction::Sample, &mut rng) > 0.05);
     }
+}
+
+/// A denoiser that knows the clean sample and returns the preconditioned output
+/// `F = (c_skip·x' − x₀)/c_out` of [`Prediction::Preconditioned`] for the input it is given,
+/// undoing the input scaling `c_in` with the schedule's own coefficients (not the crate's).
+struct PreconditionedOracle {
+    x0: Tensor,
+    schedule: Schedule,
+    sigma_data: f64,
+}
+
+impl Denoiser for PreconditionedOracle {
+    fn predict(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, DiffusionError> {
+        let sd2 = self.sigma_data * self.sigma_data;
+        let per = |f: &dyn Fn(f64, f64) -> f64| {
+            let v: Vec<f32> = t
+                .iter()
+                .map(|&i| {
+                    let abar = f64::from(self.schedule.alphas_cumprod()[i]);
+                    // EDM's σ of the variance-preserving chain.
+                    let sigma = ((1.0 - abar) / abar).sqrt();
+                    f(sigma, abar) as f32
+                })
+                .collect();
+            Tensor::from_vec(v, (t.len(), 1, 1), &Device::Cpu)
+        };
+        // The network saw c_in·x' = c_in·x_t/√ᾱ; recover x' = x_t/√ᾱ.
+        let x_prime = x.broadcast_mul(&per(&|s, _| (s * s + sd2).sqrt())?)?;
+        let c_skip = per(&|s, _| sd2 / (s * s + sd2))?;
+        let c_out = per(&|s, _| s * self.sigma_data / (s * s + sd2).sqrt())?;
+        Ok((x_prime.broadcast_mul(&c_skip)? - &self.x0)?.broadcast_div(&c_out)?)
+    }
+}
+
+#[test]
+fn preconditioning_with_unit_data_scale_is_velocity_prediction() {
+    // EDM's preconditioning on the variance-preserving chain with σ_d = 1 has c_in·x' = x_t,
+    // c_skip·x' = √ᾱ·x_t and c_out = √(1 − ᾱ): the same x̂₀ as v-prediction for the same output.
+    let (s, _, x0, eps, _) = reconstruction_case(31, Prediction::Velocity);
+    let unit = Prediction::Preconditioned { sigma_data: 1.0 };
+    let half = Prediction::Preconditioned { sigma_data: 0.5 };
+    let mut half_differs = false;
+    for t in [0, 10, 40, 63] {
+        let a = f64::from(s.sqrt_alphas_cumprod()[t]);
+        let b = f64::from(s.sqrt_one_minus_alphas_cumprod()[t]);
+        let x_t = (x0.affine(a, 0.0).unwrap() + eps.affine(b, 0.0).unwrap()).unwrap();
+        let out = eps.affine(0.7, 0.1).unwrap();
+        let v = flat(&Prediction::Velocity.x0(&s, &x_t, &out, t).unwrap());
+        let p = flat(&unit.x0(&s, &x_t, &out, t).unwrap());
+        // Both round the same O(1) products once; the unit preconditioning's denominator
+        // 1 − ᾱ + ᾱ is 1 to a few U of the f32 coefficients.
+        for (x, y) in v.iter().zip(&p) {
+            assert!(
+                f64::from(x - y).abs() <= 64.0 * U * 3.0,
+                "t = {t}: {x} vs {y}"
+            );
+        }
+        assert!((unit.input_scale(&s, t) - 1.0).abs() < 1e-6);
+        let h = flat(&half.x0(&s, &x_t, &out, t).unwrap());
+        half_differs |= h.iter().zip(&v).any(|(x, y)| (x - y).abs() > 1e-3);
+    }
+    // Control: another data scale is another parametrisation.
+    assert!(half_differs);
+}
+
+#[test]
+fn preconditioned_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_the_truth() {
+    let sigma_data = 0.5;
+    let prediction = Prediction::Preconditioned { sigma_data };
+    let (s, data, x0, eps, sampler) = reconstruction_case(37, prediction);
+    let oracle = PreconditionedOracle {
+        x0: x0.clone(),
+        schedule: s.clone(),
+        sigma_data,
+    };
+    let mut velocity_differs = false;
+    for t in [0, 10, 40, 63] {
+        let a = f64::from(s.sqrt_alphas_cumprod()[t]);
+        let b = f64::from(s.sqrt_one_minus_alphas_cumprod()[t]);
+        let x_t = (x0.affine(a, 0.0).unwrap() + eps.affine(b, 0.0).unwrap()).unwrap();
+        let out = prediction.run(&oracle, &s, &x_t, &[t, t]).unwrap();
+        let rec = flat(&sampler.x0_hat(&x_t, &out, t).unwrap());
+        // The oracle divides by c_out (down to about 5e-3 at t = 0 of T = 64) and the x̂₀ formula
+        // multiplies by it again, so the rounding of the recovered x' (|x'| ≤ 5 at a few U) is
+        // what remains, amplified by 1/√ᾱ at high noise.
+        let amp = 1.0 / f64::from(s.alphas_cumprod()[t]).sqrt();
+        for (r, d) in rec.iter().zip(&data) {
+            assert!(
+                f64::from(r - d).abs() <= 256.0 * U * 5.0 * amp,
+                "t = {t}: {r} vs {d}"
+            );
+        }
+        // Control: read as a velocity, the same output is not the sample (at low noise both
+        // readings tend to x_t, so the difference shows at the higher levels).
+        let wrong = flat(&Prediction::Velocity.x0(&s, &x_t, &out, t).unwrap());
+        velocity_differs |= wrong.iter().zip(&data).any(|(r, d)| (r - d).abs() > 0.05);
+    }
+    assert!(velocity_differs);
+    let c = conditions(2, 4);
+    let x0 = c.inpaint(&x0).unwrap();
+    let batch = Batch::new(x0.clone(), c);
+    let oracle = PreconditionedOracle {
+        x0,
+        schedule: s.clone(),
+        sigma_data,
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let loss = |p: Prediction, rng: &mut ChaCha8Rng| {
+        g2sd::diffusion::diffusion_loss(&oracle, &s, p, LossWeighting::Uniform, &batch, rng)
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap()
+    };
+    for _ in 0..8 {
+        let l = loss(prediction, &mut rng);
+        assert!(l < 1e-8, "preconditioned loss of the oracle {l}");
+        // Control: the same outputs are wrong under another data scale.
+        assert!(loss(Prediction::Preconditioned { sigma_data: 1.0 }, &mut rng) > 1e-3);
+    }
+}
+
+#[test]
+fn min_snr_weights_are_min_snr_gamma_in_clean_sample_terms() {
+    // Independent of the weight formulas: the factor k_t by which an output error becomes an x̂₀
+    // error is measured through `Prediction::x0` (a finite difference, exact for these linear
+    // maps up to rounding), so an output-space weight w_t is the x̂₀-space weight w_t/k_t². Under
+    // Min-SNR-γ that must be min(SNR_t, γ) for every prediction.
+    let s = Schedule::cosine(64).unwrap();
+    let gamma = 5.0;
+    let x_t = Tensor::from_vec(vec![0.3f32, -0.2, 0.8, 0.1], (1, 2, 2), &Device::Cpu).unwrap();
+    let out = Tensor::from_vec(vec![0.5f32, 0.4, -0.6, 0.2], (1, 2, 2), &Device::Cpu).unwrap();
+    let delta = 0.25f64;
+    let bumped = out.affine(1.0, delta).unwrap();
+    let predictions = [
+        Prediction::Sample,
+        Prediction::Noise,
+        Prediction::Velocity,
+        Prediction::Preconditioned { sigma_data: 0.5 },
+    ];
+    let mut uniform_fails = 0;
+    for p in predictions {
+        for t in [0, 5, 20, 40, 63] {
+            let k = {
+                let a = flat(&p.x0(&s, &x_t, &out, t).unwrap());
+                let b = flat(&p.x0(&s, &x_t, &bumped, t).unwrap());
+                f64::from((b[0] - a[0]).abs()) / delta
+            };
+            let abar = f64::from(s.alphas_cumprod()[t]);
+            let snr = abar / (1.0 - abar);
+            let want = snr.min(gamma);
+            let got = LossWeighting::MinSnr { gamma }.weight(&s, p, t) / (k * k);
+            assert!(
+                (got / want - 1.0).abs() < 2e-3,
+                "{p:?} t = {t}: {got} vs {want}"
+            );
+            // Control: the uniform weighting is not Min-SNR-γ (except by coincidence).
+            let u = LossWeighting::Uniform.weight(&s, p, t) / (k * k);
+            if (u / want - 1.0).abs() > 0.1 {
+                uniform_fails += 1;
+            }
+        }
+    }
+    assert!(uniform_fails >= 15, "{uniform_fails} of 20");
 }

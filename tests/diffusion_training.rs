@@ -721,3 +721,97 @@ fn warm_start_copies_the_weights_converts_the_head_and_resumes_bit_for_bit() {
             .contains("exclusive")
     );
 }
+
+#[test]
+fn objective_fields_select_the_prediction_and_weighting_and_are_validated() {
+    use g2sd::diffusion::{LossWeighting, Prediction};
+    let d = data();
+    // A preset without the new fields serialises exactly as before (checkpoint hashes of the
+    // shipped models do not move).
+    let plain = smoke(2);
+    let toml = plain.to_toml();
+    assert!(!toml.contains("edm_sigma_data") && !toml.contains("min_snr_gamma"));
+    assert_eq!(plain.train_config().weighting, LossWeighting::Uniform);
+    let edm = DiffusionPreset {
+        edm_sigma_data: Some(0.5),
+        min_snr_gamma: Some(5.0),
+        ..smoke(2)
+    };
+    edm.validate().unwrap();
+    assert_eq!(
+        edm.prediction(),
+        Prediction::Preconditioned { sigma_data: 0.5 }
+    );
+    assert_eq!(
+        edm.train_config().weighting,
+        LossWeighting::MinSnr { gamma: 5.0 }
+    );
+    // Recorded in the checkpoint's preset, and read back.
+    let mut run = TrainingRun::new(d, edm.clone()).unwrap();
+    run.step().unwrap();
+    let m = run.model().unwrap();
+    assert_eq!(m.preset.edm_sigma_data, Some(0.5));
+    assert_eq!(m.preset.min_snr_gamma, Some(5.0));
+    assert!(m.preset.to_toml().contains("edm_sigma_data = 0.5"));
+    assert_eq!(m.sampler().unwrap().prediction, edm.prediction());
+    // Controls: contradictory or meaningless settings are refused with the field named.
+    for bad in [
+        DiffusionPreset {
+            predict_velocity: true,
+            ..edm.clone()
+        },
+        DiffusionPreset {
+            edm_sigma_data: Some(0.0),
+            ..smoke(2)
+        },
+        DiffusionPreset {
+            min_snr_gamma: Some(f64::NAN),
+            ..smoke(2)
+        },
+    ] {
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("edm_sigma_data") || e.contains("min_snr_gamma"),
+            "{e}"
+        );
+    }
+    // A velocity model warm-starts a preconditioned run without negating its head (σ_d = 1 is
+    // v-prediction); an x̂₀ model's head is negated as for v.
+    let velocity = TrainingRun::new(
+        d,
+        DiffusionPreset {
+            predict_velocity: true,
+            ..smoke(2)
+        },
+    )
+    .unwrap()
+    .model()
+    .unwrap();
+    let warm = TrainingRun::warm_start(d, edm.clone(), &velocity).unwrap();
+    let same = warm
+        .trainer()
+        .params()
+        .vars()
+        .iter()
+        .zip(velocity.params.vars())
+        .all(|(a, b)| flat(a.as_tensor()) == flat(b.as_tensor()));
+    assert!(same);
+    let sample = TrainingRun::new(d, smoke(2)).unwrap().model().unwrap();
+    let warm = TrainingRun::warm_start(d, edm, &sample).unwrap();
+    let heads: Vec<bool> = warm
+        .trainer()
+        .params()
+        .vars()
+        .iter()
+        .zip(sample.params.vars())
+        .zip(sample.params.names())
+        .filter(|((_, _), name)| name.starts_with("final_conv.1."))
+        .map(|((a, b), _)| {
+            flat(a.as_tensor())
+                .iter()
+                .zip(flat(b.as_tensor()))
+                .all(|(x, y)| *x == -y && y != 0.0)
+        })
+        .collect();
+    assert!(!heads.is_empty() && heads.iter().all(|&n| n));
+}

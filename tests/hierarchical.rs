@@ -4,8 +4,8 @@
 use candle_core::{Device, Tensor};
 use g2sd::dataset::{GeneratorConfig, generate};
 use g2sd::diffusion::{
-    Batch, Conditions, DiffusionPreset, HorizonBatch, Schedule, TrainingRun, TrajectoryNormalizer,
-    WindowSampler, diffusion_loss, first_action_weights,
+    Batch, Conditions, DiffusionPreset, HorizonBatch, LossWeighting, Schedule, TrainingRun,
+    TrajectoryNormalizer, WindowSampler, diffusion_loss, first_action_weights,
 };
 use g2sd::env::State;
 use g2sd::nn::{ParamStore, TemporalUnet, UnetConfig};
@@ -93,8 +93,24 @@ fn the_first_action_weight_scales_exactly_those_entries() {
     };
     let s = Schedule::cosine(8).unwrap();
     let pred = g2sd::diffusion::Prediction::Sample;
-    let lp = diffusion_loss(&Off, &s, pred, &plain, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
-    let lw = diffusion_loss(&Off, &s, pred, &weighted, &mut ChaCha8Rng::seed_from_u64(0)).unwrap();
+    let lp = diffusion_loss(
+        &Off,
+        &s,
+        pred,
+        LossWeighting::Uniform,
+        &plain,
+        &mut ChaCha8Rng::seed_from_u64(0),
+    )
+    .unwrap();
+    let lw = diffusion_loss(
+        &Off,
+        &s,
+        pred,
+        LossWeighting::Uniform,
+        &weighted,
+        &mut ChaCha8Rng::seed_from_u64(0),
+    )
+    .unwrap();
     let (lp, lw) = (
         lp.to_scalar::<f32>().unwrap(),
         lw.to_scalar::<f32>().unwrap(),

@@ -80,6 +80,13 @@ struct TrajStats {
     kinematic_residual_mean: f64,
     /// Largest such residual.
     kinematic_residual_max: f64,
+    /// Median over trajectories of each one's largest residual.
+    kinematic_residual_max_median: f64,
+    /// Fraction of trajectories whose largest residual is at the first step, out of the pinned
+    /// start (a jump from the inpainted condition).
+    largest_residual_at_start: f64,
+    /// Fraction of trajectories whose largest residual is at the last step, into the pinned goal.
+    largest_residual_at_goal: f64,
     /// Fraction of waypoints within the ball radius of a wall (or inside one).
     wall_fraction: f64,
     /// Fraction of trajectories whose interior waypoints all keep the ball in free space.
@@ -158,8 +165,9 @@ fn denoising_error(
     let a = f64::from(schedule.sqrt_alphas_cumprod()[t]);
     let b = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]);
     let x_t = conditions.inpaint(&(x0.affine(a, 0.0)? + noise.affine(b, 0.0)?)?)?;
-    let output = net.forward(&x_t, &vec![t; n])?;
-    let pred = conditions.inpaint(&model.sampler()?.x0_hat(&x_t, &output, t)?)?;
+    let sampler = model.sampler()?;
+    let output = sampler.prediction.run(net, schedule, &x_t, &vec![t; n])?;
+    let pred = conditions.inpaint(&sampler.x0_hat(&x_t, &output, t)?)?;
     let (p, q) = (states(model, &pred)?, states(model, &x0)?);
     let (mut sum, mut count) = (0f64, 0usize);
     for (pi, qi) in p.iter().zip(&q) {
@@ -179,14 +187,28 @@ fn denoising_error(
 fn stats(layout: &Layout, trajs: &[Vec<[f64; 4]>], ends: &[([f64; 2], [f64; 2])]) -> TrajStats {
     let (mut sum, mut n, mut max) = (0f64, 0usize, 0f64);
     let (mut walls, mut points, mut free, mut end_err) = (0usize, 0usize, 0usize, 0f64);
+    let mut maxima = Vec::with_capacity(trajs.len());
+    let (mut at_start, mut at_goal) = (0usize, 0usize);
     for (traj, (start, goal)) in trajs.iter().zip(ends) {
-        for w in traj.windows(2) {
+        let (mut own, mut own_at) = (f64::NEG_INFINITY, 0usize);
+        for (k, w) in traj.windows(2).enumerate() {
             let r = ((w[1][0] - w[0][0] - DT * w[1][2]).powi(2)
                 + (w[1][1] - w[0][1] - DT * w[1][3]).powi(2))
             .sqrt();
             sum += r;
             n += 1;
             max = max.max(r);
+            if r > own {
+                (own, own_at) = (r, k);
+            }
+        }
+        if own.is_finite() {
+            maxima.push(own);
+            if own_at == 0 {
+                at_start += 1;
+            } else if own_at + 2 == traj.len() {
+                at_goal += 1;
+            }
         }
         let inside = |p: &[f64; 4]| layout.wall_distance([p[0], p[1]]) < BALL_RADIUS;
         walls += traj.iter().filter(|p| inside(p)).count();
@@ -203,6 +225,16 @@ fn stats(layout: &Layout, trajs: &[Vec<[f64; 4]>], ends: &[([f64; 2], [f64; 2])]
     TrajStats {
         kinematic_residual_mean: sum / n.max(1) as f64,
         kinematic_residual_max: max,
+        kinematic_residual_max_median: {
+            maxima.sort_by(f64::total_cmp);
+            match maxima.len() {
+                0 => 0.0,
+                m if m % 2 == 1 => maxima[m / 2],
+                m => 0.5 * (maxima[m / 2 - 1] + maxima[m / 2]),
+            }
+        },
+        largest_residual_at_start: at_start as f64 / trajs.len().max(1) as f64,
+        largest_residual_at_goal: at_goal as f64 / trajs.len().max(1) as f64,
         wall_fraction: walls as f64 / points.max(1) as f64,
         interior_free_fraction: free as f64 / trajs.len().max(1) as f64,
         endpoint_error_max: end_err,

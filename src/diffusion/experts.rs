@@ -36,7 +36,10 @@ impl Expert {
         x_t: &Tensor,
         t: usize,
     ) -> Result<Tensor, DiffusionError> {
-        let out = self.network.forward(x_t, &vec![t; x_t.dim(0)?])?.detach();
+        let out = self
+            .prediction
+            .run(&self.network, schedule, x_t, &vec![t; x_t.dim(0)?])?
+            .detach();
         self.prediction.x0(schedule, x_t, &out, t)
     }
 }

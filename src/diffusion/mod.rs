@@ -31,7 +31,9 @@ pub use experts::NoiseLevelExperts;
 pub use presets::{DiffusionPreset, HorizonBatch, LrDecay};
 pub use sampler::{Denoiser, Prediction, Sampler, Sharded, StepHook, StepView};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
-pub use trainer::{Batch, TrainConfig, Trainer, diffusion_loss, first_action_weights};
+pub use trainer::{
+    Batch, LossWeighting, TrainConfig, Trainer, diffusion_loss, first_action_weights,
+};
 pub use training::{TrainSummary, TrainingEvent, TrainingRun};
 pub use windows::{ACTION_DIM, Segmentation, Split, TrajectoryNormalizer, WindowSampler};
 

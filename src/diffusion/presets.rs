@@ -17,7 +17,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{DiffusionError, Prediction, TrainConfig};
+use super::{DiffusionError, LossWeighting, Prediction, TrainConfig};
 use crate::nn::UnetConfig;
 
 use super::windows::{ACTION_DIM, Segmentation, TRANSITION_DIM};
@@ -95,6 +95,15 @@ pub struct DiffusionPreset {
     /// the target tends to `−x₀`, so the global shape is learnt as under `x̂₀`-prediction.
     #[serde(default, skip_serializing_if = "is_false")]
     pub predict_velocity: bool,
+    /// Train the preconditioned output of Karras et al. (2022) with this data scale `σ_d`
+    /// ([`Prediction::Preconditioned`]; `σ_d = 1` is `v`-prediction). Exclusive with
+    /// `predict_epsilon` and `predict_velocity`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub edm_sigma_data: Option<f64>,
+    /// Weight the loss by Min-SNR-γ (Hang et al., 2023) with this cap ([`LossWeighting::MinSnr`];
+    /// none: every item weight 1, as Diffuser).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_snr_gamma: Option<f64>,
     /// How the dataset is cut into the paths that windows lie in (default `goal-stretch`, the
     /// project's first models; `d4rl-target` is Diffuser's `maze2d_set_terminals`).
     #[serde(default, skip_serializing_if = "is_goal_stretch")]
@@ -302,7 +311,9 @@ impl DiffusionPreset {
 
     /// What the network predicts under this preset.
     pub fn prediction(&self) -> Prediction {
-        if self.predict_epsilon {
+        if let Some(sigma_data) = self.edm_sigma_data {
+            Prediction::Preconditioned { sigma_data }
+        } else if self.predict_epsilon {
             Prediction::Noise
         } else if self.predict_velocity {
             Prediction::Velocity
@@ -320,6 +331,10 @@ impl DiffusionPreset {
             ema_every: self.ema_every,
             ema_start: self.ema_start,
             prediction: self.prediction(),
+            weighting: match self.min_snr_gamma {
+                Some(gamma) => LossWeighting::MinSnr { gamma },
+                None => LossWeighting::Uniform,
+            },
         }
     }
 
@@ -346,6 +361,22 @@ impl DiffusionPreset {
         unet.validate()?;
         if self.jump == 0 {
             return bad("jump must be at least 1".into());
+        }
+        if let Some(sd) = self.edm_sigma_data {
+            if !(sd.is_finite() && sd > 0.0) {
+                return bad(format!("edm_sigma_data {sd} must be positive"));
+            }
+            if self.predict_epsilon || self.predict_velocity {
+                return bad(
+                    "edm_sigma_data excludes predict_epsilon and predict_velocity; set one of the three"
+                        .into(),
+                );
+            }
+        }
+        if let Some(g) = self.min_snr_gamma {
+            if !(g.is_finite() && g > 0.0) {
+                return bad(format!("min_snr_gamma {g} must be positive"));
+            }
         }
         if self.predict_epsilon && self.predict_velocity {
             return bad(

@@ -15,7 +15,7 @@ use super::{Conditions, DiffusionError, Schedule};
 use crate::nn::TemporalUnet;
 
 /// What the network predicts.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Prediction {
     /// The clean trajectory `x̂₀` (Diffuser's Maze2D setting, `predict_epsilon = False`).
     Sample,
@@ -24,9 +24,115 @@ pub enum Prediction {
     /// The velocity `v̂` of Salimans & Ho (2022), `v = √ᾱ_t·ε − √(1 − ᾱ_t)·x₀`, from which
     /// `x̂₀ = √ᾱ_t·x_t − √(1 − ᾱ_t)·v̂`.
     Velocity,
+    /// The preconditioned output `F̂` of Karras et al. (2022, EDM, table 1), written for the
+    /// variance-preserving chain. With `σ² = (1 − ᾱ_t)/ᾱ_t`, `x' = x_t/√ᾱ_t = x₀ + σ·ε` and the
+    /// data scale `σ_d`: the network sees `c_in·x'` with `c_in = 1/√(σ² + σ_d²)`, and
+    /// `x̂₀ = c_skip·x' − c_out·F̂` with `c_skip = σ_d²/(σ² + σ_d²)` and
+    /// `c_out = σ·σ_d/√(σ² + σ_d²)`; the loss on `F̂` is unweighted (EDM's `λ = 1/c_out²` in
+    /// `x̂₀` terms). The sign of `F̂` is EDM's negated, so that `σ_d = 1` is exactly
+    /// [`Prediction::Velocity`] (`c_in·x' = x_t`, `c_skip·x' = √ᾱ_t·x_t`, `c_out = √(1 − ᾱ_t)`)
+    /// and a velocity network warm-starts it. The noise level still enters the network as the
+    /// step `t`, not EDM's `¼·ln σ`.
+    Preconditioned {
+        /// The data scale `σ_d` (root mean square of the normalised training rows).
+        sigma_data: f64,
+    },
 }
 
 impl Prediction {
+    /// `(c_in·√ᾱ_t⁻¹, c_skip·√ᾱ_t⁻¹, c_out)` of [`Prediction::Preconditioned`] at step `t`, as
+    /// factors of `x_t` (network input, skip) and of `F̂`: `1/√D`, `σ_d²·√ᾱ/D` and
+    /// `σ_d·√(1 − ᾱ)/√D` with `D = 1 − ᾱ + ᾱ·σ_d²`, from the schedule's `√ᾱ_t` and `√(1 − ᾱ_t)`.
+    fn preconditioning(schedule: &Schedule, sigma_data: f64, t: usize) -> (f64, f64, f64) {
+        let signal = f64::from(schedule.sqrt_alphas_cumprod()[t]);
+        let spread = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]);
+        let s2 = sigma_data * sigma_data;
+        let d = spread * spread + signal * signal * s2;
+        (
+            1.0 / d.sqrt(),
+            s2 * signal / d,
+            sigma_data * spread / d.sqrt(),
+        )
+    }
+
+    /// The factor applied to `x_t` at step `t` before it enters the network (1 except under
+    /// [`Prediction::Preconditioned`]).
+    pub fn input_scale(self, schedule: &Schedule, t: usize) -> f64 {
+        match self {
+            Prediction::Preconditioned { sigma_data } => {
+                Self::preconditioning(schedule, sigma_data, t).0
+            }
+            _ => 1.0,
+        }
+    }
+
+    /// The factor of `x_t` in `x̂₀` under [`Prediction::Preconditioned`] (`c_skip/√ᾱ_t`; 0 for
+    /// the other predictions, which do not use it).
+    pub fn skip_scale(self, schedule: &Schedule, t: usize) -> f64 {
+        match self {
+            Prediction::Preconditioned { sigma_data } => {
+                Self::preconditioning(schedule, sigma_data, t).1
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// The factor of the network output in `x̂₀` under [`Prediction::Preconditioned`]
+    /// (`c_out`; 1 for the other predictions, which do not use it).
+    pub fn output_scale(self, schedule: &Schedule, t: usize) -> f64 {
+        match self {
+            Prediction::Preconditioned { sigma_data } => {
+                Self::preconditioning(schedule, sigma_data, t).2
+            }
+            _ => 1.0,
+        }
+    }
+
+    /// `x_t` scaled per item by [`Prediction::input_scale`] (returned as is when every factor
+    /// is 1).
+    ///
+    /// # Errors
+    /// [`DiffusionError::Candle`] on a tensor failure, [`DiffusionError::Shape`] when `t` does
+    /// not have one step per item.
+    pub fn network_input(
+        self,
+        schedule: &Schedule,
+        x_t: &Tensor,
+        t: &[usize],
+    ) -> Result<Tensor, DiffusionError> {
+        if !matches!(self, Prediction::Preconditioned { .. }) {
+            return Ok(x_t.clone());
+        }
+        if t.len() != x_t.dim(0)? {
+            return Err(DiffusionError::Shape(format!(
+                "{} steps for a batch of {}",
+                t.len(),
+                x_t.dim(0)?
+            )));
+        }
+        let scales: Vec<f32> = t
+            .iter()
+            .map(|&s| self.input_scale(schedule, s) as f32)
+            .collect();
+        let scales = Tensor::from_vec(scales, (t.len(), 1, 1), x_t.device())?;
+        Ok(x_t.broadcast_mul(&scales)?)
+    }
+
+    /// The network's output for `x_t` at steps `t` (one per item), the input scaled as this
+    /// prediction requires.
+    ///
+    /// # Errors
+    /// Errors of the network or of [`Prediction::network_input`].
+    pub fn run(
+        self,
+        denoiser: &dyn Denoiser,
+        schedule: &Schedule,
+        x_t: &Tensor,
+        t: &[usize],
+    ) -> Result<Tensor, DiffusionError> {
+        denoiser.predict(&self.network_input(schedule, x_t, t)?, t)
+    }
+
     /// The unclamped `x̂₀` that a network `output` of this kind means for `x_t` at step `t`.
     ///
     /// # Errors
@@ -49,6 +155,10 @@ impl Prediction {
                 let a = f64::from(schedule.sqrt_alphas_cumprod()[t]);
                 let b = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]);
                 (x_t.affine(a, 0.0)? - output.affine(b, 0.0)?)?
+            }
+            Prediction::Preconditioned { sigma_data } => {
+                let (_, skip, out) = Self::preconditioning(schedule, sigma_data, t);
+                (x_t.affine(skip, 0.0)? - output.affine(out, 0.0)?)?
             }
         })
     }
@@ -246,7 +356,10 @@ impl Sampler {
         let dims = conditions.dims();
         let mut x = conditions.inpaint(&gaussian(rng, dims)?)?;
         for t in (0..self.schedule.n_steps()).rev() {
-            let output = denoiser.predict(&x, &vec![t; dims.0])?.detach();
+            let output = self
+                .prediction
+                .run(denoiser, &self.schedule, &x, &vec![t; dims.0])?
+                .detach();
             let x0_hat = self.x0_hat(&x, &output, t)?;
             let mean = self.posterior_mean(&x0_hat, &x, t)?;
             let proposal = if t > 0 {

@@ -36,6 +36,48 @@ pub struct TrainConfig {
     pub ema_start: usize,
     /// What the network predicts (`x̂₀`).
     pub prediction: Prediction,
+    /// How items at different noise levels are weighted (uniformly, as Diffuser).
+    pub weighting: LossWeighting,
+}
+
+/// How the loss weights an item by its noise level.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum LossWeighting {
+    /// Every item weight 1 on the prediction's own target (Diffuser).
+    #[default]
+    Uniform,
+    /// Min-SNR-γ (Hang et al., 2023): an item at step `t` weighs `min(SNR_t, γ)` in `x̂₀`
+    /// terms, `SNR_t = ᾱ_t/(1 − ᾱ_t)`. On the prediction's own target that is
+    /// `min(SNR_t, γ)` under [`Prediction::Sample`], `min(SNR_t, γ)/SNR_t` under
+    /// [`Prediction::Noise`], `min(SNR_t, γ)/(SNR_t + 1)` under [`Prediction::Velocity`], and
+    /// `min(SNR_t, γ)·c_out²` under [`Prediction::Preconditioned`] (whose unweighted loss is
+    /// `1/c_out²` in `x̂₀` terms). Relative to the unweighted `v` loss (`SNR_t + 1` in `x̂₀`
+    /// terms), it moves weight from the lowest noise levels to the middle and high ones.
+    MinSnr {
+        /// The cap `γ` (5 in the paper).
+        gamma: f64,
+    },
+}
+
+impl LossWeighting {
+    /// The weight of an item at step `t` on the target of `prediction`.
+    pub fn weight(self, schedule: &Schedule, prediction: Prediction, t: usize) -> f64 {
+        let LossWeighting::MinSnr { gamma } = self else {
+            return 1.0;
+        };
+        let signal = f64::from(schedule.sqrt_alphas_cumprod()[t]).powi(2);
+        let spread = f64::from(schedule.sqrt_one_minus_alphas_cumprod()[t]).powi(2);
+        let snr = signal / spread;
+        let capped = snr.min(gamma);
+        match prediction {
+            Prediction::Sample => capped,
+            Prediction::Noise => capped / snr,
+            Prediction::Velocity => capped / (snr + 1.0),
+            Prediction::Preconditioned { .. } => {
+                capped * prediction.output_scale(schedule, t).powi(2)
+            }
+        }
+    }
 }
 
 impl Default for TrainConfig {
@@ -46,6 +88,7 @@ impl Default for TrainConfig {
             ema_every: 10,
             ema_start: 2000,
             prediction: Prediction::Sample,
+            weighting: LossWeighting::Uniform,
         }
     }
 }
@@ -138,11 +181,12 @@ pub fn diffusion_loss<R: Rng + ?Sized>(
     model: &dyn Denoiser,
     schedule: &Schedule,
     prediction: Prediction,
+    weighting: LossWeighting,
     batch: &Batch,
     rng: &mut R,
 ) -> Result<Tensor, DiffusionError> {
     let draws = Draws::new(schedule, batch_dims(batch)?, rng)?;
-    loss_with(model, schedule, prediction, batch, &draws)
+    loss_with(model, schedule, prediction, weighting, batch, &draws)
 }
 
 /// The loss of [`diffusion_loss`] for given draws.
@@ -150,6 +194,7 @@ fn loss_with(
     model: &dyn Denoiser,
     schedule: &Schedule,
     prediction: Prediction,
+    weighting: LossWeighting,
     batch: &Batch,
     draws: &Draws,
 ) -> Result<Tensor, DiffusionError> {
@@ -161,7 +206,9 @@ fn loss_with(
         .noise
         .broadcast_mul(&per_item(schedule.sqrt_one_minus_alphas_cumprod(), t)?)?;
     let x_t = batch.conditions.inpaint(&(signal + spread)?)?;
-    let output = batch.conditions.inpaint(&model.predict(&x_t, t)?)?;
+    let output = batch
+        .conditions
+        .inpaint(&prediction.run(model, schedule, &x_t, t)?)?;
     let velocity;
     let target = match prediction {
         Prediction::Sample => &batch.x0,
@@ -175,8 +222,31 @@ fn loss_with(
             velocity = batch.conditions.inpaint(&v)?;
             &velocity
         }
+        Prediction::Preconditioned { .. } => {
+            // F = (c_skip·x' − x₀)/c_out, per item, inpainted as the velocity target is.
+            let skip: Vec<f32> = t
+                .iter()
+                .map(|&s| prediction.skip_scale(schedule, s) as f32)
+                .collect();
+            let out: Vec<f32> = t
+                .iter()
+                .map(|&s| 1.0 / prediction.output_scale(schedule, s) as f32)
+                .collect();
+            let skip = Tensor::from_vec(skip, (t.len(), 1, 1), &Device::Cpu)?;
+            let out = Tensor::from_vec(out, (t.len(), 1, 1), &Device::Cpu)?;
+            let f = (x_t.broadcast_mul(&skip)? - &batch.x0)?.broadcast_mul(&out)?;
+            velocity = batch.conditions.inpaint(&f)?;
+            &velocity
+        }
     };
-    let sq = (output - target)?.sqr()?;
+    let mut sq = (output - target)?.sqr()?;
+    if weighting != LossWeighting::Uniform {
+        let w: Vec<f32> = t
+            .iter()
+            .map(|&s| weighting.weight(schedule, prediction, s) as f32)
+            .collect();
+        sq = sq.broadcast_mul(&Tensor::from_vec(w, (t.len(), 1, 1), &Device::Cpu)?)?;
+    }
     Ok(match &batch.weights {
         Some(w) => sq.broadcast_mul(w)?.mean_all()?,
         None => sq.mean_all()?,
@@ -307,7 +377,14 @@ impl Trainer {
     /// As [`diffusion_loss`].
     pub fn loss<R: Rng + ?Sized>(&self, batch: &Batch, rng: &mut R) -> Result<f32, DiffusionError> {
         let frozen = self.frozen_model()?;
-        let loss = diffusion_loss(&frozen, &self.schedule, self.config.prediction, batch, rng)?;
+        let loss = diffusion_loss(
+            &frozen,
+            &self.schedule,
+            self.config.prediction,
+            self.config.weighting,
+            batch,
+            rng,
+        )?;
         Ok(loss.to_scalar::<f32>()?)
     }
 
@@ -347,6 +424,7 @@ impl Trainer {
                     &self.model,
                     &self.schedule,
                     self.config.prediction,
+                    self.config.weighting,
                     batch,
                     draws,
                 )?

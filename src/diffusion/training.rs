@@ -21,8 +21,8 @@ use super::trainer::first_action_weights;
 use super::windows::Segmentation;
 use super::{
     Batch, Conditions, CurvePoint, Denoiser, DiffusionError, DiffusionModel, DiffusionPreset,
-    Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer, WindowSampler,
-    diffusion_loss,
+    LossWeighting, Prediction, STATE_FORMAT, Schedule, Split, Trainer, TrajectoryNormalizer,
+    WindowSampler, diffusion_loss,
 };
 use crate::dataset::Dataset;
 use crate::nn::{Adam, Ema};
@@ -173,8 +173,13 @@ impl<'a> TrainingRun<'a> {
                 run.normalizer, source.normalizer
             )));
         }
-        let negate_head =
-            theirs.prediction() == Prediction::Sample && ours.prediction() == Prediction::Velocity;
+        // At high noise a velocity or preconditioned output tends to −x₀ (times a positive
+        // scale), an x̂₀ network's output to x₀: their heads differ in sign.
+        let negate_head = theirs.prediction() == Prediction::Sample
+            && matches!(
+                ours.prediction(),
+                Prediction::Velocity | Prediction::Preconditioned { .. }
+            );
         let specs = ours.unet().param_specs();
         let mut tensors = std::collections::HashMap::new();
         for (name, var) in source.params.names().iter().zip(source.params.vars()) {
@@ -437,8 +442,9 @@ pub struct HorizonLoss {
     pub loss: f64,
 }
 
-/// The denoising loss of `model` (for its `prediction` target) on `windows` held-out windows of
-/// each horizon, at most 8192 tokens per forward pass. Windows, diffusion steps and noise come
+/// The denoising loss of `model` (for its `prediction` target, unweighted whatever the training
+/// weighting, so that models trained with and without Min-SNR compare) on `windows` held-out
+/// windows of each horizon, at most 8192 tokens per forward pass. Windows, diffusion steps and noise come
 /// from `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments
 /// see the same windows, steps and noise.
 ///
@@ -470,7 +476,14 @@ pub fn held_out_loss(
             while done < windows {
                 let n = per_pass.min(windows - done);
                 let batch = sampler.sample(data, normalizer, h, n, &mut rng)?;
-                let loss = diffusion_loss(model, schedule, prediction, &batch, &mut rng)?;
+                let loss = diffusion_loss(
+                    model,
+                    schedule,
+                    prediction,
+                    LossWeighting::Uniform,
+                    &batch,
+                    &mut rng,
+                )?;
                 sum += f64::from(loss.to_scalar::<f32>()?) * n as f64;
                 done += n;
             }
