@@ -815,3 +815,24 @@ fn objective_fields_select_the_prediction_and_weighting_and_are_validated() {
         .collect();
     assert!(!heads.is_empty() && heads.iter().all(|&n| n));
 }
+
+#[test]
+fn hd_default_high_level_is_the_built_in_chain_from_the_shipped_hd_high() {
+    // HD's default high level was made by warm-starting `hd-high-d4rl` from the shipped
+    // `hd-high`; `reproduce --from-scratch` runs that chain, so the built-in preset must be what
+    // the shipped file records, with the source's content hash as its start.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models");
+    let source = DiffusionModel::load(&root.join("hd-high.safetensors")).unwrap();
+    let shipped = DiffusionModel::load(&root.join("hd-high-d4rl.safetensors")).unwrap();
+    let expect = DiffusionPreset {
+        init_from: Some(source.content_hash().unwrap()),
+        ..DiffusionPreset::named("hd-high-d4rl").unwrap()
+    };
+    assert_eq!(shipped.preset, expect);
+    // Control: the plain high-level preset is not it.
+    let plain = DiffusionPreset {
+        init_from: Some(source.content_hash().unwrap()),
+        ..DiffusionPreset::named("hd-high").unwrap()
+    };
+    assert_ne!(shipped.preset, plain);
+}

@@ -41,8 +41,9 @@ pub struct ModelArgs {
     /// G2SD segment length N.
     #[arg(long, default_value_t = 32)]
     pub(crate) segment_len: usize,
-    /// Hierarchical Diffuser's high-level (subgoal) model.
-    #[arg(long, default_value = "models/hd-high.safetensors")]
+    /// Hierarchical Diffuser's high-level (subgoal) model (default: trained on Diffuser's path
+    /// segmentation, `d4rl-target`; `models/hd-high.safetensors` is the goal-stretch one).
+    #[arg(long, default_value = "models/hd-high-d4rl.safetensors")]
     pub(crate) hd_high: PathBuf,
     /// Hierarchical Diffuser's low-level (segment) model.
     #[arg(long, default_value = "models/hd-low.safetensors")]

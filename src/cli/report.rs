@@ -41,13 +41,13 @@ pub struct ReproduceArgs {
     /// Random start/goal pairs per scene for the route stage.
     #[arg(long, default_value_t = 100)]
     episodes: usize,
-    /// Also regenerate the dataset, retrain the VQ-VAE, rebuild the graph and train the three
-    /// denoisers (presets `default`, `hd-high`, `hd-low`), all into OUT/models/; the planner
-    /// and analysis stages then use those models.
+    /// Also regenerate the dataset, retrain the VQ-VAE, rebuild the graph and train the
+    /// denoisers (presets `default`, `hd-high`, `hd-low`, then `hd-high-d4rl` warm-started from
+    /// `hd-high`), all into OUT/models/; the planner and analysis stages then use those models.
     #[arg(long)]
     from_scratch: bool,
     /// With --from-scratch: train each denoiser for at most this many steps instead of its
-    /// preset's (30 000, 12 000, 12 000), for a quick end-to-end check of the pipeline; the
+    /// preset's (30 000, 12 000, 12 000, 12 000), for a quick end-to-end check of the pipeline; the
     /// models are then undertrained and the results say nothing about the methods.
     #[arg(long, requires = "from_scratch")]
     train_steps: Option<usize>,
@@ -85,7 +85,7 @@ pub struct ReproduceArgs {
     #[arg(long, default_value_t = 50)]
     bridge_samples: usize,
     /// Hierarchical Diffuser's high-level model.
-    #[arg(long, default_value = "models/hd-high.safetensors")]
+    #[arg(long, default_value = "models/hd-high-d4rl.safetensors")]
     hd_high: PathBuf,
     /// Hierarchical Diffuser's low-level model.
     #[arg(long, default_value = "models/hd-low.safetensors")]
@@ -187,7 +187,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         hashes.extend(trained);
         (
             models.join("diffusion.safetensors"),
-            models.join("hd-high.safetensors"),
+            models.join("hd-high-d4rl.safetensors"),
             models.join("hd-low.safetensors"),
         )
     } else {
@@ -418,6 +418,20 @@ fn train_denoisers(
         );
         hashes.push((file.to_string(), summary.model_hash));
     }
+    // HD's default high level: `hd-high-d4rl` warm-started from the `hd-high` just trained, as
+    // the shipped file was made.
+    let preset = g2sd::diffusion::DiffusionPreset::named("hd-high-d4rl")?;
+    let target = cap.map_or(preset.steps, |c| c.min(preset.steps));
+    let source = g2sd::diffusion::DiffusionModel::load(&models.join("hd-high.safetensors"))?;
+    let mut run = g2sd::diffusion::TrainingRun::warm_start(data, preset, &source)?;
+    let out = models.join("hd-high-d4rl.safetensors");
+    let state = models.join("hd-high-d4rl.state.safetensors");
+    let summary = super::args::train_with_progress(&mut run, target, &out, &state)?;
+    eprintln!(
+        "{}: {} steps in {:.0} s, warm-started from hd-high, wrote {}",
+        summary.preset, summary.steps, summary.seconds, summary.model
+    );
+    hashes.push(("hd-high-d4rl".to_string(), summary.model_hash));
     Ok(hashes)
 }
 

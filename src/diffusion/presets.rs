@@ -178,11 +178,12 @@ fn is_unit(v: &f64) -> bool {
 }
 
 /// Names of the built-in presets.
-pub const PRESET_NAMES: [&str; 6] = [
+pub const PRESET_NAMES: [&str; 7] = [
     "smoke",
     "default",
     "paper",
     "hd-high",
+    "hd-high-d4rl",
     "hd-low",
     "diffuser-h384",
 ];
@@ -204,6 +205,16 @@ impl DiffusionPreset {
         Self::builtin(
             "hd-high",
             include_str!("../../models/diffusion-hd-high.toml"),
+        )
+    }
+
+    /// `hd-high-d4rl`: `hd-high` on windows cut by Diffuser's `maze2d_set_terminals`
+    /// (`d4rl-target`), its rate annealed to 10⁻⁵ over the last 3 000 of 12 000 steps; meant to be
+    /// warm-started from an `hd-high` model (HD's shipped high level is that chain).
+    pub fn hd_high_d4rl() -> Self {
+        Self::builtin(
+            "hd-high-d4rl",
+            include_str!("../../models/diffusion-hd-high-d4rl.toml"),
         )
     }
 
@@ -258,6 +269,7 @@ impl DiffusionPreset {
             "default" => Ok(Self::default_preset()),
             "paper" => Ok(Self::paper()),
             "hd-high" => Ok(Self::hd_high()),
+            "hd-high-d4rl" => Ok(Self::hd_high_d4rl()),
             "hd-low" => Ok(Self::hd_low()),
             "diffuser-h384" => Ok(Self::diffuser_h384()),
             _ => Err(DiffusionError::Config(format!(

@@ -138,7 +138,7 @@ impl Default for ModelFiles {
             graph: "models/graph.json".into(),
             vqvae: "models/vqvae.safetensors".into(),
             diffusion: "models/diffusion.safetensors".into(),
-            hd_high: "models/hd-high.safetensors".into(),
+            hd_high: "models/hd-high-d4rl.safetensors".into(),
             hd_low: "models/hd-low.safetensors".into(),
         }
     }
