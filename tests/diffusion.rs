@@ -564,6 +564,20 @@ fn training_is_bit_identical_across_thread_counts() {
     assert_eq!(w1, w2);
 }
 
+/// The unweighted training loss of `model` on `batch` under `prediction`.
+fn unweighted_loss(
+    model: &dyn Denoiser,
+    s: &Schedule,
+    batch: &Batch,
+    prediction: Prediction,
+    rng: &mut ChaCha8Rng,
+) -> f32 {
+    g2sd::diffusion::diffusion_loss(model, s, prediction, LossWeighting::Uniform, batch, rng)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap()
+}
+
 /// A denoiser that knows the clean sample and returns the velocity `v = √ᾱ·ε − √(1 − ᾱ)·x₀` of
 /// the input it is given.
 struct VelocityOracle {
@@ -619,12 +633,7 @@ fn velocity_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_the_tr
         schedule: s.clone(),
     };
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let loss = |p: Prediction, rng: &mut ChaCha8Rng| {
-        g2sd::diffusion::diffusion_loss(&oracle, &s, p, LossWeighting::Uniform, &batch, rng)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-    };
+    let loss = |p: Prediction, rng: &mut ChaCha8Rng| unweighted_loss(&oracle, &s, &batch, p, rng);
     for _ in 0..8 {
         let l = loss(Prediction::Velocity, &mut rng);
         assert!(l < 1e-8, "v loss of the oracle {l}");
@@ -737,12 +746,7 @@ fn preconditioned_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_
         sigma_data,
     };
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let loss = |p: Prediction, rng: &mut ChaCha8Rng| {
-        g2sd::diffusion::diffusion_loss(&oracle, &s, p, LossWeighting::Uniform, &batch, rng)
-            .unwrap()
-            .to_scalar::<f32>()
-            .unwrap()
-    };
+    let loss = |p: Prediction, rng: &mut ChaCha8Rng| unweighted_loss(&oracle, &s, &batch, p, rng);
     for _ in 0..8 {
         let l = loss(prediction, &mut rng);
         assert!(l < 1e-8, "preconditioned loss of the oracle {l}");
