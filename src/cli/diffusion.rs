@@ -429,6 +429,7 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
                 c.data.interior_free_fraction,
                 c.model.endpoint_error_max
             ));
+            lines.push(jump_line(&c.model, Some(&c.data)));
         }
         if let Some(q) = &report.queries {
             lines.push(format!(
@@ -441,7 +442,22 @@ fn check(a: CheckArgs) -> anyhow::Result<ExitCode> {
                 q.model.wall_fraction,
                 q.model.interior_free_fraction
             ));
+            lines.push(jump_line(&q.model, None));
         }
         lines.join("\n")
     })
+}
+
+/// Where the samples' largest jumps sit, beside the data's largest residual where there is data.
+fn jump_line(model: &TrajStats, data: Option<&TrajStats>) -> String {
+    let data = data.map_or(String::new(), |d| {
+        format!(" (data {:.3})", d.kinematic_residual_max_median)
+    });
+    format!(
+        "  largest residual: median over samples {:.3}{data}, at the pinned start in {:.0} %, \
+         into the pinned goal in {:.0} %",
+        model.kinematic_residual_max_median,
+        100.0 * model.largest_residual_at_start,
+        100.0 * model.largest_residual_at_goal
+    )
 }
