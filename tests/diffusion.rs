@@ -689,14 +689,13 @@ fn preconditioning_with_unit_data_scale_is_velocity_prediction() {
         let v = flat(&Prediction::Velocity.x0(&s, &x_t, &out, t).unwrap());
         let p = flat(&unit.x0(&s, &x_t, &out, t).unwrap());
         // Both round the same O(1) products once; the unit preconditioning's denominator
-        // 1 − ᾱ + ᾱ is 1 to a few U of the f32 coefficients.
+        // 1 − ᾱ + ᾱ is 1 to a few U of the f32 coefficients. Measured: at most 1 U apart, and the
+        // input scale within 3·10⁻⁸ of 1; the bounds are four ulps of values up to 3, and twice
+        // the rounding of two f32 coefficients.
         for (x, y) in v.iter().zip(&p) {
-            assert!(
-                f64::from(x - y).abs() <= 64.0 * U * 3.0,
-                "t = {t}: {x} vs {y}"
-            );
+            assert!(f64::from(x - y).abs() <= 16.0 * U, "t = {t}: {x} vs {y}");
         }
-        assert!((unit.input_scale(&s, t) - 1.0).abs() < 1e-6);
+        assert!((unit.input_scale(&s, t) - 1.0).abs() < 4.0 * U);
         let h = flat(&half.x0(&s, &x_t, &out, t).unwrap());
         half_differs |= h.iter().zip(&v).any(|(x, y)| (x - y).abs() > 1e-3);
     }
@@ -722,12 +721,12 @@ fn preconditioned_prediction_recovers_the_clean_sample_and_its_loss_vanishes_at_
         let out = prediction.run(&oracle, &s, &x_t, &[t, t]).unwrap();
         let rec = flat(&sampler.x0_hat(&x_t, &out, t).unwrap());
         // The oracle divides by c_out (down to about 5e-3 at t = 0 of T = 64) and the x̂₀ formula
-        // multiplies by it again, so the rounding of the recovered x' (|x'| ≤ 5 at a few U) is
-        // what remains, amplified by 1/√ᾱ at high noise.
+        // multiplies by it again, so the rounding of the recovered x' is what remains, amplified
+        // by 1/√ᾱ at high noise. Measured: at most 1.9·U·amp (t = 10); the bound allows 8×.
         let amp = 1.0 / f64::from(s.alphas_cumprod()[t]).sqrt();
         for (r, d) in rec.iter().zip(&data) {
             assert!(
-                f64::from(r - d).abs() <= 256.0 * U * 5.0 * amp,
+                f64::from(r - d).abs() <= 16.0 * U * amp,
                 "t = {t}: {r} vs {d}"
             );
         }
@@ -773,8 +772,8 @@ fn min_snr_weights_are_min_snr_gamma_in_clean_sample_terms() {
         Prediction::Velocity,
         Prediction::Preconditioned { sigma_data: 0.5 },
     ];
-    let mut uniform_fails = 0;
-    for p in predictions {
+    let mut uniform_differs = [false; 4];
+    for (i, p) in predictions.into_iter().enumerate() {
         for t in [0, 5, 20, 40, 63] {
             let k = {
                 let a = flat(&p.x0(&s, &x_t, &out, t).unwrap());
@@ -785,16 +784,17 @@ fn min_snr_weights_are_min_snr_gamma_in_clean_sample_terms() {
             let snr = abar / (1.0 - abar);
             let want = snr.min(gamma);
             let got = LossWeighting::MinSnr { gamma }.weight(&s, p, t) / (k * k);
+            // Measured: at most 4.1·10⁻⁵ relative (ε-prediction at t = 0, where k is 6·10⁻³
+            // and the f32 difference loses the most digits); the bound allows 5×.
             assert!(
-                (got / want - 1.0).abs() < 2e-3,
+                (got / want - 1.0).abs() < 2e-4,
                 "{p:?} t = {t}: {got} vs {want}"
             );
-            // Control: the uniform weighting is not Min-SNR-γ (except by coincidence).
+            // Control: the uniform weighting is not Min-SNR-γ.
             let u = LossWeighting::Uniform.weight(&s, p, t) / (k * k);
-            if (u / want - 1.0).abs() > 0.1 {
-                uniform_fails += 1;
-            }
+            uniform_differs[i] |= (u / want - 1.0).abs() > 0.1;
         }
     }
-    assert!(uniform_fails >= 15, "{uniform_fails} of 20");
+    // For every prediction the check tells the uniform weighting apart at some step.
+    assert_eq!(uniform_differs, [true; 4]);
 }

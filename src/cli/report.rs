@@ -401,37 +401,34 @@ fn train_denoisers(
     cap: Option<usize>,
 ) -> Result<Vec<(String, String)>> {
     let mut hashes = Vec::new();
-    for (preset, file) in [
-        ("default", "diffusion"),
-        ("hd-high", "hd-high"),
-        ("hd-low", "hd-low"),
+    // (preset, file, the file it is warm-started from). HD's default high level is `hd-high-d4rl`
+    // warm-started from the `hd-high` trained just before it, as the shipped file was made.
+    for (preset, file, from) in [
+        ("default", "diffusion", None),
+        ("hd-high", "hd-high", None),
+        ("hd-low", "hd-low", None),
+        ("hd-high-d4rl", "hd-high-d4rl", Some("hd-high")),
     ] {
         let preset = g2sd::diffusion::DiffusionPreset::named(preset)?;
         let target = cap.map_or(preset.steps, |c| c.min(preset.steps));
         let out = models.join(format!("{file}.safetensors"));
         let state = models.join(format!("{file}.state.safetensors"));
-        let mut run = g2sd::diffusion::TrainingRun::new(data, preset)?;
+        let mut run = match from {
+            None => g2sd::diffusion::TrainingRun::new(data, preset)?,
+            Some(source) => {
+                let source = models.join(format!("{source}.safetensors"));
+                let source = g2sd::diffusion::DiffusionModel::load(&source)?;
+                g2sd::diffusion::TrainingRun::warm_start(data, preset, &source)?
+            }
+        };
         let summary = super::args::train_with_progress(&mut run, target, &out, &state)?;
+        let start = from.map_or(String::new(), |f| format!(", warm-started from {f}"));
         eprintln!(
-            "{}: {} steps in {:.0} s, wrote {}",
+            "{}: {} steps in {:.0} s{start}, wrote {}",
             summary.preset, summary.steps, summary.seconds, summary.model
         );
         hashes.push((file.to_string(), summary.model_hash));
     }
-    // HD's default high level: `hd-high-d4rl` warm-started from the `hd-high` just trained, as
-    // the shipped file was made.
-    let preset = g2sd::diffusion::DiffusionPreset::named("hd-high-d4rl")?;
-    let target = cap.map_or(preset.steps, |c| c.min(preset.steps));
-    let source = g2sd::diffusion::DiffusionModel::load(&models.join("hd-high.safetensors"))?;
-    let mut run = g2sd::diffusion::TrainingRun::warm_start(data, preset, &source)?;
-    let out = models.join("hd-high-d4rl.safetensors");
-    let state = models.join("hd-high-d4rl.state.safetensors");
-    let summary = super::args::train_with_progress(&mut run, target, &out, &state)?;
-    eprintln!(
-        "{}: {} steps in {:.0} s, warm-started from hd-high, wrote {}",
-        summary.preset, summary.steps, summary.seconds, summary.model
-    );
-    hashes.push(("hd-high-d4rl".to_string(), summary.model_hash));
     Ok(hashes)
 }
 

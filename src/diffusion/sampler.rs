@@ -110,11 +110,7 @@ impl Prediction {
                 x_t.dim(0)?
             )));
         }
-        let scales: Vec<f32> = t
-            .iter()
-            .map(|&s| self.input_scale(schedule, s) as f32)
-            .collect();
-        let scales = Tensor::from_vec(scales, (t.len(), 1, 1), x_t.device())?;
+        let scales = per_step(t, x_t.device(), |s| self.input_scale(schedule, s))?;
         Ok(x_t.broadcast_mul(&scales)?)
     }
 
@@ -278,6 +274,17 @@ pub trait StepHook {
 }
 
 /// Standard normal `f32` noise of the given shape, drawn in row-major order.
+/// A `(batch, 1, 1)` column of `f(t_i)` in `f32`, one per item's step, to broadcast over each
+/// item's window.
+pub(crate) fn per_step(
+    t: &[usize],
+    device: &Device,
+    f: impl Fn(usize) -> f64,
+) -> Result<Tensor, DiffusionError> {
+    let values: Vec<f32> = t.iter().map(|&s| f(s) as f32).collect();
+    Ok(Tensor::from_vec(values, (t.len(), 1, 1), device)?)
+}
+
 pub(crate) fn gaussian<R: Rng + ?Sized>(
     rng: &mut R,
     dims: (usize, usize, usize),

@@ -18,7 +18,7 @@ use candle_core::{Device, Tensor};
 use rand::Rng;
 use rayon::prelude::*;
 
-use super::sampler::gaussian;
+use super::sampler::{gaussian, per_step};
 use super::{Conditions, Denoiser, DiffusionError, Prediction, Schedule};
 use crate::nn::{Adam, Ema};
 use crate::nn::{ParamStore, TemporalUnet, UnetConfig};
@@ -135,8 +135,7 @@ pub fn first_action_weights(
 
 /// The per-item coefficient `coef[t_i]` as a `(batch, 1, 1)` tensor.
 fn per_item(coef: &[f32], t: &[usize]) -> Result<Tensor, DiffusionError> {
-    let data: Vec<f32> = t.iter().map(|&i| coef[i]).collect();
-    Ok(Tensor::from_vec(data, (t.len(), 1, 1), &Device::Cpu)?)
+    per_step(t, &Device::Cpu, |i| f64::from(coef[i]))
 }
 
 /// The random draws of one batch's loss: a step index per item and the noise.
@@ -209,7 +208,7 @@ fn loss_with(
     let output = batch
         .conditions
         .inpaint(&prediction.run(model, schedule, &x_t, t)?)?;
-    let velocity;
+    let derived;
     let target = match prediction {
         Prediction::Sample => &batch.x0,
         Prediction::Noise => &draws.noise,
@@ -219,33 +218,27 @@ fn loss_with(
             let a = per_item(schedule.sqrt_alphas_cumprod(), t)?;
             let b = per_item(schedule.sqrt_one_minus_alphas_cumprod(), t)?;
             let v = (draws.noise.broadcast_mul(&a)? - batch.x0.broadcast_mul(&b)?)?;
-            velocity = batch.conditions.inpaint(&v)?;
-            &velocity
+            derived = batch.conditions.inpaint(&v)?;
+            &derived
         }
         Prediction::Preconditioned { .. } => {
             // F = (c_skip·x' − x₀)/c_out, per item, inpainted as the velocity target is.
-            let skip: Vec<f32> = t
-                .iter()
-                .map(|&s| prediction.skip_scale(schedule, s) as f32)
-                .collect();
-            let out: Vec<f32> = t
-                .iter()
-                .map(|&s| 1.0 / prediction.output_scale(schedule, s) as f32)
-                .collect();
-            let skip = Tensor::from_vec(skip, (t.len(), 1, 1), &Device::Cpu)?;
-            let out = Tensor::from_vec(out, (t.len(), 1, 1), &Device::Cpu)?;
+            let skip = per_step(t, &Device::Cpu, |s| prediction.skip_scale(schedule, s))?;
+            // 1/c_out is taken in f32, after rounding c_out.
+            let out = per_step(t, &Device::Cpu, |s| {
+                f64::from(1.0 / prediction.output_scale(schedule, s) as f32)
+            })?;
             let f = (x_t.broadcast_mul(&skip)? - &batch.x0)?.broadcast_mul(&out)?;
-            velocity = batch.conditions.inpaint(&f)?;
-            &velocity
+            derived = batch.conditions.inpaint(&f)?;
+            &derived
         }
     };
     let mut sq = (output - target)?.sqr()?;
     if weighting != LossWeighting::Uniform {
-        let w: Vec<f32> = t
-            .iter()
-            .map(|&s| weighting.weight(schedule, prediction, s) as f32)
-            .collect();
-        sq = sq.broadcast_mul(&Tensor::from_vec(w, (t.len(), 1, 1), &Device::Cpu)?)?;
+        let w = per_step(t, &Device::Cpu, |s| {
+            weighting.weight(schedule, prediction, s)
+        })?;
+        sq = sq.broadcast_mul(&w)?;
     }
     Ok(match &batch.weights {
         Some(w) => sq.broadcast_mul(w)?.mean_all()?,

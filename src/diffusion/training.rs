@@ -444,9 +444,9 @@ pub struct HorizonLoss {
 
 /// The denoising loss of `model` (for its `prediction` target, unweighted whatever the training
 /// weighting, so that models trained with and without Min-SNR compare) on `windows` held-out
-/// windows of each horizon, at most 8192 tokens per forward pass. Windows, diffusion steps and noise come
-/// from `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments
-/// see the same windows, steps and noise.
+/// windows of each horizon, at most 8192 tokens per forward pass. Windows, diffusion steps and
+/// noise come from `ChaCha8(seed)` on a stream per horizon, so two models compared with the same
+/// arguments see the same windows, steps and noise.
 ///
 /// # Errors
 /// [`DiffusionError::Config`] when the held-out split has no window of a horizon; network errors.
