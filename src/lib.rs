@@ -11,6 +11,7 @@ pub mod env;
 pub mod eval;
 pub mod graph;
 pub mod io;
+pub mod locomotion;
 pub mod nn;
 pub mod planners;
 pub mod report;

@@ -290,6 +290,7 @@ fn guidance_moves_by_the_originals_tiny_divided_step() {
     let schedule = Schedule::cosine(4).unwrap();
     let view = StepView {
         t: 0,
+        x_in: &x,
         x_t: &x,
         proposal: &x,
         x0_hat: &x,

@@ -445,7 +445,19 @@ pub(crate) fn train_with_progress(
             .collect::<Vec<_>>()
     );
     let bar = progress_bar(target.saturating_sub(start_step) as u64, "steps");
-    let summary = run.train_to(target, out, state, |event| match event {
+    let summary = run.train_to(target, out, state, training_events(&bar, out, state))?;
+    bar.finish_and_clear();
+    Ok(summary)
+}
+
+/// The progress display of a training run: the bar advances per step, curve points and saves are
+/// printed above it.
+pub(crate) fn training_events<'a>(
+    bar: &'a indicatif::ProgressBar,
+    out: &'a Path,
+    state: &'a Path,
+) -> impl FnMut(TrainingEvent) + 'a {
+    move |event| match event {
         TrainingEvent::Step { .. } => bar.inc(1),
         TrainingEvent::Curve {
             step,
@@ -460,7 +472,5 @@ pub(crate) fn train_with_progress(
                 state.display()
             )
         }),
-    })?;
-    bar.finish_and_clear();
-    Ok(summary)
+    }
 }

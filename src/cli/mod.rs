@@ -9,6 +9,7 @@ mod dataset;
 mod diffusion;
 mod env;
 mod graph;
+mod loco;
 mod mc;
 mod plan;
 mod report;
@@ -49,6 +50,9 @@ enum Noun {
     /// The latent transition graph: build it, annotate scenes.
     #[command(subcommand)]
     Graph(graph::GraphCmd),
+    /// Receding-horizon planning on Hopper and Walker2d under a roof (needs `--features mujoco`).
+    #[command(subcommand)]
+    Loco(loco::LocoCmd),
     /// Plan a safe route on the pruned latent graph, optionally writing its certificate.
     Route(graph::RouteArgs),
     /// Check a route certificate independently (exit 0 valid, 1 rejected).
@@ -100,6 +104,7 @@ pub fn run() -> ExitCode {
         Noun::Diffusion(cmd) => diffusion::run(cmd),
         Noun::Rl(cmd) => rl::run(cmd),
         Noun::Graph(cmd) => graph::run(cmd),
+        Noun::Loco(cmd) => loco::run(cmd),
         Noun::Route(args) => graph::route(args),
         Noun::Certify(args) => graph::certify(args),
         Noun::Plan(args) => plan::plan(args),

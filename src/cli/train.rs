@@ -9,7 +9,7 @@ use g2sd::dataset::Dataset;
 use g2sd::diffusion::{DiffusionModel, DiffusionPreset, TrainingRun};
 use g2sd::vq::{VqVaeConfig, train};
 
-use super::args::{emit, train_with_progress};
+use super::args::{emit, train_with_progress, training_events};
 use super::progress_bar;
 
 /// Training commands.
@@ -19,6 +19,12 @@ pub enum TrainCmd {
     Vqvae(VqvaeArgs),
     /// Train the trajectory denoiser (Diffuser's U-Net) with resumable checkpoints.
     Diffusion(TrainArgs),
+    /// Train a locomotion denoiser (Hopper or Walker2d state–action rows) with resumable
+    /// checkpoints.
+    LocoDiffusion(LocoTrainArgs),
+    /// Train a locomotion value guide (Diffuser's value function on noised windows) with
+    /// resumable checkpoints.
+    ValueGuide(ValueGuideArgs),
 }
 
 /// Arguments of `train vqvae`.
@@ -51,6 +57,8 @@ pub struct VqvaeArgs {
 pub fn run(cmd: TrainCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         TrainCmd::Diffusion(a) => train_diffusion(a),
+        TrainCmd::LocoDiffusion(a) => train_loco_diffusion(a),
+        TrainCmd::ValueGuide(a) => train_value_guide(a),
         TrainCmd::Vqvae(a) => {
             let mut config = match &a.config {
                 Some(p) => {
@@ -195,6 +203,190 @@ fn train_diffusion(a: TrainArgs) -> anyhow::Result<ExitCode> {
             summary.steps_per_second,
             summary.model,
             summary.state
+        )
+    })
+}
+
+/// Arguments of `train loco-diffusion`.
+#[derive(Debug, Args)]
+pub struct LocoTrainArgs {
+    /// Built-in preset: loco-smoke, loco-hopper or loco-walker2d.
+    #[arg(long, default_value = "loco-hopper")]
+    preset: String,
+    /// A preset as TOML (e.g. models/loco/diffusion-hopper.toml); replaces --preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Locomotion dataset (from `g2sd dataset locomotion`).
+    #[arg(long, default_value = "data/hopper-medium-expert.safetensors")]
+    dataset: PathBuf,
+    /// Output model, rewritten at every checkpoint.
+    #[arg(long, default_value = "models/loco/hopper-diffusion.safetensors")]
+    out: PathBuf,
+    /// Full training state for --resume [default: runs/<out stem>.state.safetensors].
+    #[arg(long)]
+    state: Option<PathBuf>,
+    /// Continue from the training state instead of starting afresh.
+    #[arg(long)]
+    resume: bool,
+    /// Total optimiser steps to reach (default: the preset's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Print a summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `train loco-diffusion`.
+fn train_loco_diffusion(a: LocoTrainArgs) -> anyhow::Result<ExitCode> {
+    use g2sd::locomotion::{LocoDiffusionPreset, LocoTrainingRun};
+    let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
+    let state = a.state.clone().unwrap_or_else(|| default_state(&a.out));
+    let mut run = if a.resume {
+        LocoTrainingRun::resume(&data, &state)?
+    } else {
+        let preset = match &a.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                LocoDiffusionPreset::from_toml(&text).with_context(|| p.display().to_string())?
+            }
+            None => LocoDiffusionPreset::named(&a.preset)?,
+        };
+        LocoTrainingRun::new(&data, preset)?
+    };
+    let target = a.steps.unwrap_or(run.preset().steps);
+    let start = run.steps();
+    eprintln!(
+        "training preset {:?} on {}: {} parameters, steps {start} → {target}, horizons {:?}",
+        run.preset().name,
+        run.preset().env,
+        run.trainer().params().num_params(),
+        run.preset()
+            .horizons
+            .iter()
+            .map(|h| (h.horizon, h.batch))
+            .collect::<Vec<_>>()
+    );
+    let bar = progress_bar(target.saturating_sub(start) as u64, "steps");
+    let summary = run.train_to(
+        target,
+        &a.out,
+        &state,
+        training_events(&bar, &a.out, &state),
+    )?;
+    bar.finish_and_clear();
+    emit(a.json, &summary, || {
+        format!(
+            "{} steps ({} in this run, {:.2} steps/s); wrote {} and {}",
+            summary.steps,
+            summary.steps_this_run,
+            summary.steps_per_second,
+            summary.model,
+            summary.state
+        )
+    })
+}
+
+/// Arguments of `train value-guide`.
+#[derive(Debug, Args)]
+pub struct ValueGuideArgs {
+    /// Built-in preset: value-smoke, value-hopper or value-walker2d.
+    #[arg(long, default_value = "value-hopper")]
+    preset: String,
+    /// A preset as TOML (e.g. models/loco/value-hopper.toml); replaces --preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Locomotion dataset (from `g2sd dataset locomotion`).
+    #[arg(long, default_value = "data/hopper-medium-expert.safetensors")]
+    dataset: PathBuf,
+    /// Output model, rewritten at every checkpoint.
+    #[arg(long, default_value = "models/loco/hopper-value.safetensors")]
+    out: PathBuf,
+    /// Full training state for --resume [default: runs/<out stem>.state.safetensors].
+    #[arg(long)]
+    state: Option<PathBuf>,
+    /// Continue from the training state instead of starting afresh.
+    #[arg(long)]
+    resume: bool,
+    /// Total optimiser steps to reach (default: the preset's).
+    #[arg(long)]
+    steps: Option<usize>,
+    /// Print a summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// What `train value-guide` reports.
+#[derive(serde::Serialize)]
+struct ValueGuideSummary {
+    preset: String,
+    env: String,
+    steps: usize,
+    steps_this_run: usize,
+    seconds: f64,
+    model: String,
+    model_hash: String,
+    held_out_mse_t0: f64,
+    held_out_r2_t0: f64,
+    held_out_r2_t0_shuffled: f64,
+}
+
+/// Runs `train value-guide`.
+fn train_value_guide(a: ValueGuideArgs) -> anyhow::Result<ExitCode> {
+    use g2sd::locomotion::{ValueGuidePreset, ValueGuideRun};
+    let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
+    let state = a.state.clone().unwrap_or_else(|| default_state(&a.out));
+    let mut run = if a.resume {
+        ValueGuideRun::resume(&data, &state)?
+    } else {
+        let preset = match &a.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                ValueGuidePreset::from_toml(&text).with_context(|| p.display().to_string())?
+            }
+            None => ValueGuidePreset::named(&a.preset)?,
+        };
+        ValueGuideRun::new(&data, preset)?
+    };
+    let target = a.steps.unwrap_or(run.preset().steps);
+    let start = run.steps();
+    eprintln!(
+        "training value guide {:?} on {}: {} parameters, steps {start} → {target}",
+        run.preset().name,
+        run.preset().env,
+        run.num_params()
+    );
+    let bar = progress_bar(target.saturating_sub(start) as u64, "steps");
+    let started = std::time::Instant::now();
+    let hash = run.train_to(target, &a.out, &state, |step, point| {
+        bar.inc(1);
+        if let Some(loss) = point {
+            bar.suspend(|| eprintln!("step {step:7}: loss {loss:.5}"));
+        }
+    })?;
+    bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    let model = run.model()?.network()?;
+    let h = run.preset().head_horizon();
+    let (mse, r2) = run.held_out_fit(&model, h, 0, 2048, 0, false)?;
+    let (_, r2_shuffled) = run.held_out_fit(&model, h, 0, 2048, 0, true)?;
+    let summary = ValueGuideSummary {
+        preset: run.preset().name.clone(),
+        env: run.preset().env.clone(),
+        steps: run.steps(),
+        steps_this_run: run.steps() - start,
+        seconds,
+        model: a.out.display().to_string(),
+        model_hash: hash,
+        held_out_mse_t0: mse,
+        held_out_r2_t0: r2,
+        held_out_r2_t0_shuffled: r2_shuffled,
+    };
+    emit(a.json, &summary, || {
+        format!(
+            "{} steps in {:.0} s; held-out R² at t = 0 {:.3} (shuffled control {:.3}); wrote {}",
+            summary.steps, summary.seconds, r2, r2_shuffled, summary.model
         )
     })
 }

@@ -18,6 +18,7 @@
 mod checkpoint;
 mod conditions;
 mod experts;
+pub mod guide;
 pub mod presets;
 mod sampler;
 mod schedule;
@@ -28,8 +29,11 @@ pub mod windows;
 pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
 pub use conditions::Conditions;
 pub use experts::NoiseLevelExperts;
+pub use guide::{GradScale, Guidance, Guide};
 pub use presets::{DiffusionPreset, HorizonBatch, LrDecay};
-pub use sampler::{Denoiser, Prediction, Sampler, Sharded, StepHook, StepView};
+pub use sampler::{
+    Denoiser, Prediction, Sampler, Sharded, StepHook, StepView, per_step_column, sampler_gaussian,
+};
 pub use schedule::{Schedule, cosine_alpha_bar_f64, cosine_betas_f64};
 pub use trainer::{
     Batch, LossWeighting, TrainConfig, Trainer, diffusion_loss, first_action_weights,

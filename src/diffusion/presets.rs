@@ -131,6 +131,39 @@ pub struct LrDecay {
 }
 
 impl LrDecay {
+    /// The learning rate at `step` of a run at rate `lr` with an optional decay.
+    pub fn rate(decay: Option<Self>, lr: f64, step: usize) -> f64 {
+        match decay {
+            None => lr,
+            Some(d) if step <= d.start => lr,
+            Some(d) if step >= d.end => d.final_lr,
+            Some(d) => {
+                let f = (step - d.start) as f64 / (d.end - d.start) as f64;
+                lr + f * (d.final_lr - lr)
+            }
+        }
+    }
+
+    /// Checks that the decay ends after it starts and at a positive rate.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] naming the problem.
+    pub fn validate(&self) -> Result<(), DiffusionError> {
+        if self.end <= self.start {
+            return Err(DiffusionError::Config(format!(
+                "lr_decay ends at step {} but starts at {}; the end must come later",
+                self.end, self.start
+            )));
+        }
+        if !(self.final_lr.is_finite() && self.final_lr > 0.0) {
+            return Err(DiffusionError::Config(format!(
+                "lr_decay final_lr {} must be positive",
+                self.final_lr
+            )));
+        }
+        Ok(())
+    }
+
     /// Parses `START:END:FINAL_LR`, e.g. `133000:143000:2e-5`.
     ///
     /// # Errors
@@ -352,15 +385,7 @@ impl DiffusionPreset {
 
     /// The learning rate of the update that takes the run from `step` to `step + 1`.
     pub fn lr_at(&self, step: usize) -> f64 {
-        match self.lr_decay {
-            None => self.lr,
-            Some(d) if step <= d.start => self.lr,
-            Some(d) if step >= d.end => d.final_lr,
-            Some(d) => {
-                let f = (step - d.start) as f64 / (d.end - d.start) as f64;
-                self.lr + f * (d.final_lr - self.lr)
-            }
-        }
+        LrDecay::rate(self.lr_decay, self.lr, step)
     }
 
     /// Checks the values.
@@ -427,15 +452,7 @@ impl DiffusionPreset {
             );
         }
         if let Some(d) = self.lr_decay {
-            if d.end <= d.start {
-                return bad(format!(
-                    "lr_decay ends at step {} but starts at {}; the end must come later",
-                    d.end, d.start
-                ));
-            }
-            if !(d.final_lr.is_finite() && d.final_lr > 0.0) {
-                return bad(format!("lr_decay final_lr {} must be positive", d.final_lr));
-            }
+            d.validate()?;
         }
         if self.checkpoint_seconds.is_nan() || self.checkpoint_seconds < 0.0 {
             return bad("checkpoint_seconds must be non-negative".into());

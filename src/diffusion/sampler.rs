@@ -230,7 +230,10 @@ impl Denoiser for Sharded<'_> {
 pub struct StepView<'a> {
     /// The step index `t` (from `T−1` down to 0).
     pub t: usize,
-    /// The current iterate `x_t`, already inpainted.
+    /// The iterate at the start of the step, before any guidance move (SafeDiffuser's `x_t`
+    /// clone); the same tensor as `x_t` without guidance.
+    pub x_in: &'a Tensor,
+    /// The iterate the network denoised, already inpainted: `x_in` after the guidance moves.
     pub x_t: &'a Tensor,
     /// The proposed `x_{t−1}`, before inpainting.
     pub proposal: &'a Tensor,
@@ -358,11 +361,33 @@ impl Sampler {
         denoiser: &dyn Denoiser,
         conditions: &Conditions,
         rng: &mut R,
+        hook: Option<&mut dyn StepHook>,
+    ) -> Result<Tensor, DiffusionError> {
+        self.sample_guided(denoiser, conditions, rng, hook, None)
+    }
+
+    /// [`Sampler::sample`] with optional value guidance ([`super::guide`]): before each step
+    /// the iterate `x_in` is moved along the guide's gradient, and the network denoises the moved
+    /// iterate. The hook sees both (`x_in` and `x_t`). Without guidance, or with a zero scale,
+    /// the result is [`Sampler::sample`]'s, bit for bit.
+    ///
+    /// # Errors
+    /// As [`Sampler::sample`], and errors of the guide.
+    pub fn sample_guided<R: Rng + ?Sized>(
+        &self,
+        denoiser: &dyn Denoiser,
+        conditions: &Conditions,
+        rng: &mut R,
         mut hook: Option<&mut dyn StepHook>,
+        guidance: Option<&super::guide::Guidance<'_>>,
     ) -> Result<Tensor, DiffusionError> {
         let dims = conditions.dims();
         let mut x = conditions.inpaint(&gaussian(rng, dims)?)?;
         for t in (0..self.schedule.n_steps()).rev() {
+            let x_in = x.clone();
+            if let Some(g) = guidance {
+                x = g.apply(&self.schedule, conditions, &x, t)?;
+            }
             let output = self
                 .prediction
                 .run(denoiser, &self.schedule, &x, &vec![t; dims.0])?
@@ -378,6 +403,7 @@ impl Sampler {
             let replacement = match hook.as_deref_mut() {
                 Some(h) => h.on_step(&StepView {
                     t,
+                    x_in: &x_in,
                     x_t: &x,
                     proposal: &proposal,
                     x0_hat: &x0_hat,
@@ -400,4 +426,24 @@ impl Sampler {
         }
         Ok(x)
     }
+}
+
+/// `f32` standard normals of shape `dims`, in row-major order from `rng`: the sampler's and the
+/// trainer's noise draw, for other trainers of the project.
+///
+/// # Errors
+/// Candle allocation errors.
+pub fn sampler_gaussian<R: Rng + ?Sized>(
+    rng: &mut R,
+    dims: (usize, usize, usize),
+) -> Result<Tensor, DiffusionError> {
+    gaussian(rng, dims)
+}
+
+/// A `(batch, 1, 1)` column with `f(t_i)` per item, in `f32`, for per-item coefficients.
+///
+/// # Errors
+/// Candle allocation errors.
+pub fn per_step_column(t: &[usize], f: impl Fn(usize) -> f64) -> Result<Tensor, DiffusionError> {
+    per_step(t, &Device::Cpu, f)
 }

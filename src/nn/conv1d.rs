@@ -123,16 +123,23 @@ impl CustomOp3 for Conv1d {
                             .get()
                             .ok_or_else(|| candle_core::Error::Msg(FORWARD_FIRST.into()))?
                     };
-                    let mut dw = vec![0f32; outc * width];
-                    matmul(
-                        outc,
-                        width,
-                        rows,
-                        &mut dw,
-                        false,
-                        MatRef::transposed(dy, outc),
-                        MatRef::row_major(patches, width),
-                    )?;
+                    // A constant weight (a frozen network's, under an input gradient such as
+                    // the value guide's) needs no gradient: skip its product.
+                    let dw = if w.track_op() {
+                        let mut dw = vec![0f32; outc * width];
+                        matmul(
+                            outc,
+                            width,
+                            rows,
+                            &mut dw,
+                            false,
+                            MatRef::transposed(dy, outc),
+                            MatRef::row_major(patches, width),
+                        )?;
+                        Some(dw)
+                    } else {
+                        None
+                    };
                     let mut dcols = vec![0f32; rows * width];
                     matmul(
                         rows,
@@ -151,7 +158,7 @@ impl CustomOp3 for Conv1d {
                     let db = column_sums(dy, outc);
                     Ok((
                         Some(tensor_from(dx, x, x.dims())?),
-                        Some(tensor_from(dw, w, w.dims())?),
+                        dw.map(|dw| tensor_from(dw, w, w.dims())).transpose()?,
                         Some(tensor_from(db, b, b.dims())?),
                     ))
                 })

@@ -44,6 +44,7 @@ pub mod mlp;
 pub mod panel;
 mod params;
 pub mod temporal_unet;
+pub mod value_net;
 pub mod winograd;
 
 pub use adam::Adam;
@@ -56,6 +57,7 @@ pub use mish::{mish, mish_scalar};
 pub use mlp::Mlp;
 pub use params::{ParamInit, ParamSpec, ParamStore};
 pub use temporal_unet::{CONV_KERNELS_ENV, ConvKernels, TemporalUnet, UnetConfig};
+pub use value_net::{ValueConfig, ValueNet};
 pub use winograd::{WINOGRAD_MIN_LEN, WinogradConv1d};
 
 /// Errors of the `nn` module: bad shapes, bad configurations and checkpoint problems.

@@ -330,7 +330,7 @@ impl UnetConfig {
 
 /// Accumulates parameter specs with PyTorch's default initialisation.
 #[derive(Default)]
-struct Specs(Vec<ParamSpec>);
+pub(super) struct Specs(pub(super) Vec<ParamSpec>);
 
 impl Specs {
     fn push(&mut self, name: String, shape: Vec<usize>, init: ParamInit) {
@@ -345,11 +345,11 @@ impl Specs {
         self.push(format!("{prefix}.bias"), vec![bias], init);
     }
 
-    fn linear(&mut self, prefix: &str, cin: usize, cout: usize) {
+    pub(super) fn linear(&mut self, prefix: &str, cin: usize, cout: usize) {
         self.weight_bias(prefix, vec![cout, cin], cout, cin);
     }
 
-    fn conv(&mut self, prefix: &str, cin: usize, cout: usize, k: usize) {
+    pub(super) fn conv(&mut self, prefix: &str, cin: usize, cout: usize, k: usize) {
         self.weight_bias(prefix, vec![cout, cin, k], cout, cin * k);
     }
 
@@ -371,7 +371,7 @@ impl Specs {
         );
     }
 
-    fn rtb(&mut self, prefix: &str, cin: usize, cout: usize, embed: usize, k: usize) {
+    pub(super) fn rtb(&mut self, prefix: &str, cin: usize, cout: usize, embed: usize, k: usize) {
         self.conv_block(&format!("{prefix}.blocks.0"), cin, cout, k);
         self.conv_block(&format!("{prefix}.blocks.1"), cout, cout, k);
         self.linear(&format!("{prefix}.time_mlp.1"), embed, cout);
@@ -383,11 +383,11 @@ impl Specs {
 
 /// Looks parameters up by name, and says whether convolutions keep packed weight copies and
 /// Winograd-transformed ones.
-struct Lookup<'a> {
-    params: &'a HashMap<String, Tensor>,
-    pack: bool,
+pub(super) struct Lookup<'a> {
+    pub(super) params: &'a HashMap<String, Tensor>,
+    pub(super) pack: bool,
     /// The kernels of the frozen convolutions: im2col unless `pack`.
-    kernels: ConvKernels,
+    pub(super) kernels: ConvKernels,
 }
 
 impl Lookup<'_> {
@@ -409,24 +409,29 @@ impl Lookup<'_> {
     }
 }
 
-struct Linear {
+pub(super) struct Linear {
     w: Tensor,
     b: Tensor,
 }
 
 impl Linear {
-    fn new(p: &Lookup, prefix: &str) -> Result<Self, NnError> {
+    pub(super) fn new(p: &Lookup, prefix: &str) -> Result<Self, NnError> {
         let (w, b) = p.pair(prefix)?;
         Ok(Self { w, b })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
+    pub(super) fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
         Ok(x.matmul(&self.w.t()?)?.broadcast_add(&self.b)?)
+    }
+
+    /// Input features of the layer.
+    pub(super) fn in_features(&self) -> Result<usize, NnError> {
+        Ok(self.w.dim(1)?)
     }
 }
 
 /// A convolution (`transposed = false`) or transposed convolution with fixed stride and padding.
-struct Conv {
+pub(super) struct Conv {
     w: Tensor,
     b: Tensor,
     stride: usize,
@@ -443,7 +448,12 @@ struct Conv {
 }
 
 impl Conv {
-    fn new(p: &Lookup, prefix: &str, stride: usize, padding: usize) -> Result<Self, NnError> {
+    pub(super) fn new(
+        p: &Lookup,
+        prefix: &str,
+        stride: usize,
+        padding: usize,
+    ) -> Result<Self, NnError> {
         let (w, b) = p.pair(prefix)?;
         let packed = if p.pack {
             Some(pack_conv1d_weight(&w)?)
@@ -488,7 +498,7 @@ impl Conv {
         })
     }
 
-    fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
+    pub(super) fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
         if self.transposed {
             return conv_transpose1d(x, &self.w, &self.b, self.stride, self.padding);
         }
@@ -534,7 +544,7 @@ impl ConvBlock {
 }
 
 /// Residual temporal block.
-struct Rtb {
+pub(super) struct Rtb {
     block1: ConvBlock,
     block2: ConvBlock,
     time: Linear,
@@ -542,7 +552,12 @@ struct Rtb {
 }
 
 impl Rtb {
-    fn new(p: &Lookup, prefix: &str, cfg: &UnetConfig, change: bool) -> Result<Self, NnError> {
+    pub(super) fn new(
+        p: &Lookup,
+        prefix: &str,
+        cfg: &UnetConfig,
+        change: bool,
+    ) -> Result<Self, NnError> {
         let residual = if change {
             Some(Conv::new(p, &format!("{prefix}.residual_conv"), 1, 0)?)
         } else {
@@ -557,7 +572,7 @@ impl Rtb {
     }
 
     /// `x`: `(batch, length, in)`; `mish_t`: `Mish(time embedding)`, `(batch, dim)`.
-    fn forward(&self, x: &Tensor, mish_t: &Tensor) -> Result<Tensor, NnError> {
+    pub(super) fn forward(&self, x: &Tensor, mish_t: &Tensor) -> Result<Tensor, NnError> {
         let (batch, _, _) = x.dims3()?;
         let time = self.time.forward(mish_t)?;
         let channels = time.dim(1)?;
@@ -735,20 +750,7 @@ impl TemporalUnet {
     /// Sinusoidal embedding of the integer steps `t`: `(batch, dim)`, sines then cosines, with
     /// frequencies `exp(−k·ln(10⁴)/(dim/2 − 1))`, computed in `f32` as the original does.
     pub fn time_embedding(&self, t: &[usize]) -> Result<Tensor, NnError> {
-        let half = self.config.dim / 2;
-        let scale = (10000f32).ln() / (half - 1) as f32;
-        let freqs: Vec<f32> = (0..half).map(|k| (k as f32 * -scale).exp()).collect();
-        let mut data = Vec::with_capacity(t.len() * 2 * half);
-        for &step in t {
-            let args = freqs.iter().map(|f| step as f32 * f);
-            data.extend(args.clone().map(f32::sin));
-            data.extend(args.map(f32::cos));
-        }
-        Ok(Tensor::from_vec(
-            data,
-            (t.len(), 2 * half),
-            &candle_core::Device::Cpu,
-        )?)
+        sinusoidal_embedding(self.config.dim, t)
     }
 
     /// Denoises a `(batch, horizon, transition)` batch at steps `t` (one per item); returns the same
@@ -804,4 +806,23 @@ impl TemporalUnet {
         }
         self.head.forward(&self.head_block.forward(&h)?)
     }
+}
+
+/// Sinusoidal embedding of the integer steps `t` with `dim` features: `(batch, dim)`, sines then
+/// cosines, frequencies `exp(−k·ln(10⁴)/(dim/2 − 1))`, in `f32` as Diffuser computes it.
+pub(super) fn sinusoidal_embedding(dim: usize, t: &[usize]) -> Result<Tensor, NnError> {
+    let half = dim / 2;
+    let scale = (10000f32).ln() / (half - 1) as f32;
+    let freqs: Vec<f32> = (0..half).map(|k| (k as f32 * -scale).exp()).collect();
+    let mut data = Vec::with_capacity(t.len() * 2 * half);
+    for &step in t {
+        let args = freqs.iter().map(|f| step as f32 * f);
+        data.extend(args.clone().map(f32::sin));
+        data.extend(args.map(f32::cos));
+    }
+    Ok(Tensor::from_vec(
+        data,
+        (t.len(), 2 * half),
+        &candle_core::Device::Cpu,
+    )?)
 }

@@ -1,0 +1,315 @@
+//! Diffuser's value function `J(x_t, t)` (Janner et al., 2022; `models/temporal.py`,
+//! `ValueFunction`): the return predicted from a noised trajectory, whose input gradient guides
+//! the reverse diffusion.
+//!
+//! Architecture, channels last: widths `dims = [transition, dim·m₀, dim·m₁, …]`. Each level `i`
+//! holds `RTB(dims[i] → dims[i+1])`, `RTB(dims[i+1] → dims[i+1])` and a downsampler `Conv1d(C, C,
+//! 3, stride 2, padding 1)`, **on every level, the last included**. Then `RTB(mid → mid/2)`, a
+//! downsampler, `RTB(mid/2 → mid/4)`, a downsampler; the result is flattened channel-major (as
+//! PyTorch's `view` of its `(batch, channels, length)` layout) and concatenated with the time
+//! embedding (not passed through Mish), then `Linear(fc + dim → fc/2) → Mish → Linear(fc/2 → 1)`.
+//! The RTBs and the time MLP are the U-Net's ([`super::temporal_unet`]).
+//!
+//! Departure: `fc` is the channel count times the length the convolutions actually leave
+//! (`L ↦ ⌈L/2⌉` per downsampler), where the original computes it from a horizon it halves on
+//! every level but the last. The two agree for the original's (1, 2, 4, 8) network at H = 32;
+//! for (1, 2, 4) at H = 32 the original's figure (2) does not match its own tensors (1).
+//!
+//! **Output scale.** The network regresses standardised returns; [`ValueNet::forward`] returns
+//! `mean + std·output` in return units, so the guide gradient is that of the return itself.
+//!
+//! **Input gradient only.** [`ValueNet::gradient`] differentiates with respect to `x` alone: the
+//! weights are constants, so no weight gradient is formed (the convolution's backward pass skips
+//! its weight product for a constant weight), and one gradient costs about two forward passes.
+
+use std::collections::HashMap;
+
+use candle_core::{Tensor, Var};
+use serde::{Deserialize, Serialize};
+
+use super::temporal_unet::{Conv, Linear, Lookup, Rtb, Specs, sinusoidal_embedding};
+use super::{ConvKernels, NnError, ParamSpec, UnetConfig, mish};
+
+/// Shape of a value network.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ValueConfig {
+    /// Features per trajectory step (actions then observations).
+    pub transition_dim: usize,
+    /// Base channel width, also the time-embedding width (32).
+    pub dim: usize,
+    /// Channel multipliers per level (Diffuser: `[1, 2, 4, 8]`; recommended here `[1, 2, 4]`).
+    pub dim_mults: Vec<usize>,
+}
+
+impl ValueConfig {
+    /// The U-Net configuration whose blocks (kernel 5, GroupNorm 8) the value network shares.
+    fn blocks(&self) -> UnetConfig {
+        UnetConfig::diffuser(self.transition_dim, self.dim, &self.dim_mults)
+    }
+
+    fn widths(&self) -> Vec<usize> {
+        std::iter::once(self.transition_dim)
+            .chain(self.dim_mults.iter().map(|m| self.dim * m))
+            .collect()
+    }
+
+    /// The length the convolutions leave from a horizon `h`: `⌈·/2⌉` once per level and twice
+    /// more.
+    pub fn final_len(&self, h: usize) -> usize {
+        (0..self.dim_mults.len() + 2).fold(h, |l, _| l.div_ceil(2))
+    }
+
+    /// Input width of the first fully connected layer at horizon `h`, time features excluded.
+    pub fn fc_dim(&self, h: usize) -> usize {
+        self.widths().last().copied().unwrap_or(0) / 4 * self.final_len(h)
+    }
+
+    /// Checks the widths: positive, an even time width of at least 4, and every group norm's
+    /// channel count (the levels', `mid/2` and `mid/4`) divisible by 8.
+    ///
+    /// # Errors
+    /// [`NnError::Config`] naming the problem.
+    pub fn validate(&self) -> Result<(), NnError> {
+        let bad = |s: String| Err(NnError::Config(s));
+        if self.transition_dim == 0 || self.dim_mults.is_empty() {
+            return bad("a value network needs a transition width and at least one level".into());
+        }
+        if self.dim < 4 || self.dim % 2 != 0 {
+            return bad(format!("dim {} must be even and at least 4", self.dim));
+        }
+        let mid = self.dim * self.dim_mults.last().copied().unwrap_or(0);
+        for c in self.widths()[1..].iter().copied().chain([mid / 2, mid / 4]) {
+            if c == 0 || c % 8 != 0 {
+                return bad(format!(
+                    "a block of {c} channels does not split into GroupNorm's 8 groups; use a \
+                     larger dim or multipliers (mid/4 = {} must be a positive multiple of 8)",
+                    mid / 4
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every parameter with PyTorch's name, shape and default initialisation, in the order of the
+    /// original's state dict. The head is sized for horizon `h` (through [`ValueConfig::fc_dim`]).
+    pub fn param_specs(&self, h: usize) -> Vec<ParamSpec> {
+        let mut s = Specs(Vec::new());
+        let dim = self.dim;
+        s.linear("time_mlp.1", dim, 4 * dim);
+        s.linear("time_mlp.3", 4 * dim, dim);
+        let widths = self.widths();
+        for i in 0..widths.len() - 1 {
+            let (cin, cout) = (widths[i], widths[i + 1]);
+            s.rtb(&format!("blocks.{i}.0"), cin, cout, dim, 5);
+            s.rtb(&format!("blocks.{i}.1"), cout, cout, dim, 5);
+            s.conv(&format!("blocks.{i}.2.conv"), cout, cout, 3);
+        }
+        let mid = widths[widths.len() - 1];
+        s.rtb("mid_block1", mid, mid / 2, dim, 5);
+        s.conv("mid_down1.conv", mid / 2, mid / 2, 3);
+        s.rtb("mid_block2", mid / 2, mid / 4, dim, 5);
+        s.conv("mid_down2.conv", mid / 4, mid / 4, 3);
+        let fc = self.fc_dim(h);
+        s.linear("final_block.0", fc + dim, fc / 2);
+        s.linear("final_block.2", fc / 2, 1);
+        s.0
+    }
+
+    /// Horizons whose head has the shape of `h`'s (the same final length).
+    pub fn same_head(&self, a: usize, b: usize) -> bool {
+        self.final_len(a) == self.final_len(b)
+    }
+}
+
+struct ValueLevel {
+    rtb1: Rtb,
+    rtb2: Rtb,
+    down: Conv,
+}
+
+/// A value network over fixed (frozen) weights; see the module docs.
+pub struct ValueNet {
+    config: ValueConfig,
+    time1: Linear,
+    time2: Linear,
+    levels: Vec<ValueLevel>,
+    mid1: Rtb,
+    mid_down1: Conv,
+    mid2: Rtb,
+    mid_down2: Conv,
+    fc1: Linear,
+    fc2: Linear,
+    /// Return-unit output: `mean + std·network`.
+    target_mean: f64,
+    target_std: f64,
+}
+
+impl ValueNet {
+    /// Builds the network over `params` (tracked, to train it; detached, to guide with it), for
+    /// horizons with the final length of `h`, with outputs mapped to `mean + std·y`.
+    ///
+    /// # Errors
+    /// [`NnError::Config`] for an invalid configuration; [`NnError::Param`] for a missing or
+    /// misshapen parameter.
+    pub fn new(
+        config: &ValueConfig,
+        params: &HashMap<String, Tensor>,
+        h: usize,
+        target: (f64, f64),
+    ) -> Result<Self, NnError> {
+        config.validate()?;
+        for spec in config.param_specs(h) {
+            match params.get(&spec.name) {
+                Some(t) if t.dims() == spec.shape.as_slice() => {}
+                Some(t) => {
+                    return Err(NnError::Param {
+                        name: spec.name,
+                        problem: format!("shape {:?}, expected {:?}", t.dims(), spec.shape),
+                    });
+                }
+                None => {
+                    return Err(NnError::Param {
+                        name: spec.name,
+                        problem: "missing".into(),
+                    });
+                }
+            }
+        }
+        let pack = params.values().all(|t| !t.track_op());
+        let p = Lookup {
+            params,
+            pack,
+            kernels: if pack {
+                ConvKernels::Winograd
+            } else {
+                ConvKernels::Im2col
+            },
+        };
+        let blocks = config.blocks();
+        let widths = config.widths();
+        let mut levels = Vec::new();
+        for i in 0..widths.len() - 1 {
+            levels.push(ValueLevel {
+                rtb1: Rtb::new(
+                    &p,
+                    &format!("blocks.{i}.0"),
+                    &blocks,
+                    widths[i] != widths[i + 1],
+                )?,
+                rtb2: Rtb::new(&p, &format!("blocks.{i}.1"), &blocks, false)?,
+                down: Conv::new(&p, &format!("blocks.{i}.2.conv"), 2, 1)?,
+            });
+        }
+        Ok(Self {
+            config: config.clone(),
+            time1: Linear::new(&p, "time_mlp.1")?,
+            time2: Linear::new(&p, "time_mlp.3")?,
+            levels,
+            mid1: Rtb::new(&p, "mid_block1", &blocks, true)?,
+            mid_down1: Conv::new(&p, "mid_down1.conv", 2, 1)?,
+            mid2: Rtb::new(&p, "mid_block2", &blocks, true)?,
+            mid_down2: Conv::new(&p, "mid_down2.conv", 2, 1)?,
+            fc1: Linear::new(&p, "final_block.0")?,
+            fc2: Linear::new(&p, "final_block.2")?,
+            target_mean: target.0,
+            target_std: target.1,
+        })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ValueConfig {
+        &self.config
+    }
+
+    /// The network's raw output (standardised return), `(batch, 1)`, for `(batch, h,
+    /// transition)` inputs at steps `t`.
+    ///
+    /// # Errors
+    /// [`NnError::Shape`] for an input of the wrong width, a step list of the wrong length, or a
+    /// horizon whose final length differs from the head's.
+    pub fn forward_raw(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, NnError> {
+        let (batch, h, width) = x.dims3().map_err(|_| NnError::Shape {
+            op: "value_net",
+            problem: format!(
+                "input must be (batch, horizon, transition), got {:?}",
+                x.dims()
+            ),
+        })?;
+        if width != self.config.transition_dim || t.len() != batch {
+            return Err(NnError::Shape {
+                op: "value_net",
+                problem: format!(
+                    "input {:?} with {} steps: expected (batch, horizon, {}) and one step per item",
+                    x.dims(),
+                    t.len(),
+                    self.config.transition_dim
+                ),
+            });
+        }
+        let fc_in = self.fc1.in_features()?;
+        if self.config.fc_dim(h) + self.config.dim != fc_in {
+            return Err(NnError::Shape {
+                op: "value_net",
+                problem: format!(
+                    "horizon {h} leaves {} features for a head built for {}; use a horizon with \
+                     the training horizon's final length",
+                    self.config.fc_dim(h),
+                    fc_in - self.config.dim
+                ),
+            });
+        }
+        let emb = sinusoidal_embedding(self.config.dim, t)?;
+        let temb = self.time2.forward(&mish(&self.time1.forward(&emb)?)?)?;
+        let mish_t = mish(&temb)?;
+        let mut h = x.clone();
+        for level in &self.levels {
+            h = level.rtb1.forward(&h, &mish_t)?;
+            h = level.rtb2.forward(&h, &mish_t)?;
+            h = level.down.forward(&h)?;
+        }
+        h = self.mid_down1.forward(&self.mid1.forward(&h, &mish_t)?)?;
+        h = self.mid_down2.forward(&self.mid2.forward(&h, &mish_t)?)?;
+        // Channel-major flattening, as PyTorch's view of (batch, channels, length).
+        let flat = h.transpose(1, 2)?.contiguous()?.reshape((batch, ()))?;
+        let z = Tensor::cat(&[&flat, &temb], 1)?;
+        self.fc2.forward(&mish(&self.fc1.forward(&z)?)?)
+    }
+
+    /// Predicted returns in return units, one per item.
+    ///
+    /// # Errors
+    /// As [`ValueNet::forward_raw`].
+    pub fn forward(&self, x: &Tensor, t: &[usize]) -> Result<Vec<f64>, NnError> {
+        let y: Vec<f32> = self.forward_raw(x, t)?.flatten_all()?.to_vec1()?;
+        Ok(y.into_iter()
+            .map(|v| self.target_mean + self.target_std * f64::from(v))
+            .collect())
+    }
+
+    /// The returns `J(x, t)` (return units) and their gradient with respect to `x`,
+    /// `∂(Σ_items J)/∂x`, of the shape of `x`. Only the input is differentiated.
+    ///
+    /// # Errors
+    /// As [`ValueNet::forward_raw`].
+    pub fn gradient(&self, x: &Tensor, t: &[usize]) -> Result<(Vec<f64>, Tensor), NnError> {
+        let var = Var::from_tensor(&x.detach())?;
+        let y = self.forward_raw(var.as_tensor(), t)?;
+        let total = (y.sum_all()? * self.target_std)?;
+        let grads = total.backward()?;
+        let g = grads
+            .get(var.as_tensor())
+            .cloned()
+            .ok_or_else(|| NnError::Shape {
+                op: "value_net",
+                problem: "the output does not depend on the input".into(),
+            })?;
+        let values: Vec<f32> = y.flatten_all()?.to_vec1()?;
+        Ok((
+            values
+                .into_iter()
+                .map(|v| self.target_mean + self.target_std * f64::from(v))
+                .collect(),
+            g,
+        ))
+    }
+}

@@ -1,0 +1,534 @@
+//! The locomotion models without MuJoCo: the Gaussian normaliser, episode windows and their
+//! conditioning mix, the denoiser's checkpoints and resumable training, the value network and
+//! its input gradient, guided sampling, and the value guide's targets and fit.
+
+use std::path::PathBuf;
+
+use candle_core::{DType, Device, Tensor};
+use g2sd::dataset::{LocomotionDataset, LocomotionMeta, PolicyShare};
+use g2sd::diffusion::{
+    Conditions, Denoiser, DiffusionError, DiffusionModel, GradScale, Guidance, Guide, Sampler,
+    Schedule, Split,
+};
+use g2sd::locomotion::{
+    GaussianNormalizer, LocoDiffusionModel, LocoDiffusionPreset, LocoTrainingRun, LocoWindows,
+    ValueGuideModel, ValueGuidePreset, ValueGuideRun, episodes, returns_to_go,
+};
+use g2sd::nn::{ParamStore, ValueConfig, ValueNet};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+const OBS: usize = 11;
+const ACT: usize = 3;
+
+/// A Hopper-shaped dataset of `lens.len()` episodes: observation 0 the elapsed fraction of the
+/// episode (a torso height between 0.8 and 1.3),
+/// observation 1 the episode's index (a marker), the others small oscillations; reward
+/// `1 + obs[2]`; episode `k` ends terminal when `k` is even, by timeout when odd.
+fn synthetic(lens: &[usize]) -> LocomotionDataset {
+    let n: usize = lens.iter().sum();
+    let mut observations = Vec::with_capacity(n * OBS);
+    let mut rewards = Vec::with_capacity(n);
+    let mut terminals = Vec::with_capacity(n);
+    let mut timeouts = Vec::with_capacity(n);
+    let mut actions = Vec::with_capacity(n * ACT);
+    for (k, &len) in lens.iter().enumerate() {
+        for t in 0..len {
+            let tau = t as f32 * 0.05;
+            let mut o = vec![0f32; OBS];
+            o[0] = 0.8 + 0.5 * t as f32 / len as f32;
+            o[1] = k as f32;
+            for (j, v) in o.iter_mut().enumerate().skip(2) {
+                *v = 0.3 * (tau * j as f32 * 0.3 + k as f32).cos();
+            }
+            rewards.push(1.0 + o[2]);
+            observations.extend_from_slice(&o);
+            actions.extend((0..ACT).map(|j| 0.5 * (tau + j as f32).sin()));
+            let last = t + 1 == len;
+            terminals.push(last && k % 2 == 0);
+            timeouts.push(last && k % 2 == 1);
+        }
+    }
+    let next = observations.clone();
+    LocomotionDataset {
+        obs_dim: OBS,
+        act_dim: ACT,
+        nq: 6,
+        observations,
+        next_observations: next,
+        actions,
+        rewards,
+        terminals,
+        timeouts,
+        qpos: vec![0.0; n * 6],
+        qvel: vec![0.0; n * 6],
+        policy: vec![0; n],
+        meta: LocomotionMeta {
+            env: "Hopper-v4".into(),
+            seed: 0,
+            action_noise: 0.0,
+            policies: vec![PolicyShare {
+                label: "synthetic".into(),
+                policy_hash: "none".into(),
+                policy_step: 0,
+                rows: n,
+                complete_episodes: lens.len(),
+                mean_return: None,
+                mean_score: None,
+                score_interval: None,
+            }],
+            code_version: String::new(),
+            content_hash: "synthetic-hash".into(),
+        },
+    }
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("g2sd-loco-models-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir.join(name)
+}
+
+#[test]
+fn gaussian_normaliser_matches_the_population_moments_and_inverts() {
+    let data = synthetic(&[40, 60, 25]);
+    let norm = GaussianNormalizer::fit(&data);
+    for k in 0..OBS {
+        let col: Vec<f64> = (0..data.len())
+            .map(|i| f64::from(data.observations[i * OBS + k]))
+            .collect();
+        let mean = col.iter().sum::<f64>() / col.len() as f64;
+        let var = col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / col.len() as f64;
+        // Same sums in the same order: equal up to rounding of the division.
+        assert!((norm.obs_mean[k] - mean).abs() <= 1e-12 * mean.abs().max(1.0));
+        assert!((norm.obs_std[k] - var.sqrt()).abs() <= 1e-12 * var.sqrt().max(1.0));
+    }
+    // Observation 1 (the marker) varies; a constant column would get std 1: make one.
+    let mut flat = data.clone();
+    for i in 0..flat.len() {
+        flat.observations[i * OBS + 3] = 0.25;
+    }
+    let n2 = GaussianNormalizer::fit(&flat);
+    assert_eq!(n2.obs_std[3], 1.0);
+    assert_eq!(n2.obs_mean[3], 0.25);
+    let s: Vec<f64> = (0..OBS).map(|k| 0.1 * k as f64 - 0.3).collect();
+    let back = norm.unnormalize_obs(&norm.normalize_obs(&s));
+    for (a, b) in s.iter().zip(&back) {
+        assert!((a - b).abs() < 1e-12);
+    }
+    let row = norm.row(&data, 7);
+    assert_eq!(row.len(), ACT + OBS);
+    let a0 = (f64::from(data.actions[7 * ACT]) - norm.act_mean[0]) / norm.act_std[0];
+    assert_eq!(row[0], a0 as f32);
+}
+
+#[test]
+fn windows_stay_inside_one_episode_and_padding_reaches_past_its_end() {
+    let lens = [
+        50, 9, 70, 33, 64, 41, 58, 80, 45, 52, 60, 66, 35, 48, 75, 40, 55, 62, 38, 49, 70,
+    ];
+    let data = synthetic(&lens);
+    let eps = episodes(&data);
+    assert_eq!(eps.len(), lens.len());
+    assert!(eps.iter().zip(&lens).all(|(r, &l)| r.len() == l));
+    let norm = GaussianNormalizer::fit(&data);
+    let train = LocoWindows::new(&data, Split::Train, false).unwrap();
+    let held = LocoWindows::new(&data, Split::HeldOut, false).unwrap();
+    // 5 % of 21 episodes, rounded up: 2 held out, the last two.
+    assert_eq!(held.episodes().len(), 2);
+    assert_eq!(train.episodes().len() + 2, lens.len());
+    assert_eq!(
+        held.episodes()[0].start,
+        train.episodes().last().unwrap().end
+    );
+    // The 9-row episode has no window of 16 rows; the others L − 15 each.
+    let h = 16;
+    let expected: usize = lens[..19].iter().map(|&l| (l + 1).saturating_sub(h)).sum();
+    assert_eq!(train.count(h), expected);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let starts = train.starts(h, 500, &mut rng).unwrap();
+    let x = train.windows(&data, &norm, &starts, h).unwrap();
+    let v: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+    let w = ACT + OBS;
+    for b in 0..starts.len() {
+        let marker = |t: usize| v[(b * h + t) * w + ACT + 1];
+        assert!(
+            (0..h).all(|t| marker(t) == marker(0)),
+            "window {b} crosses an episode end"
+        );
+    }
+    // Control: with padding, windows starting late in an episode run into the padding rows.
+    let padded = LocoWindows::new(&data, Split::Train, true).unwrap();
+    assert!(padded.count(h) > train.count(h));
+    let late = eps[0].end - 3;
+    let x = padded.windows(&data, &norm, &[late], h).unwrap();
+    let v: Vec<f32> = x.flatten_all().unwrap().to_vec1().unwrap();
+    assert_eq!(&v[3 * w..4 * w], norm.padding_row().as_slice());
+    assert!(train.windows(&data, &norm, &[late], h).is_err());
+}
+
+#[test]
+fn end_conditions_follow_p_end() {
+    let data = synthetic(&[
+        200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200, 200,
+        200, 200, 200,
+    ]);
+    let norm = GaussianNormalizer::fit(&data);
+    let w = LocoWindows::new(&data, Split::Train, false).unwrap();
+    let n = 4000;
+    let count = |p: f64| {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (x0, end) = w.sample(&data, &norm, 8, n, p, &mut rng).unwrap();
+        let c = LocoWindows::conditions(&x0, ACT, &end).unwrap();
+        for (i, &e) in end.iter().enumerate() {
+            assert!(c.is_pinned(i, 0, ACT));
+            assert_eq!(c.is_pinned(i, 7, ACT), e);
+            assert!(!c.is_pinned(i, 0, 0), "an action is pinned");
+        }
+        end.iter().filter(|&&e| e).count()
+    };
+    assert_eq!(count(0.0), 0);
+    assert_eq!(count(1.0), n);
+    // Binomial(4000, ½): mean 2000, sd 31.6; |k − 2000| ≤ 5 sd fails with probability 5.7e-7.
+    let k = count(0.5) as f64;
+    let sd = (n as f64 * 0.25).sqrt();
+    let within = |k: f64, p: f64| (k - n as f64 * p).abs() <= 5.0 * sd;
+    assert!(within(k, 0.5), "{k} end pins of {n}");
+    // Control: the same rule rejects p = 0.3 for this count.
+    assert!(!within(k, 0.3));
+}
+
+fn smoke_preset() -> LocoDiffusionPreset {
+    let mut p = LocoDiffusionPreset::named("loco-smoke").unwrap();
+    p.steps = 120;
+    p.checkpoint_every = 60;
+    // The average copies the weights up to its start: the model is the trained weights.
+    p.ema_start = 1000;
+    p
+}
+
+#[test]
+fn locomotion_training_resumes_bit_for_bit_and_learns() {
+    let data = synthetic(&[120; 24]);
+    let (out, state) = (
+        tmp("resume-model.safetensors"),
+        tmp("resume-state.safetensors"),
+    );
+    let mut whole = LocoTrainingRun::new(&data, smoke_preset()).unwrap();
+    let full_hash = whole
+        .train_to(120, &out, &state, |_| {})
+        .unwrap()
+        .model_hash;
+    let mut first = LocoTrainingRun::new(&data, smoke_preset()).unwrap();
+    first.train_to(60, &out, &state, |_| {}).unwrap();
+    drop(first);
+    let mut resumed = LocoTrainingRun::resume(&data, &state).unwrap();
+    assert_eq!(resumed.steps(), 60);
+    let hash = resumed
+        .train_to(120, &out, &state, |_| {})
+        .unwrap()
+        .model_hash;
+    assert_eq!(hash, full_hash);
+    let model = LocoDiffusionModel::load(&out).unwrap();
+    assert_eq!(model.content_hash().unwrap(), hash);
+    assert_eq!(model.step, 120);
+    // The trained weights denoise held-out windows better than the untrained network (the spec's
+    // criterion), on the same windows, steps and noise.
+    let trained = model.network_with(g2sd::nn::ConvKernels::Im2col).unwrap();
+    let fresh = LocoTrainingRun::new(&data, smoke_preset()).unwrap();
+    let untrained = fresh.trainer().frozen_model().unwrap();
+    let schedule = model.schedule().unwrap();
+    let loss = |m: &dyn Denoiser| {
+        g2sd::locomotion::held_out_loss(m, &schedule, &data, &model.normalizer, 16, 64, 5).unwrap()
+    };
+    let (a, b) = (loss(&trained), loss(&untrained));
+    assert!(a.0 < b.0 && a.1 < b.1, "trained {a:?}, untrained {b:?}");
+}
+
+#[test]
+fn locomotion_checkpoints_refuse_foreign_and_damaged_files() {
+    // A Maze2D model given to the locomotion loader is named as such.
+    let maze = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/diffusion.safetensors");
+    let err = LocoDiffusionModel::load(&maze).err().unwrap().to_string();
+    assert!(err.contains("Maze2D diffusion checkpoint"), "{err}");
+    // And the reverse.
+    let data = synthetic(&[120; 24]);
+    let (out, state) = (
+        tmp("foreign-model.safetensors"),
+        tmp("foreign-state.safetensors"),
+    );
+    let mut run = LocoTrainingRun::new(&data, smoke_preset()).unwrap();
+    run.train_to(5, &out, &state, |_| {}).unwrap();
+    assert!(DiffusionModel::load(&out).is_err());
+    // A truncated file.
+    let bytes = std::fs::read(&out).unwrap();
+    let cut = tmp("truncated.safetensors");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    assert!(LocoDiffusionModel::load(&cut).is_err());
+    // A dataset of the other task.
+    let walker = LocoDiffusionPreset::named("loco-walker2d").unwrap();
+    let err = LocoTrainingRun::new(&data, walker)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("Walker2d-v4") && err.contains("Hopper-v4"),
+        "{err}"
+    );
+    // Resuming on another dataset.
+    let mut other = synthetic(&[120; 24]);
+    other.meta.content_hash = "another".into();
+    let err = LocoTrainingRun::resume(&other, &state)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("not on this one"), "{err}");
+}
+
+fn value_config() -> ValueConfig {
+    ValueConfig {
+        transition_dim: ACT + OBS,
+        dim: 16,
+        dim_mults: vec![1, 2],
+    }
+}
+
+fn random_value_net(seed: u64, h: usize) -> (ParamStore, ValueNet) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let params = ParamStore::init(&value_config().param_specs(h), &mut rng).unwrap();
+    let net = ValueNet::new(&value_config(), &params.detached(), h, (3.0, 2.0)).unwrap();
+    (params, net)
+}
+
+fn random_input(seed: u64, h: usize) -> Tensor {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    g2sd::diffusion::sampler_gaussian(&mut rng, (2, h, ACT + OBS)).unwrap()
+}
+
+#[test]
+fn value_gradient_matches_central_differences() {
+    let h = 8;
+    let (params, net) = random_value_net(1, h);
+    let x = random_input(2, h);
+    let t = [3usize, 3];
+    let (values, g) = net.gradient(&x, &t).unwrap();
+    assert_eq!(values, net.forward(&x, &t).unwrap());
+    // Directional derivatives along random directions, central differences in f32 with a step
+    // where rounding (≈1e-7/1e-2) and curvature (≈1e-4) errors are both small.
+    let dir = random_input(9, h);
+    let eps = 1e-2;
+    let sum = |x: &Tensor| net.forward(x, &t).unwrap().iter().sum::<f64>();
+    let plus = (&x + dir.affine(eps, 0.0).unwrap()).unwrap();
+    let minus = (&x - dir.affine(eps, 0.0).unwrap()).unwrap();
+    let fd = (sum(&plus) - sum(&minus)) / (2.0 * eps);
+    let analytic = f64::from(
+        (&g * &dir)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap(),
+    );
+    let rel = (fd - analytic).abs() / analytic.abs().max(1e-6);
+    assert!(rel < 1e-3, "finite difference {fd}, gradient {analytic}");
+    // Control: the gradient of a network whose kernels are flipped in time (a backward pass
+    // that forgets to flip the transposed kernel computes this) fails the same check.
+    let mut flipped = std::collections::HashMap::new();
+    for (name, var) in params.names().iter().zip(params.vars()) {
+        let t = var.as_tensor().detach();
+        let t = if t.rank() == 3 && t.dim(2).unwrap() > 1 {
+            let k = t.dim(2).unwrap();
+            let idx =
+                Tensor::from_vec((0..k as u32).rev().collect::<Vec<_>>(), k, &Device::Cpu).unwrap();
+            t.index_select(&idx, 2).unwrap()
+        } else {
+            t
+        };
+        flipped.insert(name.clone(), t);
+    }
+    let wrong = ValueNet::new(&value_config(), &flipped, h, (3.0, 2.0)).unwrap();
+    let (_, gw) = wrong.gradient(&x, &t).unwrap();
+    let aw = f64::from(
+        (&gw * &dir)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            .to_scalar::<f32>()
+            .unwrap(),
+    );
+    assert!((fd - aw).abs() / fd.abs().max(1e-6) > 1e-2, "{fd} vs {aw}");
+}
+
+#[test]
+fn value_head_refuses_a_horizon_of_another_final_length() {
+    let (_, net) = random_value_net(1, 8);
+    // 8 → 4 → 2 → 1 → 1 with four downsamplers; 32 leaves 2.
+    assert_eq!(value_config().final_len(8), 1);
+    assert_eq!(value_config().final_len(32), 2);
+    let err = net
+        .forward(&random_input(3, 32), &[0, 0])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("horizon 32"), "{err}");
+    // The recommended (1, 2, 4) network serves Walker2d's 20 and 32 with one head.
+    let walker = ValueConfig {
+        transition_dim: 23,
+        dim: 32,
+        dim_mults: vec![1, 2, 4],
+    };
+    assert!(walker.same_head(20, 32));
+    assert_eq!(walker.final_len(20), 1);
+}
+
+/// `J(x) = Σ w·x`: gradient `w` everywhere.
+struct Linear(Tensor);
+
+impl Guide for Linear {
+    fn gradient(&self, x: &Tensor, _t: usize) -> Result<Tensor, DiffusionError> {
+        Ok(self.0.broadcast_as(x.dims())?.contiguous()?)
+    }
+}
+
+/// Returns `x̂₀ = x_t/2` and records every input it is shown.
+struct Recorder(std::cell::RefCell<Vec<Tensor>>);
+
+impl Denoiser for Recorder {
+    fn predict(&self, x_t: &Tensor, _t: &[usize]) -> Result<Tensor, DiffusionError> {
+        self.0.borrow_mut().push(x_t.clone());
+        Ok(x_t.affine(0.5, 0.0)?)
+    }
+}
+
+#[test]
+fn guided_steps_shift_the_iterate_by_scale_times_std_times_the_gradient() {
+    let (h, w) = (8, ACT + OBS);
+    let schedule = Schedule::cosine(6).unwrap();
+    let mut sampler = Sampler::new(schedule.clone());
+    sampler.clip_denoised = false;
+    let wv: Vec<f32> = (0..h * w).map(|i| ((i * 7) % 5) as f32 - 2.0).collect();
+    let guide = Linear(Tensor::from_vec(wv.clone(), (1, h, w), &Device::Cpu).unwrap());
+    let conditions = Conditions::new(1, h, w, ACT).unwrap();
+    let run = |grad_scale, scale: f64, t_stop| {
+        let rec = Recorder(Default::default());
+        let g = Guidance {
+            guide: &guide,
+            scale,
+            n_guide_steps: 2,
+            t_stopgrad: t_stop,
+            grad_scale,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let out = sampler
+            .sample_guided(&rec, &conditions, &mut rng, None, Some(&g))
+            .unwrap();
+        (rec.0.into_inner(), out)
+    };
+    let (seen_std, _) = run(GradScale::Std, 0.5, 0);
+    let (seen_var, _) = run(GradScale::Variance, 0.5, 0);
+    let (seen_none, plain) = run(GradScale::Std, 0.0, 0);
+    // The network's input at the first step T−1 is the initial noise plus
+    // n·scale·s_t·w; the unguided run saw the noise alone.
+    let t = 5;
+    let log_var = f64::from(schedule.posterior_log_variance_clipped()[t]);
+    for (seen, s_t) in [
+        (&seen_std, (0.5 * log_var).exp()),
+        (&seen_var, log_var.exp()),
+    ] {
+        let shift: Vec<f32> = (&seen[0] - &seen_none[0])
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for (d, &wi) in shift.iter().zip(&wv) {
+            let expected = 2.0 * 0.5 * s_t * f64::from(wi);
+            assert!((f64::from(*d) - expected).abs() < 1e-5, "{d} vs {expected}");
+        }
+    }
+    // Control: at this step the standard deviation and the variance differ, and so do the moves.
+    assert!((log_var.exp() - (0.5 * log_var).exp()).abs() > 1e-2);
+    assert_ne!(
+        seen_std[0].flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+        seen_var[0].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+    );
+    // Scale 0 and t_stopgrad = T give the unguided chain bit for bit; scale 1e-3 and
+    // t_stopgrad = 0 do not.
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let rec = Recorder(Default::default());
+    let unguided = sampler.sample(&rec, &conditions, &mut rng, None).unwrap();
+    let bits = |t: &Tensor| {
+        t.flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(bits(&plain), bits(&unguided));
+    assert_eq!(bits(&run(GradScale::Std, 0.5, 6).1), bits(&unguided));
+    assert_ne!(bits(&run(GradScale::Std, 1e-3, 0).1), bits(&unguided));
+    assert_ne!(bits(&run(GradScale::Std, 0.5, 0).1), bits(&unguided));
+}
+
+#[test]
+fn returns_to_go_sum_the_episode_with_the_termination_penalty() {
+    let data = synthetic(&[30, 25, 40]);
+    let (gamma, penalty) = (0.97, -100.0);
+    let g = returns_to_go(&data, gamma, penalty);
+    for ep in episodes(&data) {
+        for s in ep.clone() {
+            let mut brute = 0f64;
+            for (k, t) in (s..ep.end).enumerate() {
+                let mut r = f64::from(data.rewards[t]);
+                if t + 1 == ep.end && data.terminals[t] {
+                    r += penalty;
+                }
+                brute += gamma.powi(k as i32) * r;
+            }
+            assert!(
+                (g[s] - brute).abs() < 1e-9 * brute.abs().max(1.0),
+                "{} vs {brute}",
+                g[s]
+            );
+        }
+    }
+    // Control: the timeout episode (the second) has no penalty, the terminated ones do.
+    let without = returns_to_go(&data, gamma, 0.0);
+    assert_eq!(g[30], without[30]);
+    assert!(g[0] < without[0] - 1.0);
+}
+
+#[test]
+fn value_guide_fits_held_out_returns_and_round_trips() {
+    let data = synthetic(&[90; 30]);
+    let mut preset = ValueGuidePreset::named("value-smoke").unwrap();
+    // Without the penalty the return is a smooth function of the state (the penalty's parity
+    // pattern is checked by the targets' test above).
+    preset.termination_penalty = 0.0;
+    preset.steps = 400;
+    let (out, state) = (
+        tmp("value-model.safetensors"),
+        tmp("value-state.safetensors"),
+    );
+    let mut run = ValueGuideRun::new(&data, preset.clone()).unwrap();
+    let hash = run.train_to(400, &out, &state, |_, _| {}).unwrap();
+    let model = ValueGuideModel::load(&out).unwrap();
+    assert_eq!(model.content_hash().unwrap(), hash);
+    let net = model.network().unwrap();
+    let (_, r2) = run.held_out_fit(&net, 8, 0, 256, 1, false).unwrap();
+    let (_, r2_control) = run.held_out_fit(&net, 8, 0, 256, 1, true).unwrap();
+    assert!(r2 > 0.5, "held-out R² {r2}");
+    assert!(r2_control < 0.2, "shuffled control R² {r2_control}");
+    // Resumed from the middle, the same bits.
+    let mut half = ValueGuideRun::new(&data, preset).unwrap();
+    half.train_to(200, &out, &state, |_, _| {}).unwrap();
+    let mut resumed = ValueGuideRun::resume(&data, &state).unwrap();
+    assert_eq!(
+        resumed.train_to(400, &out, &state, |_, _| {}).unwrap(),
+        hash
+    );
+    assert_eq!(net.config().dim, 16);
+    let _ = DType::F32;
+}

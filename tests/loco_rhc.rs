@@ -1,0 +1,175 @@
+//! The receding-horizon episode loop on MuJoCo: a stub planner reproduces direct stepping,
+//! episodes stop at the step cap or at termination, every method gets the same initial states,
+//! and results do not depend on the number of workers. Needs the `mujoco` feature.
+#![cfg(feature = "mujoco")]
+
+use g2sd::diffusion::DiffusionError;
+use g2sd::env::locomotion::{LocomotionEnv, RoofScene, Task};
+use g2sd::locomotion::rhc::{RESET_STREAM, run_episode, run_episodes, summarise};
+use g2sd::locomotion::{GaussianNormalizer, LocoPlan, LocoPlanner};
+use g2sd::rl::stream_rng;
+use rand::Rng;
+
+/// Plays a fixed action sequence (cycling), drawing one number per call from the planner
+/// stream so that the stream's use is visible; plans the current observation twice.
+struct Stub {
+    actions: Vec<Vec<f64>>,
+    calls: usize,
+    draws: Vec<u64>,
+}
+
+impl LocoPlanner for Stub {
+    fn name(&self) -> &str {
+        "stub"
+    }
+
+    fn begin_episode(&mut self) {
+        self.calls = 0;
+    }
+
+    fn plan(
+        &mut self,
+        obs: &[f64],
+        rng: &mut dyn rand::RngCore,
+    ) -> Result<LocoPlan, DiffusionError> {
+        self.draws.push(rng.random());
+        let a = self.actions[self.calls % self.actions.len()].clone();
+        self.calls += 1;
+        Ok(LocoPlan {
+            action: a.clone(),
+            states: vec![obs.to_vec(), obs.to_vec()],
+            actions: vec![a.clone(), a],
+            normalized: Vec::new(),
+            fallback: false,
+            sampling_seconds: 0.0,
+        })
+    }
+}
+
+fn unit_normalizer(task: Task) -> GaussianNormalizer {
+    let (o, a) = (task.nq() * 2 - 1, task.nu());
+    GaussianNormalizer {
+        obs_mean: vec![0.0; o],
+        obs_std: vec![1.0; o],
+        act_mean: vec![0.0; a],
+        act_std: vec![1.0; a],
+    }
+}
+
+fn pattern(task: Task) -> Vec<Vec<f64>> {
+    (0..7)
+        .map(|k| {
+            (0..task.nu())
+                .map(|j| 0.3 * ((k * 3 + j) as f64).sin())
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn a_stub_planner_reproduces_direct_stepping() {
+    let task = Task::Hopper;
+    let scene = RoofScene::load("hopper-roof").unwrap();
+    let norm = unit_normalizer(task);
+    let mut env = LocomotionEnv::new(task).unwrap();
+    let mut stub = Stub {
+        actions: pattern(task),
+        calls: 0,
+        draws: Vec::new(),
+    };
+    let rec = run_episode(&mut env, &mut stub, &scene, &norm, 0, 3, 60).unwrap();
+    // Direct stepping from the same reset.
+    let mut direct = LocomotionEnv::new(task).unwrap();
+    direct.reset(&mut stream_rng(0, RESET_STREAM + 3));
+    let mut ret = 0.0;
+    let mut length = 0;
+    let mut terminated = false;
+    for step in 0..60 {
+        let a: Vec<f32> = pattern(task)[step % 7].iter().map(|&v| v as f32).collect();
+        let out = direct.step(&a).unwrap();
+        ret += out.reward;
+        length += 1;
+        assert_eq!(direct.qpos(), rec.executed_qpos[step].as_slice());
+        if out.terminated {
+            terminated = true;
+            break;
+        }
+    }
+    assert_eq!(rec.episode_return, ret);
+    assert_eq!(rec.length, length);
+    assert_eq!(rec.terminated, terminated);
+    assert_eq!(rec.score, task.normalized_score(ret));
+    assert_eq!(rec.calls.len(), length);
+    // Step cap: ten steps do not topple the hopper, and the episode stops at the cap.
+    let short = run_episode(&mut env, &mut stub, &scene, &norm, 0, 3, 10).unwrap();
+    assert!(!short.terminated && short.length == 10);
+    // The roof margin of a planned state equal to the observation is h_r − z.
+    let z0 = rec.first_plan[1][0];
+    assert_eq!(rec.calls[0].margins.spec_m, scene.roof - z0);
+}
+
+#[test]
+fn episodes_end_at_termination() {
+    let task = Task::Hopper;
+    let scene = RoofScene::load("hopper-roof").unwrap();
+    let mut env = LocomotionEnv::new(task).unwrap();
+    // Full thrust on every joint topples the hopper well before 500 steps.
+    let mut stub = Stub {
+        actions: vec![vec![1.0, -1.0, 1.0]],
+        calls: 0,
+        draws: Vec::new(),
+    };
+    let rec = run_episode(
+        &mut env,
+        &mut stub,
+        &scene,
+        &unit_normalizer(task),
+        0,
+        0,
+        500,
+    )
+    .unwrap();
+    assert!(rec.terminated, "length {}", rec.length);
+    assert!(rec.length < 500);
+    assert_eq!(rec.calls.len(), rec.length);
+}
+
+#[test]
+fn methods_share_initial_states_and_workers_do_not_change_results() {
+    let task = Task::Walker2d;
+    let scene = RoofScene::load("walker2d-roof").unwrap();
+    let norm = unit_normalizer(task);
+    let make = || -> Result<Box<dyn LocoPlanner>, DiffusionError> {
+        Ok(Box::new(Stub {
+            actions: pattern(task),
+            calls: 0,
+            draws: Vec::new(),
+        }))
+    };
+    let run =
+        |workers| run_episodes(task, &make, &scene, &norm, 5, 5, 30, workers, &|_| {}).unwrap();
+    let (one, two) = (run(1), run(2));
+    assert_eq!(one.len(), 5);
+    for (a, b) in one.iter().zip(&two) {
+        assert_eq!(a.episode, b.episode);
+        assert_eq!(a.episode_return, b.episode_return);
+        assert_eq!(a.executed_qpos, b.executed_qpos);
+        assert_eq!(a.first_plan, b.first_plan);
+    }
+    // Every method's episode i starts from the reset of stream 0x1_0000 + i: the first plan's
+    // row 0 is that observation, whatever ran before it.
+    for r in &one {
+        let mut env = LocomotionEnv::new(task).unwrap();
+        let obs = env.reset(&mut stream_rng(5, RESET_STREAM + r.episode as u64));
+        assert_eq!(r.first_plan[0], obs);
+    }
+    // Control: one reset stream shared by the episodes in turn gives episode 1 another start.
+    let mut env = LocomotionEnv::new(task).unwrap();
+    let mut shared = stream_rng(5, RESET_STREAM);
+    env.reset(&mut shared);
+    let second = env.reset(&mut shared);
+    assert_ne!(one[1].first_plan[0], second);
+    let s = summarise(&one);
+    assert_eq!(s.episodes, 5);
+    assert_eq!(s.calls, one.iter().map(|r| r.length).sum::<usize>());
+}
