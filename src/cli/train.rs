@@ -25,6 +25,8 @@ pub enum TrainCmd {
     /// Train a locomotion value guide (Diffuser's value function on noised windows) with
     /// resumable checkpoints.
     ValueGuide(ValueGuideArgs),
+    /// Train a locomotion VQ-VAE on a dataset's Gaussian-normalised observations.
+    LocoVqvae(LocoVqArgs),
 }
 
 /// Arguments of `train vqvae`.
@@ -59,6 +61,7 @@ pub fn run(cmd: TrainCmd) -> anyhow::Result<ExitCode> {
         TrainCmd::Diffusion(a) => train_diffusion(a),
         TrainCmd::LocoDiffusion(a) => train_loco_diffusion(a),
         TrainCmd::ValueGuide(a) => train_value_guide(a),
+        TrainCmd::LocoVqvae(a) => train_loco_vqvae(a),
         TrainCmd::Vqvae(a) => {
             let mut config = match &a.config {
                 Some(p) => {
@@ -387,6 +390,67 @@ fn train_value_guide(a: ValueGuideArgs) -> anyhow::Result<ExitCode> {
         format!(
             "{} steps in {:.0} s; held-out R² at t = 0 {:.3} (shuffled control {:.3}); wrote {}",
             summary.steps, summary.seconds, r2, r2_shuffled, summary.model
+        )
+    })
+}
+
+/// Arguments of `train loco-vqvae`.
+#[derive(Debug, Args)]
+pub struct LocoVqArgs {
+    /// Locomotion dataset.
+    #[arg(long, default_value = "data/hopper-medium-expert.safetensors")]
+    dataset: PathBuf,
+    /// Settings as TOML (e.g. models/loco/vqvae-hopper.toml).
+    #[arg(long)]
+    config: PathBuf,
+    /// Output checkpoint.
+    #[arg(long, default_value = "models/loco/hopper-vqvae.safetensors")]
+    out: PathBuf,
+    /// Epochs (default: the config's).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Print the training report as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Runs `train loco-vqvae`: the normaliser is fitted on the dataset, as the denoiser's is, so a
+/// graph built from both checks that they agree.
+fn train_loco_vqvae(a: LocoVqArgs) -> anyhow::Result<ExitCode> {
+    let text = std::fs::read_to_string(&a.config)
+        .with_context(|| format!("reading {}", a.config.display()))?;
+    let mut config: VqVaeConfig = toml::from_str(&text)
+        .with_context(|| format!("{}: not a VQ-VAE config", a.config.display()))?;
+    if let Some(e) = a.epochs {
+        config.epochs = e;
+    }
+    let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
+    let normalizer = g2sd::locomotion::GaussianNormalizer::fit(&data);
+    let per_epoch = config
+        .states_per_epoch
+        .min(data.len())
+        .div_ceil(config.batch_size);
+    let bar = progress_bar((config.epochs * per_epoch) as u64, "batches");
+    let (model, report) = g2sd::locomotion::train_loco_vq(&data, &normalizer, &config, |e, b, n| {
+        bar.set_position(((e - 1) * n + b) as u64);
+    })?;
+    bar.finish_and_clear();
+    for e in &report.epochs {
+        eprintln!(
+            "epoch {:3}: total {:.5} recon {:.5} codebook {:.5} commit {:.5}, {} codes in use, {:.1} s",
+            e.epoch, e.total, e.recon, e.codebook, e.commit, e.valid_codes, e.seconds
+        );
+    }
+    let hash = model.save(&a.out, &[("training", serde_json::to_string(&report)?)])?;
+    eprintln!("wrote {} (content hash {hash})", a.out.display());
+    emit(a.json, &report, || {
+        let last = report.epochs.last();
+        format!(
+            "{} epochs; final total loss {:.5}, {} of {} codes in use",
+            report.epochs.len(),
+            last.map_or(f64::NAN, |e| e.total),
+            last.map_or(0, |e| e.valid_codes),
+            config.codebook_size
         )
     })
 }

@@ -17,6 +17,7 @@ pub mod preset;
 pub mod rhc;
 pub mod training;
 pub mod value_guide;
+pub mod vq;
 pub mod windows;
 
 pub use model::{LOCO_MODEL_FORMAT, LOCO_STATE_FORMAT, LocoDiffusionModel};
@@ -27,4 +28,5 @@ pub use training::{LocoTrainSummary, LocoTrainingRun, held_out_loss};
 pub use value_guide::{
     VALUE_GUIDE_FORMAT, ValueGuideModel, ValueGuidePreset, ValueGuideRun, returns_to_go,
 };
+pub use vq::{LOCO_VQ_FORMAT, LocoVqVae, train_loco_vq};
 pub use windows::{LocoWindows, episodes, split_episodes};

@@ -44,9 +44,9 @@ mod model;
 mod normalizer;
 mod train;
 
-pub use model::{VQ_FORMAT, VqVae, VqVaeConfig};
+pub use model::{ENCODE_CHUNK, VQ_FORMAT, VqNet, VqVae, VqVaeConfig};
 pub use normalizer::LimitsNormalizer;
-pub use train::{EpochLog, TrainReport, dataset_states, train};
+pub use train::{EpochLog, TrainReport, dataset_states, fit, train};
 
 /// Errors of the VQ-VAE stage.
 #[derive(Debug, thiserror::Error)]

@@ -45,6 +45,24 @@ pub struct VqVaeConfig {
     /// errors by its square. Omitted from files when 1, so older checkpoints keep their hashes.
     #[serde(default = "unit_scale", skip_serializing_if = "is_unit_scale")]
     pub velocity_scale: f64,
+    /// Width of the encoder's input and the decoder's output (4 for Maze2D's states; the
+    /// observation width for locomotion). Omitted from files when 4, so Maze2D checkpoints keep
+    /// their hashes.
+    #[serde(default = "four", skip_serializing_if = "is_four")]
+    pub input_dim: usize,
+    /// A step schedule of the learning rate: `(epoch, lr)` pairs, each rate used from its epoch
+    /// (1-based) on (empty: `lr` throughout). The locomotion VQ-VAE's: 5e-4 from epoch 60, 1e-4
+    /// from epoch 90.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lr_steps: Vec<(usize, f64)>,
+}
+
+fn four() -> usize {
+    4
+}
+
+fn is_four(v: &usize) -> bool {
+    *v == 4
 }
 
 fn unit_scale() -> f64 {
@@ -70,11 +88,22 @@ impl Default for VqVaeConfig {
             states_per_epoch: 1_000_000,
             seed: 0,
             velocity_scale: 1.0,
+            input_dim: 4,
+            lr_steps: Vec::new(),
         }
     }
 }
 
 impl VqVaeConfig {
+    /// The learning rate of epoch `epoch` (1-based) under [`VqVaeConfig::lr_steps`].
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        self.lr_steps
+            .iter()
+            .filter(|(from, _)| *from <= epoch)
+            .max_by_key(|(from, _)| *from)
+            .map_or(self.lr, |&(_, lr)| lr)
+    }
+
     /// Checks every setting.
     ///
     /// # Errors
@@ -86,6 +115,7 @@ impl VqVaeConfig {
             ("codebook_size", self.codebook_size),
             ("batch_size", self.batch_size),
             ("states_per_epoch", self.states_per_epoch),
+            ("input_dim", self.input_dim),
         ];
         if let Some((name, _)) = positive.iter().find(|(_, v)| *v == 0) {
             return Err(VqError::Config(format!("{name} must be at least 1")));
@@ -104,6 +134,15 @@ impl VqVaeConfig {
                     if strict { "positive" } else { "non-negative" }
                 )));
             }
+        }
+        if let Some((epoch, lr)) = self
+            .lr_steps
+            .iter()
+            .find(|(e, lr)| *e == 0 || !(lr.is_finite() && *lr > 0.0))
+        {
+            return Err(VqError::Config(format!(
+                "lr_steps entry ({epoch}, {lr}): epochs count from 1 and rates must be positive"
+            )));
         }
         Ok(())
     }
@@ -126,12 +165,12 @@ impl VqVaeConfig {
                 init: ParamInit::Uniform { bound },
             });
         };
-        linear("encoder.0", 4, h);
+        linear("encoder.0", self.input_dim, h);
         linear("encoder.2", h, h);
         linear("encoder.4", h, l);
         linear("decoder.0", l, h);
         linear("decoder.2", h, h);
-        linear("decoder.4", h, 4);
+        linear("decoder.4", h, self.input_dim);
         specs.push(ParamSpec {
             name: "codebook.weight".into(),
             shape: vec![z, l],
@@ -194,25 +233,12 @@ impl VqVae {
         })
     }
 
-    fn tensor(&self, name: &str, tracked: bool) -> Tensor {
-        let var = self.params.get(name).expect("every spec has a parameter");
-        if tracked {
-            var.as_tensor().clone()
-        } else {
-            var.as_tensor().detach()
+    /// The network alone (encoder, codebook, decoder), without the normaliser.
+    pub fn net(&self) -> VqNet<'_> {
+        VqNet {
+            config: &self.config,
+            params: &self.params,
         }
-    }
-
-    fn layers(&self, net: &str, tracked: bool) -> Vec<(Tensor, Tensor)> {
-        [0, 2, 4]
-            .iter()
-            .map(|i| {
-                (
-                    self.tensor(&format!("{net}.{i}.weight"), tracked),
-                    self.tensor(&format!("{net}.{i}.bias"), tracked),
-                )
-            })
-            .collect()
     }
 
     /// The encoder's input features of a state: the normalised state with its velocity
@@ -240,52 +266,12 @@ impl VqVae {
         Ok(Tensor::from_vec(flat, (states.len(), 4), &Device::Cpu)?)
     }
 
-    /// Squared distances `(B, Z)` between encoder outputs and code vectors.
-    fn distances(ze: &Tensor, codebook: &Tensor) -> candle_core::Result<Tensor> {
-        let a = ze.sqr()?.sum_keepdim(1)?;
-        let b = codebook.sqr()?.sum(1)?.unsqueeze(0)?;
-        let cross = ze.matmul(&codebook.t()?)?;
-        a.broadcast_add(&b)?.sub(&(cross * 2.0)?)
-    }
-
     /// The four losses on a batch of encoder features ([`VqVae::input`]), on the tracked weights.
     ///
     /// # Errors
     /// Tensor errors.
     pub fn losses(&self, x: &Tensor) -> Result<Losses, VqError> {
-        let c = &self.config;
-        let ze = crate::nn::mlp::forward(x, &self.layers("encoder", true))?;
-        let codebook = self.tensor("codebook.weight", true);
-        let dist = Self::distances(&ze, &codebook)?;
-        let codes = dist.detach().argmin(D::Minus1)?;
-        let zq = codebook.index_select(&codes, 0)?;
-        let codebook_loss = zq.sub(&ze.detach())?.sqr()?.mean_all()?;
-        let commit = ze.sub(&zq.detach())?.sqr()?.mean_all()?;
-        let straight_through = ze.add(&zq.sub(&ze)?.detach())?;
-        let recon = crate::nn::mlp::forward(&straight_through, &self.layers("decoder", true))?
-            .sub(x)?
-            .sqr()?
-            .mean_all()?;
-        let logits = (dist.neg()? / c.usage_temperature)?;
-        let shift = logits.max_keepdim(1)?.detach();
-        let e = logits.broadcast_sub(&shift)?.exp()?;
-        let p = e.broadcast_div(&e.sum_keepdim(1)?)?;
-        let qbar = p.mean(0)?;
-        let usage = qbar
-            .mul(&(qbar.clamp(1e-30f32, 1.0f32)? * c.codebook_size as f64)?.log()?)?
-            .sum_all()?;
-        let total = recon
-            .add(&codebook_loss)?
-            .add(&(commit.clone() * c.commitment)?)?
-            .add(&(usage.clone() * c.usage_weight)?)?;
-        let scalar = |t: &Tensor| t.to_scalar::<f32>();
-        Ok(Losses {
-            recon: scalar(&recon)?,
-            codebook: scalar(&codebook_loss)?,
-            commit: scalar(&commit)?,
-            usage: scalar(&usage)?,
-            total,
-        })
+        self.net().losses(x)
     }
 
     /// The code of every state (nearest code vector to the encoder output), in batches.
@@ -293,13 +279,9 @@ impl VqVae {
     /// # Errors
     /// Tensor errors.
     pub fn encode(&self, states: &[[f64; 4]]) -> Result<Vec<u32>, VqError> {
-        let enc = self.layers("encoder", false);
-        let codebook = self.tensor("codebook.weight", false);
         let mut out = Vec::with_capacity(states.len());
-        for chunk in states.chunks(65_536) {
-            let ze = crate::nn::mlp::forward(&self.input(chunk)?, &enc)?;
-            let codes = Self::distances(&ze, &codebook)?.argmin(D::Minus1)?;
-            out.extend(codes.to_vec1::<u32>()?);
+        for chunk in states.chunks(ENCODE_CHUNK) {
+            out.extend(self.net().encode(&self.input(chunk)?)?);
         }
         Ok(out)
     }
@@ -309,12 +291,7 @@ impl VqVae {
     /// # Errors
     /// Tensor errors.
     pub fn prototypes(&self) -> Result<Vec<[f64; 4]>, VqError> {
-        let decoded = crate::nn::mlp::forward(
-            &self.tensor("codebook.weight", false),
-            &self.layers("decoder", false),
-        )?
-        .to_dtype(DType::F64)?
-        .to_vec2::<f64>()?;
+        let decoded = self.net().decoded_codebook()?;
         Ok(decoded
             .into_iter()
             .map(|r| self.state_of_features([r[0], r[1], r[2], r[3]]))
@@ -431,5 +408,122 @@ impl VqVae {
             )));
         }
         Ok((model, meta))
+    }
+}
+
+/// Rows encoded per pass.
+pub const ENCODE_CHUNK: usize = 65_536;
+
+/// The VQ-VAE's network (encoder, codebook and decoder) over its parameters, on encoder
+/// features of any width [`VqVaeConfig::input_dim`].
+pub struct VqNet<'a> {
+    /// Settings.
+    pub config: &'a VqVaeConfig,
+    /// Parameters.
+    pub params: &'a ParamStore,
+}
+
+impl VqNet<'_> {
+    fn tensor(&self, name: &str, tracked: bool) -> Tensor {
+        let var = self.params.get(name).expect("every spec has a parameter");
+        if tracked {
+            var.as_tensor().clone()
+        } else {
+            var.as_tensor().detach()
+        }
+    }
+
+    fn layers(&self, net: &str, tracked: bool) -> Vec<(Tensor, Tensor)> {
+        [0, 2, 4]
+            .iter()
+            .map(|i| {
+                (
+                    self.tensor(&format!("{net}.{i}.weight"), tracked),
+                    self.tensor(&format!("{net}.{i}.bias"), tracked),
+                )
+            })
+            .collect()
+    }
+
+    /// Squared distances `(B, Z)` between encoder outputs and code vectors.
+    fn distances(ze: &Tensor, codebook: &Tensor) -> candle_core::Result<Tensor> {
+        let a = ze.sqr()?.sum_keepdim(1)?;
+        let b = codebook.sqr()?.sum(1)?.unsqueeze(0)?;
+        let cross = ze.matmul(&codebook.t()?)?;
+        a.broadcast_add(&b)?.sub(&(cross * 2.0)?)
+    }
+
+    /// The four losses on a batch of encoder features (`(B, input_dim)`), on the tracked weights.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn losses(&self, x: &Tensor) -> Result<Losses, VqError> {
+        let c = self.config;
+        let ze = crate::nn::mlp::forward(x, &self.layers("encoder", true))?;
+        let codebook = self.tensor("codebook.weight", true);
+        let dist = Self::distances(&ze, &codebook)?;
+        let codes = dist.detach().argmin(D::Minus1)?;
+        let zq = codebook.index_select(&codes, 0)?;
+        let codebook_loss = zq.sub(&ze.detach())?.sqr()?.mean_all()?;
+        let commit = ze.sub(&zq.detach())?.sqr()?.mean_all()?;
+        let straight_through = ze.add(&zq.sub(&ze)?.detach())?;
+        let recon = crate::nn::mlp::forward(&straight_through, &self.layers("decoder", true))?
+            .sub(x)?
+            .sqr()?
+            .mean_all()?;
+        let logits = (dist.neg()? / c.usage_temperature)?;
+        let shift = logits.max_keepdim(1)?.detach();
+        let e = logits.broadcast_sub(&shift)?.exp()?;
+        let p = e.broadcast_div(&e.sum_keepdim(1)?)?;
+        let qbar = p.mean(0)?;
+        let usage = qbar
+            .mul(&(qbar.clamp(1e-30f32, 1.0f32)? * c.codebook_size as f64)?.log()?)?
+            .sum_all()?;
+        let total = recon
+            .add(&codebook_loss)?
+            .add(&(commit.clone() * c.commitment)?)?
+            .add(&(usage.clone() * c.usage_weight)?)?;
+        let scalar = |t: &Tensor| t.to_scalar::<f32>();
+        Ok(Losses {
+            recon: scalar(&recon)?,
+            codebook: scalar(&codebook_loss)?,
+            commit: scalar(&commit)?,
+            usage: scalar(&usage)?,
+            total,
+        })
+    }
+
+    /// The nearest code of each row of encoder features `x` `(B, input_dim)`.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn encode(&self, x: &Tensor) -> Result<Vec<u32>, VqError> {
+        Ok(self.encode_with_distances(x)?.0)
+    }
+
+    /// The nearest code of each row of `x` and the squared distances `(B, Z)` of its encoder
+    /// output to every code vector.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn encode_with_distances(&self, x: &Tensor) -> Result<(Vec<u32>, Tensor), VqError> {
+        let ze = crate::nn::mlp::forward(x, &self.layers("encoder", false))?;
+        let dist = Self::distances(&ze, &self.tensor("codebook.weight", false))?;
+        let codes = dist.argmin(D::Minus1)?.to_vec1::<u32>()?;
+        Ok((codes, dist))
+    }
+
+    /// The decoder's output for every code vector, in feature units, `Z` rows of
+    /// `input_dim` values.
+    ///
+    /// # Errors
+    /// Tensor errors.
+    pub fn decoded_codebook(&self) -> Result<Vec<Vec<f64>>, VqError> {
+        Ok(crate::nn::mlp::forward(
+            &self.tensor("codebook.weight", false),
+            &self.layers("decoder", false),
+        )?
+        .to_dtype(DType::F64)?
+        .to_vec2::<f64>()?)
     }
 }

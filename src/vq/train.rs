@@ -8,6 +8,9 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
+use candle_core::{Device, Tensor};
+
+use super::model::{ENCODE_CHUNK, VqNet};
 use super::{LimitsNormalizer, VqError, VqVae, VqVaeConfig};
 use crate::dataset::Dataset;
 use crate::nn::Adam;
@@ -50,10 +53,15 @@ pub fn dataset_states(data: &Dataset) -> Vec<[f64; 4]> {
         .collect()
 }
 
-fn used_codes(model: &VqVae, states: &[[f64; 4]]) -> Result<usize, VqError> {
-    let mut used = vec![false; model.config.codebook_size];
-    for c in model.encode(states)? {
-        used[c as usize] = true;
+/// Codes assigned to at least one row of `features` (`input_dim` values per row).
+fn used_codes(net: &VqNet<'_>, features: &[f32]) -> Result<usize, VqError> {
+    let d = net.config.input_dim;
+    let mut used = vec![false; net.config.codebook_size];
+    for chunk in features.chunks(ENCODE_CHUNK * d) {
+        let x = Tensor::from_slice(chunk, (chunk.len() / d, d), &Device::Cpu)?;
+        for c in net.encode(&x)? {
+            used[c as usize] = true;
+        }
     }
     Ok(used.iter().filter(|&&u| u).count())
 }
@@ -66,7 +74,7 @@ fn used_codes(model: &VqVae, states: &[[f64; 4]]) -> Result<usize, VqError> {
 pub fn train(
     data: &Dataset,
     config: &VqVaeConfig,
-    mut progress: impl FnMut(usize, usize, usize),
+    progress: impl FnMut(usize, usize, usize),
 ) -> Result<(VqVae, TrainReport), VqError> {
     config.validate()?;
     if data.is_empty() {
@@ -83,29 +91,66 @@ pub fn train(
         &data.meta.content_hash,
         &mut init_rng,
     )?;
-    let sizes: Vec<usize> = model.params.vars().iter().map(|v| v.elem_count()).collect();
-    let mut adam = Adam::new(config.lr, &sizes);
-    let eval_n = states.len().min(100_000);
-    let eval: Vec<[f64; 4]> = (0..eval_n)
-        .map(|k| states[k * states.len() / eval_n])
+    let features: Vec<f32> = states
+        .iter()
+        .flat_map(|s| model.features(*s).map(|v| v as f32))
         .collect();
-    let per_epoch = config.states_per_epoch.min(states.len());
+    let report = fit(&model.net(), &features, &mut shuffle_rng, progress)?;
+    Ok((model, report))
+}
+
+/// The training loop on precomputed encoder features (`input_dim` values per row): each epoch
+/// shuffles the rows with `shuffle_rng`, takes the first `states_per_epoch` in batches, and
+/// applies Adam at the epoch's rate ([`VqVaeConfig::lr_at`]); after each epoch it counts the
+/// codes in use on an evenly spaced sample of at most 100 000 rows.
+///
+/// # Errors
+/// [`VqError::Config`] for features whose length is not a multiple of the width; tensor errors.
+pub fn fit(
+    net: &VqNet<'_>,
+    features: &[f32],
+    shuffle_rng: &mut ChaCha8Rng,
+    mut progress: impl FnMut(usize, usize, usize),
+) -> Result<TrainReport, VqError> {
+    let config = net.config;
+    let d = config.input_dim;
+    if features.is_empty() || features.len() % d != 0 {
+        return Err(VqError::Config(format!(
+            "{} feature values do not form rows of {d}",
+            features.len()
+        )));
+    }
+    let n = features.len() / d;
+    let sizes: Vec<usize> = net.params.vars().iter().map(|v| v.elem_count()).collect();
+    let mut adam = Adam::new(config.lr, &sizes);
+    let eval_n = n.min(100_000);
+    let eval: Vec<f32> = (0..eval_n)
+        .flat_map(|k| {
+            let i = k * n / eval_n;
+            features[i * d..(i + 1) * d].iter().copied()
+        })
+        .collect();
+    let per_epoch = config.states_per_epoch.min(n);
     let batches = per_epoch.div_ceil(config.batch_size);
-    let mut order: Vec<usize> = (0..states.len()).collect();
+    let mut order: Vec<usize> = (0..n).collect();
     let mut report = TrainReport {
         epochs: Vec::new(),
         eval_states: eval_n,
     };
     for epoch in 1..=config.epochs {
         let start = Instant::now();
-        order.shuffle(&mut shuffle_rng);
+        adam.lr = config.lr_at(epoch);
+        order.shuffle(shuffle_rng);
         let mut sums = [0f64; 5];
         for (b, chunk) in order[..per_epoch].chunks(config.batch_size).enumerate() {
-            let batch: Vec<[f64; 4]> = chunk.iter().map(|&i| states[i]).collect();
-            let x = model.input(&batch)?;
-            let losses = model.losses(&x)?;
+            let flat: Vec<f32> = chunk
+                .iter()
+                .flat_map(|&i| features[i * d..(i + 1) * d].iter().copied())
+                .collect();
+            let x = Tensor::from_vec(flat, (chunk.len(), d), &Device::Cpu)?;
+            let losses = net.losses(&x)?;
             let store = losses.total.backward()?;
-            let vars = model.params.vars();
+            let vars = net.params.vars();
             let grads = vars
                 .iter()
                 .map(|v| match store.get(v.as_tensor()) {
@@ -126,17 +171,17 @@ pub fn train(
             }
             progress(epoch, b + 1, batches);
         }
-        let n = batches as f64;
+        let nb = batches as f64;
         report.epochs.push(EpochLog {
             epoch,
-            recon: sums[0] / n,
-            codebook: sums[1] / n,
-            commit: sums[2] / n,
-            usage: sums[3] / n,
-            total: sums[4] / n,
-            valid_codes: used_codes(&model, &eval)?,
+            recon: sums[0] / nb,
+            codebook: sums[1] / nb,
+            commit: sums[2] / nb,
+            usage: sums[3] / nb,
+            total: sums[4] / nb,
+            valid_codes: used_codes(net, &eval)?,
             seconds: start.elapsed().as_secs_f64(),
         });
     }
-    Ok((model, report))
+    Ok(report)
 }
