@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use candle_core::{DType, Device, Tensor};
+use candle_core::{Device, Tensor};
 use g2sd::dataset::{LocomotionDataset, LocomotionMeta, PolicyShare};
 use g2sd::diffusion::{
     Conditions, Denoiser, DiffusionError, DiffusionModel, GradScale, Guidance, Guide, Sampler,
@@ -530,5 +530,269 @@ fn value_guide_fits_held_out_returns_and_round_trips() {
         hash
     );
     assert_eq!(net.config().dim, 16);
-    let _ = DType::F32;
+}
+
+mod stitching {
+    use super::*;
+    use g2sd::locomotion::graph::{LocoEdge, LocoNode};
+    use g2sd::locomotion::{
+        CostWeights, DiffuserPlanner, G2sdPlanner, Grounding, LocoGraph, LocoPlanner, LocoVqVae,
+        RouteTable, train_loco_vq,
+    };
+    use g2sd::vq::VqVaeConfig;
+
+    struct Fixture {
+        data: LocomotionDataset,
+        model: LocoDiffusionModel,
+        vq: LocoVqVae,
+        graph: LocoGraph,
+    }
+
+    /// Smoke models on the synthetic data and a chain graph over every code: `c → c + 1` with
+    /// utilities rising along it, so that the route from code `k` runs to the last code over
+    /// `Z − 1 − k` edges.
+    fn fixture(tag: &str) -> Fixture {
+        let data = synthetic(&[150; 24]);
+        let out = tmp(&format!("{tag}-model.safetensors"));
+        let state = tmp(&format!("{tag}-state.safetensors"));
+        let mut p = smoke_preset();
+        p.steps = 4;
+        let mut run = LocoTrainingRun::new(&data, p).unwrap();
+        run.train_to(4, &out, &state, |_| {}).unwrap();
+        let model = LocoDiffusionModel::load(&out).unwrap();
+        let config = VqVaeConfig {
+            codebook_size: 16,
+            hidden: 32,
+            latent_dim: 4,
+            usage_weight: 0.0,
+            lr: 1e-3,
+            batch_size: 256,
+            epochs: 2,
+            states_per_epoch: 2000,
+            input_dim: OBS,
+            ..VqVaeConfig::default()
+        };
+        let (vq, _) = train_loco_vq(&data, &model.normalizer, &config, |_, _, _| {}).unwrap();
+        let prototypes = vq.prototypes().unwrap();
+        let graph = LocoGraph {
+            format: "g2sd-loco-graph/1".into(),
+            env: "Hopper-v4".into(),
+            horizon: 8,
+            codebook_size: 16,
+            dataset_hash: data.meta.content_hash.clone(),
+            vq_hash: vq.content_hash().unwrap(),
+            value_hash: "none".into(),
+            nodes: (0..16u32)
+                .map(|c| LocoNode {
+                    code: c,
+                    count: 1,
+                    prototype: prototypes[c as usize].clone(),
+                    member_mean: prototypes[c as usize].clone(),
+                    member_min: prototypes[c as usize].clone(),
+                    member_max: prototypes[c as usize].clone(),
+                    v_rl: 10.0 * f64::from(c),
+                })
+                .collect(),
+            edges: (0..15u32)
+                .map(|c| LocoEdge {
+                    from: c,
+                    to: c + 1,
+                    count: 1,
+                })
+                .collect(),
+        };
+        Fixture {
+            data,
+            model,
+            vq,
+            graph,
+        }
+    }
+
+    /// An observation of the data whose code is at most `max_code`, and that code.
+    fn start(f: &Fixture, max_code: u32) -> (Vec<f64>, u32) {
+        (0..f.data.len())
+            .map(|i| {
+                let o: Vec<f64> = f
+                    .data
+                    .observation(i)
+                    .iter()
+                    .map(|&v| f64::from(v))
+                    .collect();
+                let c = f.vq.encode(std::slice::from_ref(&o)).unwrap()[0];
+                (o, c)
+            })
+            .find(|(_, c)| *c <= max_code)
+            .expect("an observation with a low code")
+    }
+
+    fn bits(t: &Tensor) -> Vec<u32> {
+        t.flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap()
+            .iter()
+            .map(|v| v.to_bits())
+            .collect()
+    }
+
+    #[test]
+    fn plans_stitch_exactly_and_cached_edges_do_not_depend_on_order() {
+        let f = fixture("stitch");
+        let table = RouteTable::new(&f.graph, &|_| true, CostWeights::default());
+        let planner = |seed| {
+            let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+            G2sdPlanner::new(
+                &f.model,
+                sampler,
+                &f.vq,
+                &f.graph,
+                &table,
+                Grounding::Prototype,
+                16,
+                seed,
+            )
+            .unwrap()
+        };
+        let (obs, code) = start(&f, 12);
+        let route = table.routes[&code].clone().unwrap();
+        assert_eq!(route.codes, (code..16).collect::<Vec<_>>());
+        let m = route.codes.len() - 1;
+        let mut p = planner(9);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let plan = p.plan(&obs, &mut rng).unwrap();
+        let n = 8;
+        assert_eq!(plan.states.len(), n + (m - 1) * (n - 1));
+        assert!(!plan.fallback);
+        // Joints: the online bridge ends at the first subgoal's grounded state, the tail at each
+        // further one, exactly (both sides are pinned to the same normalised values).
+        let norm = &f.model.normalizer;
+        for (k, &code) in route.codes[1..].iter().enumerate() {
+            let row = n - 1 + k * (n - 1);
+            let g: Vec<f32> = norm
+                .normalize_obs(&p.ground(code).unwrap())
+                .iter()
+                .map(|&v| v as f32)
+                .collect();
+            assert_eq!(&plan.normalized[row][ACT..], g.as_slice(), "joint {k}");
+        }
+        // The action is the online bridge's first action, unnormalised.
+        let a0: Vec<f64> = plan.normalized[0][..ACT]
+            .iter()
+            .map(|&v| f64::from(v))
+            .collect();
+        assert_eq!(plan.action, norm.unnormalize_action(&a0));
+        assert_eq!(p.stats().cache_misses, m - 1);
+        // Cache order: two planners fill the same two edges in opposite orders.
+        let edges: Vec<(u32, u32)> = route.codes.windows(2).map(|w| (w[0], w[1])).collect();
+        let (mut x, mut y) = (planner(9), planner(9));
+        let (e0, e1) = (edges[0], edges[1]);
+        let x0 = x.edge_bridge(e0.0, e0.1).unwrap();
+        let x1 = x.edge_bridge(e1.0, e1.1).unwrap();
+        let y1 = y.edge_bridge(e1.0, e1.1).unwrap();
+        let y0 = y.edge_bridge(e0.0, e0.1).unwrap();
+        assert_eq!(bits(&x0), bits(&y0));
+        assert_eq!(bits(&x1), bits(&y1));
+        // A hit returns the stored bridge.
+        assert_eq!(bits(&x.edge_bridge(e0.0, e0.1).unwrap()), bits(&x0));
+        assert_eq!(x.stats().cache_hits, 1);
+        // Control: bridges drawn in turn from one shared stream depend on the order.
+        let s = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        let ground = |c: u32| f.graph.node(c).unwrap().prototype.clone();
+        let mut shared = ChaCha8Rng::seed_from_u64(9);
+        let first = s
+            .sample(&ground(e0.0), Some(&ground(e0.1)), n, &mut shared)
+            .unwrap();
+        let mut shared = ChaCha8Rng::seed_from_u64(9);
+        s.sample(&ground(e1.0), Some(&ground(e1.1)), n, &mut shared)
+            .unwrap();
+        let second = s
+            .sample(&ground(e0.0), Some(&ground(e0.1)), n, &mut shared)
+            .unwrap();
+        assert_ne!(bits(&first), bits(&second));
+    }
+
+    #[test]
+    fn unsafe_codes_recover_and_an_empty_safe_set_falls_back() {
+        let f = fixture("recover");
+        let (obs, code) = start(&f, 12);
+        // The current code unsafe: the plan bridges to the recovery start, its only safe
+        // out-neighbour code + 1, and carries every edge of that start's route:
+        // N + M(N − 1) rows with M = 15 − (code + 1).
+        let table = RouteTable::new(&f.graph, &|node| node.code != code, CostWeights::default());
+        assert_eq!(table.recovery_neighbour(&f.graph, code), Some(code + 1));
+        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        let mut p = G2sdPlanner::new(
+            &f.model,
+            sampler,
+            &f.vq,
+            &f.graph,
+            &table,
+            Grounding::Prototype,
+            16,
+            0,
+        )
+        .unwrap();
+        let plan = p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+        assert_eq!(p.stats().recoveries_neighbour, 1);
+        let m = (15 - (code + 1)) as usize;
+        assert_eq!(plan.states.len(), 8 + m * 7);
+        // With no safe out-neighbour (the whole chain below code + 2 unsafe), the nearest safe
+        // code by the encoder's distances is taken and flagged.
+        let far = RouteTable::new(
+            &f.graph,
+            &|node| node.code > code + 1,
+            CostWeights::default(),
+        );
+        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        let mut r = G2sdPlanner::new(
+            &f.model,
+            sampler,
+            &f.vq,
+            &f.graph,
+            &far,
+            Grounding::Prototype,
+            16,
+            0,
+        )
+        .unwrap();
+        r.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+        assert_eq!(r.stats().recoveries_nearest, 1);
+        // No safe node at all: a counted fallback of the fallback horizon.
+        let none = RouteTable::new(&f.graph, &|_| false, CostWeights::default());
+        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        let mut q = G2sdPlanner::new(
+            &f.model,
+            sampler,
+            &f.vq,
+            &f.graph,
+            &none,
+            Grounding::Prototype,
+            16,
+            0,
+        )
+        .unwrap();
+        let plan = q.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+        assert!(plan.fallback);
+        assert_eq!(plan.states.len(), 16);
+        assert_eq!(q.stats().fallbacks, 1);
+        // A graph of another VQ-VAE is refused by name.
+        let mut other = f.graph.clone();
+        other.vq_hash = "another".into();
+        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        let err = G2sdPlanner::new(
+            &f.model,
+            sampler,
+            &f.vq,
+            &other,
+            &none,
+            Grounding::Prototype,
+            16,
+            0,
+        )
+        .err()
+        .unwrap()
+        .to_string();
+        assert!(err.contains("VQ-VAE"), "{err}");
+    }
 }

@@ -10,6 +10,28 @@ use clap::{Args, Subcommand};
 pub enum LocoCmd {
     /// Run planners over episodes of a roof scene and report Table 2's columns.
     Eval(EvalArgs),
+    /// Build the locomotion latent graph of a dataset under a VQ-VAE and a value estimate.
+    Graph(GraphArgs),
+}
+
+/// Arguments of `loco graph`.
+#[derive(Debug, Args)]
+pub struct GraphArgs {
+    /// Locomotion dataset.
+    #[arg(long, default_value = "data/hopper-medium-expert.safetensors")]
+    dataset: PathBuf,
+    /// Locomotion VQ-VAE (from `g2sd train loco-vqvae`).
+    #[arg(long)]
+    vqvae: PathBuf,
+    /// The dataset's `V_RL` file (from `g2sd rl value`).
+    #[arg(long)]
+    value: PathBuf,
+    /// Segment length N of the edges (Hopper 32, Walker2d 20).
+    #[arg(long)]
+    horizon: usize,
+    /// Output graph (JSON).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// Arguments of `loco eval`.
@@ -18,9 +40,21 @@ pub struct EvalArgs {
     /// Roof scene: hopper-roof, walker2d-roof, hopper-roof-tight, walker2d-roof-tight, or a file.
     #[arg(long, default_value = "hopper-roof")]
     scene: String,
-    /// Methods, comma-separated (so far: diffuser).
+    /// Methods, comma-separated: diffuser, g2sd.
     #[arg(long, default_value = "diffuser")]
     methods: String,
+    /// G2SD's graph (from `g2sd loco graph`).
+    #[arg(long)]
+    graph: Option<PathBuf>,
+    /// G2SD's VQ-VAE (the graph's).
+    #[arg(long)]
+    vqvae: Option<PathBuf>,
+    /// G2SD's density weight β of the utility V = V_RL + β ln N.
+    #[arg(long, default_value_t = 0.1)]
+    beta: f64,
+    /// G2SD's pruning threshold on a prototype's roof margin, metres.
+    #[arg(long, default_value_t = 0.0)]
+    prune_threshold: f64,
     /// Locomotion denoiser (from `g2sd train loco-diffusion`).
     #[arg(long)]
     model: PathBuf,
@@ -58,6 +92,7 @@ pub struct EvalArgs {
 pub fn run(cmd: LocoCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         LocoCmd::Eval(a) => imp::eval(a),
+        LocoCmd::Graph(a) => imp::graph(a),
     }
 }
 
@@ -66,9 +101,13 @@ mod imp {
     use std::process::ExitCode;
 
     use super::super::args::NEEDS_MUJOCO as HOW;
-    use super::EvalArgs;
+    use super::{EvalArgs, GraphArgs};
 
     pub fn eval(_: EvalArgs) -> anyhow::Result<ExitCode> {
+        anyhow::bail!("{HOW}")
+    }
+
+    pub fn graph(_: GraphArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{HOW}")
     }
 }
@@ -88,7 +127,27 @@ mod imp {
     };
 
     use super::super::progress_bar;
-    use super::EvalArgs;
+    use super::{EvalArgs, GraphArgs};
+
+    pub fn graph(a: GraphArgs) -> anyhow::Result<ExitCode> {
+        let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
+        let vq = g2sd::locomotion::LocoVqVae::load(&a.vqvae)?;
+        let value = g2sd::rl::ValueFunction::load(&a.value)?;
+        let bytes = std::fs::read(&a.value).with_context(|| a.value.display().to_string())?;
+        let value_hash = g2sd::io::sha256_hex([bytes.as_slice()]);
+        let g = g2sd::locomotion::graph::build_graph(&data, &vq, &value, &value_hash, a.horizon)
+            .map_err(anyhow::Error::msg)?;
+        g.save(&a.out).map_err(anyhow::Error::msg)?;
+        eprintln!(
+            "wrote {}: {} nodes of {} codes, {} edges (N = {})",
+            a.out.display(),
+            g.nodes.len(),
+            g.codebook_size,
+            g.edges.len(),
+            g.horizon
+        );
+        Ok(ExitCode::SUCCESS)
+    }
 
     /// Value of the `format` key of `loco eval` result files.
     const FORMAT: &str = "g2sd-loco-eval/1";
@@ -178,7 +237,57 @@ mod imp {
                         &on_done,
                     )?
                 }
-                other => bail!("unknown locomotion method {other:?}; so far: diffuser"),
+                "g2sd" => {
+                    let (Some(gp), Some(vp)) = (&a.graph, &a.vqvae) else {
+                        bail!("g2sd needs --graph and --vqvae");
+                    };
+                    let vq = g2sd::locomotion::LocoVqVae::load(vp)?;
+                    let vq_hash = vq.content_hash()?;
+                    let graph = g2sd::locomotion::LocoGraph::load(gp, &vq_hash, &model.preset.env)
+                        .map_err(anyhow::Error::msg)?;
+                    let weights = g2sd::locomotion::CostWeights {
+                        beta: a.beta,
+                        ..Default::default()
+                    };
+                    let table = g2sd::locomotion::RouteTable::new(
+                        &graph,
+                        &|n| g2sd::locomotion::graph::node_safe(n, &scene, a.prune_threshold),
+                        weights,
+                    );
+                    eprintln!(
+                        "g2sd: {} of {} nodes safe under {}",
+                        table.safe.len(),
+                        graph.nodes.len(),
+                        scene.name
+                    );
+                    let g = guide.as_ref().map(|g| (g, settings));
+                    let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
+                        let sampler = DiffuserPlanner::new(&model, g, a.horizon)?;
+                        Ok(Box::new(g2sd::locomotion::G2sdPlanner::new(
+                            &model,
+                            sampler,
+                            &vq,
+                            &graph,
+                            &table,
+                            g2sd::locomotion::Grounding::Prototype,
+                            a.horizon,
+                            a.seed,
+                        )?))
+                    };
+                    make()?;
+                    run_episodes(
+                        scene.task,
+                        &make,
+                        &scene,
+                        &model.normalizer,
+                        a.seed,
+                        a.episodes,
+                        a.max_steps,
+                        workers,
+                        &on_done,
+                    )?
+                }
+                other => bail!("unknown locomotion method {other:?}; use diffuser or g2sd"),
             };
             bar.finish_and_clear();
             let summary = summarise(&records);

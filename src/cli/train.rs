@@ -431,9 +431,10 @@ fn train_loco_vqvae(a: LocoVqArgs) -> anyhow::Result<ExitCode> {
         .min(data.len())
         .div_ceil(config.batch_size);
     let bar = progress_bar((config.epochs * per_epoch) as u64, "batches");
-    let (model, report) = g2sd::locomotion::train_loco_vq(&data, &normalizer, &config, |e, b, n| {
-        bar.set_position(((e - 1) * n + b) as u64);
-    })?;
+    let (model, report) =
+        g2sd::locomotion::train_loco_vq(&data, &normalizer, &config, |e, b, n| {
+            bar.set_position(((e - 1) * n + b) as u64);
+        })?;
     bar.finish_and_clear();
     for e in &report.epochs {
         eprintln!(

@@ -55,7 +55,12 @@ impl LocoVqVae {
     pub fn features(&self, observations: &[Vec<f64>]) -> Vec<f32> {
         observations
             .iter()
-            .flat_map(|o| self.normalizer.normalize_obs(o).into_iter().map(|v| v as f32))
+            .flat_map(|o| {
+                self.normalizer
+                    .normalize_obs(o)
+                    .into_iter()
+                    .map(|v| v as f32)
+            })
             .collect()
     }
 
@@ -177,7 +182,9 @@ impl LocoVqVae {
                 fail(path, e)
             }
         })?;
-        let get = |k: &str| crate::io::meta_json::<serde_json::Value>(&meta, k).map_err(|e| fail(path, e));
+        let get = |k: &str| {
+            crate::io::meta_json::<serde_json::Value>(&meta, k).map_err(|e| fail(path, e))
+        };
         let config: VqVaeConfig =
             serde_json::from_value(get("config")?).map_err(|e| fail(path, e.to_string()))?;
         let normalizer: GaussianNormalizer =

@@ -1,0 +1,251 @@
+//! G2SD on the locomotion tasks: hybrid diffusion stitching on the pruned latent graph
+//! (locomotion specification §5; paper App. C).
+//!
+//! Each call maps the observation to its code, routes from it on the precomputed
+//! [`RouteTable`] (or recovers when the code is unsafe), samples one **online bridge** from the
+//! observation to the route's first subgoal, and appends the **cached tail**: one bridge per
+//! further route edge, each sampled once per planner from the edge's own stream
+//! `stream_rng(cache_seed, 0x3_0000_0000 + z_k·Z + z_{k+1})`, so an edge's bridge does not
+//! depend on when or in which episode it is first needed. The action is the online bridge's
+//! `a_0`. Safety comes from the route alone: no safety operation acts on the samples.
+//!
+//! With no safe node reachable the call falls back to a start-only guided Diffuser plan and says
+//! so ([`LocoPlan::fallback`], [`G2sdStats::fallbacks`]).
+
+use std::collections::HashMap;
+use std::time::Instant;
+
+use candle_core::Tensor;
+use serde::{Deserialize, Serialize};
+
+use super::planner::{DiffuserPlanner, LocoPlan, LocoPlanner, plan_from_tensor};
+use super::{LocoDiffusionModel, LocoGraph, LocoVqVae, RouteTable};
+use crate::diffusion::DiffusionError;
+
+/// Stream offset of the cached edge bridges.
+pub const EDGE_STREAM: u64 = 0x3_0000_0000;
+
+/// The state a subgoal code stands for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Grounding {
+    /// The decoded prototype `D(z)` (the paper's "representative physical state").
+    Prototype,
+    /// The mean of the code's member states.
+    MemberMean,
+}
+
+/// Counters of a planner's calls.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct G2sdStats {
+    /// Calls that fell back to a start-only plan.
+    pub fallbacks: usize,
+    /// Calls from an unsafe code recovered through a safe out-neighbour.
+    pub recoveries_neighbour: usize,
+    /// Calls from an unsafe code recovered through the nearest safe code.
+    pub recoveries_nearest: usize,
+    /// Tail bridges found in the cache.
+    pub cache_hits: usize,
+    /// Tail bridges sampled and stored.
+    pub cache_misses: usize,
+}
+
+/// G2SD's locomotion planner.
+pub struct G2sdPlanner<'a> {
+    model: &'a LocoDiffusionModel,
+    sampler: DiffuserPlanner<'a>,
+    vq: &'a LocoVqVae,
+    graph: &'a LocoGraph,
+    table: &'a RouteTable,
+    grounding: Grounding,
+    segment: usize,
+    fallback_horizon: usize,
+    cache_seed: u64,
+    cache: HashMap<(u32, u32), Tensor>,
+    stats: G2sdStats,
+}
+
+impl<'a> G2sdPlanner<'a> {
+    /// A planner with bridges of `segment` rows (the graph's `N`) sampled by `sampler`.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for a graph of another task or segment length, or a VQ-VAE
+    /// the graph was not built with.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        model: &'a LocoDiffusionModel,
+        sampler: DiffuserPlanner<'a>,
+        vq: &'a LocoVqVae,
+        graph: &'a LocoGraph,
+        table: &'a RouteTable,
+        grounding: Grounding,
+        fallback_horizon: usize,
+        cache_seed: u64,
+    ) -> Result<Self, DiffusionError> {
+        let bad = |s: String| Err(DiffusionError::Config(s));
+        if graph.env != model.preset.env || vq.env != model.preset.env {
+            return bad(format!(
+                "graph ({}), VQ-VAE ({}) and denoiser ({}) must be of one task",
+                graph.env, vq.env, model.preset.env
+            ));
+        }
+        let vq_hash = vq
+            .content_hash()
+            .map_err(|e| DiffusionError::Config(e.to_string()))?;
+        if graph.vq_hash != vq_hash {
+            return bad(format!(
+                "the graph was built with VQ-VAE {:?}, not with this one ({vq_hash:?}); rebuild it",
+                graph.vq_hash
+            ));
+        }
+        if graph.dataset_hash != model.dataset_hash {
+            return bad(format!(
+                "the graph was built on dataset {:?}, the denoiser trained on {:?}; use one dataset",
+                graph.dataset_hash, model.dataset_hash
+            ));
+        }
+        model.preset.unet()?.check_horizon(graph.horizon).map_err(|e| {
+            DiffusionError::Config(format!(
+                "the graph's segment length N = {}: {e}; build the graph with an N the network takes",
+                graph.horizon
+            ))
+        })?;
+        Ok(Self {
+            model,
+            sampler,
+            vq,
+            graph,
+            table,
+            grounding,
+            segment: graph.horizon,
+            fallback_horizon,
+            cache_seed,
+            cache: HashMap::new(),
+            stats: G2sdStats::default(),
+        })
+    }
+
+    /// The counters so far.
+    pub fn stats(&self) -> G2sdStats {
+        self.stats
+    }
+
+    /// Cached tail bridges.
+    pub fn cache_len(&self) -> usize {
+        self.cache.len()
+    }
+
+    /// The grounded state of a code.
+    pub fn ground(&self, code: u32) -> Result<Vec<f64>, DiffusionError> {
+        let node = self.graph.node(code).ok_or_else(|| {
+            DiffusionError::Config(format!("code {code} is not a node of the graph"))
+        })?;
+        Ok(match self.grounding {
+            Grounding::Prototype => node.prototype.clone(),
+            Grounding::MemberMean => node.member_mean.clone(),
+        })
+    }
+
+    /// The bridge of edge `(a, b)`: from the cache, or sampled from the edge's stream and stored.
+    ///
+    /// # Errors
+    /// Sampling errors.
+    pub fn edge_bridge(&mut self, a: u32, b: u32) -> Result<Tensor, DiffusionError> {
+        if let Some(t) = self.cache.get(&(a, b)) {
+            self.stats.cache_hits += 1;
+            return Ok(t.clone());
+        }
+        let stream = EDGE_STREAM + u64::from(a) * self.graph.codebook_size as u64 + u64::from(b);
+        let mut rng = crate::rl::stream_rng(self.cache_seed, stream);
+        let (ga, gb) = (self.ground(a)?, self.ground(b)?);
+        let t = self
+            .sampler
+            .sample(&ga, Some(&gb), self.segment, &mut rng)?;
+        self.stats.cache_misses += 1;
+        self.cache.insert((a, b), t.clone());
+        Ok(t)
+    }
+
+    /// The target of the online bridge and the route edges of the tail for observation `obs`,
+    /// or `None` for a fallback.
+    fn route(&mut self, obs: &[f64]) -> Result<Option<Leg>, DiffusionError> {
+        let (codes, dists) = self
+            .vq
+            .encode_with_distances(&[obs.to_vec()])
+            .map_err(|e| DiffusionError::Config(e.to_string()))?;
+        let code = codes[0];
+        if self.table.safe.binary_search(&code).is_ok() {
+            let Some(route) = self.table.routes.get(&code).cloned().flatten() else {
+                return Ok(None);
+            };
+            let tail = route.codes[1..].windows(2).map(|w| (w[0], w[1])).collect();
+            return Ok(Some((route.codes[1], tail)));
+        }
+        let start = match self.table.recovery_neighbour(self.graph, code) {
+            Some(z) => {
+                self.stats.recoveries_neighbour += 1;
+                z
+            }
+            None => {
+                let Some(&z) = self
+                    .table
+                    .safe
+                    .iter()
+                    .min_by(|a, b| dists[**a as usize].total_cmp(&dists[**b as usize]))
+                else {
+                    return Ok(None);
+                };
+                self.stats.recoveries_nearest += 1;
+                z
+            }
+        };
+        let tail = match self.table.routes.get(&start).cloned().flatten() {
+            Some(r) => r.codes.windows(2).map(|w| (w[0], w[1])).collect(),
+            None => Vec::new(),
+        };
+        Ok(Some((start, tail)))
+    }
+}
+
+/// The online bridge's target code and the tail's edges.
+type Leg = (u32, Vec<(u32, u32)>);
+
+/// Joins an online bridge and tail bridges: all rows of the first, rows `1 …` of the others.
+///
+/// # Errors
+/// Candle errors; bridges of different widths.
+pub fn stitch(online: &Tensor, tail: &[Tensor]) -> Result<Tensor, DiffusionError> {
+    let mut parts = vec![online.clone()];
+    for t in tail {
+        let n = t.dim(1)?;
+        parts.push(t.narrow(1, 1, n - 1)?);
+    }
+    Ok(Tensor::cat(&parts, 1)?)
+}
+
+impl LocoPlanner for G2sdPlanner<'_> {
+    fn name(&self) -> &str {
+        "g2sd"
+    }
+
+    fn plan(
+        &mut self,
+        obs: &[f64],
+        rng: &mut dyn rand::RngCore,
+    ) -> Result<LocoPlan, DiffusionError> {
+        let started = Instant::now();
+        let Some((target, tail_edges)) = self.route(obs)? else {
+            self.stats.fallbacks += 1;
+            let x = self.sampler.sample(obs, None, self.fallback_horizon, rng)?;
+            return plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), true);
+        };
+        let goal = self.ground(target)?;
+        let online = self.sampler.sample(obs, Some(&goal), self.segment, rng)?;
+        let tail = tail_edges
+            .iter()
+            .map(|&(a, b)| self.edge_bridge(a, b))
+            .collect::<Result<Vec<_>, _>>()?;
+        let x = stitch(&online, &tail)?;
+        plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), false)
+    }
+}
