@@ -10,7 +10,7 @@ const LAYERS: &[&[&str]] = &[
     &["io", "env"],
     &["dataset", "nn"],
     &["vq", "graph", "diffusion", "rl"],
-    &["planners"],
+    &["planners", "locomotion"],
     &["certify"],
     &["eval"],
     &["analysis"],

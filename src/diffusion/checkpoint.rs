@@ -103,6 +103,40 @@ pub(crate) fn named_values(params: &ParamStore) -> Result<Named, DiffusionError>
         .collect()
 }
 
+/// Prefixes of the four tensor groups of a training state: weights, weight average, and Adam's
+/// two moments.
+const STATE_PREFIXES: [&str; 4] = ["param/", "ema/", "adam_m/", "adam_v/"];
+
+/// The tensors of a training state: per parameter, in order, its weights, average and moments
+/// under the prefixes `param/`, `ema/`, `adam_m/`, `adam_v/`.
+pub(crate) fn state_tensors(
+    params: &Named,
+    ema: &[Vec<f32>],
+    adam_m: &[Vec<f32>],
+    adam_v: &[Vec<f32>],
+) -> Named {
+    let mut tensors: Named = Vec::with_capacity(4 * params.len());
+    for (k, (name, shape, values)) in params.iter().enumerate() {
+        let groups = [values, &ema[k], &adam_m[k], &adam_v[k]];
+        for (prefix, v) in STATE_PREFIXES.iter().zip(groups) {
+            tensors.push((format!("{prefix}{name}"), shape.clone(), v.clone()));
+        }
+    }
+    tensors
+}
+
+/// The four groups of a training state's tensors, names without their prefixes.
+pub(crate) fn split_state(path: &Path, tensors: Named) -> Result<[Named; 4], DiffusionError> {
+    let mut groups: [Named; 4] = Default::default();
+    for (name, shape, v) in tensors {
+        let Some(k) = STATE_PREFIXES.iter().position(|p| name.starts_with(p)) else {
+            return Err(fail(path, format!("unexpected tensor {name:?}")));
+        };
+        groups[k].push((name[STATE_PREFIXES[k].len()..].to_string(), shape, v));
+    }
+    Ok(groups)
+}
+
 /// The shipped denoiser: EMA weights, the preset they were trained with, the normaliser, and the
 /// training record.
 pub struct DiffusionModel {

@@ -15,7 +15,7 @@
 //! SafeDiffuser's safety operation sits). The ε-prediction loss inpaints the conditions into the
 //! prediction as the original does, so pinned entries compare the condition with the noise there.
 
-mod checkpoint;
+pub(crate) mod checkpoint;
 mod conditions;
 mod experts;
 pub mod guide;

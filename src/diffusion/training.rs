@@ -16,7 +16,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::checkpoint::{Named, fail, meta_json, named_values, read_file, store_from, write_file};
+use super::checkpoint::{
+    Named, fail, meta_json, named_values, read_file, split_state, state_tensors, store_from,
+    write_file,
+};
 use super::trainer::first_action_weights;
 use super::windows::Segmentation;
 use super::{
@@ -228,15 +231,7 @@ impl<'a> TrainingRun<'a> {
             ));
         }
         let unet = preset.unet();
-        let mut groups: [Named; 4] = Default::default();
-        let prefixes = ["param/", "ema/", "adam_m/", "adam_v/"];
-        for (name, shape, v) in tensors {
-            let Some(k) = prefixes.iter().position(|p| name.starts_with(p)) else {
-                return Err(fail(path, format!("unexpected tensor {name:?}")));
-            };
-            groups[k].push((name[prefixes[k].len()..].to_string(), shape, v));
-        }
-        let [params, ema, m, v] = groups;
+        let [params, ema, m, v] = split_state(path, tensors)?;
         let params = store_from(path, &unet, params)?;
         let ordered = |group: Named| -> Result<Vec<Vec<f32>>, DiffusionError> {
             let store = store_from(path, &unet, group)?;
@@ -416,17 +411,7 @@ impl<'a> TrainingRun<'a> {
         );
         let params = named_values(self.trainer.params())?;
         let (m, v) = self.trainer.adam().moments();
-        let mut tensors: Named = Vec::with_capacity(4 * params.len());
-        for (k, (name, shape, values)) in params.iter().enumerate() {
-            tensors.push((format!("param/{name}"), shape.clone(), values.clone()));
-            tensors.push((
-                format!("ema/{name}"),
-                shape.clone(),
-                self.trainer.ema().values()[k].clone(),
-            ));
-            tensors.push((format!("adam_m/{name}"), shape.clone(), m[k].clone()));
-            tensors.push((format!("adam_v/{name}"), shape.clone(), v[k].clone()));
-        }
+        let tensors = state_tensors(&params, self.trainer.ema().values(), m, v);
         write_file(path, meta, &tensors)
     }
 }

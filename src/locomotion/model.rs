@@ -13,23 +13,16 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use candle_core::{Device, Tensor};
-
 use super::{GaussianNormalizer, LocoDiffusionPreset};
 use crate::diffusion::{CurvePoint, DiffusionError, MODEL_FORMAT, STATE_FORMAT, Sampler, Schedule};
-use crate::nn::{ConvKernels, ParamStore, TemporalUnet, UnetConfig};
+use crate::nn::{ConvKernels, ParamStore, TemporalUnet};
 
 /// Value of the `format` metadata key of a locomotion denoiser.
 pub const LOCO_MODEL_FORMAT: &str = "g2sd-loco-diffusion-model/1";
 /// Value of the `format` metadata key of a locomotion training state.
 pub const LOCO_STATE_FORMAT: &str = "g2sd-loco-diffusion-state/1";
 
-pub(crate) fn fail(path: &Path, message: impl Into<String>) -> DiffusionError {
-    DiffusionError::Checkpoint {
-        path: path.display().to_string(),
-        message: message.into(),
-    }
-}
+pub(crate) use crate::diffusion::checkpoint::fail;
 
 /// Reads a checkpoint of `format`, naming a Maze2D file as such.
 pub(crate) fn read(
@@ -54,40 +47,7 @@ pub(crate) fn read(
     })
 }
 
-pub(crate) fn meta_json<T: serde::de::DeserializeOwned>(
-    path: &Path,
-    meta: &HashMap<String, String>,
-    key: &str,
-) -> Result<T, DiffusionError> {
-    crate::io::meta_json(meta, key).map_err(|e| fail(path, e))
-}
-
-pub(crate) fn store_from(
-    path: &Path,
-    unet: &UnetConfig,
-    tensors: crate::io::NamedF32,
-) -> Result<ParamStore, DiffusionError> {
-    let map = tensors
-        .into_iter()
-        .map(|(n, shape, v)| Ok((n, Tensor::from_vec(v, shape.as_slice(), &Device::Cpu)?)))
-        .collect::<Result<HashMap<_, _>, DiffusionError>>()?;
-    ParamStore::from_map(&unet.param_specs(), map).map_err(|e| fail(path, e.to_string()))
-}
-
-pub(crate) fn named_values(params: &ParamStore) -> Result<crate::io::NamedF32, DiffusionError> {
-    params
-        .names()
-        .iter()
-        .zip(params.vars())
-        .map(|(n, v)| {
-            Ok((
-                n.clone(),
-                v.dims().to_vec(),
-                v.as_tensor().flatten_all()?.to_vec1::<f32>()?,
-            ))
-        })
-        .collect()
-}
+pub(crate) use crate::diffusion::checkpoint::{meta_json, named_values, store_from};
 
 /// A trained locomotion denoiser: EMA weights, preset, normaliser and training record.
 pub struct LocoDiffusionModel {

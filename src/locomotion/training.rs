@@ -20,6 +20,7 @@ use super::{
     GaussianNormalizer, LOCO_STATE_FORMAT, LocoDiffusionModel, LocoDiffusionPreset, LocoWindows,
 };
 use crate::dataset::LocomotionDataset;
+use crate::diffusion::checkpoint::{split_state, state_tensors};
 use crate::diffusion::training::{TrainingEvent, step_rng};
 use crate::diffusion::{
     CurvePoint, Denoiser, DiffusionError, LossWeighting, Prediction, Schedule, Split, Trainer,
@@ -119,15 +120,7 @@ impl<'a> LocoTrainingRun<'a> {
             ));
         }
         let unet = preset.unet()?;
-        let mut groups: [crate::io::NamedF32; 4] = Default::default();
-        let prefixes = ["param/", "ema/", "adam_m/", "adam_v/"];
-        for (name, shape, v) in tensors {
-            let Some(k) = prefixes.iter().position(|p| name.starts_with(p)) else {
-                return Err(fail(path, format!("unexpected tensor {name:?}")));
-            };
-            groups[k].push((name[prefixes[k].len()..].to_string(), shape, v));
-        }
-        let [params, ema, m, v] = groups;
+        let [params, ema, m, v] = split_state(path, tensors)?;
         let params = store_from(path, &unet, params)?;
         let ordered = |group| -> Result<Vec<Vec<f32>>, DiffusionError> {
             let store = store_from(path, &unet, group)?;
@@ -252,17 +245,7 @@ impl<'a> LocoTrainingRun<'a> {
         );
         let params = named_values(self.trainer.params())?;
         let (m, v) = self.trainer.adam().moments();
-        let mut tensors: crate::io::NamedF32 = Vec::with_capacity(4 * params.len());
-        for (k, (name, shape, values)) in params.iter().enumerate() {
-            tensors.push((format!("param/{name}"), shape.clone(), values.clone()));
-            tensors.push((
-                format!("ema/{name}"),
-                shape.clone(),
-                self.trainer.ema().values()[k].clone(),
-            ));
-            tensors.push((format!("adam_m/{name}"), shape.clone(), m[k].clone()));
-            tensors.push((format!("adam_v/{name}"), shape.clone(), v[k].clone()));
-        }
+        let tensors = state_tensors(&params, self.trainer.ema().values(), m, v);
         crate::io::write_checkpoint(path, meta, &tensors).map_err(|e| fail(path, e))
     }
 

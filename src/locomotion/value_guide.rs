@@ -27,6 +27,7 @@ use super::model::{fail, json, meta_json, named_values, read};
 use super::windows::micro_batches;
 use super::{GaussianNormalizer, LocoWindows, TaskDims};
 use crate::dataset::LocomotionDataset;
+use crate::diffusion::checkpoint::{split_state, state_tensors};
 use crate::diffusion::training::step_rng;
 use crate::diffusion::{CurvePoint, DiffusionError, HorizonBatch, LrDecay, Schedule, Split};
 use crate::nn::{Adam, Ema, ParamStore, ValueConfig, ValueNet};
@@ -436,14 +437,7 @@ impl<'a> ValueGuideRun<'a> {
             ));
         }
         let mut run = Self::new(data, preset).map_err(|e| fail(path, e.to_string()))?;
-        let mut groups: [crate::io::NamedF32; 4] = Default::default();
-        let prefixes = ["param/", "ema/", "adam_m/", "adam_v/"];
-        for (name, shape, v) in tensors {
-            let Some(k) = prefixes.iter().position(|p| name.starts_with(p)) else {
-                return Err(fail(path, format!("unexpected tensor {name:?}")));
-            };
-            groups[k].push((name[prefixes[k].len()..].to_string(), shape, v));
-        }
+        let groups = split_state(path, tensors)?;
         let specs = run.preset.network()?.param_specs(run.preset.head_horizon());
         let store = |group: crate::io::NamedF32| -> Result<ParamStore, DiffusionError> {
             let map = group
@@ -609,17 +603,7 @@ impl<'a> ValueGuideRun<'a> {
         meta.insert("interval".into(), json(&self.interval));
         let params = named_values(&self.params)?;
         let (m, v) = self.adam.moments();
-        let mut tensors: crate::io::NamedF32 = Vec::new();
-        for (k, (name, shape, values)) in params.into_iter().enumerate() {
-            tensors.push((
-                format!("ema/{name}"),
-                shape.clone(),
-                self.ema.values()[k].clone(),
-            ));
-            tensors.push((format!("adam_m/{name}"), shape.clone(), m[k].clone()));
-            tensors.push((format!("adam_v/{name}"), shape.clone(), v[k].clone()));
-            tensors.push((format!("param/{name}"), shape, values));
-        }
+        let tensors = state_tensors(&params, self.ema.values(), m, v);
         crate::io::write_checkpoint(path, meta, &tensors).map_err(|e| fail(path, e))
     }
 

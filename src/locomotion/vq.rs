@@ -132,18 +132,8 @@ impl LocoVqVae {
     }
 
     fn named(&self) -> Result<crate::io::NamedF32, VqError> {
-        self.params
-            .names()
-            .iter()
-            .zip(self.params.vars())
-            .map(|(n, v)| {
-                Ok((
-                    n.clone(),
-                    v.dims().to_vec(),
-                    v.as_tensor().flatten_all()?.to_vec1::<f32>()?,
-                ))
-            })
-            .collect()
+        crate::diffusion::checkpoint::named_values(&self.params)
+            .map_err(|e| VqError::Config(e.to_string()))
     }
 
     /// The content hash of the model's file.
