@@ -160,6 +160,23 @@ pub struct TrainArgs {
     json: bool,
 }
 
+/// A preset from the TOML file `config` when one is given, else the built-in preset `name`.
+fn preset_or_file<T>(
+    config: Option<&Path>,
+    name: &str,
+    from_toml: impl Fn(&str) -> Result<T, g2sd::diffusion::DiffusionError>,
+    named: impl Fn(&str) -> Result<T, g2sd::diffusion::DiffusionError>,
+) -> anyhow::Result<T> {
+    match config {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            Ok(from_toml(&text).with_context(|| p.display().to_string())?)
+        }
+        None => Ok(named(name)?),
+    }
+}
+
 /// The state file used when `--state` is not given.
 fn default_state(out: &Path) -> PathBuf {
     let stem = out
@@ -176,14 +193,12 @@ fn train_diffusion(a: TrainArgs) -> anyhow::Result<ExitCode> {
     let mut run = if a.resume {
         TrainingRun::resume(&data, &state)?
     } else {
-        let preset = match &a.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading {}", p.display()))?;
-                DiffusionPreset::from_toml(&text).with_context(|| p.display().to_string())?
-            }
-            None => DiffusionPreset::named(&a.preset)?,
-        };
+        let preset = preset_or_file(
+            a.config.as_deref(),
+            &a.preset,
+            DiffusionPreset::from_toml,
+            DiffusionPreset::named,
+        )?;
         match &a.init_from {
             Some(source) => {
                 let source_model = DiffusionModel::load(source)?;
@@ -247,14 +262,12 @@ fn train_loco_diffusion(a: LocoTrainArgs) -> anyhow::Result<ExitCode> {
     let mut run = if a.resume {
         LocoTrainingRun::resume(&data, &state)?
     } else {
-        let preset = match &a.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading {}", p.display()))?;
-                LocoDiffusionPreset::from_toml(&text).with_context(|| p.display().to_string())?
-            }
-            None => LocoDiffusionPreset::named(&a.preset)?,
-        };
+        let preset = preset_or_file(
+            a.config.as_deref(),
+            &a.preset,
+            LocoDiffusionPreset::from_toml,
+            LocoDiffusionPreset::named,
+        )?;
         LocoTrainingRun::new(&data, preset)?
     };
     let target = a.steps.unwrap_or(run.preset().steps);
@@ -342,14 +355,12 @@ fn train_value_guide(a: ValueGuideArgs) -> anyhow::Result<ExitCode> {
     let mut run = if a.resume {
         ValueGuideRun::resume(&data, &state)?
     } else {
-        let preset = match &a.config {
-            Some(p) => {
-                let text = std::fs::read_to_string(p)
-                    .with_context(|| format!("reading {}", p.display()))?;
-                ValueGuidePreset::from_toml(&text).with_context(|| p.display().to_string())?
-            }
-            None => ValueGuidePreset::named(&a.preset)?,
-        };
+        let preset = preset_or_file(
+            a.config.as_deref(),
+            &a.preset,
+            ValueGuidePreset::from_toml,
+            ValueGuidePreset::named,
+        )?;
         ValueGuideRun::new(&data, preset)?
     };
     let target = a.steps.unwrap_or(run.preset().steps);
