@@ -229,13 +229,48 @@ pub fn split_segmented(
     data: &Dataset,
     segmentation: Segmentation,
 ) -> (Vec<Range<usize>>, Vec<Range<usize>>) {
-    let mut all = segmentation.stretches(data);
+    split_held_out(segmentation.stretches(data))
+}
+
+/// Splits row ranges in file order into `(train, held_out)`: the last [`HELD_OUT_FRACTION`] of
+/// them (rounded up, at least one, leaving at least one) are held out.
+pub fn split_held_out(mut all: Vec<Range<usize>>) -> (Vec<Range<usize>>, Vec<Range<usize>>) {
     if all.len() < 2 {
         return (all, Vec::new());
     }
     let held = ((all.len() as f64 * HELD_OUT_FRACTION).ceil() as usize).clamp(1, all.len() - 1);
     let held_out = all.split_off(all.len() - held);
     (all, held_out)
+}
+
+/// First rows of `batch` windows, every `(range, start)` pair equally likely, where range `k`
+/// offers `starts_in(ranges[k].len())` starts from its first row; one `random_range` draw per
+/// window, in order. `None` when no range offers a start.
+pub fn draw_starts<R: Rng + ?Sized>(
+    ranges: &[Range<usize>],
+    starts_in: impl Fn(usize) -> usize,
+    batch: usize,
+    rng: &mut R,
+) -> Option<Vec<usize>> {
+    let mut cumulative = Vec::with_capacity(ranges.len());
+    let mut total = 0usize;
+    for r in ranges {
+        total += starts_in(r.len());
+        cumulative.push(total);
+    }
+    if total == 0 {
+        return None;
+    }
+    Some(
+        (0..batch)
+            .map(|_| {
+                let u = rng.random_range(0..total);
+                let k = cumulative.partition_point(|&c| c <= u);
+                let before = if k == 0 { 0 } else { cumulative[k - 1] };
+                ranges[k].start + (u - before)
+            })
+            .collect(),
+    )
 }
 
 /// Seeded window sampler over the stretches of one split.
@@ -341,20 +376,14 @@ impl WindowSampler {
         rng: &mut R,
     ) -> Result<Vec<usize>, DiffusionError> {
         self.check_horizon(h)?;
-        let mut cumulative = Vec::with_capacity(self.stretches.len());
-        let mut total = 0usize;
-        for r in &self.stretches {
-            total += (r.len() + 1).saturating_sub(h);
-            cumulative.push(total);
-        }
-        Ok((0..batch)
-            .map(|_| {
-                let u = rng.random_range(0..total);
-                let k = cumulative.partition_point(|&c| c <= u);
-                let before = if k == 0 { 0 } else { cumulative[k - 1] };
-                self.stretches[k].start + (u - before)
-            })
-            .collect())
+        // check_horizon guarantees a window.
+        Ok(draw_starts(
+            &self.stretches,
+            |len| (len + 1).saturating_sub(h),
+            batch,
+            rng,
+        )
+        .expect("a horizon with a window"))
     }
 
     /// The normalised windows starting at `starts`, as a `(batch, h, 6)` tensor.

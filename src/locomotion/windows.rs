@@ -23,10 +23,12 @@ use rand::Rng;
 
 use super::GaussianNormalizer;
 use crate::dataset::LocomotionDataset;
+use crate::diffusion::windows::{draw_starts, split_held_out};
 use crate::diffusion::{Batch, Conditions, DiffusionError, Split};
 
-/// Fraction of the episodes, at the end of the file, held out from training.
-pub const HELD_OUT_FRACTION: f64 = 0.05;
+/// Fraction of the episodes, at the end of the file, held out from training (the Maze2D
+/// denoiser's).
+pub use crate::diffusion::windows::HELD_OUT_FRACTION;
 
 /// Diffuser's `max_path_length` for the locomotion tasks (the environments' time limit), which
 /// bounds the starts of padded windows.
@@ -50,13 +52,7 @@ pub fn episodes(data: &LocomotionDataset) -> Vec<Range<usize>> {
 
 /// The `(train, held_out)` partition of [`episodes`].
 pub fn split_episodes(data: &LocomotionDataset) -> (Vec<Range<usize>>, Vec<Range<usize>>) {
-    let mut all = episodes(data);
-    if all.len() < 2 {
-        return (all, Vec::new());
-    }
-    let held = ((all.len() as f64 * HELD_OUT_FRACTION).ceil() as usize).clamp(1, all.len() - 1);
-    let held_out = all.split_off(all.len() - held);
-    (all, held_out)
+    split_held_out(episodes(data))
 }
 
 /// Seeded window sampler over the episodes of one split.
@@ -124,28 +120,17 @@ impl LocoWindows {
         batch: usize,
         rng: &mut R,
     ) -> Result<Vec<usize>, DiffusionError> {
-        let mut cumulative = Vec::with_capacity(self.episodes.len());
-        let mut total = 0usize;
-        for r in &self.episodes {
-            total += self.starts_in(r.len(), h);
-            cumulative.push(total);
-        }
-        if h == 0 || total == 0 {
+        let drawn = (h > 0)
+            .then(|| draw_starts(&self.episodes, |len| self.starts_in(len, h), batch, rng))
+            .flatten();
+        drawn.ok_or_else(|| {
             let longest = self.episodes.iter().map(Range::len).max().unwrap_or(0);
-            return Err(DiffusionError::Config(format!(
+            DiffusionError::Config(format!(
                 "no episode of the {:?} split holds a window of {h} rows (the longest has \
                  {longest}); use a shorter horizon",
                 self.split
-            )));
-        }
-        Ok((0..batch)
-            .map(|_| {
-                let u = rng.random_range(0..total);
-                let k = cumulative.partition_point(|&c| c <= u);
-                let before = if k == 0 { 0 } else { cumulative[k - 1] };
-                self.episodes[k].start + (u - before)
-            })
-            .collect())
+            ))
+        })
     }
 
     /// The episode that row `s` belongs to.

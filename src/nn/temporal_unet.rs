@@ -656,23 +656,7 @@ impl TemporalUnet {
         kernels: ConvKernels,
     ) -> Result<Self, NnError> {
         config.validate()?;
-        for spec in config.param_specs() {
-            match params.get(&spec.name) {
-                Some(t) if t.dims() == spec.shape.as_slice() => {}
-                Some(t) => {
-                    return Err(NnError::Param {
-                        name: spec.name,
-                        problem: format!("shape {:?}, expected {:?}", t.dims(), spec.shape),
-                    });
-                }
-                None => {
-                    return Err(NnError::Param {
-                        name: spec.name,
-                        problem: "missing".into(),
-                    });
-                }
-            }
-        }
+        check_params(config.param_specs(), params)?;
         // Packing, and with it the kernels, is decided once for the whole network: only when no
         // parameter is tracked.
         let pack = pack && params.values().all(|t| !t.track_op());
@@ -825,4 +809,26 @@ pub(super) fn sinusoidal_embedding(dim: usize, t: &[usize]) -> Result<Tensor, Nn
         (t.len(), 2 * half),
         &candle_core::Device::Cpu,
     )?)
+}
+
+/// Checks that `params` holds every parameter of `specs` with its shape.
+///
+/// # Errors
+/// [`NnError::Param`] naming the first missing or misshapen parameter.
+pub(super) fn check_params(
+    specs: Vec<ParamSpec>,
+    params: &HashMap<String, Tensor>,
+) -> Result<(), NnError> {
+    for spec in specs {
+        let problem = match params.get(&spec.name) {
+            Some(t) if t.dims() == spec.shape.as_slice() => continue,
+            Some(t) => format!("shape {:?}, expected {:?}", t.dims(), spec.shape),
+            None => "missing".into(),
+        };
+        return Err(NnError::Param {
+            name: spec.name,
+            problem,
+        });
+    }
+    Ok(())
 }

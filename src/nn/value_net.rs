@@ -27,7 +27,7 @@ use std::collections::HashMap;
 use candle_core::{Tensor, Var};
 use serde::{Deserialize, Serialize};
 
-use super::temporal_unet::{Conv, Linear, Lookup, Rtb, Specs, sinusoidal_embedding};
+use super::temporal_unet::{Conv, Linear, Lookup, Rtb, Specs, check_params, sinusoidal_embedding};
 use super::{ConvKernels, NnError, ParamSpec, UnetConfig, mish};
 
 /// Shape of a value network.
@@ -158,23 +158,7 @@ impl ValueNet {
         target: (f64, f64),
     ) -> Result<Self, NnError> {
         config.validate()?;
-        for spec in config.param_specs(h) {
-            match params.get(&spec.name) {
-                Some(t) if t.dims() == spec.shape.as_slice() => {}
-                Some(t) => {
-                    return Err(NnError::Param {
-                        name: spec.name,
-                        problem: format!("shape {:?}, expected {:?}", t.dims(), spec.shape),
-                    });
-                }
-                None => {
-                    return Err(NnError::Param {
-                        name: spec.name,
-                        problem: "missing".into(),
-                    });
-                }
-            }
-        }
+        check_params(config.param_specs(h), params)?;
         let pack = params.values().all(|t| !t.track_op());
         let p = Lookup {
             params,
