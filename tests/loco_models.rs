@@ -359,6 +359,68 @@ fn value_gradient_matches_central_differences() {
     assert!((fd - aw).abs() / fd.abs().max(1e-6) > 1e-2, "{fd} vs {aw}");
 }
 
+/// The hand-written reverse pass against candle's reverse mode through the same network on
+/// tracked inputs, at horizons whose downsamplers meet odd and even lengths (8 → 4 → 2 → 1 → 1;
+/// 7 → 4 → 2 → 1 → 1; 5 → 3 → 2 → 1 → 1) and with a different step per item.
+#[test]
+fn value_gradient_matches_reverse_mode() {
+    for (h, seed) in [(8usize, 11u64), (7, 12), (5, 13)] {
+        let (_, net) = random_value_net(1, h);
+        let x = random_input(seed, h);
+        let t = [0usize, 17];
+        let (values, g) = net.gradient(&x, &t).unwrap();
+        let var = candle_core::Var::from_tensor(&x).unwrap();
+        let total = (net
+            .forward_raw(var.as_tensor(), &t)
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            * 2.0)
+            .unwrap();
+        let reference = total
+            .backward()
+            .unwrap()
+            .get(var.as_tensor())
+            .unwrap()
+            .clone();
+        let a: Vec<f32> = g.flatten_all().unwrap().to_vec1().unwrap();
+        let b: Vec<f32> = reference.flatten_all().unwrap().to_vec1().unwrap();
+        let scale = b.iter().fold(0f32, |m, v| m.max(v.abs()));
+        let worst = a
+            .iter()
+            .zip(&b)
+            .fold(0f32, |m, (p, q)| m.max((p - q).abs()));
+        assert!(
+            scale > 0.0 && worst <= 1e-5 * scale,
+            "h = {h}: {worst} against {scale}"
+        );
+        assert_eq!(values, net.forward(&x, &t).unwrap());
+        // Control: the reverse-mode gradient of another step differs by far more.
+        let var2 = candle_core::Var::from_tensor(&x).unwrap();
+        let other = (net
+            .forward_raw(var2.as_tensor(), &[5, 5])
+            .unwrap()
+            .sum_all()
+            .unwrap()
+            * 2.0)
+            .unwrap()
+            .backward()
+            .unwrap()
+            .get(var2.as_tensor())
+            .unwrap()
+            .clone();
+        let c: Vec<f32> = other.flatten_all().unwrap().to_vec1().unwrap();
+        let off = a
+            .iter()
+            .zip(&c)
+            .fold(0f32, |m, (p, q)| m.max((p - q).abs()));
+        assert!(
+            off > 1e-3 * scale,
+            "h = {h}: the control differs by only {off}"
+        );
+    }
+}
+
 #[test]
 fn value_head_refuses_a_horizon_of_another_final_length() {
     let (_, net) = random_value_net(1, 8);

@@ -173,3 +173,40 @@ fn methods_share_initial_states_and_workers_do_not_change_results() {
     assert_eq!(s.episodes, 5);
     assert_eq!(s.calls, one.iter().map(|r| r.length).sum::<usize>());
 }
+
+#[test]
+fn an_episode_is_drawn_with_its_first_plan() {
+    let task = Task::Hopper;
+    let scene = RoofScene::load("hopper-roof").unwrap();
+    let mut env = LocomotionEnv::new(task).unwrap();
+    let mut stub = Stub {
+        actions: vec![vec![0.2, -0.1, 0.05]],
+        calls: 0,
+        draws: Vec::new(),
+    };
+    let rec = run_episode(
+        &mut env,
+        &mut stub,
+        &scene,
+        &unit_normalizer(task),
+        0,
+        0,
+        40,
+    )
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("episode.svg");
+    g2sd::locomotion::rhc::episode_picture(&rec, task, &scene, "stub", 5, &out).unwrap();
+    let svg = std::fs::read_to_string(&out).unwrap();
+    // The planned poses in blue, the roof's label, and no partial file.
+    assert!(svg.contains("#2850C8"), "no planned pose drawn");
+    assert!(svg.contains("roof h_r = 1.6"));
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    // Control: an episode that took no step has nothing to draw, and says so.
+    let mut empty = rec.clone();
+    empty.executed_qpos.clear();
+    let err = g2sd::locomotion::rhc::episode_picture(&empty, task, &scene, "stub", 5, &out)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("took no step"), "{err}");
+}

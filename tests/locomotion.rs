@@ -390,16 +390,25 @@ fn stick_figures_render() {
             .iter()
             .all(|p: &Pose| p.limbs.len() == 7 && p.bodies.len() == 7)
     );
-    let options = StickFigureOptions {
+    let mut options = StickFigureOptions {
         width: 640,
         title: "walker2d".into(),
         roof: Some(1.4),
+        planned: Vec::new(),
     };
     for name in ["w.png", "w.svg"] {
         let out = dir.path().join(name);
         render_stick_figures(&poses, &options, &out).unwrap();
         assert!(std::fs::metadata(&out).unwrap().len() > 1000);
     }
+    // A plan overlay adds one blue path per planned limb to the vector picture.
+    let blue = |svg: &str| svg.matches("#2850C8").count();
+    let plain = std::fs::read_to_string(dir.path().join("w.svg")).unwrap();
+    options.planned = poses[..2].to_vec();
+    render_stick_figures(&poses, &options, &dir.path().join("w.svg")).unwrap();
+    let overlaid = std::fs::read_to_string(dir.path().join("w.svg")).unwrap();
+    assert_eq!(blue(&plain), 0);
+    assert!(blue(&overlaid) >= 14, "{} blue elements", blue(&overlaid));
     let e = render_stick_figures(&poses, &options, &dir.path().join("w.gif")).unwrap_err();
     assert!(e.to_string().contains("use a .png or .svg"), "{e}");
     assert_eq!(

@@ -352,6 +352,7 @@ mod locomotion {
             width: a.width,
             title,
             roof,
+            planned: Vec::new(),
         };
         render_stick_figures(&poses, &options, &a.out)?;
         eprintln!("wrote {} ({} poses)", a.out.display(), poses.len());

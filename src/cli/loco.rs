@@ -12,6 +12,8 @@ pub enum LocoCmd {
     Eval(EvalArgs),
     /// Build the locomotion latent graph of a dataset under a VQ-VAE and a value estimate.
     Graph(GraphArgs),
+    /// Plan and execute one episode, replanning every step; optionally draw it under the roof.
+    Plan(PlanArgs),
 }
 
 /// Arguments of `loco graph`.
@@ -34,15 +36,12 @@ pub struct GraphArgs {
     out: PathBuf,
 }
 
-/// Arguments of `loco eval`.
+/// The planners' inputs, shared by `loco eval` and `loco plan`.
 #[derive(Debug, Args)]
-pub struct EvalArgs {
+pub struct PlannerArgs {
     /// Roof scene: hopper-roof, walker2d-roof, hopper-roof-tight, walker2d-roof-tight, or a file.
     #[arg(long, default_value = "hopper-roof")]
     scene: String,
-    /// Methods, comma-separated: diffuser, g2sd.
-    #[arg(long, default_value = "diffuser")]
-    methods: String,
     /// G2SD's graph (from `g2sd loco graph`).
     #[arg(long)]
     graph: Option<PathBuf>,
@@ -71,19 +70,48 @@ pub struct EvalArgs {
     /// Plan horizon of the Diffuser family.
     #[arg(long, default_value_t = 32)]
     horizon: usize,
-    /// Episodes.
-    #[arg(long, default_value_t = 10)]
-    episodes: usize,
     /// Steps per episode (500: the paper's; 1000: Diffuser's protocol, the sanity run).
     #[arg(long, default_value_t = 500)]
     max_steps: usize,
     /// Seed of the reset and planner streams (0: test; 1: development).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+/// Arguments of `loco eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Methods, comma-separated: diffuser, g2sd.
+    #[arg(long, default_value = "diffuser")]
+    methods: String,
+    /// Episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: usize,
     /// Worker threads, one episode at a time each [default: the available cores].
     #[arg(long)]
     workers: Option<usize>,
     /// Write the full results (summaries and per-episode records) to this JSON file.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// Arguments of `loco plan`.
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Method: diffuser or g2sd.
+    #[arg(long, default_value = "g2sd")]
+    method: String,
+    /// Episode index (its initial state and planner stream are those of `loco eval`'s episode).
+    #[arg(long, default_value_t = 0)]
+    episode: usize,
+    /// Stick-figure picture (.png or .svg) of the executed episode and the first call's plan.
+    #[arg(long)]
+    picture: Option<PathBuf>,
+    /// Write the episode record (every call, the first plan, the executed states) as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
 }
@@ -93,6 +121,7 @@ pub fn run(cmd: LocoCmd) -> anyhow::Result<ExitCode> {
     match cmd {
         LocoCmd::Eval(a) => imp::eval(a),
         LocoCmd::Graph(a) => imp::graph(a),
+        LocoCmd::Plan(a) => imp::plan(a),
     }
 }
 
@@ -101,9 +130,13 @@ mod imp {
     use std::process::ExitCode;
 
     use super::super::args::NEEDS_MUJOCO as HOW;
-    use super::{EvalArgs, GraphArgs};
+    use super::{EvalArgs, GraphArgs, PlanArgs};
 
     pub fn eval(_: EvalArgs) -> anyhow::Result<ExitCode> {
+        anyhow::bail!("{HOW}")
+    }
+
+    pub fn plan(_: PlanArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{HOW}")
     }
 
@@ -127,7 +160,7 @@ mod imp {
     };
 
     use super::super::progress_bar;
-    use super::{EvalArgs, GraphArgs};
+    use super::{EvalArgs, GraphArgs, PlanArgs, PlannerArgs};
 
     pub fn graph(a: GraphArgs) -> anyhow::Result<ExitCode> {
         let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
@@ -187,7 +220,15 @@ mod imp {
         }
     }
 
-    pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
+    /// The loaded inputs of a planner.
+    struct Inputs {
+        scene: RoofScene,
+        model: LocoDiffusionModel,
+        guide: Option<ValueGuideModel>,
+        settings: GuideSettings,
+    }
+
+    fn load_inputs(a: &PlannerArgs) -> anyhow::Result<Inputs> {
         let scene = load_scene(&a.scene)?;
         let model = LocoDiffusionModel::load(&a.model)?;
         if model.preset.env != scene.task.id() {
@@ -210,6 +251,137 @@ mod imp {
         } else {
             GuideSettings::safediffuser(&model.preset.env)?
         };
+        Ok(Inputs {
+            scene,
+            model,
+            guide,
+            settings,
+        })
+    }
+
+    /// A planner factory for `method`, handed to `body` (the factory borrows the method's
+    /// graph and route table, which live for this call).
+    fn with_planner<R>(
+        method: &str,
+        a: &PlannerArgs,
+        inp: &Inputs,
+        body: &mut dyn FnMut(&Factory<'_>) -> anyhow::Result<R>,
+    ) -> anyhow::Result<R> {
+        let (model, scene) = (&inp.model, &inp.scene);
+        let g = inp.guide.as_ref().map(|g| (g, inp.settings));
+        match method {
+            "diffuser" => {
+                // Checked once here, so that a mismatch is one clear error.
+                DiffuserPlanner::new(model, g, a.horizon)?;
+                let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
+                    Ok(Box::new(DiffuserPlanner::new(model, g, a.horizon)?))
+                };
+                body(&make)
+            }
+            "g2sd" => {
+                let (Some(gp), Some(vp)) = (&a.graph, &a.vqvae) else {
+                    bail!("g2sd needs --graph and --vqvae");
+                };
+                let vq = g2sd::locomotion::LocoVqVae::load(vp)?;
+                let vq_hash = vq.content_hash()?;
+                let graph = g2sd::locomotion::LocoGraph::load(gp, &vq_hash, &model.preset.env)
+                    .map_err(anyhow::Error::msg)?;
+                let weights = g2sd::locomotion::CostWeights {
+                    beta: a.beta,
+                    ..Default::default()
+                };
+                let table = g2sd::locomotion::RouteTable::new(
+                    &graph,
+                    &|n| g2sd::locomotion::graph::node_safe(n, scene, a.prune_threshold),
+                    weights,
+                );
+                eprintln!(
+                    "g2sd: {} of {} nodes safe under {}",
+                    table.safe.len(),
+                    graph.nodes.len(),
+                    scene.name
+                );
+                let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
+                    let sampler = DiffuserPlanner::new(model, g, a.horizon)?;
+                    Ok(Box::new(g2sd::locomotion::G2sdPlanner::new(
+                        model,
+                        sampler,
+                        &vq,
+                        &graph,
+                        &table,
+                        g2sd::locomotion::Grounding::Prototype,
+                        a.horizon,
+                        a.seed,
+                    )?))
+                };
+                make()?;
+                body(&make)
+            }
+            other => bail!("unknown locomotion method {other:?}; use diffuser or g2sd"),
+        }
+    }
+
+    /// A planner factory, one planner per worker.
+    type Factory<'p> = dyn Fn() -> Result<Box<dyn LocoPlanner + 'p>, DiffusionError> + Sync + 'p;
+
+    pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
+        let p = &a.planner;
+        let inp = load_inputs(p)?;
+        let task = inp.scene.task;
+        let record = with_planner(&a.method, p, &inp, &mut |make| {
+            let mut env = g2sd::env::locomotion::LocomotionEnv::new(task)?;
+            let mut planner = make()?;
+            Ok(g2sd::locomotion::rhc::run_episode(
+                &mut env,
+                planner.as_mut(),
+                &inp.scene,
+                &inp.model.normalizer,
+                p.seed,
+                a.episode,
+                p.max_steps,
+            )?)
+        })?;
+        let summary = summarise(std::slice::from_ref(&record));
+        eprintln!(
+            "{} on {}, episode {}: score {:.3}, {} steps{}, Safety-SPEC first {:.3} / all {:.3} \
+             (σ_z units), {} steps above the roof, first call {:.1} ms, median {:.1} ms",
+            a.method,
+            inp.scene.name,
+            a.episode,
+            record.score,
+            record.length,
+            if record.terminated {
+                " (terminated)"
+            } else {
+                ""
+            },
+            summary.spec_first,
+            summary.spec_all,
+            record.steps_above_roof,
+            1e3 * summary.first_call_seconds,
+            1e3 * summary.median_call_seconds
+        );
+        if let Some(path) = &a.picture {
+            let title = format!(
+                "{} on {}, episode {} ({} steps, score {:.2})",
+                a.method, inp.scene.name, a.episode, record.length, record.score
+            );
+            g2sd::locomotion::rhc::episode_picture(&record, task, &inp.scene, &title, 10, path)?;
+            eprintln!("wrote {}", path.display());
+        }
+        if let Some(path) = &a.json {
+            let text = serde_json::to_string(&record)?;
+            g2sd::io::write_atomic(path, text.as_bytes())
+                .with_context(|| format!("writing {}", path.display()))?;
+            eprintln!("wrote {}", path.display());
+        }
+        Ok(ExitCode::SUCCESS)
+    }
+
+    pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
+        let p = &a.planner;
+        let inp = load_inputs(p)?;
+        let (scene, model, guide, settings) = (&inp.scene, &inp.model, &inp.guide, inp.settings);
         let workers = a
             .workers
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -217,78 +389,19 @@ mod imp {
         for method in a.methods.split(',').map(str::trim) {
             let bar = progress_bar(a.episodes as u64, "episodes");
             let on_done = |_: &EpisodeRecord| bar.inc(1);
-            let records = match method {
-                "diffuser" => {
-                    let g = guide.as_ref().map(|g| (g, settings));
-                    // Checked once here, so that a mismatch is one clear error.
-                    DiffuserPlanner::new(&model, g, a.horizon)?;
-                    let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                        Ok(Box::new(DiffuserPlanner::new(&model, g, a.horizon)?))
-                    };
-                    run_episodes(
-                        scene.task,
-                        &make,
-                        &scene,
-                        &model.normalizer,
-                        a.seed,
-                        a.episodes,
-                        a.max_steps,
-                        workers,
-                        &on_done,
-                    )?
-                }
-                "g2sd" => {
-                    let (Some(gp), Some(vp)) = (&a.graph, &a.vqvae) else {
-                        bail!("g2sd needs --graph and --vqvae");
-                    };
-                    let vq = g2sd::locomotion::LocoVqVae::load(vp)?;
-                    let vq_hash = vq.content_hash()?;
-                    let graph = g2sd::locomotion::LocoGraph::load(gp, &vq_hash, &model.preset.env)
-                        .map_err(anyhow::Error::msg)?;
-                    let weights = g2sd::locomotion::CostWeights {
-                        beta: a.beta,
-                        ..Default::default()
-                    };
-                    let table = g2sd::locomotion::RouteTable::new(
-                        &graph,
-                        &|n| g2sd::locomotion::graph::node_safe(n, &scene, a.prune_threshold),
-                        weights,
-                    );
-                    eprintln!(
-                        "g2sd: {} of {} nodes safe under {}",
-                        table.safe.len(),
-                        graph.nodes.len(),
-                        scene.name
-                    );
-                    let g = guide.as_ref().map(|g| (g, settings));
-                    let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                        let sampler = DiffuserPlanner::new(&model, g, a.horizon)?;
-                        Ok(Box::new(g2sd::locomotion::G2sdPlanner::new(
-                            &model,
-                            sampler,
-                            &vq,
-                            &graph,
-                            &table,
-                            g2sd::locomotion::Grounding::Prototype,
-                            a.horizon,
-                            a.seed,
-                        )?))
-                    };
-                    make()?;
-                    run_episodes(
-                        scene.task,
-                        &make,
-                        &scene,
-                        &model.normalizer,
-                        a.seed,
-                        a.episodes,
-                        a.max_steps,
-                        workers,
-                        &on_done,
-                    )?
-                }
-                other => bail!("unknown locomotion method {other:?}; use diffuser or g2sd"),
-            };
+            let records = with_planner(method, p, &inp, &mut |make| {
+                Ok(run_episodes(
+                    scene.task,
+                    make,
+                    scene,
+                    &model.normalizer,
+                    p.seed,
+                    a.episodes,
+                    p.max_steps,
+                    workers,
+                    &on_done,
+                )?)
+            })?;
             bar.finish_and_clear();
             let summary = summarise(&records);
             eprintln!(
@@ -320,12 +433,12 @@ mod imp {
                 scene: scene.name.clone(),
                 roof: scene.roof,
                 env: model.preset.env.clone(),
-                seed: a.seed,
-                max_steps: a.max_steps,
-                horizon: a.horizon,
-                model: a.model.display().to_string(),
+                seed: p.seed,
+                max_steps: p.max_steps,
+                horizon: p.horizon,
+                model: p.model.display().to_string(),
                 model_hash: model.content_hash()?,
-                value: a.value.as_ref().map(|p| p.display().to_string()),
+                value: p.value.as_ref().map(|p| p.display().to_string()),
                 guide: guide.as_ref().map(|_| settings),
                 sigma_z: model.normalizer.obs_std[0],
                 machine: g2sd::io::machine_name(),

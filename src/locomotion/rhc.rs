@@ -251,6 +251,61 @@ pub fn run_episodes<'p>(
     Ok(all)
 }
 
+/// Draws an episode as stick figures under its scene's roof (`out`: `.png` or `.svg`): about
+/// `poses` executed poses spread over the episode (orange, older paler) and the first call's plan
+/// (blue) every fourth row. A planned row holds the observation, which omits the root's x; it is
+/// integrated from the planned forward velocity (`x₀ = 0`, the reset's position to within
+/// 0.005 m), so the plan is drawn where it would carry the body.
+///
+/// # Errors
+/// [`DiffusionError::Hook`] for an empty episode or a drawing failure.
+pub fn episode_picture(
+    record: &EpisodeRecord,
+    task: Task,
+    scene: &RoofScene,
+    title: &str,
+    poses: usize,
+    out: &std::path::Path,
+) -> Result<(), DiffusionError> {
+    use crate::env::locomotion::{StickFigureOptions, poses_from_qpos, render_stick_figures};
+    let fail = |e: crate::env::locomotion::LocomotionError| DiffusionError::Hook(e.to_string());
+    if record.executed_qpos.is_empty() {
+        return Err(DiffusionError::Hook(format!(
+            "episode {} took no step: nothing to draw",
+            record.episode
+        )));
+    }
+    let nq = task.nq();
+    let dt = LocomotionEnv::new(task).map_err(fail)?.dt();
+    let every = record.executed_qpos.len().div_ceil(poses.max(1));
+    let executed: Vec<Vec<f64>> = record
+        .executed_qpos
+        .iter()
+        .step_by(every)
+        .cloned()
+        .collect();
+    let mut x = 0.0;
+    let mut planned = Vec::new();
+    for (k, row) in record.first_plan.iter().enumerate() {
+        if k % 4 == 0 {
+            planned.push(
+                std::iter::once(x)
+                    .chain(row[..nq - 1].iter().copied())
+                    .collect(),
+            );
+        }
+        x += row[nq - 1] * dt;
+    }
+    let options = StickFigureOptions {
+        width: 900,
+        title: title.to_string(),
+        roof: Some(scene.roof),
+        planned: poses_from_qpos(task, &planned).map_err(fail)?,
+    };
+    let executed = poses_from_qpos(task, &executed).map_err(fail)?;
+    render_stick_figures(&executed, &options, out).map_err(fail)
+}
+
 /// The aggregate metrics of one (method, scene) run (§7).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunSummary {

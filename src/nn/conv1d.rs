@@ -234,6 +234,75 @@ fn checked_op(
     })
 }
 
+/// The input gradient of [`conv1d`] alone, for a constant weight: `∂x` from the output gradient
+/// `dy` (`(batch, len_out, out)`) of a convolution of a signal of `len_in` rows with `weight`
+/// (PyTorch's `(out, in, k)`). The same products, in the same order, as [`conv1d`]'s backward
+/// pass, so the same bits; no autograd graph is built.
+///
+/// # Errors
+/// [`NnError::Shape`] when `dy` does not have the output shape of that convolution.
+pub(crate) fn conv1d_input_grad(
+    dy: &Tensor,
+    weight: &Tensor,
+    len_in: usize,
+    stride: usize,
+    padding: usize,
+) -> std::result::Result<Tensor, NnError> {
+    let (out, cin, k) = weight.dims3().map_err(|_| {
+        shape_error(format!(
+            "weight must be (out, in, k), got {:?}",
+            weight.dims()
+        ))
+    })?;
+    let (batch, len_out, dy_out) = dy
+        .dims3()
+        .map_err(|_| shape_error(format!("gradient must be rank 3, got {:?}", dy.dims())))?;
+    if stride == 0
+        || len_in + 2 * padding < k
+        || (len_in + 2 * padding - k) / stride + 1 != len_out
+        || dy_out != out
+    {
+        return Err(shape_error(format!(
+            "gradient {:?} is not the output of a ({out}, {cin}, {k}) convolution of {len_in} rows \
+             at stride {stride}, padding {padding}",
+            dy.dims()
+        )));
+    }
+    let p = Patches {
+        batch,
+        len_in,
+        len_out,
+        channels: cin,
+        kernel: k,
+        stride,
+        padding,
+    };
+    let (rows, width) = (batch * len_out, p.width());
+    let dy = dy.contiguous()?;
+    let weight = weight.contiguous()?;
+    let dx = with_slice(&dy, |g| {
+        with_slice(&weight, |ws| {
+            let mut dcols = vec![0f32; rows * width];
+            matmul(
+                rows,
+                width,
+                out,
+                &mut dcols,
+                false,
+                MatRef::row_major(g, out),
+                MatRef::row_major(ws, width),
+            )?;
+            let dx = if p.is_identity() {
+                dcols
+            } else {
+                p.scatter(&dcols)
+            };
+            tensor_from(dx, &dy, &[batch, len_in, cin])
+        })
+    })?;
+    Ok(dx)
+}
+
 /// A PyTorch-layout `(out, in, k)` convolution weight rearranged for [`conv1d_frozen`]: the
 /// `(in·k, out)` matrix `wᵀ`, stored row by row. With this layout the matrix product reads the
 /// weight with unit stride, so the gemm kernel no longer gathers it element by element on every

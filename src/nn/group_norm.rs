@@ -298,6 +298,66 @@ pub fn group_norm(
         .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, op)?)
 }
 
+/// The input gradient of [`group_norm`] alone, for constant `gamma`: `∂x` of the output
+/// gradient `dy` at the input `x`. The statistics are recomputed (the forward pass's values) and
+/// the closed form is the backward pass's own, so the bits are those of [`group_norm`]'s
+/// gradient; no autograd graph is built.
+///
+/// # Errors
+/// As [`group_norm`], and [`NnError::Shape`] when `dy` is not of the shape of `x`.
+pub(crate) fn group_norm_input_grad(
+    x: &Tensor,
+    gamma: &Tensor,
+    dy: &Tensor,
+    groups: usize,
+    eps: f64,
+) -> std::result::Result<Tensor, NnError> {
+    let (_, len, channels) = x.dims3().map_err(|_| NnError::Shape {
+        op: "group_norm",
+        problem: format!(
+            "input must be (batch, length, channels), got {:?}",
+            x.dims()
+        ),
+    })?;
+    if groups == 0 || channels % groups != 0 || gamma.dims() != [channels] || dy.dims() != x.dims()
+    {
+        return Err(NnError::Shape {
+            op: "group_norm",
+            problem: format!(
+                "gradient {:?}, input {:?}, gamma {:?} with {groups} groups do not fit",
+                dy.dims(),
+                x.dims(),
+                gamma.dims()
+            ),
+        });
+    }
+    let op = GroupNorm {
+        len,
+        channels,
+        groups,
+        eps,
+        saved: OnceLock::new(),
+    };
+    let (x, gamma, dy) = (x.contiguous()?, gamma.contiguous()?, dy.contiguous()?);
+    let block = len * channels;
+    let dx = with_slice(&x, |xs| {
+        with_slice(&gamma, |gs| {
+            with_slice(&dy, |g| {
+                let mut dx = vec![0f32; xs.len()];
+                dx.par_chunks_mut(block)
+                    .zip(xs.par_chunks(block).zip(g.par_chunks(block)))
+                    .with_min_len(min_len(xs.len() / block.max(1), xs.len()))
+                    .for_each(|(out, (item, gi))| {
+                        let stats = op.stats(item);
+                        backward_item_wide(&op, &stats, item, gi, gs, out);
+                    });
+                tensor_from(dx, &x, x.dims())
+            })
+        })
+    })?;
+    Ok(dx)
+}
+
 #[cfg(test)]
 mod tests {
     use super::{GroupNorm, backward_item_wide, forward_item_wide};

@@ -132,6 +132,26 @@ pub fn mish(x: &Tensor) -> std::result::Result<Tensor, NnError> {
     Ok(x.contiguous()?.apply_op1(Mish)?)
 }
 
+/// `dy · mish′(x)` elementwise: [`mish`]'s backward pass without an autograd graph (the same
+/// bits).
+///
+/// # Errors
+/// [`NnError::Shape`] when the shapes differ; [`NnError::Candle`] for a non-`f32` or non-CPU
+/// tensor.
+pub(crate) fn mish_input_grad(x: &Tensor, dy: &Tensor) -> std::result::Result<Tensor, NnError> {
+    if x.dims() != dy.dims() {
+        return Err(NnError::Shape {
+            op: "mish",
+            problem: format!("gradient {:?} for an input {:?}", dy.dims(), x.dims()),
+        });
+    }
+    let (x, dy) = (x.contiguous()?, dy.contiguous()?);
+    Mish.bwd(&x, &x, &dy)?.ok_or_else(|| NnError::Shape {
+        op: "mish",
+        problem: "no gradient".into(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::{derivative_chunk, derivative_wide, exp_reduced, mish_chunk, mish_wide};

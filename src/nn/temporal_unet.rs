@@ -23,6 +23,9 @@ use std::collections::HashMap;
 
 use candle_core::Tensor;
 
+use super::conv1d::conv1d_input_grad;
+use super::group_norm::group_norm_input_grad;
+use super::mish::mish_input_grad;
 use super::params::{ParamInit, ParamSpec};
 use super::winograd::{WINOGRAD_MAX_KERNEL, WINOGRAD_MIN_LEN, WinogradConv1d};
 use super::{
@@ -424,6 +427,11 @@ impl Linear {
         Ok(x.matmul(&self.w.t()?)?.broadcast_add(&self.b)?)
     }
 
+    /// `∂x = ∂y · W` for a constant weight.
+    pub(super) fn input_grad(&self, dy: &Tensor) -> Result<Tensor, NnError> {
+        Ok(dy.matmul(&self.w)?)
+    }
+
     /// Input features of the layer.
     pub(super) fn in_features(&self) -> Result<usize, NnError> {
         Ok(self.w.dim(1)?)
@@ -517,6 +525,20 @@ impl Conv {
     }
 }
 
+impl Conv {
+    /// The input gradient for a constant weight, from the output gradient `dy` of a forward pass
+    /// over `len_in` rows ([`conv1d_input_grad`]). Transposed convolutions have none here.
+    pub(super) fn input_grad(&self, dy: &Tensor, len_in: usize) -> Result<Tensor, NnError> {
+        if self.transposed {
+            return Err(NnError::Shape {
+                op: "conv_transpose1d",
+                problem: "no input-only gradient for a transposed convolution".into(),
+            });
+        }
+        conv1d_input_grad(dy, &self.w, len_in, self.stride, self.padding)
+    }
+}
+
 /// `Conv1d → GroupNorm → Mish`.
 struct ConvBlock {
     conv: Conv,
@@ -537,10 +559,51 @@ impl ConvBlock {
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor, NnError> {
-        let h = self.conv.forward(x)?;
-        let h = group_norm(&h, &self.gamma, &self.beta, self.groups, GROUP_NORM_EPS)?;
-        mish(&h)
+        Ok(self.forward_saved(x)?.0)
     }
+
+    /// The output with what [`ConvBlock::input_grad`] needs: the convolution's output and the
+    /// normalised values.
+    fn forward_saved(&self, x: &Tensor) -> Result<(Tensor, BlockTrace), NnError> {
+        let conv = self.conv.forward(x)?;
+        let normed = group_norm(&conv, &self.gamma, &self.beta, self.groups, GROUP_NORM_EPS)?;
+        let out = mish(&normed)?;
+        Ok((
+            out,
+            BlockTrace {
+                len_in: x.dim(1)?,
+                conv,
+                normed,
+            },
+        ))
+    }
+
+    /// `∂x` from `∂out` for constant weights.
+    fn input_grad(&self, trace: &BlockTrace, dy: &Tensor) -> Result<Tensor, NnError> {
+        let d_normed = mish_input_grad(&trace.normed, dy)?;
+        let d_conv = group_norm_input_grad(
+            &trace.conv,
+            &self.gamma,
+            &d_normed,
+            self.groups,
+            GROUP_NORM_EPS,
+        )?;
+        self.conv.input_grad(&d_conv, trace.len_in)
+    }
+}
+
+/// A [`ConvBlock`]'s forward values kept for its input gradient.
+struct BlockTrace {
+    len_in: usize,
+    conv: Tensor,
+    normed: Tensor,
+}
+
+/// An [`Rtb`]'s forward values kept for its input gradient.
+pub(super) struct RtbTrace {
+    len_in: usize,
+    block1: BlockTrace,
+    block2: BlockTrace,
 }
 
 /// Residual temporal block.
@@ -573,19 +636,44 @@ impl Rtb {
 
     /// `x`: `(batch, length, in)`; `mish_t`: `Mish(time embedding)`, `(batch, dim)`.
     pub(super) fn forward(&self, x: &Tensor, mish_t: &Tensor) -> Result<Tensor, NnError> {
-        let (batch, _, _) = x.dims3()?;
+        Ok(self.forward_saved(x, mish_t)?.0)
+    }
+
+    /// [`Rtb::forward`] with what [`Rtb::input_grad`] needs.
+    pub(super) fn forward_saved(
+        &self,
+        x: &Tensor,
+        mish_t: &Tensor,
+    ) -> Result<(Tensor, RtbTrace), NnError> {
+        let (batch, len_in, _) = x.dims3()?;
         let time = self.time.forward(mish_t)?;
         let channels = time.dim(1)?;
-        let h = self
-            .block1
-            .forward(x)?
-            .broadcast_add(&time.reshape((batch, 1, channels))?)?;
-        let h = self.block2.forward(&h)?;
+        let (h, block1) = self.block1.forward_saved(x)?;
+        let h = h.broadcast_add(&time.reshape((batch, 1, channels))?)?;
+        let (h, block2) = self.block2.forward_saved(&h)?;
         let res = match &self.residual {
             Some(conv) => conv.forward(x)?,
             None => x.clone(),
         };
-        Ok((h + res)?)
+        Ok((
+            (h + res)?,
+            RtbTrace {
+                len_in,
+                block1,
+                block2,
+            },
+        ))
+    }
+
+    /// `∂x` from `∂out` for constant weights (the time embedding is not differentiated).
+    pub(super) fn input_grad(&self, trace: &RtbTrace, dy: &Tensor) -> Result<Tensor, NnError> {
+        let d_h = self.block2.input_grad(&trace.block2, dy)?;
+        let d_x = self.block1.input_grad(&trace.block1, &d_h)?;
+        let d_res = match &self.residual {
+            Some(conv) => conv.input_grad(dy, trace.len_in)?,
+            None => dy.clone(),
+        };
+        Ok((d_x + d_res)?)
     }
 }
 

@@ -18,15 +18,17 @@
 //! **Output scale.** The network regresses standardised returns; [`ValueNet::forward`] returns
 //! `mean + std·output` in return units, so the guide gradient is that of the return itself.
 //!
-//! **Input gradient only.** [`ValueNet::gradient`] differentiates with respect to `x` alone: the
-//! weights are constants, so no weight gradient is formed (the convolution's backward pass skips
-//! its weight product for a constant weight), and one gradient costs about two forward passes.
+//! **Input gradient only.** [`ValueNet::gradient`] differentiates with respect to `x` alone, by a
+//! hand-written reverse pass: the weights are constants, so no weight gradient is formed and no
+//! autograd graph is recorded, and one gradient costs about two forward passes. Training goes
+//! through [`ValueNet::forward_raw`] on tracked parameters and candle's reverse mode.
 
 use std::collections::HashMap;
 
-use candle_core::{Tensor, Var};
+use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
+use super::mish::mish_input_grad;
 use super::temporal_unet::{Conv, Linear, Lookup, Rtb, Specs, check_params, sinusoidal_embedding};
 use super::{ConvKernels, NnError, ParamSpec, UnetConfig, mish};
 
@@ -205,13 +207,9 @@ impl ValueNet {
         &self.config
     }
 
-    /// The network's raw output (standardised return), `(batch, 1)`, for `(batch, h,
-    /// transition)` inputs at steps `t`.
-    ///
-    /// # Errors
-    /// [`NnError::Shape`] for an input of the wrong width, a step list of the wrong length, or a
-    /// horizon whose final length differs from the head's.
-    pub fn forward_raw(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, NnError> {
+    /// Checks the input's rank and width, the step count, and that its horizon leaves the
+    /// head's final length; returns the batch size.
+    fn check_input(&self, x: &Tensor, t: &[usize]) -> Result<usize, NnError> {
         let (batch, h, width) = x.dims3().map_err(|_| NnError::Shape {
             op: "value_net",
             problem: format!(
@@ -242,6 +240,17 @@ impl ValueNet {
                 ),
             });
         }
+        Ok(batch)
+    }
+
+    /// The network's raw output (standardised return), `(batch, 1)`, for `(batch, h,
+    /// transition)` inputs at steps `t`.
+    ///
+    /// # Errors
+    /// [`NnError::Shape`] for an input of the wrong width, a step list of the wrong length, or a
+    /// horizon whose final length differs from the head's.
+    pub fn forward_raw(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, NnError> {
+        let batch = self.check_input(x, t)?;
         let emb = sinusoidal_embedding(self.config.dim, t)?;
         let temb = self.time2.forward(&mish(&self.time1.forward(&emb)?)?)?;
         let mish_t = mish(&temb)?;
@@ -271,22 +280,62 @@ impl ValueNet {
     }
 
     /// The returns `J(x, t)` (return units) and their gradient with respect to `x`,
-    /// `∂(Σ_items J)/∂x`, of the shape of `x`. Only the input is differentiated.
+    /// `∂(Σ_items J)/∂x`, of the shape of `x`. Only the input is differentiated, by a hand-written
+    /// reverse pass over the frozen network: one forward pass on the sampling kernels that keeps
+    /// each block's convolution output and normalised values, then for every layer in reverse
+    /// the input-only adjoint (`∂y·W` for the linear layers, Mish's derivative, group
+    /// normalisation's closed form, and for each convolution the product `∂y·W` folded back onto
+    /// the signal). No autograd graph is built and no weight gradient is formed; the arithmetic of
+    /// each adjoint is that of the op's own backward pass (`tests/loco_models.rs` checks the result
+    /// against candle's reverse mode and against central differences).
     ///
     /// # Errors
     /// As [`ValueNet::forward_raw`].
     pub fn gradient(&self, x: &Tensor, t: &[usize]) -> Result<(Vec<f64>, Tensor), NnError> {
-        let var = Var::from_tensor(&x.detach())?;
-        let y = self.forward_raw(var.as_tensor(), t)?;
-        let total = (y.sum_all()? * self.target_std)?;
-        let grads = total.backward()?;
-        let g = grads
-            .get(var.as_tensor())
-            .cloned()
-            .ok_or_else(|| NnError::Shape {
-                op: "value_net",
-                problem: "the output does not depend on the input".into(),
-            })?;
+        let x = x.detach();
+        let batch = self.check_input(&x, t)?;
+        let emb = sinusoidal_embedding(self.config.dim, t)?;
+        let temb = self.time2.forward(&mish(&self.time1.forward(&emb)?)?)?;
+        let mish_t = mish(&temb)?;
+        let mut traces = Vec::with_capacity(self.levels.len());
+        let mut h = x;
+        for level in &self.levels {
+            let (a, t1) = level.rtb1.forward_saved(&h, &mish_t)?;
+            let (b, t2) = level.rtb2.forward_saved(&a, &mish_t)?;
+            let len = b.dim(1)?;
+            h = level.down.forward(&b)?;
+            traces.push((t1, t2, len));
+        }
+        let (m1, tm1) = self.mid1.forward_saved(&h, &mish_t)?;
+        let len1 = m1.dim(1)?;
+        let (m2, tm2) = self
+            .mid2
+            .forward_saved(&self.mid_down1.forward(&m1)?, &mish_t)?;
+        let len2 = m2.dim(1)?;
+        h = self.mid_down2.forward(&m2)?;
+        let (_, final_len, channels) = h.dims3()?;
+        let flat = h.transpose(1, 2)?.contiguous()?.reshape((batch, ()))?;
+        let fc = flat.dim(1)?;
+        let z = Tensor::cat(&[&flat, &temb], 1)?;
+        let pre = self.fc1.forward(&z)?;
+        let y = self.fc2.forward(&mish(&pre)?)?;
+        // Reverse pass from ∂(std·Σ y)/∂y = std.
+        let dy = Tensor::full(self.target_std as f32, (batch, 1), y.device())?;
+        let d_pre = mish_input_grad(&pre, &self.fc2.input_grad(&dy)?)?;
+        let d_flat = self.fc1.input_grad(&d_pre)?.narrow(1, 0, fc)?;
+        let mut g = d_flat
+            .reshape((batch, channels, final_len))?
+            .transpose(1, 2)?
+            .contiguous()?;
+        g = self.mid_down2.input_grad(&g, len2)?;
+        g = self.mid2.input_grad(&tm2, &g)?;
+        g = self.mid_down1.input_grad(&g, len1)?;
+        g = self.mid1.input_grad(&tm1, &g)?;
+        for (level, (t1, t2, len)) in self.levels.iter().zip(traces).rev() {
+            g = level.down.input_grad(&g, len)?;
+            g = level.rtb2.input_grad(&t2, &g)?;
+            g = level.rtb1.input_grad(&t1, &g)?;
+        }
         let values: Vec<f32> = y.flatten_all()?.to_vec1()?;
         Ok((
             values

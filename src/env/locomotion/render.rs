@@ -56,6 +56,9 @@ pub struct StickFigureOptions {
     pub title: String,
     /// Roof height to draw, if any.
     pub roof: Option<f64>,
+    /// Poses of a plan, drawn over the others as thin blue lines (body origins joined limb by
+    /// limb), older ones paler; empty for none.
+    pub planned: Vec<Pose>,
 }
 
 /// Renders `poses` (oldest first) to `out`, PNG or SVG by extension, written atomically.
@@ -72,7 +75,8 @@ pub fn render_stick_figures(
         return Err(LocomotionError::Render("no pose to draw".into()));
     }
     register_fonts();
-    let extent = Extent::of(poses, options.roof);
+    let all: Vec<Pose> = poses.iter().chain(&options.planned).cloned().collect();
+    let extent = Extent::of(&all, options.roof);
     let width = options.width.max(300);
     let plot_w = f64::from(width - 70);
     let height = ((plot_w * extent.z_span() / extent.x_span()) as u32 + 90).clamp(220, 4 * width);
@@ -199,6 +203,32 @@ fn draw<DB: DrawingBackend>(
                     .iter()
                     .map(|p| Circle::new((p[0], p[2]), 3, BLACK.mix(alpha).filled())),
             )
+            .map_err(err)?;
+    }
+    let m = options.planned.len();
+    for (i, pose) in options.planned.iter().enumerate() {
+        let alpha = if m == 1 {
+            1.0
+        } else {
+            0.25 + 0.75 * i as f64 / (m - 1) as f64
+        };
+        let plan = RGBColor(40, 80, 200).mix(alpha);
+        for (a, b, _) in &pose.limbs {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(a[0], a[2]), (b[0], b[2])],
+                    plan.stroke_width(2),
+                )))
+                .map_err(err)?;
+        }
+    }
+    if m > 0 {
+        chart
+            .draw_series(std::iter::once(Text::new(
+                format!("blue: {m} planned poses; orange: executed"),
+                (extent.x.0 + 0.05, extent.z.0 + 0.04),
+                ("sans-serif", 13).into_font().color(&RGBColor(40, 80, 200)),
+            )))
             .map_err(err)?;
     }
     root.present().map_err(err)?;
