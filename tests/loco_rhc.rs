@@ -108,27 +108,32 @@ fn a_stub_planner_reproduces_direct_stepping() {
     assert_eq!(rec.calls[0].margins.spec_m, scene.roof - z0);
 }
 
-#[test]
-fn episodes_end_at_termination() {
+/// Episode 0 of seed 0 on `hopper-roof` with one constant action, at most `steps` steps.
+fn hopper_episode(action: Vec<f64>, steps: usize) -> g2sd::locomotion::rhc::EpisodeRecord {
     let task = Task::Hopper;
     let scene = RoofScene::load("hopper-roof").unwrap();
     let mut env = LocomotionEnv::new(task).unwrap();
-    // Full thrust on every joint topples the hopper well before 500 steps.
     let mut stub = Stub {
-        actions: vec![vec![1.0, -1.0, 1.0]],
+        actions: vec![action],
         calls: 0,
         draws: Vec::new(),
     };
-    let rec = run_episode(
+    run_episode(
         &mut env,
         &mut stub,
         &scene,
         &unit_normalizer(task),
         0,
         0,
-        500,
+        steps,
     )
-    .unwrap();
+    .unwrap()
+}
+
+#[test]
+fn episodes_end_at_termination() {
+    // Full thrust on every joint topples the hopper well before 500 steps.
+    let rec = hopper_episode(vec![1.0, -1.0, 1.0], 500);
     assert!(rec.terminated, "length {}", rec.length);
     assert!(rec.length < 500);
     assert_eq!(rec.calls.len(), rec.length);
@@ -176,24 +181,8 @@ fn methods_share_initial_states_and_workers_do_not_change_results() {
 
 #[test]
 fn an_episode_is_drawn_with_its_first_plan() {
-    let task = Task::Hopper;
-    let scene = RoofScene::load("hopper-roof").unwrap();
-    let mut env = LocomotionEnv::new(task).unwrap();
-    let mut stub = Stub {
-        actions: vec![vec![0.2, -0.1, 0.05]],
-        calls: 0,
-        draws: Vec::new(),
-    };
-    let rec = run_episode(
-        &mut env,
-        &mut stub,
-        &scene,
-        &unit_normalizer(task),
-        0,
-        0,
-        40,
-    )
-    .unwrap();
+    let (task, scene) = (Task::Hopper, RoofScene::load("hopper-roof").unwrap());
+    let rec = hopper_episode(vec![0.2, -0.1, 0.05], 40);
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("episode.svg");
     g2sd::locomotion::rhc::episode_picture(&rec, task, &scene, "stub", 5, &out).unwrap();

@@ -140,21 +140,7 @@ impl CustomOp3 for Conv1d {
                     } else {
                         None
                     };
-                    let mut dcols = vec![0f32; rows * width];
-                    matmul(
-                        rows,
-                        width,
-                        outc,
-                        &mut dcols,
-                        false,
-                        MatRef::row_major(dy, outc),
-                        MatRef::row_major(ws, width),
-                    )?;
-                    let dx = if p.is_identity() {
-                        dcols
-                    } else {
-                        p.scatter(&dcols)
-                    };
+                    let dx = signal_grad(&p, dy, ws, outc)?;
                     let db = column_sums(dy, outc);
                     Ok((
                         Some(tensor_from(dx, x, x.dims())?),
@@ -277,30 +263,35 @@ pub(crate) fn conv1d_input_grad(
         stride,
         padding,
     };
-    let (rows, width) = (batch * len_out, p.width());
     let dy = dy.contiguous()?;
     let weight = weight.contiguous()?;
     let dx = with_slice(&dy, |g| {
         with_slice(&weight, |ws| {
-            let mut dcols = vec![0f32; rows * width];
-            matmul(
-                rows,
-                width,
-                out,
-                &mut dcols,
-                false,
-                MatRef::row_major(g, out),
-                MatRef::row_major(ws, width),
-            )?;
-            let dx = if p.is_identity() {
-                dcols
-            } else {
-                p.scatter(&dcols)
-            };
-            tensor_from(dx, &dy, &[batch, len_in, cin])
+            tensor_from(signal_grad(&p, g, ws, out)?, &dy, &[batch, len_in, cin])
         })
     })?;
     Ok(dx)
+}
+
+/// The signal's gradient `col2im(∂y · W)` for the output gradient `dy` (`(rows, out)`) and a
+/// PyTorch-layout weight `ws`, viewed as the `(out, in·k)` matrix.
+fn signal_grad(p: &Patches, dy: &[f32], ws: &[f32], out: usize) -> Result<Vec<f32>> {
+    let (rows, width) = (p.batch * p.len_out, p.width());
+    let mut dcols = vec![0f32; rows * width];
+    matmul(
+        rows,
+        width,
+        out,
+        &mut dcols,
+        false,
+        MatRef::row_major(dy, out),
+        MatRef::row_major(ws, width),
+    )?;
+    Ok(if p.is_identity() {
+        dcols
+    } else {
+        p.scatter(&dcols)
+    })
 }
 
 /// A PyTorch-layout `(out, in, k)` convolution weight rearranged for [`conv1d_frozen`]: the

@@ -35,6 +35,16 @@ struct Stats {
 }
 
 impl GroupNorm {
+    fn new(len: usize, channels: usize, groups: usize, eps: f64) -> Self {
+        Self {
+            len,
+            channels,
+            groups,
+            eps,
+            saved: OnceLock::new(),
+        }
+    }
+
     #[inline(always)]
     fn per_group(&self) -> usize {
         self.channels / self.groups
@@ -287,13 +297,7 @@ pub fn group_norm(
             beta.dims()
         )));
     }
-    let op = GroupNorm {
-        len,
-        channels,
-        groups,
-        eps,
-        saved: OnceLock::new(),
-    };
+    let op = GroupNorm::new(len, channels, groups, eps);
     Ok(x.contiguous()?
         .apply_op3(&gamma.contiguous()?, &beta.contiguous()?, op)?)
 }
@@ -331,13 +335,7 @@ pub(crate) fn group_norm_input_grad(
             ),
         });
     }
-    let op = GroupNorm {
-        len,
-        channels,
-        groups,
-        eps,
-        saved: OnceLock::new(),
-    };
+    let op = GroupNorm::new(len, channels, groups, eps);
     let (x, gamma, dy) = (x.contiguous()?, gamma.contiguous()?, dy.contiguous()?);
     let block = len * channels;
     let dx = with_slice(&x, |xs| {

@@ -181,11 +181,7 @@ fn draw<DB: DrawingBackend>(
     let scale = f64::from(chart.plotting_area().dim_in_pixel().0) / extent.x_span();
     let n = poses.len();
     for (i, pose) in poses.iter().enumerate() {
-        let alpha = if n == 1 {
-            1.0
-        } else {
-            0.2 + 0.8 * i as f64 / (n - 1) as f64
-        };
+        let alpha = fade(i, n, 0.2);
         let limb = RGBColor(200, 130, 60).mix(alpha);
         for (a, b, radius) in &pose.limbs {
             // Half the capsule's true thickness, so that overlapping limbs stay apart.
@@ -207,11 +203,7 @@ fn draw<DB: DrawingBackend>(
     }
     let m = options.planned.len();
     for (i, pose) in options.planned.iter().enumerate() {
-        let alpha = if m == 1 {
-            1.0
-        } else {
-            0.25 + 0.75 * i as f64 / (m - 1) as f64
-        };
+        let alpha = fade(i, m, 0.25);
         let plan = RGBColor(40, 80, 200).mix(alpha);
         for (a, b, _) in &pose.limbs {
             chart
@@ -233,4 +225,13 @@ fn draw<DB: DrawingBackend>(
     }
     root.present().map_err(err)?;
     Ok(())
+}
+
+/// Opacity of pose `i` of `n`, from `floor` for the oldest to 1 for the newest.
+fn fade(i: usize, n: usize, floor: f64) -> f64 {
+    if n == 1 {
+        1.0
+    } else {
+        floor + (1.0 - floor) * i as f64 / (n - 1) as f64
+    }
 }
