@@ -523,9 +523,7 @@ impl Conv {
             _ => conv1d(x, &self.w, &self.b, self.stride, self.padding),
         }
     }
-}
 
-impl Conv {
     /// The input gradient for a constant weight, from the output gradient `dy` of a forward pass
     /// over `len_in` rows ([`conv1d_input_grad`]). Transposed convolutions have none here.
     pub(super) fn input_grad(&self, dy: &Tensor, len_in: usize) -> Result<Tensor, NnError> {

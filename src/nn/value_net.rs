@@ -20,7 +20,8 @@
 //!
 //! **Input gradient only.** [`ValueNet::gradient`] differentiates with respect to `x` alone, by a
 //! hand-written reverse pass: the weights are constants, so no weight gradient is formed and no
-//! autograd graph is recorded, and one gradient costs about two forward passes. Training goes
+//! autograd graph is recorded (measured: about 2.5 forward passes per gradient at batch 1,
+//! `BENCHMARKS.md`). Training goes
 //! through [`ValueNet::forward_raw`] on tracked parameters and candle's reverse mode.
 
 use std::collections::HashMap;
@@ -29,7 +30,9 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::mish::mish_input_grad;
-use super::temporal_unet::{Conv, Linear, Lookup, Rtb, Specs, check_params, sinusoidal_embedding};
+use super::temporal_unet::{
+    Conv, Linear, Lookup, Rtb, RtbTrace, Specs, check_params, sinusoidal_embedding,
+};
 use super::{ConvKernels, NnError, ParamSpec, UnetConfig, mish};
 
 /// Shape of a value network.
@@ -250,22 +253,54 @@ impl ValueNet {
     /// [`NnError::Shape`] for an input of the wrong width, a step list of the wrong length, or a
     /// horizon whose final length differs from the head's.
     pub fn forward_raw(&self, x: &Tensor, t: &[usize]) -> Result<Tensor, NnError> {
+        Ok(self.forward_traced(x, t)?.0)
+    }
+
+    /// The raw output with what [`ValueNet::gradient`]'s reverse pass needs: each level's RTB
+    /// traces and the length it hands its downsampler, the middle blocks' traces and lengths, the
+    /// final activation's shape, the head's input width and its pre-activation. Keeping them costs
+    /// no arithmetic (they are values the forward pass computes anyway).
+    fn forward_traced(&self, x: &Tensor, t: &[usize]) -> Result<(Tensor, Trace), NnError> {
         let batch = self.check_input(x, t)?;
         let emb = sinusoidal_embedding(self.config.dim, t)?;
         let temb = self.time2.forward(&mish(&self.time1.forward(&emb)?)?)?;
         let mish_t = mish(&temb)?;
+        let mut levels = Vec::with_capacity(self.levels.len());
         let mut h = x.clone();
         for level in &self.levels {
-            h = level.rtb1.forward(&h, &mish_t)?;
-            h = level.rtb2.forward(&h, &mish_t)?;
-            h = level.down.forward(&h)?;
+            let (a, t1) = level.rtb1.forward_saved(&h, &mish_t)?;
+            let (b, t2) = level.rtb2.forward_saved(&a, &mish_t)?;
+            levels.push((t1, t2, b.dim(1)?));
+            h = level.down.forward(&b)?;
         }
-        h = self.mid_down1.forward(&self.mid1.forward(&h, &mish_t)?)?;
-        h = self.mid_down2.forward(&self.mid2.forward(&h, &mish_t)?)?;
+        let (m1, mid1) = self.mid1.forward_saved(&h, &mish_t)?;
+        let (m2, mid2) = self
+            .mid2
+            .forward_saved(&self.mid_down1.forward(&m1)?, &mish_t)?;
+        h = self.mid_down2.forward(&m2)?;
+        let (_, final_len, channels) = h.dims3()?;
         // Channel-major flattening, as PyTorch's view of (batch, channels, length).
         let flat = h.transpose(1, 2)?.contiguous()?.reshape((batch, ()))?;
+        let fc = flat.dim(1)?;
         let z = Tensor::cat(&[&flat, &temb], 1)?;
-        self.fc2.forward(&mish(&self.fc1.forward(&z)?)?)
+        let pre = self.fc1.forward(&z)?;
+        let y = self.fc2.forward(&mish(&pre)?)?;
+        let trace = Trace {
+            levels,
+            mid1: (mid1, m1.dim(1)?),
+            mid2: (mid2, m2.dim(1)?),
+            head: (batch, channels, final_len, fc),
+            pre,
+        };
+        Ok((y, trace))
+    }
+
+    /// Raw outputs mapped to return units, `mean + std·y`.
+    fn return_units(&self, y: &Tensor) -> Result<Vec<f64>, NnError> {
+        let y: Vec<f32> = y.flatten_all()?.to_vec1()?;
+        Ok(y.into_iter()
+            .map(|v| self.target_mean + self.target_std * f64::from(v))
+            .collect())
     }
 
     /// Predicted returns in return units, one per item.
@@ -273,10 +308,7 @@ impl ValueNet {
     /// # Errors
     /// As [`ValueNet::forward_raw`].
     pub fn forward(&self, x: &Tensor, t: &[usize]) -> Result<Vec<f64>, NnError> {
-        let y: Vec<f32> = self.forward_raw(x, t)?.flatten_all()?.to_vec1()?;
-        Ok(y.into_iter()
-            .map(|v| self.target_mean + self.target_std * f64::from(v))
-            .collect())
+        self.return_units(&self.forward_raw(x, t)?)
     }
 
     /// The returns `J(x, t)` (return units) and their gradient with respect to `x`,
@@ -292,57 +324,40 @@ impl ValueNet {
     /// # Errors
     /// As [`ValueNet::forward_raw`].
     pub fn gradient(&self, x: &Tensor, t: &[usize]) -> Result<(Vec<f64>, Tensor), NnError> {
-        let x = x.detach();
-        let batch = self.check_input(&x, t)?;
-        let emb = sinusoidal_embedding(self.config.dim, t)?;
-        let temb = self.time2.forward(&mish(&self.time1.forward(&emb)?)?)?;
-        let mish_t = mish(&temb)?;
-        let mut traces = Vec::with_capacity(self.levels.len());
-        let mut h = x;
-        for level in &self.levels {
-            let (a, t1) = level.rtb1.forward_saved(&h, &mish_t)?;
-            let (b, t2) = level.rtb2.forward_saved(&a, &mish_t)?;
-            let len = b.dim(1)?;
-            h = level.down.forward(&b)?;
-            traces.push((t1, t2, len));
-        }
-        let (m1, tm1) = self.mid1.forward_saved(&h, &mish_t)?;
-        let len1 = m1.dim(1)?;
-        let (m2, tm2) = self
-            .mid2
-            .forward_saved(&self.mid_down1.forward(&m1)?, &mish_t)?;
-        let len2 = m2.dim(1)?;
-        h = self.mid_down2.forward(&m2)?;
-        let (_, final_len, channels) = h.dims3()?;
-        let flat = h.transpose(1, 2)?.contiguous()?.reshape((batch, ()))?;
-        let fc = flat.dim(1)?;
-        let z = Tensor::cat(&[&flat, &temb], 1)?;
-        let pre = self.fc1.forward(&z)?;
-        let y = self.fc2.forward(&mish(&pre)?)?;
+        let (y, trace) = self.forward_traced(&x.detach(), t)?;
+        let (batch, channels, final_len, fc) = trace.head;
         // Reverse pass from ∂(std·Σ y)/∂y = std.
         let dy = Tensor::full(self.target_std as f32, (batch, 1), y.device())?;
-        let d_pre = mish_input_grad(&pre, &self.fc2.input_grad(&dy)?)?;
+        let d_pre = mish_input_grad(&trace.pre, &self.fc2.input_grad(&dy)?)?;
         let d_flat = self.fc1.input_grad(&d_pre)?.narrow(1, 0, fc)?;
         let mut g = d_flat
             .reshape((batch, channels, final_len))?
             .transpose(1, 2)?
             .contiguous()?;
-        g = self.mid_down2.input_grad(&g, len2)?;
-        g = self.mid2.input_grad(&tm2, &g)?;
-        g = self.mid_down1.input_grad(&g, len1)?;
-        g = self.mid1.input_grad(&tm1, &g)?;
-        for (level, (t1, t2, len)) in self.levels.iter().zip(traces).rev() {
-            g = level.down.input_grad(&g, len)?;
-            g = level.rtb2.input_grad(&t2, &g)?;
-            g = level.rtb1.input_grad(&t1, &g)?;
+        let (mid2, len2) = &trace.mid2;
+        let (mid1, len1) = &trace.mid1;
+        g = self.mid_down2.input_grad(&g, *len2)?;
+        g = self.mid2.input_grad(mid2, &g)?;
+        g = self.mid_down1.input_grad(&g, *len1)?;
+        g = self.mid1.input_grad(mid1, &g)?;
+        for (level, (t1, t2, len)) in self.levels.iter().zip(&trace.levels).rev() {
+            g = level.down.input_grad(&g, *len)?;
+            g = level.rtb2.input_grad(t2, &g)?;
+            g = level.rtb1.input_grad(t1, &g)?;
         }
-        let values: Vec<f32> = y.flatten_all()?.to_vec1()?;
-        Ok((
-            values
-                .into_iter()
-                .map(|v| self.target_mean + self.target_std * f64::from(v))
-                .collect(),
-            g,
-        ))
+        Ok((self.return_units(&y)?, g))
     }
+}
+
+/// What [`ValueNet::forward_traced`] keeps for the reverse pass.
+struct Trace {
+    /// Per level: both RTBs' traces and the length entering the downsampler.
+    levels: Vec<(RtbTrace, RtbTrace, usize)>,
+    /// The middle RTBs' traces and the lengths entering their downsamplers.
+    mid1: (RtbTrace, usize),
+    mid2: (RtbTrace, usize),
+    /// `(batch, channels, final length, flattened width)` at the head.
+    head: (usize, usize, usize, usize),
+    /// The first head layer's output, before Mish.
+    pre: Tensor,
 }
