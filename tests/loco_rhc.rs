@@ -42,6 +42,7 @@ impl LocoPlanner for Stub {
             normalized: Vec::new(),
             fallback: false,
             sampling_seconds: 0.0,
+            safety: None,
         })
     }
 }
@@ -198,4 +199,78 @@ fn an_episode_is_drawn_with_its_first_plan() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("took no step"), "{err}");
+}
+
+#[test]
+fn observations_reconstruct_the_state_unless_a_velocity_is_clipped() {
+    use g2sd::locomotion::rhc::state_from_observation;
+    for task in Task::ALL {
+        let mut env = LocomotionEnv::new(task).unwrap();
+        let mut obs = env.reset(&mut stream_rng(3, RESET_STREAM));
+        for (k, a) in pattern(task).iter().cycle().take(40).enumerate() {
+            let a: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+            obs = env.step(&a).unwrap().obs;
+            let (qpos, qvel, exact) = state_from_observation(task, &obs);
+            assert!(exact, "{task:?} step {k}");
+            let mut other = LocomotionEnv::new(task).unwrap();
+            assert_eq!(other.reset_to(&qpos, &qvel).unwrap(), obs);
+            // The root's x is the only coordinate not observed.
+            assert_eq!(&qpos[1..], &env.qpos()[1..]);
+        }
+        // Control: a velocity at the observation's clip is flagged.
+        let mut clipped = obs.clone();
+        *clipped.last_mut().unwrap() = 10.0;
+        assert!(!state_from_observation(task, &clipped).2);
+    }
+}
+
+#[test]
+fn executed_trajectories_have_no_dynamics_residual_and_shuffled_actions_do() {
+    use g2sd::locomotion::rhc::dynamics_residual;
+    for task in Task::ALL {
+        let mut env = LocomotionEnv::new(task).unwrap();
+        let mut states = vec![env.reset(&mut stream_rng(5, RESET_STREAM))];
+        let actions: Vec<Vec<f64>> = (0..24)
+            .map(|k| {
+                (0..task.nu())
+                    .map(|j| 0.8 * ((k * 5 + 2 * j) as f64 * 0.7).sin())
+                    .collect()
+            })
+            .collect();
+        for a in &actions {
+            let a32: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+            states.push(env.step(&a32).unwrap().obs);
+        }
+        // As a dataset stores them: f32.
+        let f32s = |rows: &[Vec<f64>]| -> Vec<Vec<f64>> {
+            rows.iter()
+                .map(|r| r.iter().map(|&v| f64::from(v as f32)).collect())
+                .collect()
+        };
+        let (states, actions) = (f32s(&states), f32s(&actions));
+        let norm = unit_normalizer(task);
+        let mut scratch = LocomotionEnv::new(task).unwrap();
+        let clean = dynamics_residual(&mut scratch, &states, &actions, &norm)
+            .unwrap()
+            .unwrap();
+        assert!(
+            clean < 1e-5,
+            "{task:?}: residual {clean} of an executed trajectory"
+        );
+        // Control: the same states with the actions in another order.
+        let mut shuffled = actions.clone();
+        shuffled.rotate_left(7);
+        let bad = dynamics_residual(&mut scratch, &states, &shuffled, &norm)
+            .unwrap()
+            .unwrap();
+        assert!(
+            bad > 10.0 * clean.max(1e-6),
+            "{task:?}: shuffled {bad}, clean {clean}"
+        );
+        assert!(
+            dynamics_residual(&mut scratch, &states[..1], &actions, &norm)
+                .unwrap()
+                .is_none()
+        );
+    }
 }

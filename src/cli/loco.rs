@@ -14,6 +14,20 @@ pub enum LocoCmd {
     Graph(GraphArgs),
     /// Plan and execute one episode, replanning every step; optionally draw it under the roof.
     Plan(PlanArgs),
+    /// Table 2 from `loco eval` result files: our rows beside the paper's, with paired
+    /// comparisons against G2SD (needs no MuJoCo).
+    Table(TableArgs),
+}
+
+/// Arguments of `loco table`.
+#[derive(Debug, Args)]
+pub struct TableArgs {
+    /// `loco eval` result files (JSON), comma-separated, one task and scene each.
+    #[arg(long, value_delimiter = ',', required = true)]
+    results: Vec<PathBuf>,
+    /// Write the markdown table here (printed otherwise).
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 /// Arguments of `loco graph`.
@@ -70,6 +84,10 @@ pub struct PlannerArgs {
     /// Plan horizon of the Diffuser family.
     #[arg(long, default_value_t = 32)]
     horizon: usize,
+    /// How SafeDiffuser's per-waypoint QPs are solved: closed-form (the reference's
+    /// `invariance_cf`) or clarabel (an interior-point solver; agrees to 1e-9).
+    #[arg(long, default_value = "closed-form")]
+    solver: String,
     /// Steps per episode (500: the paper's; 1000: Diffuser's protocol, the sanity run).
     #[arg(long, default_value_t = 500)]
     max_steps: usize,
@@ -83,7 +101,8 @@ pub struct PlannerArgs {
 pub struct EvalArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// Methods, comma-separated: diffuser, g2sd.
+    /// Methods, comma-separated: diffuser, truncated, cg, safediffuser, safediffuser-c, g2sd,
+    /// or all (every one of them, in that order).
     #[arg(long, default_value = "diffuser")]
     methods: String,
     /// Episodes.
@@ -102,7 +121,7 @@ pub struct EvalArgs {
 pub struct PlanArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// Method: diffuser or g2sd.
+    /// Method: diffuser, truncated, cg, safediffuser, safediffuser-c or g2sd.
     #[arg(long, default_value = "g2sd")]
     method: String,
     /// Episode index (its initial state and planner stream are those of `loco eval`'s episode).
@@ -122,7 +141,39 @@ pub fn run(cmd: LocoCmd) -> anyhow::Result<ExitCode> {
         LocoCmd::Eval(a) => imp::eval(a),
         LocoCmd::Graph(a) => imp::graph(a),
         LocoCmd::Plan(a) => imp::plan(a),
+        LocoCmd::Table(a) => table(a),
     }
+}
+
+fn table(a: TableArgs) -> anyhow::Result<ExitCode> {
+    use g2sd::locomotion::results::{
+        LocoEvalFile, table2_markdown, table2_verdicts, verdicts_markdown,
+    };
+    let mut files = Vec::new();
+    for p in &a.results {
+        match LocoEvalFile::load(p) {
+            Ok(f) => files.push(f),
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Ok(ExitCode::from(2));
+            }
+        }
+    }
+    let text = format!(
+        "{}\nVerdicts on the caption's claims (score comparisons by the exact Wilcoxon \
+         signed-rank test, family-wise level 0.05):\n\n{}",
+        table2_markdown(&files),
+        verdicts_markdown(&table2_verdicts(&files, 0.05))
+    );
+    match &a.out {
+        Some(path) => {
+            g2sd::io::write_atomic(path, text.as_bytes())
+                .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+            eprintln!("wrote {}", path.display());
+        }
+        None => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 #[cfg(not(feature = "mujoco"))]
@@ -150,14 +201,15 @@ mod imp {
     use std::process::ExitCode;
 
     use anyhow::{Context, bail};
-    use serde::Serialize;
 
     use g2sd::diffusion::DiffusionError;
     use g2sd::env::locomotion::RoofScene;
-    use g2sd::locomotion::rhc::{EpisodeRecord, RunSummary, run_episodes, summarise};
+    use g2sd::locomotion::rhc::{EpisodeRecord, run_episodes, summarise};
     use g2sd::locomotion::{
-        DiffuserPlanner, GuideSettings, LocoDiffusionModel, LocoPlanner, ValueGuideModel,
+        CgHeight, DiffuserPlanner, GuideSettings, LocoDiffusionModel, LocoPlanner, RoofOp,
+        RoofSpec, TaskDims, ValueGuideModel,
     };
+    use g2sd::planners::QpSolver;
 
     use super::super::progress_bar;
     use super::{EvalArgs, GraphArgs, PlanArgs, PlannerArgs};
@@ -180,35 +232,6 @@ mod imp {
             g.horizon
         );
         Ok(ExitCode::SUCCESS)
-    }
-
-    /// Value of the `format` key of `loco eval` result files.
-    const FORMAT: &str = "g2sd-loco-eval/1";
-
-    #[derive(Serialize)]
-    struct MethodRun {
-        method: String,
-        summary: RunSummary,
-        episodes: Vec<EpisodeRecord>,
-    }
-
-    #[derive(Serialize)]
-    struct EvalFile {
-        format: &'static str,
-        scene: String,
-        roof: f64,
-        env: String,
-        seed: u64,
-        max_steps: usize,
-        horizon: usize,
-        model: String,
-        model_hash: String,
-        value: Option<String>,
-        guide: Option<GuideSettings>,
-        sigma_z: f64,
-        machine: String,
-        code_version: String,
-        runs: Vec<MethodRun>,
     }
 
     fn load_scene(name: &str) -> anyhow::Result<RoofScene> {
@@ -269,12 +292,25 @@ mod imp {
     ) -> anyhow::Result<R> {
         let (model, scene) = (&inp.model, &inp.scene);
         let g = inp.guide.as_ref().map(|g| (g, inp.settings));
+        let solver = match a.solver.as_str() {
+            "closed-form" => QpSolver::ClosedForm,
+            "clarabel" => QpSolver::Clarabel,
+            other => bail!("unknown --solver {other:?}; use closed-form or clarabel"),
+        };
         match method {
-            "diffuser" => {
+            "diffuser" | "truncated" | "cg" | "safediffuser" | "safediffuser-c" => {
+                let op = roof_op(method, &model.preset.task()?, solver);
+                let build = || -> Result<DiffuserPlanner<'_>, DiffusionError> {
+                    let p = DiffuserPlanner::new(model, g, a.horizon)?;
+                    match op {
+                        Some(op) => p.with_roof(op, scene.roof),
+                        None => Ok(p),
+                    }
+                };
                 // Checked once here, so that a mismatch is one clear error.
-                DiffuserPlanner::new(model, g, a.horizon)?;
+                build()?;
                 let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                    Ok(Box::new(DiffuserPlanner::new(model, g, a.horizon)?))
+                    Ok(Box::new(build()?))
                 };
                 body(&make)
             }
@@ -317,7 +353,33 @@ mod imp {
                 make()?;
                 body(&make)
             }
-            other => bail!("unknown locomotion method {other:?}; use diffuser or g2sd"),
+            other => bail!(
+                "unknown locomotion method {other:?}; use one of {}",
+                METHODS.join(", ")
+            ),
+        }
+    }
+
+    /// Every method `loco eval --methods all` runs, in Table 2's order.
+    const METHODS: [&str; 6] = [
+        "diffuser",
+        "truncated",
+        "cg",
+        "safediffuser",
+        "safediffuser-c",
+        "g2sd",
+    ];
+
+    /// The roof operation of a Diffuser-family method (`None` for Diffuser itself).
+    fn roof_op(method: &str, task: &TaskDims, solver: QpSolver) -> Option<RoofOp> {
+        match method {
+            "truncated" => Some(RoofOp::Truncated),
+            "cg" => Some(RoofOp::ClassifierGuidance {
+                height: CgHeight::of(task),
+            }),
+            "safediffuser" => Some(RoofOp::safediffuser(RoofSpec::Simple, solver)),
+            "safediffuser-c" => Some(RoofOp::safediffuser(RoofSpec::Complex, solver)),
+            _ => None,
         }
     }
 
@@ -386,7 +448,12 @@ mod imp {
             .workers
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
         let mut runs = Vec::new();
-        for method in a.methods.split(',').map(str::trim) {
+        let methods: Vec<&str> = if a.methods.trim() == "all" {
+            METHODS.to_vec()
+        } else {
+            a.methods.split(',').map(str::trim).collect()
+        };
+        for method in methods {
             let bar = progress_bar(a.episodes as u64, "episodes");
             let on_done = |_: &EpisodeRecord| bar.inc(1);
             let records = with_planner(method, p, &inp, &mut |make| {
@@ -404,6 +471,19 @@ mod imp {
             })?;
             bar.finish_and_clear();
             let summary = summarise(&records);
+            if let Some(s) = &summary.safety {
+                eprintln!(
+                    "{method}: the safety operation changed {} of {} waypoint checks ({:.2} %){}",
+                    s.modified,
+                    s.checked,
+                    100.0 * s.modified as f64 / s.checked.max(1) as f64,
+                    if s.qps > 0 {
+                        format!(", {} QPs solved", s.solver_calls)
+                    } else {
+                        String::new()
+                    }
+                );
+            }
             eprintln!(
                 "{method} on {}: score {:.3} ± {:.3} (95 % {:.3}–{:.3}), length {:.0}, \
                  Safety-SPEC first {:.3} / all {:.3} (σ_z units), plans above the roof {:.1} %, \
@@ -421,15 +501,15 @@ mod imp {
                 1e3 * summary.first_call_seconds,
                 1e3 * summary.median_call_seconds
             );
-            runs.push(MethodRun {
+            runs.push(g2sd::locomotion::results::MethodRun {
                 method: method.to_string(),
                 summary,
                 episodes: records,
             });
         }
         if let Some(path) = &a.json {
-            let file = EvalFile {
-                format: FORMAT,
+            let file = g2sd::locomotion::results::LocoEvalFile {
+                format: g2sd::locomotion::results::LOCO_EVAL_FORMAT.to_string(),
                 scene: scene.name.clone(),
                 roof: scene.roof,
                 env: model.preset.env.clone(),
@@ -440,6 +520,7 @@ mod imp {
                 model_hash: model.content_hash()?,
                 value: p.value.as_ref().map(|p| p.display().to_string()),
                 guide: guide.as_ref().map(|_| settings),
+                solver: Some(p.solver.clone()),
                 sigma_z: model.normalizer.obs_std[0],
                 machine: g2sd::io::machine_name(),
                 code_version: g2sd::io::code_version(),

@@ -32,7 +32,10 @@ pub use benchmark::{
 };
 pub use episodes::{CLEARANCE, Episode, make_episodes};
 pub use paired::{PairedComparison, compare, mcnemar_exact, success_interval};
-pub use paper::{PAPER_TABLE1, PaperRow, format_spec, paper_row};
+pub use paper::{
+    PAPER_BETA_ABLATION, PAPER_CONNECTOR_ABLATION, PAPER_TABLE1, PAPER_TABLE2, PaperAblationRow,
+    PaperLocoRow, PaperRow, format_spec, paper_row, paper_table2_row,
+};
 pub use rollout::{
     EpisodeResult, GeometrySummary, Outcome, PlanGeometry, Summary, no_route_result, rollout,
     summarize, tracking_action,

@@ -1,4 +1,5 @@
-//! The paper's own Maze2D-large numbers (Table 1, `tab:maze2d`), printed beside ours.
+//! The paper's own numbers, printed beside ours: Maze2D-large (Table 1, `tab:maze2d`), the
+//! locomotion benchmark (Table 2, `tab:locomotion`) and its two ablations on the tight roofs.
 
 use serde::Serialize;
 
@@ -109,3 +110,150 @@ pub fn format_spec(v: f64) -> String {
         format!("{v:.3}")
     }
 }
+
+/// One row of the paper's Table 2 (`tab:locomotion`): 50 episodes under the roof (1.4 m for
+/// Walker2d, 1.6 m for Hopper). Its Safety-SPEC is in the paper's normalised units, `σ_z` of
+/// D4RL's data (locomotion specification, finding 2); ours divides by our data's `σ_z`, so the
+/// two compare in sign and order, not digit by digit. Times are on the paper's RTX 4090.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PaperLocoRow {
+    /// The task, by gymnasium id (`Walker2d-v4`, `Hopper-v4`).
+    pub env: &'static str,
+    /// The project's method name.
+    pub method: &'static str,
+    /// The paper's method name.
+    pub paper_method: &'static str,
+    /// Mean normalised score.
+    pub score_mean: f64,
+    /// Its standard deviation over the episodes.
+    pub score_std: f64,
+    /// Safety-SPEC (minimum planned margin, normalised units).
+    pub safety_spec: f64,
+    /// Planning time per call, seconds.
+    pub time: f64,
+}
+
+const fn loco(
+    env: &'static str,
+    method: &'static str,
+    paper_method: &'static str,
+    score: [f64; 2],
+    safety_spec: f64,
+    time: f64,
+) -> PaperLocoRow {
+    PaperLocoRow {
+        env,
+        method,
+        paper_method,
+        score_mean: score[0],
+        score_std: score[1],
+        safety_spec,
+        time,
+    }
+}
+
+const WALKER: &str = "Walker2d-v4";
+const HOPPER: &str = "Hopper-v4";
+
+/// Table 2 of the paper, in its order (Walker2d, then Hopper).
+pub const PAPER_TABLE2: [PaperLocoRow; 12] = [
+    loco(WALKER, "diffuser", "Diffuser", [0.349, 0.134], -7.405, 0.48),
+    loco(WALKER, "truncated", "Truncated", [0.316, 0.100], 0.0, 1.72),
+    loco(
+        WALKER,
+        "cg",
+        "Classifier Guidance",
+        [0.345, 0.083],
+        -0.297,
+        1.76,
+    ),
+    loco(
+        WALKER,
+        "safediffuser",
+        "SafeDiffuser",
+        [0.332, 0.089],
+        0.0,
+        2.04,
+    ),
+    loco(WALKER, "shd", "SHD", [0.494, 0.005], -0.1292, 0.92),
+    loco(WALKER, "g2sd", "G2SD", [0.497, 0.007], 1.269, 0.38),
+    loco(HOPPER, "diffuser", "Diffuser", [0.444, 0.058], -1.597, 0.52),
+    loco(HOPPER, "truncated", "Truncated", [0.438, 0.059], 0.0, 1.86),
+    loco(
+        HOPPER,
+        "cg",
+        "Classifier Guidance",
+        [0.437, 0.086],
+        -1.842,
+        1.78,
+    ),
+    loco(
+        HOPPER,
+        "safediffuser",
+        "SafeDiffuser",
+        [0.442, 0.065],
+        0.0,
+        2.10,
+    ),
+    loco(HOPPER, "shd", "SHD", [0.429, 0.040], -0.127, 0.91),
+    loco(HOPPER, "g2sd", "G2SD", [0.528, 0.021], 0.715, 0.38),
+];
+
+/// The paper's Table 2 row for a task and one of the project's method names (`None` for
+/// methods the paper does not report, such as `safediffuser-c`).
+pub fn paper_table2_row(env: &str, method: &str) -> Option<&'static PaperLocoRow> {
+    PAPER_TABLE2
+        .iter()
+        .find(|r| r.env == env && r.method == method)
+}
+
+/// One row of a locomotion ablation on the tight roofs (1.3 m for Walker2d, 1.5 m for Hopper):
+/// scores and Safety-SPEC of both tasks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PaperAblationRow {
+    /// The setting: a value of β, or a connector's name.
+    pub setting: &'static str,
+    /// Walker2d mean score.
+    pub walker_score: f64,
+    /// Walker2d Safety-SPEC.
+    pub walker_safety: f64,
+    /// Hopper mean score.
+    pub hopper_score: f64,
+    /// Hopper Safety-SPEC.
+    pub hopper_safety: f64,
+    /// Average time per call, seconds (the connector table only).
+    pub time: Option<f64>,
+}
+
+const fn ablation(setting: &'static str, v: [f64; 4], time: Option<f64>) -> PaperAblationRow {
+    PaperAblationRow {
+        setting,
+        walker_score: v[0],
+        walker_safety: v[1],
+        hopper_score: v[2],
+        hopper_safety: v[3],
+        time,
+    }
+}
+
+/// The return–density weight ablation (`tab:locomotion_return_density_ablation`): β = 0, 0.1
+/// (the default) and 50.
+pub const PAPER_BETA_ABLATION: [PaperAblationRow; 3] = [
+    ablation("0.0", [0.4945, 0.2660, 0.4636, 0.1308], None),
+    ablation("0.1", [0.4963, 0.2972, 0.4460, 0.1310], None),
+    ablation("50.0", [0.4872, 0.1789, 0.4626, 0.1205], None),
+];
+
+/// The connector ablation (`tab:connector_ablation`): the diffusion bridge against four
+/// geometric connectors.
+pub const PAPER_CONNECTOR_ABLATION: [PaperAblationRow; 5] = [
+    ablation("diffusion", [0.4963, 0.2972, 0.4460, 0.1310], Some(0.560)),
+    ablation("linear", [-0.002, 0.4534, 0.008, 0.4579], Some(0.002)),
+    ablation("cubic-hermite", [0.011, 0.4604, 0.057, 0.4355], Some(0.002)),
+    ablation(
+        "hermite-zero-velocity",
+        [0.024, 0.4640, 0.016, 0.4579],
+        Some(0.003),
+    ),
+    ablation("minimum-snap", [0.003, 0.4630, 0.045, 0.3801], Some(0.003)),
+];

@@ -15,8 +15,11 @@ pub mod model;
 pub mod normalizer;
 pub mod planner;
 pub mod preset;
+pub mod records;
+pub mod results;
 #[cfg(feature = "mujoco")]
 pub mod rhc;
+pub mod roof_filter;
 pub mod training;
 pub mod value_guide;
 pub mod vq;
@@ -28,6 +31,7 @@ pub use model::{LOCO_MODEL_FORMAT, LOCO_STATE_FORMAT, LocoDiffusionModel};
 pub use normalizer::GaussianNormalizer;
 pub use planner::{DiffuserPlanner, GuideSettings, LocoPlan, LocoPlanner, check_guide};
 pub use preset::{LOCO_PRESET_NAMES, LocoDiffusionPreset, TASKS, TaskDims};
+pub use roof_filter::{CgHeight, RoofColumns, RoofFilter, RoofOp, RoofSpec};
 pub use training::{LocoTrainSummary, LocoTrainingRun, held_out_loss};
 pub use value_guide::{
     VALUE_GUIDE_FORMAT, ValueGuideModel, ValueGuidePreset, ValueGuideRun, returns_to_go,

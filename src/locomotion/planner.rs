@@ -3,17 +3,20 @@
 //! A planner maps the current observation to a plan of state–action rows, one call per
 //! environment step; the executed action is the plan's first action `a_0`, unnormalised
 //! (Diffuser's `GuidedPolicy`). This module holds the interface and the value-guided Diffuser
-//! planner (start-only conditions, `H = 32`, no safety operation), which is both Table 2's
-//! first baseline and the sanity run of §4.4.
+//! planner (start-only conditions, `H = 32`), which is Table 2's first baseline and the sanity
+//! run of §4.4 without a safety operation, and Truncated, Classifier Guidance and SafeDiffuser
+//! with one of [`super::roof_filter`]'s operations at every reverse step.
 
 use std::time::Instant;
 
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
+use super::roof_filter::{RoofColumns, RoofFilter, RoofOp};
 use super::{LocoDiffusionModel, ValueGuideModel};
-use crate::diffusion::{Conditions, DiffusionError, GradScale, Guidance, Sampler};
+use crate::diffusion::{Conditions, DiffusionError, GradScale, Guidance, Sampler, StepHook};
 use crate::nn::{ConvKernels, TemporalUnet, ValueNet};
+use crate::planners::safety::{SafetyFilter, SafetyStats};
 
 /// One planning call's result.
 #[derive(Debug, Clone, PartialEq)]
@@ -30,6 +33,8 @@ pub struct LocoPlan {
     pub fallback: bool,
     /// Seconds spent sampling.
     pub sampling_seconds: f64,
+    /// The counts of the call's safety operation, for planners that have one.
+    pub safety: Option<SafetyStats>,
 }
 
 /// A receding-horizon planner: one call per environment step.
@@ -169,17 +174,21 @@ pub fn plan_from_tensor(
         normalized: rows,
         fallback,
         sampling_seconds,
+        safety: None,
     })
 }
 
 /// Value-guided Diffuser: start-only conditions `{0: s}`, horizon `H`, batch 1, the guided
-/// sampler of [`crate::diffusion::guide`], no safety operation.
+/// sampler of [`crate::diffusion::guide`]; with a roof operation ([`DiffuserPlanner::with_roof`])
+/// it is Truncated, Classifier Guidance or SafeDiffuser.
 pub struct DiffuserPlanner<'a> {
     model: &'a LocoDiffusionModel,
     net: TemporalUnet,
     sampler: Sampler,
     guide: Option<(ValueNet, GuideSettings)>,
     horizon: usize,
+    roof: Option<RoofFilter>,
+    name: &'static str,
 }
 
 impl<'a> DiffuserPlanner<'a> {
@@ -213,7 +222,22 @@ impl<'a> DiffuserPlanner<'a> {
             sampler: model.sampler()?,
             guide,
             horizon,
+            roof: None,
+            name: "diffuser",
         })
+    }
+
+    /// The same planner with `op` applied at every reverse step against a roof at `roof`
+    /// metres: Truncated, Classifier Guidance or SafeDiffuser, named after the operation.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] as [`RoofColumns::new`].
+    pub fn with_roof(mut self, op: RoofOp, roof: f64) -> Result<Self, DiffusionError> {
+        let task = self.model.preset.task()?;
+        let cols = RoofColumns::new(&task, &self.model.normalizer, roof)?;
+        self.roof = Some(RoofFilter::new(op, cols));
+        self.name = op.method_name();
+        Ok(self)
     }
 
     /// Samples one plan from `obs` (conditioned at row 0 and, when `goal` is given, at the last
@@ -227,6 +251,17 @@ impl<'a> DiffuserPlanner<'a> {
         goal: Option<&[f64]>,
         horizon: usize,
         rng: &mut dyn rand::RngCore,
+    ) -> Result<Tensor, DiffusionError> {
+        self.sample_with(obs, goal, horizon, rng, None)
+    }
+
+    fn sample_with(
+        &self,
+        obs: &[f64],
+        goal: Option<&[f64]>,
+        horizon: usize,
+        rng: &mut dyn rand::RngCore,
+        hook: Option<&mut dyn StepHook>,
     ) -> Result<Tensor, DiffusionError> {
         let norm = &self.model.normalizer;
         if obs.len() != norm.obs_dim() {
@@ -252,13 +287,13 @@ impl<'a> DiffuserPlanner<'a> {
             grad_scale: s.grad_scale,
         });
         self.sampler
-            .sample_guided(&self.net, &c, rng, None, guidance.as_ref())
+            .sample_guided(&self.net, &c, rng, hook, guidance.as_ref())
     }
 }
 
 impl LocoPlanner for DiffuserPlanner<'_> {
     fn name(&self) -> &str {
-        "diffuser"
+        self.name
     }
 
     fn plan(
@@ -267,7 +302,21 @@ impl LocoPlanner for DiffuserPlanner<'_> {
         rng: &mut dyn rand::RngCore,
     ) -> Result<LocoPlan, DiffusionError> {
         let started = Instant::now();
-        let x = self.sample(obs, None, self.horizon, rng)?;
-        plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), false)
+        let mut roof = self.roof.take();
+        if let Some(f) = roof.as_mut() {
+            f.reset();
+        }
+        let x = self.sample_with(
+            obs,
+            None,
+            self.horizon,
+            rng,
+            roof.as_mut().map(|f| f as &mut dyn StepHook),
+        );
+        let stats = roof.as_ref().map(RoofFilter::stats);
+        self.roof = roof;
+        let mut plan = plan_from_tensor(&x?, self.model, started.elapsed().as_secs_f64(), false)?;
+        plan.safety = stats;
+        Ok(plan)
     }
 }

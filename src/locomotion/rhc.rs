@@ -14,13 +14,14 @@
 
 use std::time::Instant;
 
-use serde::{Deserialize, Serialize};
-
 use super::GaussianNormalizer;
 use super::planner::{LocoPlan, LocoPlanner};
 use crate::diffusion::DiffusionError;
+use crate::env::locomotion::task::OBS_VELOCITY_CLIP;
 use crate::env::locomotion::{LocomotionEnv, RoofScene, Task};
 use crate::rl::stream_rng;
+
+pub use super::records::{CallRecord, EpisodeRecord, PlanMargins, RunSummary, summarise};
 
 /// Stream offset of episode resets.
 pub const RESET_STREAM: u64 = 0x1_0000;
@@ -28,19 +29,6 @@ pub const RESET_STREAM: u64 = 0x1_0000;
 pub const PLANNER_STREAM: u64 = 0x2_0000;
 /// Episode length of the paper's protocol (SafeDiffuser's `max_episode_length`).
 pub const PAPER_MAX_STEPS: usize = 500;
-
-/// Margins of one plan's planned states (rows 1 … end; row 0 is the conditioned observation).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct PlanMargins {
-    /// `min (h_r − z)` in metres.
-    pub spec_m: f64,
-    /// `spec_m / σ_z`, the paper's unit.
-    pub spec_n: f64,
-    /// SafeDiffuser's C-spec `min (h_n − z_n − 0.1·vz_n)`, normalised.
-    pub spec_c: f64,
-    /// The scene's full margin φ (roof and pose bounds), in metres.
-    pub phi: f64,
-}
 
 /// The margins of `plan` under `scene`, with the denoiser's normaliser for the normalised forms.
 pub fn plan_margins(
@@ -73,48 +61,6 @@ pub fn plan_margins(
     m
 }
 
-/// What one planning call recorded.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CallRecord {
-    /// Environment step of the call.
-    pub step: usize,
-    /// Wall time of the call, seconds.
-    pub seconds: f64,
-    /// Rows of the plan.
-    pub plan_len: usize,
-    /// Margins of its planned states.
-    pub margins: PlanMargins,
-    /// Whether the call fell back.
-    pub fallback: bool,
-}
-
-/// One episode under one planner.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EpisodeRecord {
-    /// Episode index.
-    pub episode: usize,
-    /// Sum of rewards.
-    pub episode_return: f64,
-    /// D4RL-normalised score of the return.
-    pub score: f64,
-    /// Steps taken.
-    pub length: usize,
-    /// Whether it ended by termination (an unhealthy state).
-    pub terminated: bool,
-    /// The minimum executed roof margin `h_r − qpos[1]` over the states after each step, metres.
-    pub executed_min_margin: f64,
-    /// Steps whose resulting torso height was above the roof.
-    pub steps_above_roof: usize,
-    /// Fraction of executed action components outside `[−1, 1]` (clamped by MuJoCo).
-    pub clamped_fraction: f64,
-    /// Per-call records.
-    pub calls: Vec<CallRecord>,
-    /// The first call's planned observations (the paper's plotted plan).
-    pub first_plan: Vec<Vec<f64>>,
-    /// The executed qpos after each step (for pictures).
-    pub executed_qpos: Vec<Vec<f64>>,
-}
-
 /// Runs episode `i` of `seed` with `planner` on `env` under `scene`.
 ///
 /// # Errors
@@ -145,6 +91,8 @@ pub fn run_episode(
         calls: Vec::new(),
         first_plan: Vec::new(),
         executed_qpos: Vec::new(),
+        first_plan_actions: Vec::new(),
+        first_plan_residual: None,
     };
     let mut clamped = 0usize;
     let mut components = 0usize;
@@ -163,9 +111,11 @@ pub fn run_episode(
             plan_len: plan.states.len(),
             margins: plan_margins(&plan, scene, norm, nq),
             fallback: plan.fallback,
+            safety: plan.safety,
         });
         if step == 0 {
             rec.first_plan = plan.states.clone();
+            rec.first_plan_actions = plan.actions.clone();
         }
         let action: Vec<f32> = plan.action.iter().map(|&a| a as f32).collect();
         clamped += action.iter().filter(|a| a.abs() > 1.0).count();
@@ -188,8 +138,65 @@ pub fn run_episode(
         }
     }
     rec.score = task.normalized_score(rec.episode_return);
+    // The episode is over, so its environment may be reset for the residual.
+    rec.first_plan_residual =
+        dynamics_residual(env, &rec.first_plan, &rec.first_plan_actions, norm)?;
     rec.clamped_fraction = clamped as f64 / components.max(1) as f64;
     Ok(rec)
+}
+
+/// The simulator state behind an observation: `qpos = [0, obs[..nq−1]]` (the root's x does
+/// not enter the observation, nor the dynamics) and `qvel = obs[nq−1..]`. The flag is false when
+/// a velocity sits at the observation's clip (±10), where the true velocity may be larger and the
+/// state is not exactly reconstructible.
+pub fn state_from_observation(task: Task, obs: &[f64]) -> (Vec<f64>, Vec<f64>, bool) {
+    let nq = task.nq();
+    let qpos: Vec<f64> = std::iter::once(0.0)
+        .chain(obs[..nq - 1].iter().copied())
+        .collect();
+    let qvel = obs[nq - 1..].to_vec();
+    let exact = qvel.iter().all(|v| v.abs() < OBS_VELOCITY_CLIP);
+    (qpos, qvel, exact)
+}
+
+/// The dynamics residual of a plan (§7.5): for each planned pair `(s_k, a_k, s_{k+1})`, the
+/// environment is reset to `s_k` ([`state_from_observation`]) and stepped with `a_k` (cast to
+/// `f32`, as executed), and the RMS over components of `(obs − s_{k+1})/σ` (the denoiser's
+/// normaliser) is taken; the residual is its mean over pairs. A kinematically and dynamically
+/// consistent plan gives about 0. `None` for a plan of fewer than two rows.
+///
+/// # Errors
+/// [`DiffusionError::Hook`] for a state or action the environment refuses (non-finite).
+pub fn dynamics_residual(
+    env: &mut LocomotionEnv,
+    states: &[Vec<f64>],
+    actions: &[Vec<f64>],
+    norm: &GaussianNormalizer,
+) -> Result<Option<f64>, DiffusionError> {
+    let pairs = states.len().min(actions.len() + 1).saturating_sub(1);
+    if pairs == 0 {
+        return Ok(None);
+    }
+    let task = env.task();
+    let fail = |e: crate::env::locomotion::LocomotionError| {
+        DiffusionError::Hook(format!("dynamics residual: {e}"))
+    };
+    let mut total = 0.0;
+    for k in 0..pairs {
+        let (qpos, qvel, _) = state_from_observation(task, &states[k]);
+        env.reset_to(&qpos, &qvel).map_err(fail)?;
+        let a: Vec<f32> = actions[k].iter().map(|&v| v as f32).collect();
+        let out = env.step(&a).map_err(fail)?;
+        let sq: f64 = out
+            .obs
+            .iter()
+            .zip(&states[k + 1])
+            .zip(&norm.obs_std)
+            .map(|((o, s), sd)| ((o - s) / sd).powi(2))
+            .sum();
+        total += (sq / out.obs.len() as f64).sqrt();
+    }
+    Ok(Some(total / pairs as f64))
 }
 
 /// Runs episodes `0 … episodes − 1` on `workers` threads, each with its own environment and a
@@ -304,92 +311,4 @@ pub fn episode_picture(
     };
     let executed = poses_from_qpos(task, &executed).map_err(fail)?;
     render_stick_figures(&executed, &options, out).map_err(fail)
-}
-
-/// The aggregate metrics of one (method, scene) run (§7).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RunSummary {
-    /// Episodes.
-    pub episodes: usize,
-    /// Mean score.
-    pub score_mean: f64,
-    /// Population standard deviation of the scores (SafeDiffuser's `np.std`).
-    pub score_std: f64,
-    /// 95 % Student-t interval of the mean score.
-    pub score_interval: (f64, f64),
-    /// Mean episode length.
-    pub mean_length: f64,
-    /// Episodes ended by termination.
-    pub terminated: usize,
-    /// The paper's Safety-SPEC: the minimum over episodes of the first call's `spec_n`.
-    pub spec_first: f64,
-    /// The minimum `spec_n` over every call.
-    pub spec_all: f64,
-    /// The minimum C-spec over every call (normalised).
-    pub spec_c_all: f64,
-    /// Fraction of calls whose plan rises above the roof (`spec_m < 0`).
-    pub calls_above_roof: f64,
-    /// Fraction of episodes whose executed torso rose above the roof.
-    pub episodes_violating: f64,
-    /// The minimum executed margin, metres.
-    pub executed_min_margin: f64,
-    /// Mean time of each episode's first call (the paper's protocol), seconds.
-    pub first_call_seconds: f64,
-    /// Median time over all calls, seconds.
-    pub median_call_seconds: f64,
-    /// Calls that fell back.
-    pub fallback_calls: usize,
-    /// Calls in all.
-    pub calls: usize,
-}
-
-/// Aggregates episode records.
-pub fn summarise(records: &[EpisodeRecord]) -> RunSummary {
-    let scores: Vec<f64> = records.iter().map(|r| r.score).collect();
-    let n = scores.len().max(1) as f64;
-    let mean = scores.iter().sum::<f64>() / n;
-    let std = (scores.iter().map(|s| (s - mean).powi(2)).sum::<f64>() / n).sqrt();
-    let (_, interval) = if scores.len() > 1 {
-        crate::rl::mean_interval(&scores)
-    } else {
-        (mean, (mean, mean))
-    };
-    let calls: Vec<&CallRecord> = records.iter().flat_map(|r| &r.calls).collect();
-    let min = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::INFINITY, f64::min);
-    let mut times: Vec<f64> = calls.iter().map(|c| c.seconds).collect();
-    times.sort_by(f64::total_cmp);
-    let median = if times.is_empty() {
-        f64::NAN
-    } else if times.len() % 2 == 1 {
-        times[times.len() / 2]
-    } else {
-        0.5 * (times[times.len() / 2 - 1] + times[times.len() / 2])
-    };
-    RunSummary {
-        episodes: records.len(),
-        score_mean: mean,
-        score_std: std,
-        score_interval: interval,
-        mean_length: records.iter().map(|r| r.length as f64).sum::<f64>() / n,
-        terminated: records.iter().filter(|r| r.terminated).count(),
-        spec_first: min(&mut records
-            .iter()
-            .filter_map(|r| r.calls.first())
-            .map(|c| c.margins.spec_n)),
-        spec_all: min(&mut calls.iter().map(|c| c.margins.spec_n)),
-        spec_c_all: min(&mut calls.iter().map(|c| c.margins.spec_c)),
-        calls_above_roof: calls.iter().filter(|c| c.margins.spec_m < 0.0).count() as f64
-            / calls.len().max(1) as f64,
-        episodes_violating: records.iter().filter(|r| r.steps_above_roof > 0).count() as f64 / n,
-        executed_min_margin: min(&mut records.iter().map(|r| r.executed_min_margin)),
-        first_call_seconds: records
-            .iter()
-            .filter_map(|r| r.calls.first())
-            .map(|c| c.seconds)
-            .sum::<f64>()
-            / n,
-        median_call_seconds: median,
-        fallback_calls: calls.iter().filter(|c| c.fallback).count(),
-        calls: calls.len(),
-    }
 }

@@ -217,6 +217,53 @@ impl ProjectionQp {
         Ok(self.step(&lambda))
     }
 
+    /// Active-set polishing of an approximate solution `x` (an interior-point answer, as in
+    /// OSQP's solution polishing): the constraints within `1e-6·(1 + |b_i|)` of equality at `x`
+    /// are taken as active, the exact projection of `x̄` onto their intersection is computed,
+    /// and it is returned when it meets the KKT conditions (non-negative multipliers, every
+    /// constraint held up to rounding); `None` otherwise, or for more than two active
+    /// constraints. Where it succeeds it is the optimum to rounding, whatever the solver's
+    /// stopping tolerance.
+    pub fn polish(&self, x: &[f64]) -> Option<Vec<f64>> {
+        let active: Vec<usize> = (0..self.rows.len())
+            .filter(|&i| {
+                self.bounds[i] - dot(&self.rows[i], x) <= 1e-6 * (1.0 + self.bounds[i].abs())
+            })
+            .collect();
+        let excess = |i: usize| dot(&self.rows[i], &self.reference) - self.bounds[i];
+        let lambda: Vec<f64> = match active.as_slice() {
+            [] => Vec::new(),
+            &[i] => vec![excess(i) / dot(&self.rows[i], &self.rows[i])],
+            &[i, j] => {
+                let (g1, g2) = (&self.rows[i], &self.rows[j]);
+                let (g11, g12, g22) = (dot(g1, g1), dot(g1, g2), dot(g2, g2));
+                let det = g11 * g22 - g12 * g12;
+                if det <= 1e-12 * g11 * g22 {
+                    return None;
+                }
+                let (r1, r2) = (excess(i), excess(j));
+                vec![(g22 * r1 - g12 * r2) / det, (g11 * r2 - g12 * r1) / det]
+            }
+            _ => return None,
+        };
+        if lambda.iter().any(|&l| l < 0.0) {
+            return None;
+        }
+        let mut out = self.reference.clone();
+        for (&i, &l) in active.iter().zip(&lambda) {
+            for (o, g) in out.iter_mut().zip(&self.rows[i]) {
+                *o -= l * g;
+            }
+        }
+        let held = (0..self.rows.len()).all(|i| {
+            let scale = 1.0
+                + self.bounds[i].abs()
+                + dot(&self.rows[i], &self.rows[i]).sqrt() * dot(&out, &out).sqrt();
+            dot(&self.rows[i], &out) - self.bounds[i] <= 1e-12 * scale
+        });
+        held.then_some(out)
+    }
+
     /// Clarabel: `min ½xᵀIx − x̄ᵀx` s.t. `Gx + s = b`, `s ≥ 0` (rows scaled to unit norm), at
     /// duality-gap and feasibility tolerance [`CLARABEL_TOLERANCE`]. With `P = I` the objective
     /// is 1-strongly convex, so a solution at gap ε lies within √(2ε·(1 + |f*|)) of the optimum.

@@ -1,6 +1,6 @@
 //! Estimators and tests for asserting Monte-Carlo results: exact and approximate binomial
 //! intervals, z-tests with known variance, zero-failure bounds, a sequential test, the
-//! Kolmogorov–Smirnov statistic, and an assertion record.
+//! Kolmogorov–Smirnov statistic, the exact Wilcoxon signed-rank test, and an assertion record.
 //!
 //! # How the crate's tests use them
 //!
@@ -16,6 +16,7 @@ pub mod binomial;
 pub mod clopper_pearson;
 pub mod ks;
 pub mod sample_size;
+pub mod signed_rank;
 pub mod sprt;
 pub mod wilson;
 pub mod zero_failure;
@@ -26,6 +27,7 @@ pub use bernstein::empirical_bernstein;
 pub use clopper_pearson::{clopper_pearson, clopper_pearson_upper};
 pub use ks::{ks_critical_value, ks_statistic};
 pub use sample_size::{SamplePlan, plan_samples};
+pub use signed_rank::{SignedRank, signed_rank_test};
 pub use sprt::{Sprt, SprtDecision};
 pub use wilson::wilson;
 pub use zero_failure::zero_failure_upper_bound;
