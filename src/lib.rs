@@ -14,6 +14,7 @@ pub mod io;
 pub mod locomotion;
 pub mod nn;
 pub mod planners;
+pub mod qp;
 pub mod report;
 pub mod rl;
 pub mod vq;

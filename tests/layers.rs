@@ -7,7 +7,7 @@ use std::path::Path;
 
 /// The layers, lowest first; a module may import modules of lower layers only.
 const LAYERS: &[&[&str]] = &[
-    &["io", "env"],
+    &["io", "env", "qp"],
     &["dataset", "nn"],
     &["vq", "graph", "diffusion", "rl"],
     &["planners", "locomotion"],

@@ -122,11 +122,11 @@ fn locomotion_tables_match_the_papers_digits() {
 }
 
 mod table2 {
+    use g2sd::eval::table2::table2_markdown;
     use g2sd::locomotion::records::{CallRecord, EpisodeRecord, PlanMargins, summarise};
-    use g2sd::locomotion::results::{
-        LOCO_EVAL_FORMAT, LocoEvalFile, MethodRun, paired_scores, table2_markdown, table2_verdicts,
-    };
+    use g2sd::locomotion::results::{LOCO_EVAL_FORMAT, LocoEvalFile, MethodRun, paired_scores};
     use g2sd::report::claims::Verdict;
+    use g2sd::report::table2::table2_verdicts;
 
     fn episode(i: usize, score: f64) -> EpisodeRecord {
         EpisodeRecord {

@@ -311,3 +311,45 @@ fn the_planner_and_analysis_sections_compute_their_verdicts_and_draw_the_plans()
         .unwrap();
     assert_eq!(ranked.verdict, Verdict::Holds, "{}", ranked.numbers);
 }
+
+#[test]
+fn the_report_has_a_table2_section_with_verdicts_when_given_locomotion_results() {
+    // The committed Hopper records (10 episodes, every method), stripped as `g2sd report
+    // --loco-results` stores them.
+    let file = g2sd::locomotion::results::LocoEvalFile::load(std::path::Path::new(
+        "reports/locomotion/table2-hopper-roof-10.json.gz",
+    ))
+    .unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let stripped = file.without_traces();
+    assert!(
+        stripped
+            .runs
+            .iter()
+            .all(|r| r.episodes.iter().all(|e| e.calls.is_empty()))
+    );
+    let mut results = synthetic();
+    let out = dir.path().join("report");
+    write_report(&results, &out).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    // Control: no locomotion results, no section.
+    assert!(!md.contains("Locomotion (Table 2)"));
+    results.locomotion = Some(vec![stripped]);
+    write_report(&results, &out).unwrap();
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("Locomotion (Table 2)"));
+    assert!(
+        md.contains("0.444 ± 0.058"),
+        "the paper's Diffuser row beside ours"
+    );
+    // The verdicts computed from the records: Safety-SPEC in the paper's protocol is lower for
+    // G2SD than for the baselines on these runs.
+    let row = md
+        .lines()
+        .find(|l| l.contains("best Safety-SPEC and Score"))
+        .unwrap();
+    assert!(row.contains("does not hold"), "{row}");
+    // The stored results round-trip with the section.
+    let again = g2sd::report::Results::load(&out).unwrap();
+    assert_eq!(again.locomotion, results.locomotion);
+}

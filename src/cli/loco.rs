@@ -146,9 +146,9 @@ pub fn run(cmd: LocoCmd) -> anyhow::Result<ExitCode> {
 }
 
 fn table(a: TableArgs) -> anyhow::Result<ExitCode> {
-    use g2sd::locomotion::results::{
-        LocoEvalFile, table2_markdown, table2_verdicts, verdicts_markdown,
-    };
+    use g2sd::eval::table2::table2_markdown;
+    use g2sd::locomotion::results::LocoEvalFile;
+    use g2sd::report::table2::{table2_verdicts, verdicts_markdown};
     let mut files = Vec::new();
     for p in &a.results {
         match LocoEvalFile::load(p) {

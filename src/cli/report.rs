@@ -30,6 +30,10 @@ pub struct ReportArgs {
     /// Write the built-in claims table instead of running a claims file.
     #[arg(long, conflicts_with = "claims")]
     no_claims: bool,
+    /// `loco eval` result files (comma-separated, one task each) for the report's Table 2
+    /// section; they replace the results' own.
+    #[arg(long, value_delimiter = ',')]
+    loco_results: Vec<PathBuf>,
 }
 
 /// The scenes the shipped graph is annotated for (the default of `g2sd graph build`).
@@ -116,6 +120,14 @@ pub struct VerifyArgs {
 /// Runs `report`.
 pub fn report(a: ReportArgs) -> Result<ExitCode> {
     let mut results = Results::load(&a.results)?;
+    if !a.loco_results.is_empty() {
+        let mut files = Vec::new();
+        for p in &a.loco_results {
+            let f = g2sd::locomotion::results::LocoEvalFile::load(p).map_err(anyhow::Error::msg)?;
+            files.push(f.without_traces());
+        }
+        results.locomotion = Some(files);
+    }
     if a.no_claims {
         results.verification = None;
     } else if results.verification.is_none() {

@@ -18,6 +18,7 @@
 pub(crate) mod checkpoint;
 mod conditions;
 mod experts;
+mod filter;
 pub mod guide;
 pub mod presets;
 mod sampler;
@@ -29,6 +30,7 @@ pub mod windows;
 pub use checkpoint::{CurvePoint, DiffusionModel, MODEL_FORMAT, STATE_FORMAT};
 pub use conditions::Conditions;
 pub use experts::NoiseLevelExperts;
+pub use filter::{SafetyFilter, SafetyStats};
 pub use guide::{GradScale, Guidance, Guide};
 pub use presets::{DiffusionPreset, HorizonBatch, LrDecay};
 pub use sampler::{

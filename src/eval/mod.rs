@@ -25,6 +25,7 @@ pub mod paired;
 mod paper;
 mod rollout;
 pub mod table;
+pub mod table2;
 
 pub use crate::env::{FEASIBILITY_STEP, FreeSpace};
 pub use benchmark::{

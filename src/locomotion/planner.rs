@@ -15,8 +15,8 @@ use serde::{Deserialize, Serialize};
 use super::roof_filter::{RoofColumns, RoofFilter, RoofOp};
 use super::{LocoDiffusionModel, ValueGuideModel};
 use crate::diffusion::{Conditions, DiffusionError, GradScale, Guidance, Sampler, StepHook};
+use crate::diffusion::{SafetyFilter, SafetyStats};
 use crate::nn::{ConvKernels, TemporalUnet, ValueNet};
-use crate::planners::safety::{SafetyFilter, SafetyStats};
 
 /// One planning call's result.
 #[derive(Debug, Clone, PartialEq)]

@@ -5,7 +5,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::planners::safety::SafetyStats;
+use crate::diffusion::SafetyStats;
 
 /// Margins of one plan's planned states (rows 1 … end; row 0 is the conditioned observation).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -1,6 +1,6 @@
-//! `loco eval` result files (`g2sd-loco-eval/1`) and Table 2 (locomotion specification §§7.6,
-//! 7.7): our rows beside the paper's, with paired comparisons against G2SD on the same
-//! episodes. Needs no MuJoCo: a result file is plain data.
+//! `loco eval` result files (`g2sd-loco-eval/1`) and the paired comparison of two methods on
+//! their common episodes (locomotion specification §7.7). Needs no MuJoCo: a result file is plain
+//! data. Table 2 itself is [`crate::eval::table2`], its verdicts [`crate::report::table2`].
 
 use std::path::Path;
 
@@ -8,7 +8,6 @@ use serde::{Deserialize, Serialize};
 
 use super::GuideSettings;
 use super::records::{EpisodeRecord, RunSummary};
-use crate::eval::paper_table2_row;
 use g2sd_monte_carlo::stats::signed_rank_test;
 
 /// Value of the `format` key of `loco eval` result files.
@@ -66,13 +65,24 @@ pub struct LocoEvalFile {
 }
 
 impl LocoEvalFile {
-    /// Reads a result file.
+    /// Reads a result file, plain or gzip-compressed.
     ///
     /// # Errors
     /// A message naming the file for an unreadable file, malformed JSON, or another format.
     pub fn load(path: &Path) -> Result<Self, String> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| format!("reading {}: {e}", path.display()))?;
+        let bytes = std::fs::read(path).map_err(|e| format!("reading {}: {e}", path.display()))?;
+        // Gzip-compressed files (the committed records) are read as they are.
+        let text = if bytes.starts_with(&[0x1f, 0x8b]) {
+            let mut s = String::new();
+            std::io::Read::read_to_string(
+                &mut flate2::read::GzDecoder::new(bytes.as_slice()),
+                &mut s,
+            )
+            .map_err(|e| format!("{} is not a readable gzip file: {e}", path.display()))?;
+            s
+        } else {
+            String::from_utf8(bytes).map_err(|e| format!("{} is not text: {e}", path.display()))?
+        };
         let v: serde_json::Value = serde_json::from_str(&text)
             .map_err(|e| format!("{} is not JSON: {e}", path.display()))?;
         let format = v.get("format").and_then(|f| f.as_str()).unwrap_or("");
@@ -84,6 +94,21 @@ impl LocoEvalFile {
             ));
         }
         serde_json::from_value(v).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    /// The same file without the per-call records, plans and executed states (scores, lengths
+    /// and summaries kept): what a report stores.
+    pub fn without_traces(&self) -> Self {
+        let mut f = self.clone();
+        for r in &mut f.runs {
+            for e in &mut r.episodes {
+                e.calls.clear();
+                e.first_plan.clear();
+                e.first_plan_actions.clear();
+                e.executed_qpos.clear();
+            }
+        }
+        f
     }
 
     /// The run of `method`, if the file has one.
@@ -140,211 +165,4 @@ pub fn paired_scores(a: &MethodRun, b: &MethodRun) -> Option<PairedScores> {
         lower: diffs.iter().filter(|&&d| d < 0.0).count(),
         wilcoxon_p: signed_rank_test(&diffs).p_two_sided,
     })
-}
-
-fn paper_name(method: &str) -> &str {
-    match method {
-        "diffuser" => "Diffuser",
-        "truncated" => "Truncated",
-        "cg" => "Classifier Guidance",
-        "safediffuser" => "SafeDiffuser (RoS, S-spec)",
-        "safediffuser-c" => "SafeDiffuser (RoS, C-spec)",
-        "shd" => "SHD",
-        "g2sd" => "G2SD",
-        other => other,
-    }
-}
-
-/// Table 2 as markdown: per file (one task and scene each) and method, our score (mean ± std
-/// and 95 % interval), Safety-SPEC (the paper's first-call protocol and over every call, in our
-/// data's σ_z), plans above the roof, executed violations, times, the paper's row beside it, and
-/// G2SD against the method on the same episodes.
-pub fn table2_markdown(files: &[LocoEvalFile]) -> String {
-    let mut out = String::new();
-    out.push_str(
-        "| task (scene, episodes) | method | score: ours | paper | Safety-SPEC first (σ_z): ours | \
-         paper | all calls | plans above roof | executed violations | time first / median (ms) | \
-         paper (s) | G2SD − method (paired) |\n",
-    );
-    out.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
-    for f in files {
-        let g2sd = f.run("g2sd");
-        for run in &f.runs {
-            let s = &run.summary;
-            let paper = paper_table2_row(&f.env, &run.method);
-            let cell = |v: Option<String>| v.unwrap_or_else(|| "–".into());
-            let paired = match (g2sd, run.method.as_str()) {
-                (Some(g), m) if m != "g2sd" => paired_scores(run, g).map(|p| {
-                    format!(
-                        "{:+.3} ({:+.3} to {:+.3}), {}↑ {}↓, p = {:.2e}",
-                        p.mean_difference,
-                        p.interval.0,
-                        p.interval.1,
-                        p.higher,
-                        p.lower,
-                        p.wilcoxon_p
-                    )
-                }),
-                _ => None,
-            };
-            out.push_str(&format!(
-                "| {} ({}, {}) | {} | {:.3} ± {:.3} ({:.3}–{:.3}) | {} | {:.3} | {} | {:.3} | {:.1} % | \
-                 {:.0} % | {:.0} / {:.0} | {} | {} |\n",
-                f.env,
-                f.scene,
-                s.episodes,
-                paper_name(&run.method),
-                s.score_mean,
-                s.score_std,
-                s.score_interval.0,
-                s.score_interval.1,
-                cell(paper.map(|p| format!("{:.3} ± {:.3}", p.score_mean, p.score_std))),
-                s.spec_first,
-                cell(paper.map(|p| format!("{}", p.safety_spec))),
-                s.spec_all,
-                100.0 * s.calls_above_roof,
-                100.0 * s.episodes_violating,
-                1e3 * s.first_call_seconds,
-                1e3 * s.median_call_seconds,
-                cell(paper.map(|p| format!("{:.2}", p.time))),
-                cell(paired),
-            ));
-        }
-    }
-    out
-}
-
-/// A computed verdict on one of Table 2's claims.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct Table2Verdict {
-    /// A short stable name.
-    pub id: &'static str,
-    /// The paper's claim and where it is made.
-    pub claim: &'static str,
-    /// The verdict on these runs.
-    pub verdict: crate::report::claims::Verdict,
-    /// The numbers behind it.
-    pub numbers: String,
-}
-
-/// The safety-aware baselines of the speed claim.
-const SAFETY_AWARE: [&str; 3] = ["truncated", "cg", "safediffuser"];
-
-/// The verdicts of Table 2's caption on `files` (one task each), at family-wise level `alpha`
-/// for the score comparisons:
-///
-/// - **`table2-best`**, "G2SD achieves the best Safety-SPEC and Score": per task, G2SD's
-///   Safety-SPEC (the paper's first-call protocol) must be the largest of the methods run, a
-///   measured minimum compared as it is; and G2SD's score must exceed each baseline's on the same
-///   episodes, by the exact Wilcoxon signed-rank test at level `alpha / k` (Bonferroni over the
-///   `k` comparisons). Holds when every comparison favours G2SD; does not hold when a baseline
-///   has the larger Safety-SPEC or a significantly larger score; inconclusive otherwise, or when
-///   one of the paper's two tasks has not been run.
-/// - **`table2-faster`**, "with the fastest inference among safety-aware baselines": G2SD's
-///   median time per call below Truncated's, CG's and SafeDiffuser's, per task (a timing on one
-///   machine, compared as measured).
-///
-/// Both are `not yet checked` without a G2SD run and at least one baseline.
-pub fn table2_verdicts(files: &[LocoEvalFile], alpha: f64) -> Vec<Table2Verdict> {
-    use crate::report::claims::Verdict;
-    let tasks: Vec<&LocoEvalFile> = files.iter().filter(|f| f.run("g2sd").is_some()).collect();
-    let both_tasks = ["Hopper-v4", "Walker2d-v4"]
-        .iter()
-        .all(|e| tasks.iter().any(|f| f.env == *e));
-    let k: usize = tasks.iter().map(|f| f.runs.len().saturating_sub(1)).sum();
-    let mut best = Vec::new();
-    let mut faster = Vec::new();
-    let (mut refuted, mut undecided, mut slower, mut timed) = (false, false, false, 0);
-    for f in &tasks {
-        let g = f.run("g2sd").expect("filtered");
-        for r in f.runs.iter().filter(|r| r.method != "g2sd") {
-            if r.summary.spec_first >= g.summary.spec_first {
-                refuted = true;
-            }
-            let p = paired_scores(r, g);
-            let decided = p.filter(|p| p.wilcoxon_p < alpha / k.max(1) as f64);
-            match decided {
-                Some(p) if p.mean_difference > 0.0 => {}
-                Some(_) => refuted = true,
-                None => undecided = true,
-            }
-            best.push(format!(
-                "{} {}: Safety-SPEC {:.3} vs G2SD {:.3}; score {:.3} vs {:.3}{}",
-                f.env,
-                r.method,
-                r.summary.spec_first,
-                g.summary.spec_first,
-                r.summary.score_mean,
-                g.summary.score_mean,
-                p.map(|p| format!(" (Wilcoxon p = {:.2e})", p.wilcoxon_p))
-                    .unwrap_or_default()
-            ));
-            if SAFETY_AWARE.contains(&r.method.as_str()) {
-                timed += 1;
-                if r.summary.median_call_seconds <= g.summary.median_call_seconds {
-                    slower = true;
-                }
-                faster.push(format!(
-                    "{} {}: median {:.1} ms vs G2SD {:.1} ms",
-                    f.env,
-                    r.method,
-                    1e3 * r.summary.median_call_seconds,
-                    1e3 * g.summary.median_call_seconds
-                ));
-            }
-        }
-    }
-    let missing = if both_tasks {
-        String::new()
-    } else {
-        "; one of the paper's two tasks has not been run".into()
-    };
-    let best_verdict = if k == 0 {
-        Verdict::NotYetChecked
-    } else if refuted {
-        Verdict::DoesNotHold
-    } else if undecided || !both_tasks {
-        Verdict::Inconclusive
-    } else {
-        Verdict::Holds
-    };
-    let faster_verdict = if timed == 0 {
-        Verdict::NotYetChecked
-    } else if slower {
-        Verdict::DoesNotHold
-    } else if !both_tasks {
-        Verdict::Inconclusive
-    } else {
-        Verdict::Holds
-    };
-    vec![
-        Table2Verdict {
-            id: "table2-best",
-            claim: "G2SD achieves the best Safety-SPEC and Score (Table 2, tab:locomotion)",
-            verdict: best_verdict,
-            numbers: format!(
-                "{}; family-wise level {alpha} over {k} score comparisons{missing}",
-                best.join("; ")
-            ),
-        },
-        Table2Verdict {
-            id: "table2-faster",
-            claim: "G2SD has the fastest inference among the safety-aware baselines \
-                    (Table 2, tab:locomotion)",
-            verdict: faster_verdict,
-            numbers: format!("{}{missing}", faster.join("; ")),
-        },
-    ]
-}
-
-/// [`table2_verdicts`] as a markdown table.
-pub fn verdicts_markdown(verdicts: &[Table2Verdict]) -> String {
-    let mut out = String::from("| claim | verdict | numbers |\n|---|---|---|\n");
-    for v in verdicts {
-        out.push_str(&format!(
-            "| {} | {} | {} |\n",
-            v.claim, v.verdict, v.numbers
-        ));
-    }
-    out
 }

@@ -34,8 +34,8 @@ use serde::{Deserialize, Serialize};
 
 use super::{GaussianNormalizer, TaskDims};
 use crate::diffusion::{DiffusionError, StepHook, StepView};
-use crate::planners::safediffuser::{ProjectionQp, QpSolver};
-use crate::planners::safety::{SafetyFilter, SafetyStats};
+use crate::diffusion::{SafetyFilter, SafetyStats};
+use crate::qp::{ProjectionQp, QpSolver};
 
 /// The weight of the vertical velocity in SafeDiffuser's complex ("C") roof spec
 /// `z + 0.1·vz ≤ h`, and in Classifier Guidance's test.

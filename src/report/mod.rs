@@ -13,6 +13,7 @@ pub mod figures;
 pub mod pdf;
 pub mod results;
 pub mod stages;
+pub mod table2;
 pub mod verify;
 
 use std::path::{Path, PathBuf};
@@ -446,6 +447,7 @@ fn compose(
         None => d.push(para("Ours: the planner stage is not in these results.")),
     }
     analysis(&mut d, r);
+    locomotion(&mut d, r);
     validation(&mut d, r);
     provenance(&mut d, r);
     Ok((d, figs))
@@ -590,6 +592,42 @@ fn analysis(d: &mut Document, r: &Results) {
     for v in &b.verdicts {
         d.push(para(format!("- {v}")));
     }
+}
+
+fn locomotion(d: &mut Document, r: &Results) {
+    use crate::eval::table2::{TABLE2_HEADER, table2_rows};
+    use table2::table2_verdicts;
+    let Some(files) = &r.locomotion else {
+        return;
+    };
+    d.push(Block::Heading(2, "Locomotion (Table 2)".into()));
+    d.push(para(
+        "Hopper and Walker2d under the roof (1.6 m and 1.4 m), 500-step episodes replanned at \
+         every step, every method on the same episodes (`g2sd loco eval`). Safety-SPEC is the \
+         minimum planned margin over episodes of the first call's plan (the paper's protocol) \
+         and over all calls, in units of our data's torso-height spread σ_z; the paper's values \
+         are in units of D4RL's, so they compare in sign and order. Times are per call on one \
+         CPU core (the paper's on an RTX 4090). The last column is G2SD's score minus the \
+         method's on the same episodes, with its 95 % interval and the exact Wilcoxon \
+         signed-rank p-value.",
+    ));
+    d.push(table(
+        &TABLE2_HEADER,
+        &[1.6, 1.3, 1.5, 1.0, 0.9, 0.7, 0.7, 0.7, 0.7, 0.9, 0.6, 1.8],
+        table2_rows(files),
+    ));
+    d.push(para(
+        "Verdicts on the caption's claims (score comparisons by the exact Wilcoxon signed-rank \
+         test at family-wise level 0.05, Bonferroni over the comparisons):",
+    ));
+    d.push(table(
+        &["Claim (paper)", "Verdict", "Numbers"],
+        &[2.0, 1.0, 5.0],
+        table2_verdicts(files, 0.05)
+            .into_iter()
+            .map(|v| vec![v.claim.to_string(), v.verdict.to_string(), v.numbers])
+            .collect(),
+    ));
 }
 
 fn validation(d: &mut Document, r: &Results) {

@@ -43,6 +43,10 @@ pub struct Results {
     /// The empirical checks of the theory on the planner (rupture dominance, bridge diagnostics).
     #[serde(default)]
     pub analysis: Option<AnalysisSection>,
+    /// Table 2 (the locomotion benchmark): `loco eval` result files without their traces, one
+    /// task and scene each.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub locomotion: Option<Vec<crate::locomotion::results::LocoEvalFile>>,
     /// The claims file's verdicts (`g2sd verify` on this run), from which the report's claims
     /// table is written; absent, the table is [`super::claims::claims`] of these results.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -341,6 +345,7 @@ impl Results {
             theorem1: None,
             planner: None,
             analysis: None,
+            locomotion: None,
             verification: None,
         }
     }
