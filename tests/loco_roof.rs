@@ -52,6 +52,18 @@ fn ulps(a: f32, b: f32) -> u32 {
     (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs() as u32
 }
 
+/// One hand-made row each of input and proposal: heights `h_n + dz` and vertical velocities
+/// `vz` (`[dz, vz]`), zero elsewhere.
+fn waypoint(cols: &RoofColumns, input: [f64; 2], proposal: [f64; 2]) -> (Vec<f32>, Vec<f32>) {
+    let row = |[dz, vz]: [f64; 2]| {
+        let mut x = vec![0f32; cols.width];
+        x[cols.z] = (cols.h_n + dz) as f32;
+        x[cols.vz] = vz as f32;
+        x
+    };
+    (row(input), row(proposal))
+}
+
 #[test]
 fn columns_put_the_roof_in_normalised_units() {
     let c = columns(&WALKER, 1.4);
@@ -263,12 +275,7 @@ fn ros_complex_spec_is_the_nearest_point_of_the_half_plane() {
     assert!(active > 100, "{active} active QPs of 500");
 
     // Through the hook both columns move, and the written state meets the spec in f32.
-    let mut x_in = vec![0f32; cols.width];
-    x_in[cols.z] = (cols.h_n - 0.2) as f32;
-    x_in[cols.vz] = 1.0;
-    let mut p = x_in.clone();
-    p[cols.z] = (cols.h_n + 0.3) as f32;
-    p[cols.vz] = 2.0;
+    let (x_in, mut p) = waypoint(&cols, [-0.2, 1.0], [0.3, 2.0]);
     let before = p.clone();
     op.apply(&cols, &x_in, &mut p, &mut SafetyStats::default())
         .unwrap();
@@ -281,15 +288,7 @@ fn ros_complex_spec_is_the_nearest_point_of_the_half_plane() {
 fn classifier_guidance_pushes_by_fixed_steps_with_each_tasks_mix() {
     // Hand-made waypoint: the input 0.3 below the roof with vertical velocity 0.5, the proposal
     // 0.3 above the roof.
-    let case = |cols: &RoofColumns| {
-        let mut x_in = vec![0f32; cols.width];
-        x_in[cols.z] = (cols.h_n - 0.3) as f32;
-        x_in[cols.vz] = 0.5;
-        let mut p = x_in.clone();
-        p[cols.z] = (cols.h_n + 0.3) as f32;
-        p[cols.vz] = 4.0;
-        (x_in, p)
-    };
+    let case = |cols: &RoofColumns| waypoint(cols, [-0.3, 0.5], [0.3, 4.0]);
     let pushed = |cols: &RoofColumns, x_in: &[f32]| {
         (
             (f64::from(x_in[cols.z]) - 0.05) as f32,
@@ -394,6 +393,12 @@ fn truncated_plans_stay_under_the_roof_and_skipping_the_last_step_does_not() {
         .with_roof(RoofOp::Truncated, roof)
         .unwrap();
     assert_eq!(truncated.name(), "truncated");
+    // Method names and operations are each other's inverse.
+    for m in g2sd::locomotion::roof_filter::LOCO_METHODS {
+        if let Some(op) = g2sd::locomotion::roof_filter::roof_op(m, &HOPPER, QpSolver::Clarabel) {
+            assert_eq!(op.method_name(), m);
+        }
+    }
     let (mut plain_above, mut modified) = (0, 0);
     for seed in 0..6 {
         let p = plain

@@ -304,3 +304,41 @@ mod table2 {
         );
     }
 }
+
+#[test]
+fn loco_table_renders_committed_records_and_refuses_other_files() {
+    let bin = env!("CARGO_BIN_EXE_g2sd");
+    let out = std::process::Command::new(bin)
+        .args([
+            "loco",
+            "table",
+            "--results",
+            "reports/locomotion/table2-hopper-roof-10.json.gz",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.contains("| Hopper-v4 (hopper-roof, 10) |"))
+            .count(),
+        6
+    );
+    assert!(text.contains("| G2SD achieves the best Safety-SPEC and Score"));
+    // Control: a file of another kind exits 2 and names the fix.
+    let out = std::process::Command::new(bin)
+        .args(["loco", "table", "--results", "claims/paper.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("claims/paper.toml") && err.contains("loco eval"),
+        "{err}"
+    );
+}

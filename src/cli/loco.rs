@@ -205,9 +205,9 @@ mod imp {
     use g2sd::diffusion::DiffusionError;
     use g2sd::env::locomotion::RoofScene;
     use g2sd::locomotion::rhc::{EpisodeRecord, run_episodes, summarise};
+    use g2sd::locomotion::roof_filter::{LOCO_METHODS, roof_op};
     use g2sd::locomotion::{
-        CgHeight, DiffuserPlanner, GuideSettings, LocoDiffusionModel, LocoPlanner, RoofOp,
-        RoofSpec, TaskDims, ValueGuideModel,
+        DiffuserPlanner, GuideSettings, LocoDiffusionModel, LocoPlanner, ValueGuideModel,
     };
     use g2sd::planners::QpSolver;
 
@@ -355,31 +355,8 @@ mod imp {
             }
             other => bail!(
                 "unknown locomotion method {other:?}; use one of {}",
-                METHODS.join(", ")
+                LOCO_METHODS.join(", ")
             ),
-        }
-    }
-
-    /// Every method `loco eval --methods all` runs, in Table 2's order.
-    const METHODS: [&str; 6] = [
-        "diffuser",
-        "truncated",
-        "cg",
-        "safediffuser",
-        "safediffuser-c",
-        "g2sd",
-    ];
-
-    /// The roof operation of a Diffuser-family method (`None` for Diffuser itself).
-    fn roof_op(method: &str, task: &TaskDims, solver: QpSolver) -> Option<RoofOp> {
-        match method {
-            "truncated" => Some(RoofOp::Truncated),
-            "cg" => Some(RoofOp::ClassifierGuidance {
-                height: CgHeight::of(task),
-            }),
-            "safediffuser" => Some(RoofOp::safediffuser(RoofSpec::Simple, solver)),
-            "safediffuser-c" => Some(RoofOp::safediffuser(RoofSpec::Complex, solver)),
-            _ => None,
         }
     }
 
@@ -449,7 +426,7 @@ mod imp {
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
         let mut runs = Vec::new();
         let methods: Vec<&str> = if a.methods.trim() == "all" {
-            METHODS.to_vec()
+            LOCO_METHODS.to_vec()
         } else {
             a.methods.split(',').map(str::trim).collect()
         };

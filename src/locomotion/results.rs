@@ -83,8 +83,13 @@ impl LocoEvalFile {
         } else {
             String::from_utf8(bytes).map_err(|e| format!("{} is not text: {e}", path.display()))?
         };
-        let v: serde_json::Value = serde_json::from_str(&text)
-            .map_err(|e| format!("{} is not JSON: {e}", path.display()))?;
+        let v: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+            format!(
+                "{} is not JSON ({e}); a `loco eval` result file is written by `g2sd loco \
+                     eval … --json FILE`",
+                path.display()
+            )
+        })?;
         let format = v.get("format").and_then(|f| f.as_str()).unwrap_or("");
         if format != LOCO_EVAL_FORMAT {
             return Err(format!(

@@ -329,6 +329,30 @@ impl RoofOp {
     }
 }
 
+/// Every method of the locomotion benchmark, in Table 2's order (`loco eval --methods all`).
+pub const LOCO_METHODS: [&str; 6] = [
+    "diffuser",
+    "truncated",
+    "cg",
+    "safediffuser",
+    "safediffuser-c",
+    "g2sd",
+];
+
+/// The roof operation of a Diffuser-family method on `task` (`None` for Diffuser itself and for
+/// the methods that are not of the family): the inverse of [`RoofOp::method_name`].
+pub fn roof_op(method: &str, task: &TaskDims, solver: QpSolver) -> Option<RoofOp> {
+    match method {
+        "truncated" => Some(RoofOp::Truncated),
+        "cg" => Some(RoofOp::ClassifierGuidance {
+            height: CgHeight::of(task),
+        }),
+        "safediffuser" => Some(RoofOp::safediffuser(RoofSpec::Simple, solver)),
+        "safediffuser-c" => Some(RoofOp::safediffuser(RoofSpec::Complex, solver)),
+        _ => None,
+    }
+}
+
 /// A [`RoofOp`] as a sampler hook, with its counts.
 #[derive(Debug, Clone)]
 pub struct RoofFilter {
