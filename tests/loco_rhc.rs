@@ -274,3 +274,89 @@ fn executed_trajectories_have_no_dynamics_residual_and_shuffled_actions_do() {
         );
     }
 }
+
+#[test]
+fn inverse_dynamics_recovers_the_executed_controls_in_flight() {
+    // A step's control from its two states (the connector ablation's action source), against the
+    // control actually applied; gears from the shipped models (Hopper 200, Walker2d 100). Where
+    // no constraint (contact or joint limit) is active at either end of the step, the
+    // finite-difference acceleration is the only error; through constraints their soft forces
+    // change within the step and the recovered control is off by up to tenths (measured and
+    // printed, not asserted).
+    for task in Task::ALL {
+        let mut env = LocomotionEnv::new(task).unwrap();
+        env.reset(&mut stream_rng(9, RESET_STREAM));
+        let mut scratch = LocomotionEnv::new(task).unwrap();
+        let (mut flight, mut worst, mut worst_contact, mut best_wrong) =
+            (0, 0f64, 0f64, f64::INFINITY);
+        let (mut worst_shot, mut worst_rms, mut converged, mut gear_right) = (0f64, 0f64, 0, 0);
+        // Controls of amplitude 0.8, inside [−1, 1] so that none is clamped.
+        let controls: Vec<Vec<f64>> = pattern(task)
+            .iter()
+            .map(|a| a.iter().map(|v| v * 8.0 / 3.0).collect())
+            .collect();
+        for a in controls.iter().cycle().take(60) {
+            let (qpos, qvel) = (env.qpos().to_vec(), env.qvel().to_vec());
+            let free_before = env.active_constraints() == 0;
+            let a32: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+            env.step(&a32).unwrap();
+            let got = scratch
+                .inverse_dynamics_action(&qpos, &qvel, env.qvel())
+                .unwrap();
+            let miss = |scale: f64| {
+                got.iter()
+                    .zip(a)
+                    .map(|(g, w)| (g * scale - w).abs())
+                    .fold(0.0, f64::max)
+            };
+            // Shooting refines it to the executed control, constraints or not.
+            let (shot, rms) = scratch
+                .shooting_action(&qpos, &qvel, env.qvel(), 5)
+                .unwrap();
+            let shot_miss = shot
+                .iter()
+                .zip(a)
+                .map(|(g, w)| (g - w).abs())
+                .fold(0.0, f64::max);
+            if rms < 1e-9 {
+                converged += 1;
+            } else {
+                worst_rms = worst_rms.max(rms);
+            }
+            let unconstrained = free_before && env.active_constraints() == 0;
+            if unconstrained {
+                worst_shot = worst_shot.max(shot_miss);
+            }
+            if free_before && env.active_constraints() == 0 {
+                flight += 1;
+                worst = worst.max(miss(1.0));
+                // Control: the wrong gear (Hopper read at Walker2d's 100, and the reverse).
+                let wrong = miss(if task == Task::Hopper { 2.0 } else { 0.5 });
+                best_wrong = best_wrong.min(wrong);
+                gear_right += usize::from(miss(1.0) < wrong);
+            } else {
+                worst_contact = worst_contact.max(miss(1.0));
+            }
+        }
+        eprintln!(
+            "{task:?}: {flight} unconstrained steps, worst control error {worst:.2e}; through \
+             constraints {worst_contact:.2e}; wrong gear at best {best_wrong:.2e}; shooting \
+             {worst_shot:.2e} unconstrained, velocity matched to 1e-9 on {converged} of 60 steps \
+             (worst miss elsewhere {worst_rms:.2e})"
+        );
+        assert!(flight >= 3, "{task:?}: only {flight} unconstrained steps");
+        // The finite difference stands for the acceleration over a whole 8 ms step, so its
+        // control is approximate (measured: below 1e-2 on Hopper, about 0.27 on Walker2d, whose
+        // limbs accelerate faster); what is asserted of it is the gear: on every unconstrained
+        // step the right gear is nearer the executed control than the wrong one.
+        assert_eq!(
+            gear_right, flight,
+            "{task:?}: the wrong gear was as near on some step"
+        );
+        // Shooting recovers the executed control (f32 as executed) wherever no constraint acts.
+        assert!(
+            worst_shot < 1e-6,
+            "{task:?}: shooting missed a control by {worst_shot}"
+        );
+    }
+}

@@ -9,6 +9,7 @@
 //! Locomotion checkpoints have their own formats, so the Maze2D checkpoints keep their bytes and
 //! hashes, and a Maze2D model given to a locomotion command (or the reverse) is refused by name.
 
+pub mod connectors;
 pub mod g2sd;
 pub mod graph;
 pub mod model;
@@ -25,6 +26,7 @@ pub mod value_guide;
 pub mod vq;
 pub mod windows;
 
+pub use connectors::Connector;
 pub use g2sd::{G2sdPlanner, G2sdStats, Grounding, stitch};
 pub use graph::{CostWeights, LocoGraph, LocoNode, LocoRoute, RouteTable};
 pub use model::{LOCO_MODEL_FORMAT, LOCO_STATE_FORMAT, LocoDiffusionModel};

@@ -222,6 +222,118 @@ impl LocomotionEnv {
         Ok(())
     }
 
+    /// The number of active constraint rows in the current state, contacts and joint limits
+    /// (MuJoCo's `nefc`).
+    pub fn active_constraints(&self) -> usize {
+        usize::try_from(self.data.ffi().nefc).unwrap_or(0)
+    }
+
+    /// The action that inverse dynamics assigns to one planned step (the connector ablation's
+    /// action source, locomotion specification §8.2): the simulator is reset to
+    /// `(qpos, qvel)`, its acceleration set to the finite difference
+    /// `(qvel_next − qvel)/dt` over one environment step, `mj_inverse` run, and each actuator's
+    /// control read as the generalised force on its joint divided by its gear (Hopper 200,
+    /// Walker2d 100). Unclipped: controls outside `[−1, 1]` are what MuJoCo would clamp.
+    ///
+    /// # Errors
+    /// [`LocomotionError::Shape`] or [`LocomotionError::NonFinite`] for a bad state.
+    pub fn inverse_dynamics_action(
+        &mut self,
+        qpos: &[f64],
+        qvel: &[f64],
+        qvel_next: &[f64],
+    ) -> Result<Vec<f64>, LocomotionError> {
+        self.check_state(qpos, qvel)?;
+        self.check_state(qpos, qvel_next)?;
+        self.reset_internal(qpos, qvel);
+        let dt = self.dt;
+        for ((a, v1), v0) in self.data.qacc_mut().iter_mut().zip(qvel_next).zip(qvel) {
+            *a = (v1 - v0) / dt;
+        }
+        self.data.inverse();
+        let model = self.data.model();
+        let (trnid, gear, dofadr) = (
+            model.actuator_trnid(),
+            model.actuator_gear(),
+            model.jnt_dofadr(),
+        );
+        let force = self.data.qfrc_inverse();
+        Ok((0..self.task.nu())
+            .map(|i| force[dofadr[trnid[i][0] as usize] as usize] / gear[i][0])
+            .collect())
+    }
+
+    /// The control that carries the simulator from `(qpos, qvel)` to the velocity `qvel_next`
+    /// in one environment step, by shooting: [`LocomotionEnv::inverse_dynamics_action`]'s
+    /// estimate, clipped to `[−1, 1]`, refined by `iterations` Gauss–Newton steps on the
+    /// one-step map `ctrl ↦ qvel(t + dt)` (its Jacobian by forward differences of 10⁻³, the
+    /// least-squares step from the normal equations), each clipped to `[−1, 1]`. Unlike the
+    /// finite-difference inverse it accounts for the whole step, constraints included. Returns the
+    /// control and the RMS velocity miss it leaves.
+    ///
+    /// # Errors
+    /// As [`LocomotionEnv::inverse_dynamics_action`].
+    pub fn shooting_action(
+        &mut self,
+        qpos: &[f64],
+        qvel: &[f64],
+        qvel_next: &[f64],
+        iterations: usize,
+    ) -> Result<(Vec<f64>, f64), LocomotionError> {
+        let nu = self.task.nu();
+        let mut a: Vec<f64> = self
+            .inverse_dynamics_action(qpos, qvel, qvel_next)?
+            .iter()
+            .map(|v| v.clamp(-1.0, 1.0))
+            .collect();
+        let miss =
+            |v: &[f64]| -> Vec<f64> { v.iter().zip(qvel_next).map(|(x, y)| x - y).collect() };
+        let mut f = miss(&self.velocity_after(qpos, qvel, &a));
+        for _ in 0..iterations {
+            let h = 1e-3;
+            let mut jac = Vec::with_capacity(nu);
+            for j in 0..nu {
+                let mut b = a.clone();
+                b[j] += h;
+                let fj = miss(&self.velocity_after(qpos, qvel, &b));
+                jac.push(
+                    fj.iter()
+                        .zip(&f)
+                        .map(|(x, y)| (x - y) / h)
+                        .collect::<Vec<f64>>(),
+                );
+            }
+            // Normal equations (JᵀJ) δ = −Jᵀf, nu × nu.
+            let mut m = vec![vec![0.0; nu + 1]; nu];
+            for r in 0..nu {
+                for c in 0..nu {
+                    m[r][c] = jac[r].iter().zip(&jac[c]).map(|(x, y)| x * y).sum();
+                }
+                m[r][nu] = -jac[r].iter().zip(&f).map(|(x, y)| x * y).sum::<f64>();
+            }
+            let Some(delta) = solve_dense(m) else {
+                break;
+            };
+            for (x, d) in a.iter_mut().zip(&delta) {
+                *x = (*x + d).clamp(-1.0, 1.0);
+            }
+            f = miss(&self.velocity_after(qpos, qvel, &a));
+        }
+        let rms = (f.iter().map(|v| v * v).sum::<f64>() / f.len() as f64).sqrt();
+        Ok((a, rms))
+    }
+
+    /// The velocity one environment step after `(qpos, qvel)` under control `ctrl` (f64, from a
+    /// fresh reset, so the answer does not depend on earlier calls).
+    fn velocity_after(&mut self, qpos: &[f64], qvel: &[f64], ctrl: &[f64]) -> Vec<f64> {
+        self.reset_internal(qpos, qvel);
+        self.data.ctrl_mut().copy_from_slice(ctrl);
+        for _ in 0..FRAME_SKIP {
+            self.data.step();
+        }
+        self.qvel().to_vec()
+    }
+
     /// One environment step with an f32 action (gymnasium's action space is f32). Actions
     /// outside [−1, 1] are clamped by MuJoCo's `ctrlrange` while the control cost uses them
     /// unclamped, as in gymnasium. Steps after termination or truncation are allowed, as
@@ -312,4 +424,30 @@ fn with_noise(base: &[f64], rng: &mut impl Rng) -> Vec<f64> {
     base.iter()
         .map(|b| b + rng.random_range(-RESET_NOISE_SCALE..RESET_NOISE_SCALE))
         .collect()
+}
+
+/// Solves the `n × (n + 1)` augmented system `[M | r]` by Gaussian elimination with partial
+/// pivoting; `None` when it is singular.
+fn solve_dense(mut m: Vec<Vec<f64>>) -> Option<Vec<f64>> {
+    let n = m.len();
+    for col in 0..n {
+        let piv = (col..n).max_by(|&a, &b| m[a][col].abs().total_cmp(&m[b][col].abs()))?;
+        if m[piv][col].abs() < 1e-300 {
+            return None;
+        }
+        m.swap(col, piv);
+        let pivot = m[col].clone();
+        for row in &mut m[col + 1..] {
+            let f = row[col] / pivot[col];
+            for (x, p) in row[col..].iter_mut().zip(&pivot[col..]) {
+                *x -= f * p;
+            }
+        }
+    }
+    let mut x = vec![0.0; n];
+    for row in (0..n).rev() {
+        let s: f64 = (row + 1..n).map(|k| m[row][k] * x[k]).sum();
+        x[row] = (m[row][n] - s) / m[row][row];
+    }
+    Some(x)
 }
