@@ -714,6 +714,77 @@ mod stitching {
     }
 
     #[test]
+    fn connectors_replace_every_bridge_with_their_actions() {
+        use g2sd::locomotion::Connector;
+        let f = fixture("connect");
+        let table = RouteTable::new(&f.graph, &|_| true, CostWeights::default());
+        let (obs, code) = start(&f, 12);
+        let m = table.routes[&code].clone().unwrap().codes.len() - 1;
+        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        // A stub action source: the first action component is the step's height change.
+        let source = |s0: &[f64], s1: &[f64]| Ok(vec![s1[0] - s0[0], 0.25, -0.25]);
+        let mut p = G2sdPlanner::new(
+            &f.model,
+            sampler,
+            &f.vq,
+            &f.graph,
+            &table,
+            Grounding::Prototype,
+            16,
+            9,
+        )
+        .unwrap()
+        .with_connector(Connector::Linear, 0.008, Box::new(source));
+        assert_eq!(p.name(), "g2sd-linear");
+        let plan = p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        let n = 8;
+        assert_eq!(plan.states.len(), n + (m - 1) * (n - 1));
+        // The online segment is the straight line from the observation to the first subgoal.
+        let goal = p
+            .ground(table.routes[&code].clone().unwrap().codes[1])
+            .unwrap();
+        let line = Connector::Linear.connect(&obs, &goal, n, 6, 0.008);
+        for (k, want) in line.iter().enumerate() {
+            for (got, w) in plan.states[k].iter().zip(want) {
+                assert!(
+                    (got - w).abs() <= 1e-5 * (1.0 + w.abs()),
+                    "row {k}: {got} vs {w}"
+                );
+            }
+        }
+        // The actions are the source's (through the f32 normalised plan), the last row
+        // repeating the one before it.
+        let dz = line[1][0] - line[0][0];
+        assert!((plan.action[0] - dz).abs() < 1e-5 && (plan.action[1] - 0.25).abs() < 1e-5);
+        let (last, before) = (&plan.actions[n - 1], &plan.actions[n - 2]);
+        assert!(last.iter().zip(before).all(|(a, b)| (a - b).abs() < 1e-5));
+        // Control: the diffusion bridge's plan is not the line.
+        let mut d = planner_of(&f, &table);
+        let diffused = d.plan(&obs, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
+        assert!(
+            diffused.states[1]
+                .iter()
+                .zip(&line[1])
+                .any(|(a, b)| (a - b).abs() > 1e-3)
+        );
+    }
+
+    fn planner_of<'a>(f: &'a Fixture, table: &'a RouteTable) -> G2sdPlanner<'a> {
+        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
+        G2sdPlanner::new(
+            &f.model,
+            sampler,
+            &f.vq,
+            &f.graph,
+            table,
+            Grounding::Prototype,
+            16,
+            9,
+        )
+        .unwrap()
+    }
+
+    #[test]
     fn unsafe_codes_recover_and_an_empty_safe_set_falls_back() {
         let f = fixture("recover");
         let (obs, code) = start(&f, 12);

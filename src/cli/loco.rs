@@ -65,6 +65,15 @@ pub struct PlannerArgs {
     /// G2SD's density weight β of the utility V = V_RL + β ln N.
     #[arg(long, default_value_t = 0.1)]
     beta: f64,
+    /// G2SD's connector ablation: replace every diffusion bridge by this geometric connector
+    /// (linear, cubic-hermite, hermite-zero-velocity, minimum-snap).
+    #[arg(long)]
+    connector: Option<String>,
+    /// The connectors' actions: shooting (Gauss–Newton on the one-step map, exact where no
+    /// constraint acts) or inverse (MuJoCo inverse dynamics of the finite-difference
+    /// acceleration, the specification's source), clipped to [−1, 1].
+    #[arg(long, default_value = "shooting")]
+    action_source: String,
     /// G2SD's pruning threshold on a prototype's roof margin, metres.
     #[arg(long, default_value_t = 0.0)]
     prune_threshold: f64,
@@ -337,9 +346,21 @@ mod imp {
                     graph.nodes.len(),
                     scene.name
                 );
+                let connector = a
+                    .connector
+                    .as_deref()
+                    .map(g2sd::locomotion::Connector::parse)
+                    .transpose()
+                    .map_err(anyhow::Error::msg)?;
+                let shooting = match a.action_source.as_str() {
+                    "shooting" => true,
+                    "inverse" => false,
+                    other => bail!("unknown --action-source {other:?}; use shooting or inverse"),
+                };
+                let task = scene.task;
                 let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
                     let sampler = DiffuserPlanner::new(model, g, a.horizon)?;
-                    Ok(Box::new(g2sd::locomotion::G2sdPlanner::new(
+                    let planner = g2sd::locomotion::G2sdPlanner::new(
                         model,
                         sampler,
                         &vq,
@@ -348,7 +369,27 @@ mod imp {
                         g2sd::locomotion::Grounding::Prototype,
                         a.horizon,
                         a.seed,
-                    )?))
+                    )?;
+                    let Some(c) = connector else {
+                        return Ok(Box::new(planner));
+                    };
+                    let mut env = g2sd::env::locomotion::LocomotionEnv::new(task)
+                        .map_err(|e| DiffusionError::Config(e.to_string()))?;
+                    let dt = env.dt();
+                    let source = move |s0: &[f64], s1: &[f64]| {
+                        use g2sd::locomotion::rhc::state_from_observation;
+                        let (qpos, qvel, _) = state_from_observation(task, s0);
+                        let (_, qvel_next, _) = state_from_observation(task, s1);
+                        let action = if shooting {
+                            env.shooting_action(&qpos, &qvel, &qvel_next, 5)
+                                .map(|(a, _)| a)
+                        } else {
+                            env.inverse_dynamics_action(&qpos, &qvel, &qvel_next)
+                                .map(|a| a.iter().map(|v| v.clamp(-1.0, 1.0)).collect())
+                        };
+                        action.map_err(|e| DiffusionError::Hook(format!("connector action: {e}")))
+                    };
+                    Ok(Box::new(planner.with_connector(c, dt, Box::new(source))))
                 };
                 make()?;
                 body(&make)
@@ -479,7 +520,11 @@ mod imp {
                 1e3 * summary.median_call_seconds
             );
             runs.push(g2sd::locomotion::results::MethodRun {
-                method: method.to_string(),
+                // A connector run is not G2SD's: it is named after its connector.
+                method: match (&p.connector, method) {
+                    (Some(c), "g2sd") => format!("g2sd-{c}"),
+                    _ => method.to_string(),
+                },
                 summary,
                 episodes: records,
             });

@@ -11,6 +11,12 @@
 //!
 //! With no safe node reachable the call falls back to a start-only guided Diffuser plan and says
 //! so ([`LocoPlan::fallback`], [`G2sdStats::fallbacks`]).
+//!
+//! **Connector ablation** ([`G2sdPlanner::with_connector`]; specification §8.2): every bridge,
+//! online and cached, is replaced by a geometric [`Connector`] between the same endpoints, and
+//! each row's action comes from an [`ActionSource`] (inverse dynamics of the row and the next,
+//! which needs the simulator and is supplied by the caller); the last row repeats the action
+//! before it. Route, grounding and recovery are unchanged.
 
 use std::collections::HashMap;
 use std::time::Instant;
@@ -19,7 +25,7 @@ use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
 use super::planner::{DiffuserPlanner, LocoPlan, LocoPlanner, plan_from_tensor};
-use super::{LocoDiffusionModel, LocoGraph, LocoVqVae, RouteTable};
+use super::{Connector, LocoDiffusionModel, LocoGraph, LocoVqVae, RouteTable};
 use crate::diffusion::DiffusionError;
 
 /// Stream offset of the cached edge bridges.
@@ -50,6 +56,9 @@ pub struct G2sdStats {
     pub cache_misses: usize,
 }
 
+/// The action of one planned step from its observation and the next (unnormalised).
+pub type ActionSource<'a> = Box<dyn FnMut(&[f64], &[f64]) -> Result<Vec<f64>, DiffusionError> + 'a>;
+
 /// G2SD's locomotion planner.
 pub struct G2sdPlanner<'a> {
     model: &'a LocoDiffusionModel,
@@ -63,6 +72,7 @@ pub struct G2sdPlanner<'a> {
     cache_seed: u64,
     cache: HashMap<(u32, u32), Tensor>,
     stats: G2sdStats,
+    connector: Option<(Connector, f64, ActionSource<'a>)>,
 }
 
 impl<'a> G2sdPlanner<'a> {
@@ -122,7 +132,51 @@ impl<'a> G2sdPlanner<'a> {
             cache_seed,
             cache: HashMap::new(),
             stats: G2sdStats::default(),
+            connector: None,
         })
+    }
+
+    /// The same planner with every bridge replaced by `connector` over rows `dt` seconds apart,
+    /// its actions from `actions` (the connector ablation).
+    pub fn with_connector(
+        mut self,
+        connector: Connector,
+        dt: f64,
+        actions: ActionSource<'a>,
+    ) -> Self {
+        self.connector = Some((connector, dt, actions));
+        self.cache.clear();
+        self
+    }
+
+    /// A bridge of `segment` rows from observation `from` to `to`: diffusion (conditioned at
+    /// both ends, drawn from `rng`) or the connector.
+    fn bridge(
+        &mut self,
+        from: &[f64],
+        to: &[f64],
+        rng: &mut dyn rand::RngCore,
+    ) -> Result<Tensor, DiffusionError> {
+        let Some((connector, dt, actions)) = self.connector.as_mut() else {
+            return self.sampler.sample(from, Some(to), self.segment, rng);
+        };
+        let nq = self.model.preset.task()?.nq;
+        let rows = connector.connect(from, to, self.segment, nq, *dt);
+        let norm = &self.model.normalizer;
+        let mut flat = Vec::with_capacity(rows.len() * norm.transition_dim());
+        let mut last = vec![0.0; norm.act_dim()];
+        for (k, row) in rows.iter().enumerate() {
+            if k + 1 < rows.len() {
+                last = actions(row, &rows[k + 1])?;
+            }
+            flat.extend(norm.normalize_action(&last).iter().map(|&v| v as f32));
+            flat.extend(norm.normalize_obs(row).iter().map(|&v| v as f32));
+        }
+        Ok(Tensor::from_vec(
+            flat,
+            (1, rows.len(), norm.transition_dim()),
+            &candle_core::Device::Cpu,
+        )?)
     }
 
     /// The counters so far.
@@ -158,9 +212,7 @@ impl<'a> G2sdPlanner<'a> {
         let stream = EDGE_STREAM + u64::from(a) * self.graph.codebook_size as u64 + u64::from(b);
         let mut rng = crate::rl::stream_rng(self.cache_seed, stream);
         let (ga, gb) = (self.ground(a)?, self.ground(b)?);
-        let t = self
-            .sampler
-            .sample(&ga, Some(&gb), self.segment, &mut rng)?;
+        let t = self.bridge(&ga, &gb, &mut rng)?;
         self.stats.cache_misses += 1;
         self.cache.insert((a, b), t.clone());
         Ok(t)
@@ -225,7 +277,13 @@ pub fn stitch(online: &Tensor, tail: &[Tensor]) -> Result<Tensor, DiffusionError
 
 impl LocoPlanner for G2sdPlanner<'_> {
     fn name(&self) -> &str {
-        "g2sd"
+        match &self.connector {
+            None => "g2sd",
+            Some((Connector::Linear, ..)) => "g2sd-linear",
+            Some((Connector::CubicHermite, ..)) => "g2sd-cubic-hermite",
+            Some((Connector::HermiteZeroVelocity, ..)) => "g2sd-hermite-zero-velocity",
+            Some((Connector::MinimumSnap, ..)) => "g2sd-minimum-snap",
+        }
     }
 
     fn plan(
@@ -240,7 +298,7 @@ impl LocoPlanner for G2sdPlanner<'_> {
             return plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), true);
         };
         let goal = self.ground(target)?;
-        let online = self.sampler.sample(obs, Some(&goal), self.segment, rng)?;
+        let online = self.bridge(obs, &goal, rng)?;
         let tail = tail_edges
             .iter()
             .map(|&(a, b)| self.edge_bridge(a, b))
