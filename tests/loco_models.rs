@@ -720,21 +720,10 @@ mod stitching {
         let table = RouteTable::new(&f.graph, &|_| true, CostWeights::default());
         let (obs, code) = start(&f, 12);
         let m = table.routes[&code].clone().unwrap().codes.len() - 1;
-        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
         // A stub action source: the first action component is the step's height change.
         let source = |s0: &[f64], s1: &[f64]| Ok(vec![s1[0] - s0[0], 0.25, -0.25]);
-        let mut p = G2sdPlanner::new(
-            &f.model,
-            sampler,
-            &f.vq,
-            &f.graph,
-            &table,
-            Grounding::Prototype,
-            16,
-            9,
-        )
-        .unwrap()
-        .with_connector(Connector::Linear, 0.008, Box::new(source));
+        let mut p =
+            planner_of(&f, &table).with_connector(Connector::Linear, 0.008, Box::new(source));
         assert_eq!(p.name(), "g2sd-linear");
         let plan = p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         let n = 8;
