@@ -641,20 +641,7 @@ mod stitching {
     fn plans_stitch_exactly_and_cached_edges_do_not_depend_on_order() {
         let f = fixture("stitch");
         let table = RouteTable::new(&f.graph, &|_| true, CostWeights::default());
-        let planner = |seed| {
-            let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
-            G2sdPlanner::new(
-                &f.model,
-                sampler,
-                &f.vq,
-                &f.graph,
-                &table,
-                Grounding::Prototype,
-                16,
-                seed,
-            )
-            .unwrap()
-        };
+        let planner = |seed| planner_of(&f, &table, seed);
         let (obs, code) = start(&f, 12);
         let route = table.routes[&code].clone().unwrap();
         assert_eq!(route.codes, (code..16).collect::<Vec<_>>());
@@ -723,7 +710,7 @@ mod stitching {
         // A stub action source: the first action component is the step's height change.
         let source = |s0: &[f64], s1: &[f64]| Ok(vec![s1[0] - s0[0], 0.25, -0.25]);
         let mut p =
-            planner_of(&f, &table).with_connector(Connector::Linear, 0.008, Box::new(source));
+            planner_of(&f, &table, 9).with_connector(Connector::Linear, 0.008, Box::new(source));
         assert_eq!(p.name(), "g2sd-linear");
         let plan = p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         let n = 8;
@@ -748,7 +735,7 @@ mod stitching {
         let (last, before) = (&plan.actions[n - 1], &plan.actions[n - 2]);
         assert!(last.iter().zip(before).all(|(a, b)| (a - b).abs() < 1e-5));
         // Control: the diffusion bridge's plan is not the line.
-        let mut d = planner_of(&f, &table);
+        let mut d = planner_of(&f, &table, 9);
         let diffused = d.plan(&obs, &mut ChaCha8Rng::seed_from_u64(1)).unwrap();
         assert!(
             diffused.states[1]
@@ -758,7 +745,9 @@ mod stitching {
         );
     }
 
-    fn planner_of<'a>(f: &'a Fixture, table: &'a RouteTable) -> G2sdPlanner<'a> {
+    /// G2SD on the fixture with an unguided sampler, bridges of the graph's N and a fallback
+    /// horizon of 16, its cache drawn from `seed`.
+    fn planner_of<'a>(f: &'a Fixture, table: &'a RouteTable, seed: u64) -> G2sdPlanner<'a> {
         let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
         G2sdPlanner::new(
             &f.model,
@@ -768,7 +757,7 @@ mod stitching {
             table,
             Grounding::Prototype,
             16,
-            9,
+            seed,
         )
         .unwrap()
     }
@@ -782,18 +771,7 @@ mod stitching {
         // N + M(N − 1) rows with M = 15 − (code + 1).
         let table = RouteTable::new(&f.graph, &|node| node.code != code, CostWeights::default());
         assert_eq!(table.recovery_neighbour(&f.graph, code), Some(code + 1));
-        let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
-        let mut p = G2sdPlanner::new(
-            &f.model,
-            sampler,
-            &f.vq,
-            &f.graph,
-            &table,
-            Grounding::Prototype,
-            16,
-            0,
-        )
-        .unwrap();
+        let mut p = planner_of(&f, &table, 0);
         let plan = p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
         assert_eq!(p.stats().recoveries_neighbour, 1);
         let m = (15 - (code + 1)) as usize;

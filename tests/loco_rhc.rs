@@ -323,11 +323,8 @@ fn inverse_dynamics_recovers_the_executed_controls_in_flight() {
             } else {
                 worst_rms = worst_rms.max(rms);
             }
-            let unconstrained = free_before && env.active_constraints() == 0;
-            if unconstrained {
-                worst_shot = worst_shot.max(shot_miss);
-            }
             if free_before && env.active_constraints() == 0 {
+                worst_shot = worst_shot.max(shot_miss);
                 flight += 1;
                 worst = worst.max(miss(1.0));
                 // Control: the wrong gear (Hopper read at Walker2d's 100, and the reverse).

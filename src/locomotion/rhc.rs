@@ -16,6 +16,7 @@ use std::time::Instant;
 
 use super::GaussianNormalizer;
 use super::planner::{LocoPlan, LocoPlanner};
+use super::roof_filter::VELOCITY_WEIGHT;
 use crate::diffusion::DiffusionError;
 use crate::env::locomotion::task::OBS_VELOCITY_CLIP;
 use crate::env::locomotion::{LocomotionEnv, RoofScene, Task};
@@ -31,12 +32,8 @@ pub const PLANNER_STREAM: u64 = 0x2_0000;
 pub const PAPER_MAX_STEPS: usize = 500;
 
 /// The margins of `plan` under `scene`, with the denoiser's normaliser for the normalised forms.
-pub fn plan_margins(
-    plan: &LocoPlan,
-    scene: &RoofScene,
-    norm: &GaussianNormalizer,
-    nq: usize,
-) -> PlanMargins {
+pub fn plan_margins(plan: &LocoPlan, scene: &RoofScene, norm: &GaussianNormalizer) -> PlanMargins {
+    let nq = scene.task.nq();
     let (mu_z, sd_z) = (norm.obs_mean[0], norm.obs_std[0]);
     let (mu_v, sd_v) = (norm.obs_mean[nq], norm.obs_std[nq]);
     let h_n = (scene.roof - mu_z) / sd_z;
@@ -51,10 +48,8 @@ pub fn plan_margins(
         m.spec_m = m.spec_m.min(scene.roof - z);
         let z_n = (z - mu_z) / sd_z;
         let vz_n = (s[nq] - mu_v) / sd_v;
-        m.spec_c = m.spec_c.min(h_n - z_n - 0.1 * vz_n);
-        let qpos: Vec<f64> = std::iter::once(0.0)
-            .chain(s[..nq - 1].iter().copied())
-            .collect();
+        m.spec_c = m.spec_c.min(h_n - z_n - VELOCITY_WEIGHT * vz_n);
+        let (qpos, _, _) = state_from_observation(scene.task, s);
         m.phi = m.phi.min(scene.margin(&qpos));
     }
     m.spec_n = m.spec_m / sd_z;
@@ -75,7 +70,6 @@ pub fn run_episode(
     max_steps: usize,
 ) -> Result<EpisodeRecord, DiffusionError> {
     let task = env.task();
-    let nq = task.nq();
     let mut obs = env.reset(&mut stream_rng(seed, RESET_STREAM + i as u64));
     let mut rng = stream_rng(seed, PLANNER_STREAM + i as u64);
     planner.begin_episode();
@@ -109,7 +103,7 @@ pub fn run_episode(
             step,
             seconds,
             plan_len: plan.states.len(),
-            margins: plan_margins(&plan, scene, norm, nq),
+            margins: plan_margins(&plan, scene, norm),
             fallback: plan.fallback,
             safety: plan.safety,
         });
