@@ -6,7 +6,7 @@ use std::path::Path;
 
 use g2sd::report::results::{Provenance, Results};
 use g2sd::report::stages::{self, TheoryConfig};
-use g2sd::report::{ReportError, Verdict, write_report};
+use g2sd::report::{ReportError, ReportFormat, Verdict, write_report, write_report_as};
 
 /// Small theory sections (seconds, not minutes) with fixed seeds.
 fn synthetic() -> Results {
@@ -100,7 +100,10 @@ fn report_pdf_parses_with_expected_pages_and_values() {
     )));
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("| Claim (paper) | Verdict |"));
-    assert!(md.contains("![Lemma."), "markdown links the figures");
+    assert!(
+        md.contains("![Figure 1. Lemma."),
+        "markdown links the figures"
+    );
 
     let verdicts: Vec<Verdict> = summary.claims.iter().map(|c| c.verdict).collect();
     assert_eq!(verdicts[0], Verdict::Holds, "Lemma bound");
@@ -352,4 +355,189 @@ fn the_report_has_a_table2_section_with_verdicts_when_given_locomotion_results()
     // The stored results round-trip with the section.
     let again = g2sd::report::Results::load(&out).unwrap();
     assert_eq!(again.locomotion, results.locomotion);
+}
+
+/// Whether the glyph of `c` (by the full font's character map; a subset has none) has an
+/// outline in `face`.
+fn has_outline(face: &ttf_parser::Face<'_>, whole: &ttf_parser::Face<'_>, c: char) -> bool {
+    struct Sink;
+    impl ttf_parser::OutlineBuilder for Sink {
+        fn move_to(&mut self, _: f32, _: f32) {}
+        fn line_to(&mut self, _: f32, _: f32) {}
+        fn quad_to(&mut self, _: f32, _: f32, _: f32, _: f32) {}
+        fn curve_to(&mut self, _: f32, _: f32, _: f32, _: f32, _: f32, _: f32) {}
+        fn close(&mut self) {}
+    }
+    whole
+        .glyph_index(c)
+        .and_then(|g| face.outline_glyph(g, &mut Sink))
+        .is_some()
+}
+
+/// Whether `text` (Typst source) closes every bracket it opens, outside string literals.
+fn typst_balanced(text: &str) -> bool {
+    let mut stack = Vec::new();
+    let mut in_string = false;
+    let mut escaped = false;
+    for c in text.chars() {
+        if in_string {
+            match (escaped, c) {
+                (true, _) => escaped = false,
+                (false, '\\') => escaped = true,
+                (false, '"') => in_string = false,
+                _ => {}
+            }
+            continue;
+        }
+        match c {
+            '"' => in_string = true,
+            '(' | '[' | '{' => stack.push(c),
+            ')' | ']' | '}' => {
+                let open = match c {
+                    ')' => '(',
+                    ']' => '[',
+                    _ => '{',
+                };
+                if stack.pop() != Some(open) {
+                    return false;
+                }
+            }
+            _ => {}
+        }
+    }
+    stack.is_empty() && !in_string
+}
+
+#[test]
+fn the_pdf_is_typeset_with_vector_figures_a_subset_font_numbering_and_bookmarks() {
+    let results = synthetic();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("typeset");
+    let formats = [
+        ReportFormat::Markdown,
+        ReportFormat::Pdf,
+        ReportFormat::Typst,
+    ];
+    let summary = write_report_as(&results, &out, &formats).unwrap();
+    let bytes = std::fs::read(out.join("report.pdf")).unwrap();
+    assert!(bytes.len() < 500_000, "{} bytes", bytes.len());
+    let doc = lopdf::Document::load_mem(&bytes).unwrap();
+    assert_eq!(doc.get_pages().len(), summary.pages);
+
+    // No raster images: figures are paths and text.
+    let mut images = 0;
+    let mut font_program = None;
+    let mut base_fonts = Vec::new();
+    for obj in doc.objects.values() {
+        if let Ok(stream) = obj.as_stream() {
+            if stream.dict.get(b"Subtype").and_then(|s| s.as_name()).ok() == Some(b"Image") {
+                images += 1;
+            }
+        }
+        if let Ok(dict) = obj.as_dict() {
+            if let Ok(file) = dict.get(b"FontFile2").and_then(|f| f.as_reference()) {
+                font_program = Some(file);
+            }
+            if let Ok(name) = dict.get(b"BaseFont").and_then(|n| n.as_name()) {
+                base_fonts.push(String::from_utf8_lossy(name).into_owned());
+            }
+        }
+    }
+    assert_eq!(images, 0, "the PDF embeds bitmaps");
+    // The font is a subset, tagged as one (six capitals and `+`).
+    for name in &base_fonts {
+        let (tag, rest) = name.split_once('+').expect("a subset tag");
+        assert!(
+            tag.len() == 6 && tag.chars().all(|c| c.is_ascii_uppercase()),
+            "{name}"
+        );
+        assert_eq!(rest, "DejaVuSans");
+    }
+    let program = doc
+        .get_object(font_program.expect("an embedded TrueType program"))
+        .unwrap()
+        .as_stream()
+        .unwrap()
+        .decompressed_content()
+        .unwrap();
+    let full = std::fs::read("assets/fonts/DejaVuSans.ttf").unwrap();
+    assert!(
+        program.len() * 8 < full.len(),
+        "subset {} of {} bytes",
+        program.len(),
+        full.len()
+    );
+    let subset = ttf_parser::Face::parse(&program, 0).unwrap();
+    let whole = ttf_parser::Face::parse(&full, 0).unwrap();
+    let text = page_text(&doc).join(" ");
+    for c in text.chars().filter(|c| !c.is_whitespace()) {
+        assert!(
+            has_outline(&subset, &whole, c),
+            "{c:?} is printed but has no outline"
+        );
+    }
+    // Control: a glyph the report never prints is in the full font and not in the subset.
+    assert!(!text.contains('Ж'));
+    assert!(has_outline(&whole, &whole, 'Ж') && !has_outline(&subset, &whole, 'Ж'));
+
+    // The figure pages draw paths: many path-painting operators.
+    let figure_page = page_text(&doc)
+        .iter()
+        .position(|t| t.contains("Figure 1."))
+        .expect("a numbered figure caption");
+    let page_id = doc.get_pages()[&(figure_page as u32 + 1)];
+    let ops = doc.get_and_decode_page_content(page_id).unwrap().operations;
+    let paths = ops
+        .iter()
+        .filter(|o| matches!(o.operator.as_str(), "l" | "c"))
+        .count();
+    assert!(paths > 200, "{paths} path segments on the figure page");
+
+    // Mathematics set, references resolved, tables numbered, a contents list.
+    for literal in ["^{", "_{", "@fig:", "@tab:"] {
+        assert!(!text.contains(literal), "literal {literal} in the PDF text");
+    }
+    let collapsed = text.split_whitespace().collect::<Vec<_>>().join(" ");
+    for wanted in [
+        "Contents",
+        "Table 1. The paper's claims",
+        "Figure 2. Theorem 2.",
+    ] {
+        assert!(collapsed.contains(wanted), "{wanted:?} missing");
+    }
+    // Bookmarks: one per section heading, and the contents entries link to them.
+    let catalog = doc.catalog().unwrap();
+    let outlines = doc
+        .get_object(catalog.get(b"Outlines").unwrap().as_reference().unwrap())
+        .unwrap()
+        .as_dict()
+        .unwrap();
+    let count = outlines.get(b"Count").unwrap().as_i64().unwrap();
+    let headings = ["Claims", "Theory", "Planner", "Provenance"];
+    assert!(count >= headings.len() as i64, "{count} bookmarks");
+    let first_page = doc.get_pages()[&1];
+    let annots = doc
+        .get_dictionary(first_page)
+        .unwrap()
+        .get(b"Annots")
+        .unwrap()
+        .as_array()
+        .unwrap()
+        .len();
+    assert!(annots >= headings.len(), "{annots} links in the contents");
+
+    // Markdown carries the same numbering and renders the scripts.
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("*Table 1. The paper's claims"));
+    assert!(md.contains("<sup>−2b²</sup>"));
+    assert!(!md.contains("@fig:") && !md.contains("^{"));
+    // Typst: labelled figures and tables, references, balanced brackets.
+    let typ = std::fs::read_to_string(out.join("report.typ")).unwrap();
+    assert!(typ.contains("<fig:lemma>") && typ.contains("<tab:claims>"));
+    assert!(typ.contains("@fig:lemma") && typ.contains("image(\"figures/lemma.svg\""));
+    assert!(typst_balanced(&typ));
+    assert!(
+        !typst_balanced("#figure(table([a]) <x>"),
+        "control: an unclosed bracket"
+    );
 }

@@ -34,6 +34,10 @@ pub struct ReportArgs {
     /// section; they replace the results' own.
     #[arg(long, value_delimiter = ',')]
     loco_results: Vec<PathBuf>,
+    /// Files to write (comma-separated): md (report.md), pdf (report.pdf), typst (report.typ,
+    /// the tables and figures as Typst source for a paper).
+    #[arg(long, value_delimiter = ',', default_value = "md,pdf")]
+    format: Vec<g2sd::report::ReportFormat>,
 }
 
 /// The scenes the shipped graph is annotated for (the default of `g2sd graph build`).
@@ -134,10 +138,10 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
         let claims = ClaimsFile::load(&a.claims)?;
         results.verification = Some(verify(&claims, Some(&results), Path::new("."))?);
     }
-    let summary = write_report(&results, &a.out)?;
+    let summary = g2sd::report::write_report_as(&results, &a.out, &a.format)?;
     println!(
-        "wrote {} ({} pages, {} figures)",
-        summary.dir.join("report.pdf").display(),
+        "wrote {} ({} PDF pages, {} figures)",
+        summary.dir.display(),
         summary.pages,
         summary.figures.len()
     );

@@ -7,8 +7,8 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::ReportError;
-use super::doc::RgbImage;
 use super::results::{LemmaSection, SceneRoutes, Theorem1Section, Theorem2Section};
+use super::vector::{Drawing, VectorBackend};
 use crate::env::Scene;
 
 /// A figure that can be drawn on any plotters backend.
@@ -26,11 +26,12 @@ fn err<E: std::fmt::Display>(e: E) -> String {
     e.to_string()
 }
 
-/// Draws `figure` to `dir/NAME.png` and `dir/NAME.svg` and returns the pixels.
+/// Draws `figure` to `dir/NAME.png` and `dir/NAME.svg` and returns it as vector shapes for the
+/// PDF (text measured with the report font's metrics).
 ///
 /// # Errors
 /// [`ReportError::Render`] when drawing or encoding fails, [`ReportError::Io`] when writing.
-pub fn render<F: Figure>(figure: &F, dir: &Path, name: &str) -> Result<RgbImage, ReportError> {
+pub fn render<F: Figure>(figure: &F, dir: &Path, name: &str) -> Result<Drawing, ReportError> {
     crate::env::render::register_fonts();
     let (w, h) = figure.size();
     let mut pixels = vec![0u8; (3 * w * h) as usize];
@@ -43,14 +44,16 @@ pub fn render<F: Figure>(figure: &F, dir: &Path, name: &str) -> Result<RgbImage,
         let root = SVGBackend::with_string(&mut svg, (w, h)).into_drawing_area();
         figure.draw(root).map_err(ReportError::Render)?;
     }
+    let metrics = super::pdf::Metrics::new()?;
+    let mut drawing = Drawing::default();
+    {
+        let root = VectorBackend::new(&mut drawing, (w, h), &metrics).into_drawing_area();
+        figure.draw(root).map_err(ReportError::Render)?;
+    }
     let png = encode_png(&pixels, w, h)?;
     write(&dir.join(format!("{name}.png")), &png)?;
     write(&dir.join(format!("{name}.svg")), svg.as_bytes())?;
-    Ok(RgbImage {
-        width: w,
-        height: h,
-        pixels,
-    })
+    Ok(drawing)
 }
 
 fn write(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
@@ -107,7 +110,7 @@ impl Figure for LemmaFigure<'_> {
         let b_max = l.grid.iter().map(|p| p.b).fold(0.0, f64::max);
         let mut chart = ChartBuilder::on(&root)
             .caption(
-                "Lemma: Q(b) = P(sup|B°| > b) and the bound 2exp(-2b²)",
+                "Lemma: Q(b) = P(sup|B°| > b) and the bound 2exp(−2b²)",
                 font(30),
             )
             .margin(20)
@@ -120,7 +123,7 @@ impl Figure for LemmaFigure<'_> {
             .x_desc("b = β / (σ√Δt)")
             .y_desc("probability")
             .label_style(font(22))
-            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .y_label_formatter(&|v| power_of_ten(*v))
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;
@@ -140,7 +143,7 @@ impl Figure for LemmaFigure<'_> {
                 ORANGE.stroke_width(3),
             ))
             .map_err(err)?
-            .label("Lemma bound 2exp(-2b²)")
+            .label("Lemma bound 2exp(−2b²)")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], ORANGE.stroke_width(3)));
         chart
             .draw_series(LineSeries::new(
@@ -161,7 +164,7 @@ impl Figure for LemmaFigure<'_> {
                 GREY.stroke_width(2),
             ))
             .map_err(err)?
-            .label("lower bracket 2(exp(-2b²) - exp(-8b²))")
+            .label("lower bracket 2(exp(−2b²) − exp(−8b²))")
             .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], GREY.stroke_width(2)));
         chart
             .draw_series(
@@ -181,8 +184,44 @@ impl Figure for LemmaFigure<'_> {
                 Circle::new((m.x, clip(p)), 5, BLACK.filled())
             }))
             .map_err(err)?;
-        legend(&mut chart, SeriesLabelPosition::LowerLeft)?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight)?;
         root.present().map_err(err)
+    }
+}
+
+/// A tick label for a logarithmic axis: `10⁻³`, or `2·10⁻³` between powers.
+pub fn power_of_ten(v: f64) -> String {
+    if !(v.is_finite() && v > 0.0) {
+        return format!("{v}");
+    }
+    let e = v.log10().floor();
+    let mut m = v / 10f64.powf(e);
+    let mut e = e as i32;
+    if (m - 10.0).abs() < 1e-6 {
+        m = 1.0;
+        e += 1;
+    }
+    let sup: String = e
+        .to_string()
+        .chars()
+        .map(|c| match c {
+            '-' => '⁻',
+            '0' => '⁰',
+            '1' => '¹',
+            '2' => '²',
+            '3' => '³',
+            '4' => '⁴',
+            '5' => '⁵',
+            '6' => '⁶',
+            '7' => '⁷',
+            '8' => '⁸',
+            _ => '⁹',
+        })
+        .collect();
+    if (m - 1.0).abs() < 1e-6 {
+        format!("10{sup}")
+    } else {
+        format!("{}·10{sup}", (m * 10.0).round() / 10.0)
     }
 }
 
@@ -224,6 +263,7 @@ impl Figure for Theorem2Figure<'_> {
             let mut chart = ChartBuilder::on(&area)
                 .caption(format!("Theorem 2, c = 2δ²/(σ²H) = {}", curve.c), font(28))
                 .margin(15)
+                .margin_right(45)
                 .x_label_area_size(55)
                 .y_label_area_size(100)
                 .build_cartesian_2d(1.0..m_max, (lo..hi).log_scale())
@@ -233,7 +273,8 @@ impl Figure for Theorem2Figure<'_> {
                 .x_desc("number of segments M")
                 .y_desc("violation probability")
                 .label_style(font(20))
-                .y_label_formatter(&|v| format!("{v:.0e}"))
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_label_formatter(&|v| power_of_ten(*v))
                 .light_line_style(WHITE.mix(0.0))
                 .draw()
                 .map_err(err)?;
@@ -245,7 +286,7 @@ impl Figure for Theorem2Figure<'_> {
                         SHADE.mix(0.5).filled(),
                     )))
                     .map_err(err)?
-                    .label(format!("vacuous: 2M exp(-cM) ≥ 1 on [{a:.2}, {b:.1}]"))
+                    .label(format!("vacuous: 2M exp(−cM) ≥ 1 on [{a:.2}, {b:.1}]"))
                     .legend(|(x, y)| Rectangle::new([(x, y - 6), (x + 20, y + 6)], SHADE.filled()));
             }
             let c = curve.c;
@@ -258,7 +299,7 @@ impl Figure for Theorem2Figure<'_> {
                     ORANGE.stroke_width(3),
                 ))
                 .map_err(err)?
-                .label("paper's bound 2M exp(-cM), unclipped")
+                .label("paper's bound 2M exp(−cM), unclipped")
                 .legend(|(x, y)| {
                     PathElement::new(vec![(x, y), (x + 20, y)], ORANGE.stroke_width(3))
                 });
@@ -360,7 +401,7 @@ impl Figure for Theorem1Figure<'_> {
             .x_desc("step size η")
             .y_desc("increment per unit η")
             .label_style(font(20))
-            .x_label_formatter(&|v| format!("{v:.0e}"))
+            .x_label_formatter(&|v| power_of_ten(*v))
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;
@@ -418,8 +459,8 @@ impl Figure for Theorem1Figure<'_> {
             .configure_mesh()
             .x_desc("step size η")
             .label_style(font(20))
-            .x_label_formatter(&|v| format!("{v:.0e}"))
-            .y_label_formatter(&|v| format!("{v:.0e}"))
+            .x_label_formatter(&|v| power_of_ten(*v))
+            .y_label_formatter(&|v| power_of_ten(*v))
             .light_line_style(WHITE.mix(0.0))
             .draw()
             .map_err(err)?;

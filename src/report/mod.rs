@@ -10,10 +10,13 @@
 pub mod claims;
 pub mod doc;
 pub mod figures;
+pub mod markup;
 pub mod pdf;
 pub mod results;
+pub mod sfnt;
 pub mod stages;
 pub mod table2;
+pub mod vector;
 pub mod verify;
 
 use std::path::{Path, PathBuf};
@@ -104,6 +107,44 @@ fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> ReportError + '_ {
 /// # Errors
 /// [`ReportError::Inconsistent`] if the results fail validation; rendering and I/O errors.
 pub fn write_report(results: &Results, out: &Path) -> Result<ReportSummary, ReportError> {
+    write_report_as(results, out, &[ReportFormat::Markdown, ReportFormat::Pdf])
+}
+
+/// A file a report can hold besides `results.json` and `figures/`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ReportFormat {
+    /// `report.md`.
+    Markdown,
+    /// `report.pdf`.
+    Pdf,
+    /// `report.typ`: the Typst source of the tables, figures (their SVGs) and text.
+    Typst,
+}
+
+impl std::str::FromStr for ReportFormat {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "md" | "markdown" => Ok(Self::Markdown),
+            "pdf" => Ok(Self::Pdf),
+            "typst" | "typ" => Ok(Self::Typst),
+            other => Err(format!(
+                "unknown report format {other:?}: use md, pdf or typst"
+            )),
+        }
+    }
+}
+
+/// As [`write_report`], writing the files of `formats` (the PDF's page count is 0 without it).
+///
+/// # Errors
+/// As [`write_report`].
+pub fn write_report_as(
+    results: &Results,
+    out: &Path,
+    formats: &[ReportFormat],
+) -> Result<ReportSummary, ReportError> {
     results.validate()?;
     let parent = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -118,7 +159,7 @@ pub fn write_report(results: &Results, out: &Path) -> Result<ReportSummary, Repo
     if tmp.exists() {
         std::fs::remove_dir_all(&tmp).map_err(io_err(&tmp))?;
     }
-    let result = write_into(results, &tmp);
+    let result = write_into(results, &tmp, formats);
     let summary = match result {
         Ok(s) => s,
         Err(e) => {
@@ -140,7 +181,11 @@ pub fn write_report(results: &Results, out: &Path) -> Result<ReportSummary, Repo
     })
 }
 
-fn write_into(results: &Results, dir: &Path) -> Result<ReportSummary, ReportError> {
+fn write_into(
+    results: &Results,
+    dir: &Path,
+    formats: &[ReportFormat],
+) -> Result<ReportSummary, ReportError> {
     let fig_dir = dir.join("figures");
     std::fs::create_dir_all(&fig_dir).map_err(io_err(&fig_dir))?;
     let claims = match &results.verification {
@@ -148,25 +193,45 @@ fn write_into(results: &Results, dir: &Path) -> Result<ReportSummary, ReportErro
         None => claims(results),
     };
     let (doc, figures) = compose(results, &claims, &fig_dir)?;
-    let md = dir.join("report.md");
-    crate::io::write_atomic(&md, doc.to_markdown().as_bytes()).map_err(io_err(&md))?;
-    let (bytes, pdf) = pdf::render_pdf(&doc, "G2SD verification report")?;
-    let pdf_path = dir.join("report.pdf");
-    crate::io::write_atomic(&pdf_path, &bytes).map_err(io_err(&pdf_path))?;
+    let numbered = doc.numbered()?;
+    let mut pages = 0;
+    if formats.contains(&ReportFormat::Markdown) {
+        let md = dir.join("report.md");
+        crate::io::write_atomic(&md, numbered.to_markdown().as_bytes()).map_err(io_err(&md))?;
+    }
+    if formats.contains(&ReportFormat::Pdf) {
+        let (bytes, pdf) = pdf::render_pdf(&doc, "G2SD verification report")?;
+        let pdf_path = dir.join("report.pdf");
+        crate::io::write_atomic(&pdf_path, &bytes).map_err(io_err(&pdf_path))?;
+        pages = pdf.pages;
+    }
+    if formats.contains(&ReportFormat::Typst) {
+        let typ = dir.join("report.typ");
+        crate::io::write_atomic(&typ, doc.to_typst().as_bytes()).map_err(io_err(&typ))?;
+    }
     results.save(dir)?;
     Ok(ReportSummary {
         dir: dir.to_path_buf(),
-        pages: pdf.pages,
+        pages,
         figures,
         claims,
     })
 }
 
-fn table(header: &[&str], widths: &[f32], rows: Vec<Vec<String>>) -> Block {
+/// A numbered table: its label (for `@tab:LABEL`), caption, header, relative widths and rows.
+fn table(
+    label: &str,
+    caption: &str,
+    header: &[&str],
+    widths: &[f32],
+    rows: Vec<Vec<String>>,
+) -> Block {
     Block::Table(Table {
         header: header.iter().map(|s| s.to_string()).collect(),
         rows,
         widths: widths.to_vec(),
+        caption: Some(caption.to_string()),
+        label: Some(label.to_string()),
     })
 }
 
@@ -190,8 +255,12 @@ fn compose(
          checks it lists; a statistical check that cannot decide says \"inconclusive\", and a \
          claim whose stage has not run says \"not yet checked\".",
     ));
+    d.push(para(guide(r)));
     d.push(Block::Heading(2, "Claims".into()));
     d.push(table(
+        "claims",
+        "The paper's claims, each with the statement this toolkit checked, its verdict and the \
+         numbers behind it.",
         &[
             "Claim (paper)",
             "Verdict",
@@ -215,12 +284,13 @@ fn compose(
     ));
     d.push(Block::PageBreak);
     d.push(Block::Heading(2, "Theory".into()));
-    let mut figure = |d: &mut Document, name: &str, caption: String, image| {
+    let mut figure = |d: &mut Document, name: &str, caption: String, drawing| {
         figs.push(format!("{name}.png"));
         d.push(Block::Figure {
             file: format!("figures/{name}.png"),
+            label: name.to_string(),
             caption,
-            image,
+            drawing,
         });
     };
     match &r.lemma {
@@ -230,7 +300,7 @@ fn compose(
                 &mut d,
                 "lemma",
                 format!(
-                    "Lemma. Exact Q(b) (Kolmogorov survival function) against the bound 2exp(-2b²) \
+                    "Lemma. Exact Q(b) (Kolmogorov survival function) against the bound 2e^{{−2b²}} \
                      on {} grid points, with Monte-Carlo estimates from exact draws of sup|B°| \
                      and two-sided Clopper–Pearson intervals at α = {:.0e}. The bound is vacuous \
                      left of b = 0.5887 (shaded).",
@@ -248,7 +318,7 @@ fn compose(
             figure(
                 &mut d,
                 "theorem2",
-                "Theorem 2. The paper's bound 2M exp(-cM) (unclipped), the exact model probability \
+                "Theorem 2. The paper's bound 2M e^{−cM} (unclipped), the exact model probability \
                  1 - (1 - Q(a√M))^M and Monte-Carlo estimates with Clopper–Pearson intervals. \
                  Shaded: where the bound is at least 1 (vacuous); M* = 1/c is the bound's maximum, \
                  not a minimum, and M+ is where it becomes informative."
@@ -387,6 +457,9 @@ fn compose(
                 }
             }
             d.push(table(
+                "table1",
+                "Table 1 (Maze2D-large-v1): our rows and the paper's. Success with its exact 95 % \
+                 Clopper–Pearson interval and the failure decomposition.",
                 &[
                     "method",
                     "scene",
@@ -395,7 +468,7 @@ fn compose(
                     "plan length",
                     "time median (s)",
                 ],
-                &[1.35, 1.5, 2.5, 1.9, 1.35, 1.2],
+                &[1.3, 1.75, 2.5, 1.7, 1.3, 1.1],
                 rows,
             ));
             d.push(para(format!(
@@ -453,6 +526,40 @@ fn compose(
     Ok((d, figs))
 }
 
+/// The sentence that points the reader to the report's numbered tables and figures, naming
+/// only those these results produce.
+fn guide(r: &Results) -> String {
+    let mut parts = vec!["@tab:claims lists every claim with its verdict".to_string()];
+    let theory: Vec<&str> = [
+        (r.lemma.is_some(), "the Lemma (@fig:lemma)"),
+        (
+            r.theorem2.is_some(),
+            "Theorem 2 (@fig:theorem2, @tab:theorem2)",
+        ),
+        (r.theorem1.is_some(), "Theorem 1 (@fig:theorem1)"),
+    ]
+    .into_iter()
+    .filter_map(|(present, s)| present.then_some(s))
+    .collect();
+    if !theory.is_empty() {
+        parts.push(format!("the Theory section draws {}", theory.join(", ")));
+    }
+    if r.planner.is_some() {
+        parts.push(
+            "the Planner section sets our rows beside the paper's Table 1 (@tab:table1)".into(),
+        );
+    }
+    if r.locomotion.is_some() {
+        parts.push("the Locomotion section does so for Table 2 (@tab:table2)".into());
+    }
+    let last = parts.pop().unwrap_or_default();
+    if parts.is_empty() {
+        format!("{last}.")
+    } else {
+        format!("{}, and {last}.", parts.join("; "))
+    }
+}
+
 /// A scene named in the results, as a report error when it cannot be loaded.
 fn load_scene(name: &str) -> Result<crate::env::Scene, ReportError> {
     crate::env::Scene::load(name).map_err(|e| ReportError::Stage {
@@ -485,13 +592,16 @@ fn theorem2_table(t: &results::Theorem2Section) -> Block {
         })
         .collect();
     table(
+        "theorem2",
+        "Theorem 2's model: Monte-Carlo estimates of the some-segment violation probability with \
+         their Clopper–Pearson intervals, beside the exact value and the paper's bound (@fig:theorem2).",
         &[
             "c",
             "M",
             "P_ex(M)",
             "MC",
             "interval",
-            "2M e^{-cM}",
+            "2M e^{−cM}",
             "M* / M+",
         ],
         &[0.6, 0.6, 1.2, 1.2, 2.0, 1.2, 1.2],
@@ -517,6 +627,9 @@ fn routes_table(g: &results::GraphSection) -> Block {
         })
         .collect();
     table(
+        "routes",
+        "Safety pruning and certified routes per scene: each found route's certificate checked by \
+         the independent checker.",
         &[
             "scene",
             "safe nodes",
@@ -547,9 +660,12 @@ fn analysis(d: &mut Document, r: &Results) {
     )));
     let fmt = |x: Option<f64>| x.map_or("—".to_string(), |v| format!("{v:.1}"));
     d.push(table(
+        "rupture",
+        "Rupture dominance per method: the share of episodes in which some waypoint is dominated, \
+         with its exact 95 % interval, and the ratio of the safety force to the score.",
         &[
             "method",
-            "episodes dominated",
+            "episodes dominated [95 % CI]",
             "median ratio",
             "max ratio",
             "dominated share",
@@ -561,7 +677,14 @@ fn analysis(d: &mut Document, r: &Results) {
             .map(|(m, s)| {
                 vec![
                     m.clone(),
-                    format!("{:.2}", s.fraction_dominated),
+                    {
+                        let k = (s.fraction_dominated * a.episodes as f64).round() as u64;
+                        let ci = crate::eval::success_interval(k, a.episodes as u64);
+                        format!(
+                            "{:.2} [{:.2}, {:.2}]",
+                            s.fraction_dominated, ci.low, ci.high
+                        )
+                    },
                     fmt(s.median_ratio),
                     fmt(s.max_ratio),
                     s.dominated_state_fraction
@@ -572,12 +695,20 @@ fn analysis(d: &mut Document, r: &Results) {
             .collect(),
     ));
     let b = &a.bridges;
+    let rate = |fraction: f64, n: usize| {
+        let k = (fraction * n as f64).round() as u64;
+        crate::eval::success_interval(k, n as u64)
+    };
+    let below = rate(b.fraction_below_0_1, 2 * b.pairs);
+    let above = rate(b.fraction_profile_above_0_8, b.pairs);
     d.push(para(format!(
         "Bridge diagnostics on {} segment pairs (both coordinates) × {} samples of {} states: \
          adjacent-segment correlation mean {:.3} (paper −0.010), mean |r| {:.3} (paper 0.054; \
-         permutation baseline {:.3}), |r| < 0.1 in {:.0} % (paper 83.9 %); parabolic-profile \
-         agreement {:.3} (paper 0.890), above 0.8 in {:.0} % (paper 92 %). Median fitted σ² \
-         {:.2e} per step (normalised units).",
+         permutation baseline {:.3}), |r| < 0.1 in {:.0} % [{:.0}, {:.0}] of the {} correlations \
+         (two per pair, the interval treating them as independent; paper 83.9 %); \
+         parabolic-profile agreement {:.3} (paper 0.890), above 0.8 in {:.0} % [{:.0}, {:.0}] of \
+         the pairs (paper 92 %); intervals exact 95 % Clopper–Pearson. Median fitted σ² {:.2e} \
+         per step (normalised units).",
         b.pairs,
         b.samples,
         b.segment_len,
@@ -585,12 +716,17 @@ fn analysis(d: &mut Document, r: &Results) {
         b.mean_abs_correlation,
         b.permuted_mean_abs_correlation,
         100.0 * b.fraction_below_0_1,
+        100.0 * below.low,
+        100.0 * below.high,
+        2 * b.pairs,
         b.mean_profile_correlation,
         100.0 * b.fraction_profile_above_0_8,
+        100.0 * above.low,
+        100.0 * above.high,
         b.median_sigma2
     )));
     for v in &b.verdicts {
-        d.push(para(format!("- {v}")));
+        d.push(Block::Bullet(v.clone()));
     }
 }
 
@@ -612,6 +748,8 @@ fn locomotion(d: &mut Document, r: &Results) {
          signed-rank p-value.",
     ));
     d.push(table(
+        "table2",
+        "Table 2 (locomotion under the roof): our rows beside the paper's.",
         &TABLE2_HEADER,
         &[1.6, 1.3, 1.5, 1.0, 0.9, 0.7, 0.7, 0.7, 0.7, 0.9, 0.6, 1.8],
         table2_rows(files),
@@ -621,6 +759,8 @@ fn locomotion(d: &mut Document, r: &Results) {
          test at family-wise level 0.05, Bonferroni over the comparisons):",
     ));
     d.push(table(
+        "table2-claims",
+        "Verdicts on Table 2's caption.",
         &["Claim (paper)", "Verdict", "Numbers"],
         &[2.0, 1.0, 5.0],
         table2_verdicts(files, 0.05)
@@ -678,6 +818,9 @@ fn validation(d: &mut Document, r: &Results) {
             e.replay_tolerance, e.controller_tolerance
         )));
         d.push(table(
+            "environment",
+            "The environment, the data generator and the controller against their recorded \
+             references.",
             &["check", "numbers", "result"],
             &[2.0, 4.0, 0.7],
             rows,
@@ -734,5 +877,11 @@ fn provenance(d: &mut Document, r: &Results) {
             .iter()
             .map(|(k, v)| vec![format!("time: {k}"), format!("{v:.2} s")]),
     );
-    d.push(table(&["item", "value"], &[1.2, 4.0], rows));
+    d.push(table(
+        "provenance",
+        "Provenance: code, machine, command, seeds, content hashes and stage times.",
+        &["item", "value"],
+        &[1.2, 4.0],
+        rows,
+    ));
 }
