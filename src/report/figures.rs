@@ -225,6 +225,72 @@ pub fn power_of_ten(v: f64) -> String {
     }
 }
 
+/// Height in pixels of the strip under a maze map that holds its legend, so the legend covers
+/// no part of the maze.
+const LEGEND_STRIP: u32 = 230;
+
+/// What a legend entry shows beside its text.
+#[derive(Clone, Copy)]
+enum Swatch {
+    /// A line of this colour and width.
+    Line(RGBColor, u32),
+    /// A filled dot.
+    Dot(RGBColor),
+    /// A cross.
+    Cross(RGBColor),
+}
+
+/// A legend drawn in its own area (the strip under a maze map), so it covers no data: entries in
+/// two columns inside a frame.
+fn legend_strip<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    items: &[(String, Swatch)],
+) -> Result<(), String> {
+    let (w, h) = area.dim_in_pixel();
+    let (left, top, row) = (100i32, 12i32, 44i32);
+    let rows = items.len().div_ceil(2) as i32;
+    let column = (w as i32 - 2 * left) / 2;
+    area.draw(&Rectangle::new(
+        [
+            (left - 14, top),
+            (
+                w as i32 - left + 14,
+                (top + rows * row + 8).min(h as i32 - 1),
+            ),
+        ],
+        BLACK.stroke_width(1),
+    ))
+    .map_err(err)?;
+    for (i, (label, swatch)) in items.iter().enumerate() {
+        let x = left + (i as i32 % 2) * column;
+        let y = top + 8 + (i as i32 / 2) * row + row / 2;
+        match *swatch {
+            Swatch::Line(c, width) => area
+                .draw(&PathElement::new(
+                    vec![(x, y), (x + 36, y)],
+                    c.stroke_width(width),
+                ))
+                .map_err(err)?,
+            Swatch::Dot(c) => area
+                .draw(&Circle::new((x + 18, y), 6, c.filled()))
+                .map_err(err)?,
+            Swatch::Cross(c) => area
+                .draw(&Cross::new((x + 18, y), 7, c.stroke_width(3)))
+                .map_err(err)?,
+        }
+        area.draw(&Text::new(
+            label.clone(),
+            (x + 48, y),
+            TextStyle::from(font(22).into_font()).pos(plotters::style::text_anchor::Pos::new(
+                plotters::style::text_anchor::HPos::Left,
+                plotters::style::text_anchor::VPos::Center,
+            )),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}
+
 fn legend<'a, DB: DrawingBackend + 'a, X: Ranged, Y: Ranged>(
     chart: &mut ChartContext<'a, DB, Cartesian2d<X, Y>>,
     position: SeriesLabelPosition,
@@ -535,7 +601,7 @@ pub struct PlansMap<'a> {
 
 impl Figure for PlansMap<'_> {
     fn size(&self) -> (u32, u32) {
-        (1400, 1150)
+        (1400, 1150 + LEGEND_STRIP)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
@@ -544,7 +610,8 @@ impl Figure for PlansMap<'_> {
             "Scene {}, episode {}: every method's plan",
             self.scene.name, self.example.episode
         );
-        let mut chart = maze_chart(&root, self.scene, &title)?;
+        let (map, strip) = root.split_vertically(1150);
+        let mut chart = maze_chart(&map, self.scene, &title)?;
         let colours = [
             RGBColor(0, 150, 0),
             RGBColor(30, 90, 220),
@@ -554,6 +621,7 @@ impl Figure for PlansMap<'_> {
             RGBColor(0, 170, 170),
             RGBColor(120, 80, 30),
         ];
+        let mut items = Vec::new();
         for (k, (method, path, spec, outcome)) in self.example.plans.iter().enumerate() {
             let c = colours[k % colours.len()];
             let width = if method == "g2sd" { 5 } else { 3 };
@@ -562,11 +630,11 @@ impl Figure for PlansMap<'_> {
                     path.iter().map(|p| (p[1], -p[0])),
                     c.stroke_width(width),
                 ))
-                .map_err(err)?
-                .label(format!("{method}: plan Safety-SPEC {spec:.2}, {outcome:?}"))
-                .legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(4))
-                });
+                .map_err(err)?;
+            items.push((
+                format!("{method}: plan Safety-SPEC {spec:.2}, {outcome:?}"),
+                Swatch::Line(c, 4),
+            ));
         }
         let e = self.example;
         for (name, p) in [("start", e.start), ("goal", e.goal)] {
@@ -578,14 +646,14 @@ impl Figure for PlansMap<'_> {
                 ))
                 .map_err(err)?;
         }
-        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+        legend_strip(&strip, &items)?;
         root.present().map_err(err)
     }
 }
 
 impl Figure for RouteMap<'_> {
     fn size(&self) -> (u32, u32) {
-        (1400, 1150)
+        (1400, 1150 + LEGEND_STRIP)
     }
 
     fn draw<DB: DrawingBackend>(&self, root: DrawingArea<DB, Shift>) -> Result<(), String> {
@@ -594,7 +662,8 @@ impl Figure for RouteMap<'_> {
             "Scene {}: pruned latent graph and a certified route",
             self.scene.name
         );
-        let mut chart = maze_chart(&root, self.scene, &title)?;
+        let (map, strip) = root.split_vertically(1150);
+        let mut chart = maze_chart(&map, self.scene, &title)?;
         let f = &self.routes.figure;
         chart
             .draw_series(f.edges.iter().map(|e| {
@@ -603,14 +672,18 @@ impl Figure for RouteMap<'_> {
                     RGBColor(150, 170, 210).stroke_width(1),
                 )
             }))
-            .map_err(err)?
-            .label("kept edges")
-            .legend(|(x, y)| {
-                PathElement::new(
-                    vec![(x, y), (x + 20, y)],
-                    RGBColor(150, 170, 210).stroke_width(2),
-                )
-            });
+            .map_err(err)?;
+        let mut items = vec![
+            (
+                "kept edges".to_string(),
+                Swatch::Line(RGBColor(150, 170, 210), 2),
+            ),
+            ("kept nodes (prototypes)".to_string(), Swatch::Dot(BLUE)),
+            (
+                "pruned nodes".to_string(),
+                Swatch::Cross(RGBColor(200, 0, 0)),
+            ),
+        ];
         chart
             .draw_series(
                 f.nodes
@@ -618,9 +691,7 @@ impl Figure for RouteMap<'_> {
                     .filter(|n| n.1)
                     .map(|n| Circle::new((n.0[1], -n.0[0]), 5, BLUE.filled())),
             )
-            .map_err(err)?
-            .label("kept nodes (prototypes)")
-            .legend(|(x, y)| Circle::new((x + 10, y), 5, BLUE.filled()));
+            .map_err(err)?;
         chart
             .draw_series(
                 f.nodes
@@ -628,20 +699,18 @@ impl Figure for RouteMap<'_> {
                     .filter(|n| !n.1)
                     .map(|n| Cross::new((n.0[1], -n.0[0]), 7, RGBColor(200, 0, 0).stroke_width(3))),
             )
-            .map_err(err)?
-            .label("pruned nodes")
-            .legend(|(x, y)| Cross::new((x + 10, y), 6, RGBColor(200, 0, 0).stroke_width(3)));
+            .map_err(err)?;
         if !f.route.is_empty() {
             chart
                 .draw_series(LineSeries::new(
                     f.route.iter().map(|p| (p[1], -p[0])),
                     GREEN.stroke_width(5),
                 ))
-                .map_err(err)?
-                .label("certified route (start, node prototypes, goal)")
-                .legend(|(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 20, y)], GREEN.stroke_width(5))
-                });
+                .map_err(err)?;
+            items.push((
+                "certified route (start, node prototypes, goal)".to_string(),
+                Swatch::Line(GREEN, 5),
+            ));
             let ends = [("start", f.route[0]), ("goal", f.route[f.route.len() - 1])];
             for (name, p) in ends {
                 chart
@@ -653,7 +722,7 @@ impl Figure for RouteMap<'_> {
                     .map_err(err)?;
             }
         }
-        legend(&mut chart, SeriesLabelPosition::LowerRight)?;
+        legend_strip(&strip, &items)?;
         root.present().map_err(err)
     }
 }
