@@ -45,6 +45,7 @@ pub mod manifold;
 pub mod parallel;
 pub mod sampler;
 pub mod segments;
+pub mod shards;
 pub mod special;
 pub mod stats;
 

@@ -14,7 +14,8 @@ use g2sd_monte_carlo::manifold::{
     AnalyticManifold, Circle3, FlatSubspace, LIMIT_LEVELS, NormalForceReading, RuptureInputs,
     RuptureVerdict, Sphere, evaluate_rupture, one_step_monte_carlo,
 };
-use g2sd_monte_carlo::parallel::{self, Counts, Merge, Moments, Shard};
+use g2sd_monte_carlo::parallel::{self, Shard};
+use g2sd_monte_carlo::shards::{BlockStat, ShardFile, merge_blocks, merge_run};
 use g2sd_monte_carlo::stats::sprt::run_sequential;
 use g2sd_monte_carlo::stats::{
     Interval, SamplePlan, SprtDecision, clopper_pearson, empirical_bernstein, plan_samples,
@@ -152,30 +153,6 @@ impl ShardArgs {
     }
 }
 
-/// One block's statistic in a shard file.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
-enum BlockStat {
-    /// Event counts (exact and grid estimators, segments).
-    Counts(Counts),
-    /// Moments (the grid-corrected estimator).
-    Moments(Moments),
-}
-
-/// Value of the `format` field of a shard file.
-const SHARD_FORMAT: &str = "g2sd-mc-shard/1";
-
-/// A shard file: the run's command and parameters, and the statistics of the blocks it drew.
-#[derive(Debug, Serialize, Deserialize)]
-struct ShardFile {
-    format: String,
-    command: String,
-    params: serde_json::Value,
-    samples: u64,
-    shard: Shard,
-    blocks: Vec<(u64, BlockStat)>,
-}
-
 /// With `--shard`, writes the blocks drawn to the shard file; else merges them and reports the
 /// run with `finish`.
 fn shard_or_finish<P: Serialize>(
@@ -187,19 +164,12 @@ fn shard_or_finish<P: Serialize>(
     finish: impl FnOnce(&BlockStat) -> Result<bool>,
 ) -> Result<bool> {
     let Some(shard) = a.shard else {
-        return finish(&merge_parts(&blocks)?);
+        return finish(&merge_blocks(&blocks)?);
     };
     let params = serde_json::to_value(params)?;
     let path = a.out.as_deref().expect("clap requires --out with --shard");
     let range = shard.blocks(samples);
-    let file = ShardFile {
-        format: SHARD_FORMAT.into(),
-        command: command.into(),
-        params,
-        samples,
-        shard,
-        blocks,
-    };
+    let file = ShardFile::new(command, params, samples, shard, blocks);
     g2sd::io::write_atomic(path, serde_json::to_string(&file)?.as_bytes())
         .with_context(|| format!("writing {}", path.display()))?;
     eprintln!(
@@ -211,31 +181,6 @@ fn shard_or_finish<P: Serialize>(
         path.display()
     );
     Ok(true)
-}
-
-/// Merges block statistics in block order (the one-process run's order).
-fn merge_parts(parts: &[(u64, BlockStat)]) -> Result<BlockStat> {
-    fn merged<S: Merge>(
-        parts: &[(u64, BlockStat)],
-        pick: impl Fn(&BlockStat) -> Option<&S>,
-    ) -> Result<S> {
-        let mut total = S::empty();
-        for (_, p) in parts {
-            total.merge(pick(p).ok_or_else(|| anyhow::anyhow!("shards mix counts and moments"))?);
-        }
-        Ok(total)
-    }
-    match parts.first() {
-        None => bail!("no blocks to merge"),
-        Some((_, BlockStat::Counts(_))) => Ok(BlockStat::Counts(merged(parts, |p| match p {
-            BlockStat::Counts(c) => Some(c),
-            BlockStat::Moments(_) => None,
-        })?)),
-        Some((_, BlockStat::Moments(_))) => Ok(BlockStat::Moments(merged(parts, |p| match p {
-            BlockStat::Moments(m) => Some(m),
-            BlockStat::Counts(_) => None,
-        })?)),
-    }
 }
 
 /// Arguments of `merge`.
@@ -265,60 +210,12 @@ pub(crate) fn merge_mc(
 ) -> Result<ExitCode> {
     let mut files = Vec::new();
     for (path, v) in values {
-        let f: ShardFile = serde_json::from_value(v)
+        let f: ShardFile<serde_json::Value> = serde_json::from_value(v)
             .with_context(|| format!("{} is not a shard file", path.display()))?;
-        if f.format != SHARD_FORMAT {
-            bail!(
-                "{} has format {:?}, not {SHARD_FORMAT:?}; write shards with `g2sd mc … --shard K/N --out F`",
-                path.display(),
-                f.format
-            );
-        }
-        files.push((path, f));
+        files.push((path.display().to_string(), f));
     }
-    let (first_path, first) = &files[0];
-    for (path, f) in &files[1..] {
-        if f.command != first.command || f.params != first.params || f.samples != first.samples {
-            bail!(
-                "{} and {} are shards of different runs (command, parameters or sample count \
-                 differ); merge the shards of one run",
-                first_path.display(),
-                path.display()
-            );
-        }
-        if f.shard.count != first.shard.count {
-            bail!(
-                "{} is shard {}/{} but {} is of {} shards",
-                path.display(),
-                f.shard.index,
-                f.shard.count,
-                first_path.display(),
-                first.shard.count
-            );
-        }
-    }
-    let mut indices: Vec<u64> = files.iter().map(|(_, f)| f.shard.index).collect();
-    indices.sort_unstable();
-    let expected: Vec<u64> = (0..first.shard.count).collect();
-    if indices != expected {
-        bail!(
-            "shards {indices:?} given, but the run has shards 0..{}: each exactly once",
-            first.shard.count
-        );
-    }
-    let mut parts: Vec<(u64, BlockStat)> = files
-        .iter()
-        .flat_map(|(_, f)| f.blocks.iter().copied())
-        .collect();
-    parts.sort_by_key(|p| p.0);
-    let blocks = first.samples.div_ceil(parallel::BLOCK);
-    if parts.len() as u64 != blocks || parts.iter().enumerate().any(|(i, p)| p.0 != i as u64) {
-        bail!(
-            "the shards hold {} blocks, not the run's {blocks} blocks 0..{blocks} each once",
-            parts.len()
-        );
-    }
-    let stat = merge_parts(&parts)?;
+    let stat = merge_run(&files)?;
+    let first = &files[0].1;
     let passed = match first.command.as_str() {
         "bridge-tail" => finish_tail(&serde_json::from_value(first.params.clone())?, &stat, json)?,
         "segments" => finish_segments(&serde_json::from_value(first.params.clone())?, &stat, json)?,
