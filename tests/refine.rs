@@ -2,6 +2,7 @@
 //! the same least-squares problem, the re-timed path's limits, refined plans tracked in the
 //! physics, and certificates of refined plans, with the tampered ones the checker must reject.
 
+#[path = "common/mod.rs"]
 mod common;
 
 use g2sd::certify::{PlanCertificate, check_plan};
