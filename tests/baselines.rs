@@ -3,8 +3,7 @@
 //! two QP solvers against each other and against an active-set enumeration, and the planners on
 //! the shipped checkpoint.
 
-#[path = "common/mod.rs"]
-mod common;
+use crate::common;
 
 use std::path::Path;
 

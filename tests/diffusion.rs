@@ -1,8 +1,7 @@
 //! The diffusion module: schedule values, posterior identities, inpainting, the sampler's
 //! determinism across thread counts, hooks, Adam, the weight average, and a tiny U-Net that learns.
 
-#[path = "common/mod.rs"]
-mod common;
+use crate::common;
 
 use candle_core::{Device, Tensor, Var};
 use candle_nn::Optimizer;

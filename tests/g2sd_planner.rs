@@ -12,8 +12,7 @@ use g2sd::vq::{VqVaeConfig, dataset_states, train};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-#[path = "common/plans.rs"]
-mod plans;
+use crate::plans;
 use plans::{expert_plan, plan_of};
 
 fn episode(start: [f64; 2], goal: [f64; 2]) -> Episode {

@@ -4,8 +4,7 @@
 //! the routes on a pruned graph, brute-force enumeration for Yen, and the checker for the planner's certificates (with single-field mutations it must
 //! reject).
 
-#[path = "common/mod.rs"]
-mod common;
+use crate::common;
 
 use std::sync::OnceLock;
 

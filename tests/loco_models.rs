@@ -18,8 +18,7 @@ use g2sd::nn::{ParamStore, ValueConfig, ValueNet};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-#[path = "common/loco.rs"]
-mod loco_data;
+use crate::loco_data;
 use loco_data::{ACT, OBS, synthetic};
 
 fn tmp(name: &str) -> PathBuf {

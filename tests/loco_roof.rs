@@ -12,8 +12,7 @@ use g2sd::planners::{QpSolver, SafetyStats};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-#[path = "common/loco.rs"]
-mod loco_data;
+use crate::loco_data;
 use loco_data::synthetic;
 
 const HOPPER: TaskDims = g2sd::locomotion::TASKS[0];

@@ -2,6 +2,15 @@
 //! binary per file would link the whole library once per file, which dominated the suite's build
 //! time. Run one file's tests with `cargo test --test integration FILE::` (e.g. `report::`).
 
+// Helpers shared by several files; each file uses only some of them.
+mod common;
+#[allow(dead_code)]
+#[path = "common/loco.rs"]
+mod loco_data;
+#[allow(dead_code)]
+#[path = "common/plans.rs"]
+mod plans;
+
 mod analysis;
 mod baselines;
 mod cli_env;

@@ -7,8 +7,7 @@
 //! the `f64` reference loss. Tolerances are rounding-error bounds, derived per op in the comments;
 //! the unit roundoff of `f32` is `U = 2⁻²⁴`.
 
-#[path = "common/mod.rs"]
-mod common;
+use crate::common;
 
 use candle_core::{Device, Tensor, Var};
 use g2sd::nn::{

@@ -2,8 +2,7 @@
 //! the same least-squares problem, the re-timed path's limits, refined plans tracked in the
 //! physics, and certificates of refined plans, with the tampered ones the checker must reject.
 
-#[path = "common/mod.rs"]
-mod common;
+use crate::common;
 
 use g2sd::certify::{PlanCertificate, check_plan};
 use g2sd::env::physics::DT;
@@ -16,8 +15,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 
-#[path = "common/plans.rs"]
-mod plans;
+use crate::plans;
 use plans::{expert_plan, plan_of};
 
 /// Dense Gaussian elimination with partial pivoting: the oracle's linear solver.

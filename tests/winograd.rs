@@ -7,8 +7,7 @@
 //! - a frozen U-Net with Winograd against the same network with im2col, and the same bits whatever
 //!   the thread count.
 
-#[path = "common/mod.rs"]
-mod common;
+use crate::common;
 
 use candle_core::{Device, Tensor};
 use g2sd::nn::panel::{PANEL, Panels, reference};
