@@ -100,6 +100,13 @@ struct Font {
 }
 
 impl Font {
+    fn new() -> Result<Self, ReportError> {
+        Ok(Self {
+            metrics: Metrics::new()?,
+            used: BTreeMap::new(),
+        })
+    }
+
     fn width(&self, text: &str, size: f32) -> f32 {
         self.metrics.advance_em(text) * size
     }
@@ -308,7 +315,21 @@ fn turn(k: u8, [x, y]: [f32; 2]) -> [f32; 2] {
     }
 }
 
-impl Layout<'_> {
+impl<'f> Layout<'f> {
+    /// An empty layout with its first page.
+    fn new(font: &'f mut Font) -> Self {
+        let mut layout = Self {
+            font,
+            pages: Vec::new(),
+            y: 0.0,
+            marks: Vec::new(),
+            slots: Vec::new(),
+            links: Vec::new(),
+        };
+        layout.new_page();
+        layout
+    }
+
     fn width() -> f32 {
         PAGE_W - 2.0 * MARGIN
     }
@@ -695,19 +716,8 @@ impl Layout<'_> {
 /// [`ReportError::Inconsistent`] for a reference to a missing label.
 pub fn render_pdf(doc: &Document, title: &str) -> Result<(Vec<u8>, PdfSummary), ReportError> {
     let doc = doc.numbered()?;
-    let mut font = Font {
-        metrics: Metrics::new()?,
-        used: BTreeMap::new(),
-    };
-    let mut layout = Layout {
-        font: &mut font,
-        pages: Vec::new(),
-        y: 0.0,
-        marks: Vec::new(),
-        slots: Vec::new(),
-        links: Vec::new(),
-    };
-    layout.new_page();
+    let mut font = Font::new()?;
+    let mut layout = Layout::new(&mut font);
     let contents_after = doc
         .blocks
         .iter()
@@ -1104,19 +1114,8 @@ mod tests {
 
     #[test]
     fn rotated_figure_text_runs_up_the_page_and_anchors_where_plotters_puts_it() {
-        let mut font = Font {
-            metrics: Metrics::new().unwrap(),
-            used: BTreeMap::new(),
-        };
-        let mut layout = Layout {
-            font: &mut font,
-            pages: Vec::new(),
-            y: 0.0,
-            marks: Vec::new(),
-            slots: Vec::new(),
-            links: Vec::new(),
-        };
-        layout.new_page();
+        let mut font = Font::new().unwrap();
+        let mut layout = Layout::new(&mut font);
         let text = |quarter_turns| Shape::Text {
             at: [100.0, 50.0],
             em: 20.0,
