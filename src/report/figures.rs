@@ -201,23 +201,7 @@ pub fn power_of_ten(v: f64) -> String {
         m = 1.0;
         e += 1;
     }
-    let sup: String = e
-        .to_string()
-        .chars()
-        .map(|c| match c {
-            '-' => '⁻',
-            '0' => '⁰',
-            '1' => '¹',
-            '2' => '²',
-            '3' => '³',
-            '4' => '⁴',
-            '5' => '⁵',
-            '6' => '⁶',
-            '7' => '⁷',
-            '8' => '⁸',
-            _ => '⁹',
-        })
-        .collect();
+    let sup = super::markup::superscript(e);
     if (m - 1.0).abs() < 1e-6 {
         format!("10{sup}")
     } else {

@@ -148,6 +148,43 @@ pub fn to_markdown(text: &str) -> String {
     out
 }
 
+/// An integer in Unicode superscript digits (`−3` → `⁻³`).
+pub fn superscript(n: i32) -> String {
+    n.to_string()
+        .chars()
+        .map(|c| match c {
+            '-' => '⁻',
+            '0' => '⁰',
+            '1' => '¹',
+            '2' => '²',
+            '3' => '³',
+            '4' => '⁴',
+            '5' => '⁵',
+            '6' => '⁶',
+            '7' => '⁷',
+            '8' => '⁸',
+            _ => '⁹',
+        })
+        .collect()
+}
+
+/// `v` in scientific notation as a reader writes it: `7.4250·10⁻¹` for `{:.4e}`'s `7.4250e-1`
+/// (`digits` after the point), `0` for zero, the plain number for a non-finite value.
+pub fn scientific(v: f64, digits: usize) -> String {
+    let e = format!("{v:.digits$e}");
+    match e.split_once('e') {
+        Some((mantissa, exponent)) if v != 0.0 && v.is_finite() => {
+            let n: i32 = exponent.parse().unwrap_or(0);
+            if n == 0 {
+                mantissa.to_string()
+            } else {
+                format!("{mantissa}·10{}", superscript(n))
+            }
+        }
+        _ => format!("{v}"),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

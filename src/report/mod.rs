@@ -582,10 +582,14 @@ fn theorem2_table(t: &results::Theorem2Section) -> Block {
                 vec![
                     c.c.to_string(),
                     format!("{:.0}", m.x),
-                    format!("{:.4e}", m.exact),
-                    format!("{:.4e}", m.hits as f64 / m.trials as f64),
-                    format!("[{:.3e}, {:.3e}]", m.ci_low, m.ci_high),
-                    format!("{bound:.3e}"),
+                    markup::scientific(m.exact, 4),
+                    markup::scientific(m.hits as f64 / m.trials as f64, 4),
+                    format!(
+                        "[{}, {}]",
+                        markup::scientific(m.ci_low, 3),
+                        markup::scientific(m.ci_high, 3)
+                    ),
+                    markup::scientific(bound, 3),
                     format!("{:.1} / {}", c.m_star, fmt_opt(c.m_plus)),
                 ]
             })
