@@ -2,7 +2,7 @@
 //! Bellman–Ford, the density weight, safety pruning and recovery.
 
 use g2sd::locomotion::graph::{GraphInputs, LocoEdge};
-use g2sd::locomotion::{CostWeights, LocoGraph, LocoNode, RouteTable};
+use g2sd::locomotion::{CostWeights, LocoGraph, LocoNode, RouteGoal, RouteRule, RouteTable};
 use proptest::prelude::*;
 
 /// A graph over codes `0 … n − 1` with the given edge counts and node values.
@@ -105,6 +105,140 @@ proptest! {
             }
         }
     }
+}
+
+/// The cheapest `Σ W` of every walk of 1 to `k` edges from `s` to another node, by enumerating
+/// the walks: an oracle of the bounded route that shares no code with it.
+fn cheapest_walk(table: &RouteTable, s: u32, k: usize) -> Option<f64> {
+    fn go(table: &RouteTable, at: u32, s: u32, left: usize, sum: f64, best: &mut Option<f64>) {
+        if at != s && best.is_none_or(|b| sum < b) {
+            *best = Some(sum);
+        }
+        if left == 0 {
+            return;
+        }
+        for &(to, _) in table.out.get(&at).into_iter().flatten() {
+            let w = table.edge_cost(at, to).unwrap();
+            go(table, to, s, left - 1, sum + w, best);
+        }
+    }
+    let mut best = None;
+    go(table, s, s, k, 0.0, &mut best);
+    best
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(120))]
+    #[test]
+    fn bounded_routes_are_the_cheapest_walks_and_max_utility_ends_at_the_best_node(
+        n in 2usize..7,
+        raw_edges in proptest::collection::vec((0u32..7, 0u32..7, 1usize..50), 1..20),
+        v_rl in proptest::collection::vec(-50.0f64..400.0, 7),
+        counts in proptest::collection::vec(1usize..5000, 7),
+        lambda_d in 0.0f64..2.0,
+        k in 1usize..4,
+    ) {
+        let edges: Vec<(u32, u32, usize)> = raw_edges
+            .into_iter()
+            .filter(|&(a, b, _)| (a as usize) < n && (b as usize) < n)
+            .collect();
+        let g = graph(n, &edges, &v_rl, &counts);
+        let weights = CostWeights { lambda_p: 1.0, lambda_d, beta: 0.1 };
+        let rule = |goal, max_edges| RouteRule { goal, max_edges };
+        let bounded = RouteTable::with_rule(&g, &|_| true, weights, rule(RouteGoal::MinCost, Some(k)));
+        let exact = RouteTable::new(&g, &|_| true, weights);
+        let long = RouteTable::with_rule(&g, &|_| true, weights, rule(RouteGoal::MinCost, Some(3 * n)));
+        let goal = RouteTable::with_rule(&g, &|_| true, weights, rule(RouteGoal::MaxUtility, None));
+        for &s in &bounded.safe {
+            let oracle = cheapest_walk(&bounded, s, k);
+            match (&bounded.routes[&s], oracle) {
+                (None, None) => {}
+                (Some(r), Some(o)) => {
+                    prop_assert!((r.cost - o).abs() <= 1e-9 * (1.0 + o.abs()), "bounded {} vs walks {o}", r.cost);
+                    prop_assert!(r.codes.len() - 1 <= k, "{} edges > {k}", r.codes.len() - 1);
+                    prop_assert_eq!(r.codes[0], s);
+                    let along: f64 = r.codes.windows(2).map(|w| bounded.edge_cost(w[0], w[1]).unwrap()).sum();
+                    prop_assert!((along - r.cost).abs() <= 1e-9 * (1.0 + along.abs()));
+                }
+                (r, o) => prop_assert!(false, "bounded {r:?} but walks {o:?}"),
+            }
+            // With room for every path the bound changes nothing (the unbounded rule's cost).
+            match (&long.routes[&s], &exact.routes[&s]) {
+                (Some(a), Some(b)) => prop_assert!((a.cost - b.cost).abs() <= 1e-9 * (1.0 + b.cost.abs())),
+                (None, None) => {}
+                (a, b) => prop_assert!(false, "{a:?} vs {b:?}"),
+            }
+            // Max utility: the end is the best reachable node.
+            if let Some(r) = &goal.routes[&s] {
+                let end = *r.codes.last().unwrap();
+                // Breadth-first reachability from s, independent of the router.
+                let mut seen = vec![s];
+                let mut i = 0;
+                while i < seen.len() {
+                    for &(to, _) in goal.out.get(&seen[i]).into_iter().flatten() {
+                        if !seen.contains(&to) {
+                            seen.push(to);
+                        }
+                    }
+                    i += 1;
+                }
+                let reachable: Vec<u32> = seen.into_iter().filter(|&z| z != s).collect();
+                let best = reachable.iter().map(|z| goal.utility[z]).fold(f64::NEG_INFINITY, f64::max);
+                prop_assert_eq!(goal.utility[&end], best);
+            }
+        }
+    }
+}
+
+#[test]
+fn one_edge_routes_pay_more_where_the_cheap_end_is_two_edges_away() {
+    // 0 → 1 → 2, 0 → 2 rare; node 2 has the highest value: the best route goes through 1.
+    let g = graph(
+        3,
+        &[(0, 1, 50), (1, 2, 50), (0, 2, 1)],
+        &[0.0, 10.0, 400.0],
+        &[10, 10, 10],
+    );
+    let w = CostWeights {
+        lambda_p: 1.0,
+        lambda_d: 0.1,
+        beta: 0.1,
+    };
+    let one = RouteRule {
+        goal: RouteGoal::MinCost,
+        max_edges: Some(1),
+    };
+    let table = RouteTable::with_rule(&g, &|_| true, w, one);
+    let free = RouteTable::new(&g, &|_| true, w);
+    let (r1, r) = (
+        table.routes[&0].clone().unwrap(),
+        free.routes[&0].clone().unwrap(),
+    );
+    assert_eq!(r.codes, vec![0, 1, 2]);
+    assert_eq!(r1.codes.len(), 2, "{r1:?}");
+    assert!(
+        r1.cost > r.cost,
+        "bounded {} should exceed {}",
+        r1.cost,
+        r.cost
+    );
+    assert_eq!(RouteGoal::parse("max-utility"), Ok(RouteGoal::MaxUtility));
+    // Runs under a departure from the paper's rules carry it in their name.
+    use g2sd::locomotion::results::g2sd_run_name;
+    assert_eq!(g2sd_run_name(None, RouteRule::default()), "g2sd");
+    let both = RouteRule {
+        goal: RouteGoal::MaxUtility,
+        max_edges: Some(3),
+    };
+    assert_eq!(
+        g2sd_run_name(Some("linear"), both),
+        "g2sd-linear-max-utility-k3"
+    );
+    assert!(
+        RouteGoal::parse("nearest")
+            .unwrap_err()
+            .contains("min-cost")
+    );
 }
 
 /// Textbook Dijkstra (each node settled once) on the signed weights `W`, ending at the node

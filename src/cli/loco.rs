@@ -77,6 +77,15 @@ pub struct PlannerArgs {
     /// G2SD's pruning threshold on a prototype's roof margin, metres.
     #[arg(long, default_value_t = 0.0)]
     prune_threshold: f64,
+    /// G2SD's route end: min-cost (the exact minimiser of Σ W, the specification's default) or
+    /// max-utility (the reachable node of the highest V, a named alternative; runs are named
+    /// `g2sd-max-utility`).
+    #[arg(long, default_value = "min-cost")]
+    route_goal: String,
+    /// G2SD's routes of at most K edges, by a K-round Bellman–Ford on W instead of Dijkstra
+    /// (runs are named `g2sd-kK`).
+    #[arg(long)]
+    max_route_edges: Option<usize>,
     /// Locomotion denoiser (from `g2sd train loco-diffusion`).
     #[arg(long)]
     model: PathBuf,
@@ -335,10 +344,19 @@ mod imp {
                     beta: a.beta,
                     ..Default::default()
                 };
-                let table = g2sd::locomotion::RouteTable::new(
+                if a.max_route_edges == Some(0) {
+                    bail!("--max-route-edges must be at least 1 (a route has an edge)");
+                }
+                let rule = g2sd::locomotion::RouteRule {
+                    goal: g2sd::locomotion::RouteGoal::parse(&a.route_goal)
+                        .map_err(anyhow::Error::msg)?,
+                    max_edges: a.max_route_edges,
+                };
+                let table = g2sd::locomotion::RouteTable::with_rule(
                     &graph,
                     &|n| g2sd::locomotion::graph::node_safe(n, scene, a.prune_threshold),
                     weights,
+                    rule,
                 );
                 eprintln!(
                     "g2sd: {} of {} nodes safe under {}",
@@ -521,9 +539,17 @@ mod imp {
             );
             runs.push(g2sd::locomotion::results::MethodRun {
                 // A connector run is not G2SD's: it is named after its connector.
-                method: match (&p.connector, method) {
-                    (Some(c), "g2sd") => format!("g2sd-{c}"),
-                    _ => method.to_string(),
+                method: if method == "g2sd" {
+                    g2sd::locomotion::results::g2sd_run_name(
+                        p.connector.as_deref(),
+                        g2sd::locomotion::RouteRule {
+                            goal: g2sd::locomotion::RouteGoal::parse(&p.route_goal)
+                                .map_err(anyhow::Error::msg)?,
+                            max_edges: p.max_route_edges,
+                        },
+                    )
+                } else {
+                    method.to_string()
                 },
                 summary,
                 episodes: records,

@@ -216,6 +216,43 @@ impl LocoGraph {
     }
 }
 
+/// Which end node a route goes to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RouteGoal {
+    /// The end that minimises `Σ W` (spec §3.5, the default): the exact minimiser over paths.
+    #[default]
+    MinCost,
+    /// The reachable node of the highest utility `V` (ties: smaller `Σ −ln P`, then smaller
+    /// code), reached by the cheapest path (`--route-goal max-utility`, a named alternative).
+    MaxUtility,
+}
+
+impl RouteGoal {
+    /// `min-cost` or `max-utility`.
+    ///
+    /// # Errors
+    /// A message naming the two.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "min-cost" => Ok(Self::MinCost),
+            "max-utility" => Ok(Self::MaxUtility),
+            other => Err(format!(
+                "unknown route goal {other:?}; use min-cost or max-utility"
+            )),
+        }
+    }
+}
+
+/// How routes are chosen: the end node and an optional bound on the number of edges.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RouteRule {
+    /// The end node.
+    pub goal: RouteGoal,
+    /// At most this many edges (`--max-route-edges K`): a K-round Bellman–Ford on `W` instead of
+    /// Dijkstra on `−ln P`. `None`: unbounded (the spec's default).
+    pub max_edges: Option<usize>,
+}
+
 /// A route from a start node: codes `z_0 … z_M` (`M ≥ 1`) and its cost `Σ W`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LocoRoute {
@@ -237,13 +274,26 @@ pub struct RouteTable {
     pub utility: BTreeMap<u32, f64>,
     /// The cost weights.
     pub weights: CostWeights,
+    /// How routes are chosen.
+    pub rule: RouteRule,
     /// Each safe start's route (none when no safe node is reachable from it).
     pub routes: BTreeMap<u32, Option<LocoRoute>>,
 }
 
 impl RouteTable {
-    /// Routes every safe node of `graph` (the codes for which `safe` holds), under `weights`.
+    /// Routes every safe node of `graph` (the codes for which `safe` holds), under `weights`,
+    /// with the spec's rule (the exact minimiser of `Σ W`).
     pub fn new(graph: &LocoGraph, safe: &dyn Fn(&LocoNode) -> bool, weights: CostWeights) -> Self {
+        Self::with_rule(graph, safe, weights, RouteRule::default())
+    }
+
+    /// As [`RouteTable::new`], choosing routes by `rule`.
+    pub fn with_rule(
+        graph: &LocoGraph,
+        safe: &dyn Fn(&LocoNode) -> bool,
+        weights: CostWeights,
+        rule: RouteRule,
+    ) -> Self {
         let safe_codes: Vec<u32> = graph
             .nodes
             .iter()
@@ -268,6 +318,7 @@ impl RouteTable {
             out,
             utility,
             weights,
+            rule,
             routes: BTreeMap::new(),
         };
         for &z in &safe_codes {
@@ -277,9 +328,13 @@ impl RouteTable {
         table
     }
 
-    /// The exact minimiser of `Σ W` over paths of at least one edge from `start` inside the safe
-    /// graph (module docs), or none when `start` reaches no other safe node.
+    /// The route from `start` under the table's rule: by default the exact minimiser of `Σ W`
+    /// over paths of at least one edge inside the safe graph (module docs); none when `start`
+    /// reaches no other safe node.
     pub fn route_from(&self, start: u32) -> Option<LocoRoute> {
+        if let Some(k) = self.rule.max_edges {
+            return self.route_bounded(start, k);
+        }
         let index = |c: u32| self.safe.binary_search(&c).ok();
         let s = index(start)?;
         let adjacency: Vec<Vec<(usize, f64)>> = self
@@ -303,7 +358,10 @@ impl RouteTable {
             if j == s || !d.is_finite() {
                 continue;
             }
-            let score = w.lambda_p * d - w.lambda_d * self.utility[&self.safe[j]];
+            let score = match self.rule.goal {
+                RouteGoal::MinCost => w.lambda_p * d - w.lambda_d * self.utility[&self.safe[j]],
+                RouteGoal::MaxUtility => -self.utility[&self.safe[j]],
+            };
             let better = match best {
                 None => true,
                 Some((bs, bd, _)) => score < bs || (score == bs && d < bd),
@@ -318,6 +376,79 @@ impl RouteTable {
         let cost =
             w.lambda_d * (self.utility[&start] - self.utility[&self.safe[end]]) + w.lambda_p * d;
         Some(LocoRoute { codes, cost })
+    }
+
+    /// The route of at most `k` edges (`k ≥ 1`) from `start`: a `k`-round Bellman–Ford on `W`
+    /// (which may be negative; a cycle's `W` is `λ_p·Σ −ln P ≥ 0`, so walks do not pay), then the
+    /// end by the rule's goal among the nodes reached within `k` edges (ties: smaller cost, then
+    /// smaller code).
+    fn route_bounded(&self, start: u32, k: usize) -> Option<LocoRoute> {
+        let index = |c: u32| self.safe.binary_search(&c).ok();
+        let s = index(start)?;
+        let n = self.safe.len();
+        // best[v]: the cheapest cost of a walk of 1..=round edges from s to v, and for the path,
+        // per round, the predecessor and the round it was set in.
+        let mut cost = vec![f64::INFINITY; n];
+        let mut frontier = vec![f64::INFINITY; n];
+        frontier[s] = 0.0;
+        let mut pred: Vec<Vec<Option<(usize, usize)>>> = Vec::with_capacity(k);
+        let mut best_round = vec![0usize; n];
+        for round in 1..=k.max(1) {
+            let mut next = vec![f64::INFINITY; n];
+            let mut p = vec![None; n];
+            for (i, &c) in frontier.iter().enumerate() {
+                if !c.is_finite() {
+                    continue;
+                }
+                for &(to, _) in self.out.get(&self.safe[i]).map_or(&[][..], Vec::as_slice) {
+                    let Some(j) = index(to) else { continue };
+                    let Some(w) = self.edge_cost(self.safe[i], to) else {
+                        continue;
+                    };
+                    if c + w < next[j] {
+                        next[j] = c + w;
+                        p[j] = Some((i, round - 1));
+                    }
+                }
+            }
+            for j in 0..n {
+                if j != s && next[j] < cost[j] {
+                    cost[j] = next[j];
+                    best_round[j] = round;
+                }
+            }
+            pred.push(p);
+            frontier = next;
+        }
+        let mut best: Option<(f64, f64, usize)> = None;
+        for (j, &c) in cost.iter().enumerate() {
+            if j == s || !c.is_finite() {
+                continue;
+            }
+            let score = match self.rule.goal {
+                RouteGoal::MinCost => c,
+                RouteGoal::MaxUtility => -self.utility[&self.safe[j]],
+            };
+            let better = match best {
+                None => true,
+                Some((bs, bc, _)) => score < bs || (score == bs && c < bc),
+            };
+            if better {
+                best = Some((score, c, j));
+            }
+        }
+        let (_, c, end) = best?;
+        // Walk back through the rounds: the walk to `end` ends in round best_round[end].
+        let mut codes = vec![self.safe[end]];
+        let (mut v, mut round) = (end, best_round[end]);
+        while round > 0 {
+            let (u, r) = pred[round - 1][v]?;
+            codes.push(self.safe[u]);
+            v = u;
+            round = r;
+        }
+        codes.reverse();
+        (codes[0] == start).then_some(LocoRoute { codes, cost: c })
     }
 
     /// `W(i, j)` of a safe edge.

@@ -28,7 +28,7 @@ pub mod windows;
 
 pub use connectors::Connector;
 pub use g2sd::{G2sdPlanner, G2sdStats, Grounding, stitch};
-pub use graph::{CostWeights, LocoGraph, LocoNode, LocoRoute, RouteTable};
+pub use graph::{CostWeights, LocoGraph, LocoNode, LocoRoute, RouteGoal, RouteRule, RouteTable};
 pub use model::{LOCO_MODEL_FORMAT, LOCO_STATE_FORMAT, LocoDiffusionModel};
 pub use normalizer::GaussianNormalizer;
 pub use planner::{DiffuserPlanner, GuideSettings, LocoPlan, LocoPlanner, check_guide};

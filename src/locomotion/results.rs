@@ -171,3 +171,20 @@ pub fn paired_scores(a: &MethodRun, b: &MethodRun) -> Option<PairedScores> {
         wilcoxon_p: signed_rank_test(&diffs).p_two_sided,
     })
 }
+
+/// The name of a G2SD run: `g2sd` under the paper's rules, or with each departure the ablations
+/// make appended (`g2sd-minimum-snap`, `g2sd-max-utility`, `g2sd-k3`), so that such rows are
+/// never read as G2SD's.
+pub fn g2sd_run_name(connector: Option<&str>, rule: super::RouteRule) -> String {
+    let mut name = String::from("g2sd");
+    if let Some(c) = connector {
+        name.push_str(&format!("-{c}"));
+    }
+    if rule.goal == super::RouteGoal::MaxUtility {
+        name.push_str("-max-utility");
+    }
+    if let Some(k) = rule.max_edges {
+        name.push_str(&format!("-k{k}"));
+    }
+    name
+}
