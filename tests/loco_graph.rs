@@ -224,15 +224,19 @@ fn one_edge_routes_pay_more_where_the_cheap_end_is_two_edges_away() {
     );
     assert_eq!(RouteGoal::parse("max-utility"), Ok(RouteGoal::MaxUtility));
     // Runs under a departure from the paper's rules carry it in their name.
+    use g2sd::graph::PrunePolicy;
     use g2sd::locomotion::results::g2sd_run_name;
-    assert_eq!(g2sd_run_name(None, RouteRule::default()), "g2sd");
+    assert_eq!(
+        g2sd_run_name(None, RouteRule::default(), PrunePolicy::Prototype),
+        "g2sd"
+    );
     let both = RouteRule {
         goal: RouteGoal::MaxUtility,
         max_edges: Some(3),
     };
     assert_eq!(
-        g2sd_run_name(Some("linear"), both),
-        "g2sd-linear-max-utility-k3"
+        g2sd_run_name(Some("linear"), both, PrunePolicy::Members),
+        "g2sd-linear-members-max-utility-k3"
     );
     assert!(
         RouteGoal::parse("nearest")

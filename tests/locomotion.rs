@@ -295,6 +295,77 @@ fn pose_bounds_tighten_the_margin() {
 }
 
 #[test]
+fn the_worst_member_margin_is_the_least_margin_over_members_and_prunes_what_the_prototype_hides() {
+    use g2sd::graph::PrunePolicy;
+    use g2sd::locomotion::LocoNode;
+    use g2sd::locomotion::graph::node_safe_by;
+    use rand::{Rng, SeedableRng};
+    let scene = RoofScene::parse(
+        "name = \"bent\"\ndescription = \"test\"\ntask = \"hopper\"\nroof = 1.6\n\
+         [[pose_bound]]\nqpos = 2\nlower = -0.1\nupper = 0.1\n\
+         [[pose_bound]]\nqpos = 4\nlower = -0.5\n",
+    )
+    .unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    for _ in 0..200 {
+        let members: Vec<Vec<f64>> = (0..rng.random_range(1..6))
+            .map(|_| {
+                (0..6)
+                    .map(|k| {
+                        if k == 1 {
+                            rng.random_range(1.0..1.8)
+                        } else {
+                            rng.random_range(-0.6..0.6)
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        let lo: Vec<f64> = (0..6)
+            .map(|k| members.iter().map(|m| m[k]).fold(f64::INFINITY, f64::min))
+            .collect();
+        let hi: Vec<f64> = (0..6)
+            .map(|k| {
+                members
+                    .iter()
+                    .map(|m| m[k])
+                    .fold(f64::NEG_INFINITY, f64::max)
+            })
+            .collect();
+        // Oracle: the margin of every member, one by one.
+        let least = members
+            .iter()
+            .map(|m| scene.margin(m))
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!(scene.worst_margin(&lo, &hi), least);
+    }
+    // A node whose prototype stands clear but one member pokes through the roof.
+    let obs = |z: f64| {
+        let mut o = vec![0.0; 11];
+        o[0] = z;
+        o
+    };
+    let node = LocoNode {
+        code: 0,
+        count: 2,
+        prototype: obs(1.3),
+        member_mean: obs(1.4),
+        member_min: obs(1.2),
+        member_max: obs(1.65),
+        v_rl: 0.0,
+    };
+    let hopper = RoofScene::load("hopper-roof").unwrap();
+    assert!(node_safe_by(&node, &hopper, 0.0, PrunePolicy::Prototype));
+    assert!(!node_safe_by(&node, &hopper, 0.0, PrunePolicy::Members));
+    // Control: with every member under the roof the two rules agree.
+    let low = LocoNode {
+        member_max: obs(1.5),
+        ..node
+    };
+    assert!(node_safe_by(&low, &hopper, 0.0, PrunePolicy::Members));
+}
+
+#[test]
 fn bad_scenes_are_refused() {
     let bad = [
         ("task = \"hopper\"\nroof = -1.0", "positive height"),

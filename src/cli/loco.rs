@@ -77,6 +77,11 @@ pub struct PlannerArgs {
     /// G2SD's pruning threshold on a prototype's roof margin, metres.
     #[arg(long, default_value_t = 0.0)]
     prune_threshold: f64,
+    /// G2SD's pruning rule: prototype (the paper's: the decoded prototype's margin) or members
+    /// (the project's: the worst margin over the node's member states; runs are named
+    /// `g2sd-members`).
+    #[arg(long, default_value = "prototype")]
+    prune: String,
     /// G2SD's route end: min-cost (the exact minimiser of Σ W, the specification's default) or
     /// max-utility (the reachable node of the highest V, a named alternative; runs are named
     /// `g2sd-max-utility`).
@@ -232,6 +237,15 @@ mod imp {
     use super::super::progress_bar;
     use super::{EvalArgs, GraphArgs, PlanArgs, PlannerArgs};
 
+    /// `--prune`'s policy.
+    fn prune_policy(name: &str) -> anyhow::Result<g2sd::graph::PrunePolicy> {
+        match name {
+            "prototype" => Ok(g2sd::graph::PrunePolicy::Prototype),
+            "members" => Ok(g2sd::graph::PrunePolicy::Members),
+            other => bail!("unknown --prune {other:?}; use prototype or members"),
+        }
+    }
+
     pub fn graph(a: GraphArgs) -> anyhow::Result<ExitCode> {
         let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
         let vq = g2sd::locomotion::LocoVqVae::load(&a.vqvae)?;
@@ -352,9 +366,10 @@ mod imp {
                         .map_err(anyhow::Error::msg)?,
                     max_edges: a.max_route_edges,
                 };
+                let policy = prune_policy(&a.prune)?;
                 let table = g2sd::locomotion::RouteTable::with_rule(
                     &graph,
-                    &|n| g2sd::locomotion::graph::node_safe(n, scene, a.prune_threshold),
+                    &|n| g2sd::locomotion::graph::node_safe_by(n, scene, a.prune_threshold, policy),
                     weights,
                     rule,
                 );
@@ -547,6 +562,7 @@ mod imp {
                                 .map_err(anyhow::Error::msg)?,
                             max_edges: p.max_route_edges,
                         },
+                        prune_policy(&p.prune)?,
                     )
                 } else {
                     method.to_string()

@@ -588,11 +588,34 @@ pub fn node_safe(
     scene: &crate::env::locomotion::RoofScene,
     threshold: f64,
 ) -> bool {
+    node_safe_by(node, scene, threshold, crate::graph::PrunePolicy::Prototype)
+}
+
+/// [`node_safe`] under a pruning policy: [`crate::graph::PrunePolicy::Prototype`] is the
+/// paper's rule; [`crate::graph::PrunePolicy::Members`] (`--prune members`, the project's rule)
+/// asks the worst margin over the node's member states (from their per-coordinate minima and
+/// maxima, [`crate::env::locomotion::RoofScene::worst_margin`]) to reach `threshold`, the health
+/// rules still judged on the prototype.
+#[cfg(feature = "mujoco")]
+pub fn node_safe_by(
+    node: &LocoNode,
+    scene: &crate::env::locomotion::RoofScene,
+    threshold: f64,
+    policy: crate::graph::PrunePolicy,
+) -> bool {
     let nq = scene.task.nq();
-    let p = &node.prototype;
-    let qpos: Vec<f64> = std::iter::once(0.0)
-        .chain(p[..nq - 1].iter().copied())
-        .collect();
-    let qvel = &p[nq - 1..];
-    scene.margin(&qpos) >= threshold && scene.task.unhealthy(&qpos, qvel).is_none()
+    let pose = |v: &[f64]| -> Vec<f64> {
+        std::iter::once(0.0)
+            .chain(v[..nq - 1].iter().copied())
+            .collect()
+    };
+    let qpos = pose(&node.prototype);
+    let qvel = &node.prototype[nq - 1..];
+    let margin = match policy {
+        crate::graph::PrunePolicy::Prototype => scene.margin(&qpos),
+        crate::graph::PrunePolicy::Members => {
+            scene.worst_margin(&pose(&node.member_min), &pose(&node.member_max))
+        }
+    };
+    margin >= threshold && scene.task.unhealthy(&qpos, qvel).is_none()
 }

@@ -173,12 +173,19 @@ pub fn paired_scores(a: &MethodRun, b: &MethodRun) -> Option<PairedScores> {
 }
 
 /// The name of a G2SD run: `g2sd` under the paper's rules, or with each departure the ablations
-/// make appended (`g2sd-minimum-snap`, `g2sd-max-utility`, `g2sd-k3`), so that such rows are
-/// never read as G2SD's.
-pub fn g2sd_run_name(connector: Option<&str>, rule: super::RouteRule) -> String {
+/// make appended (`g2sd-minimum-snap`, `g2sd-members`, `g2sd-max-utility`, `g2sd-k3`), so that
+/// such rows are never read as G2SD's.
+pub fn g2sd_run_name(
+    connector: Option<&str>,
+    rule: super::RouteRule,
+    prune: crate::graph::PrunePolicy,
+) -> String {
     let mut name = String::from("g2sd");
     if let Some(c) = connector {
         name.push_str(&format!("-{c}"));
+    }
+    if prune == crate::graph::PrunePolicy::Members {
+        name.push_str("-members");
     }
     if rule.goal == super::RouteGoal::MaxUtility {
         name.push_str("-max-utility");

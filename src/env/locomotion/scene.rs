@@ -155,4 +155,30 @@ impl RoofScene {
             .flatten()
             .fold(self.roof - qpos[1], f64::min)
     }
+
+    /// The least [`RoofScene::margin`] over every pose in the box `lower ≤ qpos ≤ upper`
+    /// (componentwise): each term of the margin depends on one coordinate, monotonically, so the
+    /// least is reached at the box's corner that is worst for that term. With a node's member
+    /// minima and maxima this is the worst margin over its members, exactly.
+    ///
+    /// # Panics
+    /// If either bound is shorter than the task's nq.
+    pub fn worst_margin(&self, lower: &[f64], upper: &[f64]) -> f64 {
+        let nq = self.task.nq();
+        assert!(
+            lower.len() >= nq && upper.len() >= nq,
+            "pose bounds of {} need {nq} components",
+            self.task.id()
+        );
+        self.pose_bounds
+            .iter()
+            .flat_map(|b| {
+                [
+                    b.lower.map(|lo| lower[b.qpos] - lo),
+                    b.upper.map(|hi| hi - upper[b.qpos]),
+                ]
+            })
+            .flatten()
+            .fold(self.roof - upper[1], f64::min)
+    }
 }
