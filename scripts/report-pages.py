@@ -7,8 +7,10 @@ each page:
 
 - it is not blank (some dark ink) and nothing is drawn outside the margins but the footer;
 - a page whose text holds a figure caption ("Figure n.") carries colour (the figures' coloured
-  lines and fills: more than 100 of the sampled pixels), so a figure that failed to draw is
-  caught;
+  lines and fills: more than 100 of the pixels sampled on a 2-pixel grid at scale 1.3), so a
+  figure that failed to draw is caught. The threshold was set from the example report, where the
+  least colourful figure page (the Lemma's thin lines) has 180 and a text page with blue code
+  spans at most 85: a coarse check, not a tight one;
 - the text layer holds no unset markup (`^{`, `_{`, `@fig:`, `@tab:`).
 
 Prints one JSON object per page and exits 1 if a check fails, 2 if the PDF cannot be read or

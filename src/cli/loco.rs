@@ -50,6 +50,17 @@ pub struct GraphArgs {
     out: PathBuf,
 }
 
+impl PlannerArgs {
+    /// G2SD's routing rule from `--route-goal` and `--max-route-edges`.
+    #[cfg_attr(not(feature = "mujoco"), allow(dead_code))]
+    fn route_rule(&self) -> g2sd::locomotion::RouteRule {
+        g2sd::locomotion::RouteRule {
+            goal: self.route_goal,
+            max_edges: self.max_route_edges,
+        }
+    }
+}
+
 /// The planners' inputs, shared by `loco eval` and `loco plan`.
 #[derive(Debug, Args)]
 pub struct PlannerArgs {
@@ -80,13 +91,13 @@ pub struct PlannerArgs {
     /// G2SD's pruning rule: prototype (the paper's: the decoded prototype's margin) or members
     /// (the project's: the worst margin over the node's member states; runs are named
     /// `g2sd-members`).
-    #[arg(long, default_value = "prototype")]
-    prune: String,
+    #[arg(long, default_value = "prototype", value_parser = g2sd::graph::PrunePolicy::parse)]
+    prune: g2sd::graph::PrunePolicy,
     /// G2SD's route end: min-cost (the exact minimiser of Σ W, the specification's default) or
     /// max-utility (the reachable node of the highest V, a named alternative; runs are named
     /// `g2sd-max-utility`).
-    #[arg(long, default_value = "min-cost")]
-    route_goal: String,
+    #[arg(long, default_value = "min-cost", value_parser = g2sd::locomotion::RouteGoal::parse)]
+    route_goal: g2sd::locomotion::RouteGoal,
     /// G2SD's routes of at most K edges, by a K-round Bellman–Ford on W instead of Dijkstra
     /// (runs are named `g2sd-kK`).
     #[arg(long)]
@@ -237,15 +248,6 @@ mod imp {
     use super::super::progress_bar;
     use super::{EvalArgs, GraphArgs, PlanArgs, PlannerArgs};
 
-    /// `--prune`'s policy.
-    fn prune_policy(name: &str) -> anyhow::Result<g2sd::graph::PrunePolicy> {
-        match name {
-            "prototype" => Ok(g2sd::graph::PrunePolicy::Prototype),
-            "members" => Ok(g2sd::graph::PrunePolicy::Members),
-            other => bail!("unknown --prune {other:?}; use prototype or members"),
-        }
-    }
-
     pub fn graph(a: GraphArgs) -> anyhow::Result<ExitCode> {
         let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
         let vq = g2sd::locomotion::LocoVqVae::load(&a.vqvae)?;
@@ -361,12 +363,8 @@ mod imp {
                 if a.max_route_edges == Some(0) {
                     bail!("--max-route-edges must be at least 1 (a route has an edge)");
                 }
-                let rule = g2sd::locomotion::RouteRule {
-                    goal: g2sd::locomotion::RouteGoal::parse(&a.route_goal)
-                        .map_err(anyhow::Error::msg)?,
-                    max_edges: a.max_route_edges,
-                };
-                let policy = prune_policy(&a.prune)?;
+                let rule = a.route_rule();
+                let policy = a.prune;
                 let table = g2sd::locomotion::RouteTable::with_rule(
                     &graph,
                     &|n| g2sd::locomotion::graph::node_safe_by(n, scene, a.prune_threshold, policy),
@@ -557,12 +555,8 @@ mod imp {
                 method: if method == "g2sd" {
                     g2sd::locomotion::results::g2sd_run_name(
                         p.connector.as_deref(),
-                        g2sd::locomotion::RouteRule {
-                            goal: g2sd::locomotion::RouteGoal::parse(&p.route_goal)
-                                .map_err(anyhow::Error::msg)?,
-                            max_edges: p.max_route_edges,
-                        },
-                        prune_policy(&p.prune)?,
+                        p.route_rule(),
+                        p.prune,
                     )
                 } else {
                     method.to_string()

@@ -349,8 +349,10 @@ pub fn solve_lcp(m: &[f64], q: &[f64]) -> Vec<f64> {
     best.iter().map(|l| l.max(0.0)).collect()
 }
 
-/// Gaussian elimination with partial pivoting; `None` if singular.
-fn solve_dense(a: &mut [f64], b: &mut [f64]) -> Option<Vec<f64>> {
+/// Solves the row-major `n × n` system `a·x = b` by Gaussian elimination with partial pivoting
+/// (`a` and `b` are overwritten); `None` if singular. Shared by the Maze2D contact solver and the
+/// locomotion shooting step.
+pub(crate) fn solve_dense(a: &mut [f64], b: &mut [f64]) -> Option<Vec<f64>> {
     let n = b.len();
     for col in 0..n {
         let pivot =

@@ -30,6 +30,22 @@ pub enum PrunePolicy {
     Members,
 }
 
+impl PrunePolicy {
+    /// `prototype` or `members`.
+    ///
+    /// # Errors
+    /// A message naming the two.
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "prototype" => Ok(Self::Prototype),
+            "members" => Ok(Self::Members),
+            other => Err(format!(
+                "unknown pruning policy {other:?}; use prototype or members"
+            )),
+        }
+    }
+}
+
 /// Pruning settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PruneConfig {

@@ -353,24 +353,9 @@ impl RouteTable {
             .collect();
         let (dist, pred) = dijkstra(&adjacency, s);
         let w = self.weights;
-        let mut best: Option<(f64, f64, usize)> = None;
-        for (j, &d) in dist.iter().enumerate() {
-            if j == s || !d.is_finite() {
-                continue;
-            }
-            let score = match self.rule.goal {
-                RouteGoal::MinCost => w.lambda_p * d - w.lambda_d * self.utility[&self.safe[j]],
-                RouteGoal::MaxUtility => -self.utility[&self.safe[j]],
-            };
-            let better = match best {
-                None => true,
-                Some((bs, bd, _)) => score < bs || (score == bs && d < bd),
-            };
-            if better {
-                best = Some((score, d, j));
-            }
-        }
-        let (_, d, end) = best?;
+        let (d, end) = self.choose_end(s, &dist, |j, d| {
+            w.lambda_p * d - w.lambda_d * self.utility[&self.safe[j]]
+        })?;
         let path = path_to(&pred, s, end)?;
         let codes: Vec<u32> = path.iter().map(|&j| self.safe[j]).collect();
         let cost =
@@ -400,11 +385,9 @@ impl RouteTable {
                 if !c.is_finite() {
                     continue;
                 }
-                for &(to, _) in self.out.get(&self.safe[i]).map_or(&[][..], Vec::as_slice) {
+                for &(to, prob) in self.out.get(&self.safe[i]).map_or(&[][..], Vec::as_slice) {
                     let Some(j) = index(to) else { continue };
-                    let Some(w) = self.edge_cost(self.safe[i], to) else {
-                        continue;
-                    };
+                    let w = self.weight(self.safe[i], to, prob);
                     if c + w < next[j] {
                         next[j] = c + w;
                         p[j] = Some((i, round - 1));
@@ -420,24 +403,7 @@ impl RouteTable {
             pred.push(p);
             frontier = next;
         }
-        let mut best: Option<(f64, f64, usize)> = None;
-        for (j, &c) in cost.iter().enumerate() {
-            if j == s || !c.is_finite() {
-                continue;
-            }
-            let score = match self.rule.goal {
-                RouteGoal::MinCost => c,
-                RouteGoal::MaxUtility => -self.utility[&self.safe[j]],
-            };
-            let better = match best {
-                None => true,
-                Some((bs, bc, _)) => score < bs || (score == bs && c < bc),
-            };
-            if better {
-                best = Some((score, c, j));
-            }
-        }
-        let (_, c, end) = best?;
+        let (c, end) = self.choose_end(s, &cost, |_, c| c)?;
         // Walk back through the rounds: the walk to `end` ends in round best_round[end].
         let mut codes = vec![self.safe[end]];
         let (mut v, mut round) = (end, best_round[end]);
@@ -451,11 +417,42 @@ impl RouteTable {
         (codes[0] == start).then_some(LocoRoute { codes, cost: c })
     }
 
+    /// The end node among those reached (`cost[j]` finite, `j ≠ s`): the least
+    /// `min_cost_score(j, cost[j])` under [`RouteGoal::MinCost`], the highest utility under
+    /// [`RouteGoal::MaxUtility`]; ties to the smaller cost, then the earlier (smaller) code.
+    /// Returns the end's cost and index.
+    fn choose_end(
+        &self,
+        s: usize,
+        cost: &[f64],
+        min_cost_score: impl Fn(usize, f64) -> f64,
+    ) -> Option<(f64, usize)> {
+        let mut best: Option<(f64, f64, usize)> = None;
+        for (j, &c) in cost.iter().enumerate() {
+            if j == s || !c.is_finite() {
+                continue;
+            }
+            let score = match self.rule.goal {
+                RouteGoal::MinCost => min_cost_score(j, c),
+                RouteGoal::MaxUtility => -self.utility[&self.safe[j]],
+            };
+            if best.is_none_or(|(bs, bc, _)| score < bs || (score == bs && c < bc)) {
+                best = Some((score, c, j));
+            }
+        }
+        best.map(|(_, c, j)| (c, j))
+    }
+
+    /// `W(i, j) = λ_d·(V(i) − V(j)) + λ_p·(−ln P(j | i))` for an edge of probability `p`.
+    fn weight(&self, from: u32, to: u32, p: f64) -> f64 {
+        let w = self.weights;
+        w.lambda_d * (self.utility[&from] - self.utility[&to]) + w.lambda_p * -p.ln()
+    }
+
     /// `W(i, j)` of a safe edge.
     pub fn edge_cost(&self, from: u32, to: u32) -> Option<f64> {
         let p = self.out.get(&from)?.iter().find(|(t, _)| *t == to)?.1;
-        let w = self.weights;
-        Some(w.lambda_d * (self.utility[&from] - self.utility[&to]) + w.lambda_p * -p.ln())
+        Some(self.weight(from, to, p))
     }
 
     /// The recovery start of an unsafe current code (paper App. C): its safe out-neighbour in

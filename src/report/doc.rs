@@ -60,36 +60,46 @@ fn escape_cell(s: &str) -> String {
     s.replace('|', "\\|").replace('\n', " ")
 }
 
-/// Replaces every `@fig:LABEL` / `@tab:LABEL` in `text` by its name in `names`.
+/// A piece of text around references: plain text, or the key of a reference (`fig:LABEL` or
+/// `tab:LABEL`, a label being ASCII letters, digits and `-`).
+enum Piece<'a> {
+    Text(&'a str),
+    Reference(&'a str),
+}
+
+/// `text` cut at its `@fig:…` / `@tab:…` references, in order.
+fn pieces(text: &str) -> Vec<Piece<'_>> {
+    let mut out = Vec::new();
+    let mut rest = text;
+    while let Some(at) = ["@fig:", "@tab:"].iter().filter_map(|k| rest.find(k)).min() {
+        out.push(Piece::Text(&rest[..at]));
+        let tail = &rest[at + 5..];
+        let len = tail
+            .find(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+            .unwrap_or(tail.len());
+        out.push(Piece::Reference(&rest[at + 1..at + 5 + len]));
+        rest = &tail[len..];
+    }
+    out.push(Piece::Text(rest));
+    out
+}
+
+/// Replaces every `@fig:LABEL` / `@tab:LABEL` in `text` by its name in `names`; the unknown key
+/// is the error.
 fn resolve(
     text: &str,
     names: &std::collections::BTreeMap<String, String>,
 ) -> Result<String, String> {
     let mut out = String::with_capacity(text.len());
-    let mut rest = text;
-    while let Some(at) = rest.find('@') {
-        out.push_str(&rest[..at]);
-        let tail = &rest[at..];
-        let kind = ["@fig:", "@tab:"].into_iter().find(|k| tail.starts_with(k));
-        match kind {
-            Some(k) => {
-                let len = tail[k.len()..]
-                    .find(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
-                    .unwrap_or(tail.len() - k.len());
-                let key = &tail[1..k.len() + len];
-                match names.get(key) {
-                    Some(name) => out.push_str(name),
-                    None => return Err(key.to_string()),
-                }
-                rest = &tail[k.len() + len..];
-            }
-            None => {
-                out.push('@');
-                rest = &tail[1..];
-            }
+    for piece in pieces(text) {
+        match piece {
+            Piece::Text(t) => out.push_str(t),
+            Piece::Reference(key) => match names.get(key) {
+                Some(name) => out.push_str(name),
+                None => return Err(key.to_string()),
+            },
         }
     }
-    out.push_str(rest);
     Ok(out)
 }
 
@@ -269,22 +279,12 @@ fn typst_text(text: &str) -> String {
         }
     };
     let mut out = String::new();
-    let mut rest = text;
-    while let Some(at) = rest
-        .find("@fig:")
-        .into_iter()
-        .chain(rest.find("@tab:"))
-        .min()
-    {
-        runs(&rest[..at], &mut out);
-        let tail = &rest[at + 5..];
-        let len = tail
-            .find(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
-            .unwrap_or(tail.len());
-        out.push_str(&format!("@{}", &rest[at + 1..at + 5 + len]));
-        rest = &tail[len..];
+    for piece in pieces(text) {
+        match piece {
+            Piece::Text(t) => runs(t, &mut out),
+            Piece::Reference(key) => out.push_str(&format!("@{key}")),
+        }
     }
-    runs(rest, &mut out);
     out
 }
 
@@ -307,15 +307,7 @@ impl Document {
                     out.push_str(&typst_text(text));
                     out.push_str("\n\n");
                 }
-                Block::Paragraph(text) => {
-                    for line in text.split('\n') {
-                        match line.strip_prefix("- ") {
-                            Some(item) => out.push_str(&format!("- {}\n", typst_text(item))),
-                            None => out.push_str(&format!("{}\n", typst_text(line))),
-                        }
-                    }
-                    out.push('\n');
-                }
+                Block::Paragraph(text) => out.push_str(&format!("{}\n\n", typst_text(text))),
                 Block::Bullet(text) => out.push_str(&format!("- {}\n\n", typst_text(text))),
                 Block::Table(t) => {
                     let columns: Vec<String> = t.widths.iter().map(|w| format!("{w}fr")).collect();

@@ -283,11 +283,11 @@ struct Mark {
     y: f32,
 }
 
-/// A reserved contents line: where it goes and which heading it names.
+/// A reserved contents line: where it goes (the k-th line names the k-th heading of level 2
+/// or 3).
 struct Slot {
     page: usize,
     y: f32,
-    heading: usize,
 }
 
 /// Lays blocks out on pages.
@@ -399,33 +399,19 @@ impl<'f> Layout<'f> {
         self.y -= after;
     }
 
-    /// A paragraph; its lines that start with `- ` are set as bullets.
-    fn paragraph(&mut self, text: &str) {
-        let mut prose = String::new();
-        let flush = |layout: &mut Self, prose: &mut String| {
-            if !prose.is_empty() {
-                layout.lines(prose, BODY, 0.0, 2.0, 5.0);
-                prose.clear();
-            }
-        };
-        for line in text.split('\n') {
-            match line.strip_prefix("- ") {
-                Some(item) => {
-                    flush(self, &mut prose);
-                    self.lines(item, BODY, 14.0, 0.0, 2.0);
-                }
-                None => {
-                    if !prose.is_empty() {
-                        prose.push('\n');
-                    }
-                    prose.push_str(line);
-                }
-            }
-        }
-        flush(self, &mut prose);
+    /// A heading, recorded for the contents and the bookmarks.
+    fn heading(&mut self, level: u8, text: &str) {
+        let top = self.set_heading(level, text);
+        self.marks.push(Mark {
+            level,
+            title: markup::plain(text),
+            page: self.pages.len() - 1,
+            y: top.min(PAGE_H - MARGIN),
+        });
     }
 
-    fn heading(&mut self, level: u8, text: &str) {
+    /// Sets a heading's text (and its rule at levels 1 and 2); returns the height it starts at.
+    fn set_heading(&mut self, level: u8, text: &str) -> f32 {
         let size = match level {
             1 => 18.0,
             2 => 14.0,
@@ -434,17 +420,12 @@ impl<'f> Layout<'f> {
         self.ensure(3.0 * size);
         let top = self.y;
         self.lines(text, size, 0.0, size * 0.6, size * 0.3);
-        self.marks.push(Mark {
-            level,
-            title: markup::plain(text),
-            page: self.pages.len() - 1,
-            y: top.min(PAGE_H - MARGIN),
-        });
         if level <= 2 {
             let y = self.y + 2.0;
             self.rule(y);
             self.y -= 4.0;
         }
+        top
     }
 
     /// Reserves one contents line per heading of level 2 or 3 in `doc`; filled in by
@@ -458,16 +439,15 @@ impl<'f> Layout<'f> {
         if entries < 2 {
             return;
         }
-        self.heading(2, "Contents");
+        // Not a heading of its own: the contents lists no entry for itself.
+        self.set_heading(2, "Contents");
         let leading = BODY * 1.4;
-        let first = self.marks.len();
-        for i in 0..entries {
+        for _ in 0..entries {
             self.ensure(leading);
             self.y -= leading;
             self.slots.push(Slot {
                 page: self.pages.len() - 1,
                 y: self.y,
-                heading: first + i,
             });
         }
         self.y -= 8.0;
@@ -476,10 +456,11 @@ impl<'f> Layout<'f> {
     /// Sets the reserved contents lines: title, leaders, page number, and a link.
     fn contents(&mut self) {
         let slots = std::mem::take(&mut self.slots);
-        for slot in &slots {
-            let Some(mark) = self.marks.get(slot.heading) else {
-                continue;
-            };
+        let entries: Vec<usize> = (0..self.marks.len())
+            .filter(|&i| (2..=3).contains(&self.marks[i].level))
+            .collect();
+        for (slot, &heading) in slots.iter().zip(&entries) {
+            let mark = &self.marks[heading];
             let indent = if mark.level == 3 { 14.0 } else { 0.0 };
             let number = format!("{}", mark.page + 1);
             let title = mark.title.clone();
@@ -532,7 +513,7 @@ impl<'f> Layout<'f> {
                     glyphs,
                 },
             );
-            self.links[page].push(([MARGIN + indent, y - 3.0, right, y + BODY], slot.heading));
+            self.links[page].push(([MARGIN + indent, y - 3.0, right, y + BODY], heading));
         }
     }
 
@@ -726,7 +707,7 @@ pub fn render_pdf(doc: &Document, title: &str) -> Result<(Vec<u8>, PdfSummary), 
     for (i, block) in doc.blocks.iter().enumerate() {
         match block {
             Block::Heading(level, text) => layout.heading(*level, text),
-            Block::Paragraph(text) => layout.paragraph(text),
+            Block::Paragraph(text) => layout.lines(text, BODY, 0.0, 2.0, 5.0),
             Block::Bullet(text) => layout.lines(text, BODY, 14.0, 0.0, 2.0),
             Block::Table(t) => layout.table(t),
             Block::Figure {
@@ -740,26 +721,6 @@ pub fn render_pdf(doc: &Document, title: &str) -> Result<(Vec<u8>, PdfSummary), 
         }
         if i == contents_after {
             layout.reserve_contents(&doc);
-        }
-    }
-    // The contents heading itself is not an entry: drop its mark from the slots' numbering.
-    if let Some(pos) = layout
-        .marks
-        .iter()
-        .position(|m| m.title == "Contents" && m.level == 2)
-    {
-        if !layout.slots.is_empty() {
-            layout.marks.remove(pos);
-            let marks: Vec<usize> = layout
-                .marks
-                .iter()
-                .enumerate()
-                .filter(|(_, m)| (2..=3).contains(&m.level))
-                .map(|(i, _)| i)
-                .collect();
-            for (slot, &m) in layout.slots.iter_mut().zip(&marks) {
-                slot.heading = m;
-            }
         }
     }
     layout.contents();

@@ -279,7 +279,37 @@ mod tests {
         // 'é' is a composite of 'e' and the acute accent in DejaVu Sans; neither is used alone.
         let used: BTreeSet<u16> = "Qb≤√é²".chars().map(gid).collect();
         let bytes = subset(FONT, &used).unwrap();
-        assert!(bytes.len() * 10 < FONT.len(), "{} bytes", bytes.len());
+        // The glyph data is exactly the kept glyphs' records, byte for byte, each padded to
+        // four bytes; every glyph but `.notdef`, the used ones and their components is empty.
+        let records = |font: &[u8]| -> Vec<Vec<u8>> {
+            let all = tables(font).unwrap();
+            let long = u16_at(table(&all, b"head").unwrap(), 50).unwrap() == 1;
+            let n = usize::from(u16_at(table(&all, b"maxp").unwrap(), 4).unwrap());
+            let glyf = table(&all, b"glyf").unwrap();
+            glyph_ranges(table(&all, b"loca").unwrap(), long, n)
+                .unwrap()
+                .into_iter()
+                .map(|(a, b)| glyf[a..b].to_vec())
+                .collect()
+        };
+        let (whole, kept) = (records(FONT), records(&bytes));
+        let mut allowed: BTreeSet<u16> = used.clone();
+        allowed.insert(0);
+        for &g in &used {
+            allowed.extend(components(&whole[usize::from(g)]).unwrap());
+        }
+        let mut glyf_len = 0;
+        for (g, r) in kept.iter().enumerate() {
+            if r.is_empty() {
+                continue;
+            }
+            assert!(allowed.contains(&(g as u16)), "glyph {g} kept but not used");
+            assert_eq!(&r[..whole[g].len()], &whole[g][..], "glyph {g}'s record");
+            glyf_len += whole[g].len().div_ceil(4) * 4;
+        }
+        let all = tables(&bytes).unwrap();
+        assert_eq!(table(&all, b"glyf").unwrap().len(), glyf_len);
+        assert!(used.iter().all(|&g| !kept[usize::from(g)].is_empty()));
         // The file's checksum adjustment makes the whole sum the magic number.
         assert_eq!(checksum(&bytes), 0xB1B0_AFBA);
         let sub = ttf_parser::Face::parse(&bytes, 0).unwrap();

@@ -303,15 +303,16 @@ impl LocomotionEnv {
                         .collect::<Vec<f64>>(),
                 );
             }
-            // Normal equations (JᵀJ) δ = −Jᵀf, nu × nu.
-            let mut m = vec![vec![0.0; nu + 1]; nu];
+            // Normal equations (JᵀJ) δ = −Jᵀf, nu × nu, row-major.
+            let mut m = vec![0.0; nu * nu];
+            let mut rhs = vec![0.0; nu];
             for r in 0..nu {
                 for c in 0..nu {
-                    m[r][c] = jac[r].iter().zip(&jac[c]).map(|(x, y)| x * y).sum();
+                    m[r * nu + c] = jac[r].iter().zip(&jac[c]).map(|(x, y)| x * y).sum();
                 }
-                m[r][nu] = -jac[r].iter().zip(&f).map(|(x, y)| x * y).sum::<f64>();
+                rhs[r] = -jac[r].iter().zip(&f).map(|(x, y)| x * y).sum::<f64>();
             }
-            let Some(delta) = solve_dense(m) else {
+            let Some(delta) = crate::env::physics::solve_dense(&mut m, &mut rhs) else {
                 break;
             };
             for (x, d) in a.iter_mut().zip(&delta) {
@@ -424,30 +425,4 @@ fn with_noise(base: &[f64], rng: &mut impl Rng) -> Vec<f64> {
     base.iter()
         .map(|b| b + rng.random_range(-RESET_NOISE_SCALE..RESET_NOISE_SCALE))
         .collect()
-}
-
-/// Solves the `n × (n + 1)` augmented system `[M | r]` by Gaussian elimination with partial
-/// pivoting; `None` when it is singular.
-fn solve_dense(mut m: Vec<Vec<f64>>) -> Option<Vec<f64>> {
-    let n = m.len();
-    for col in 0..n {
-        let piv = (col..n).max_by(|&a, &b| m[a][col].abs().total_cmp(&m[b][col].abs()))?;
-        if m[piv][col].abs() < 1e-300 {
-            return None;
-        }
-        m.swap(col, piv);
-        let pivot = m[col].clone();
-        for row in &mut m[col + 1..] {
-            let f = row[col] / pivot[col];
-            for (x, p) in row[col..].iter_mut().zip(&pivot[col..]) {
-                *x -= f * p;
-            }
-        }
-    }
-    let mut x = vec![0.0; n];
-    for row in (0..n).rev() {
-        let s: f64 = (row + 1..n).map(|k| m[row][k] * x[k]).sum();
-        x[row] = (m[row][n] - s) / m[row][row];
-    }
-    Some(x)
 }
