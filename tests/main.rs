@@ -28,6 +28,7 @@ mod loco_graph;
 mod loco_models;
 mod loco_rhc;
 mod loco_roof;
+mod loco_shd;
 mod locomotion;
 mod nn_ops;
 mod noise_experts;

@@ -178,6 +178,8 @@ mod table2 {
             method: method.into(),
             summary: summarise(&episodes),
             episodes,
+            models: Vec::new(),
+            guide: None,
         }
     }
 

@@ -102,6 +102,18 @@ pub struct PlannerArgs {
     /// (runs are named `g2sd-kK`).
     #[arg(long)]
     max_route_edges: Option<usize>,
+    /// SHD's high-level denoiser (`g2sd train loco-diffusion --preset shd-hl-TASK`).
+    #[arg(long)]
+    shd_high: Option<PathBuf>,
+    /// SHD's low-level denoiser (`--preset shd-ll-TASK`).
+    #[arg(long)]
+    shd_low: Option<PathBuf>,
+    /// SHD's high-level value guide (`g2sd train value-guide --preset value-shd-hl-TASK`).
+    #[arg(long)]
+    shd_high_value: Option<PathBuf>,
+    /// SHD's low-level value guide (`--preset value-shd-ll-TASK`).
+    #[arg(long)]
+    shd_low_value: Option<PathBuf>,
     /// Locomotion denoiser (from `g2sd train loco-diffusion`).
     #[arg(long)]
     model: PathBuf,
@@ -135,8 +147,8 @@ pub struct PlannerArgs {
 pub struct EvalArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// Methods, comma-separated: diffuser, truncated, cg, safediffuser, safediffuser-c, g2sd,
-    /// or all (every one of them, in that order).
+    /// Methods, comma-separated: diffuser, truncated, cg, safediffuser, safediffuser-c, shd,
+    /// g2sd, or all (every one of them, in that order).
     #[arg(long, default_value = "diffuser")]
     methods: String,
     /// Episodes.
@@ -155,7 +167,7 @@ pub struct EvalArgs {
 pub struct PlanArgs {
     #[command(flatten)]
     planner: PlannerArgs,
-    /// Method: diffuser, truncated, cg, safediffuser, safediffuser-c or g2sd.
+    /// Method: diffuser, truncated, cg, safediffuser, safediffuser-c, shd or g2sd.
     #[arg(long, default_value = "g2sd")]
     method: String,
     /// Episode index (its initial state and planner stream are those of `loco eval`'s episode).
@@ -348,6 +360,25 @@ mod imp {
                 };
                 body(&make)
             }
+            "shd" => {
+                let models = shd_models(a)?;
+                if models.high.preset.env != scene.task.id() {
+                    bail!(
+                        "SHD's models plan {} but the scene {:?} is a {} scene",
+                        models.high.preset.env,
+                        scene.name,
+                        scene.task.id()
+                    );
+                }
+                let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
+                    Ok(Box::new(g2sd::locomotion::ShdPlanner::new(
+                        &models,
+                        GuideSettings::shd(),
+                    )?))
+                };
+                make()?;
+                body(&make)
+            }
             "g2sd" => {
                 let (Some(gp), Some(vp)) = (&a.graph, &a.vqvae) else {
                     bail!("g2sd needs --graph and --vqvae");
@@ -430,6 +461,44 @@ mod imp {
                 LOCO_METHODS.join(", ")
             ),
         }
+    }
+
+    /// SHD's four models from `--shd-*` (the guides unless `--no-guide`).
+    fn shd_models(a: &PlannerArgs) -> anyhow::Result<g2sd::locomotion::ShdModels> {
+        let (Some(high), Some(low)) = (&a.shd_high, &a.shd_low) else {
+            bail!(
+                "shd needs --shd-high and --shd-low (and --shd-high-value, --shd-low-value unless \
+                 --no-guide); train them with the shd-hl-TASK, shd-ll-TASK, value-shd-hl-TASK and \
+                 value-shd-ll-TASK presets (docs/LOCOMOTION.md)"
+            );
+        };
+        let guides = if a.no_guide {
+            (None, None)
+        } else {
+            match (&a.shd_high_value, &a.shd_low_value) {
+                (Some(h), Some(l)) => (Some(h.as_path()), Some(l.as_path())),
+                _ => bail!("shd needs --shd-high-value and --shd-low-value, or --no-guide"),
+            }
+        };
+        Ok(g2sd::locomotion::ShdModels::load(
+            high, low, guides.0, guides.1,
+        )?)
+    }
+
+    /// The model files and guidance of a method that has its own (SHD), for its result entry.
+    fn own_models(
+        method: &str,
+        a: &PlannerArgs,
+    ) -> anyhow::Result<(
+        Vec<g2sd::locomotion::results::ModelRef>,
+        Option<GuideSettings>,
+    )> {
+        if method != "shd" {
+            return Ok((Vec::new(), None));
+        }
+        let m = shd_models(a)?;
+        let guide = m.high_value.is_some().then(GuideSettings::shd);
+        Ok((m.files, guide))
     }
 
     /// A planner factory, one planner per worker.
@@ -550,6 +619,7 @@ mod imp {
                 1e3 * summary.first_call_seconds,
                 1e3 * summary.median_call_seconds
             );
+            let (models, own_guide) = own_models(method, p)?;
             runs.push(g2sd::locomotion::results::MethodRun {
                 // A connector run is not G2SD's: it is named after its connector.
                 method: if method == "g2sd" {
@@ -563,6 +633,8 @@ mod imp {
                 },
                 summary,
                 episodes: records,
+                models,
+                guide: own_guide,
             });
         }
         if let Some(path) = &a.json {

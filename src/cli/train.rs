@@ -228,7 +228,8 @@ fn train_diffusion(a: TrainArgs) -> anyhow::Result<ExitCode> {
 /// Arguments of `train loco-diffusion`.
 #[derive(Debug, Args)]
 pub struct LocoTrainArgs {
-    /// Built-in preset: loco-smoke, loco-hopper or loco-walker2d.
+    /// Built-in preset: loco-smoke, loco-hopper, loco-walker2d, or SHD's levels shd-hl-TASK and
+    /// shd-ll-TASK (TASK hopper or walker2d).
     #[arg(long, default_value = "loco-hopper")]
     preset: String,
     /// A preset as TOML (e.g. models/loco/diffusion-hopper.toml); replaces --preset.
@@ -306,7 +307,8 @@ fn train_loco_diffusion(a: LocoTrainArgs) -> anyhow::Result<ExitCode> {
 /// Arguments of `train value-guide`.
 #[derive(Debug, Args)]
 pub struct ValueGuideArgs {
-    /// Built-in preset: value-smoke, value-hopper or value-walker2d.
+    /// Built-in preset: value-smoke, value-hopper, value-walker2d, or SHD's level guides
+    /// value-shd-hl-TASK and value-shd-ll-TASK (TASK hopper or walker2d).
     #[arg(long, default_value = "value-hopper")]
     preset: String,
     /// A preset as TOML (e.g. models/loco/value-hopper.toml); replaces --preset.

@@ -3,7 +3,7 @@
 //! The specification is the project's locomotion spec; this module holds what does not need
 //! MuJoCo: the Gaussian normaliser of Diffuser's locomotion setting, the training windows with
 //! their start-and-end conditioning mix, the per-task denoiser presets, checkpoints and training
-//! runs. The environments themselves are [`crate::env`]'s `locomotion` module (feature
+//! runs, and the planners (value-guided Diffuser and its roof operations, SHD, G2SD). The environments themselves are [`crate::env`]'s `locomotion` module (feature
 //! `mujoco`).
 //!
 //! Locomotion checkpoints have their own formats, so the Maze2D checkpoints keep their bytes and
@@ -21,6 +21,7 @@ pub mod results;
 #[cfg(feature = "mujoco")]
 pub mod rhc;
 pub mod roof_filter;
+pub mod shd;
 pub mod training;
 pub mod value_guide;
 pub mod vq;
@@ -34,6 +35,7 @@ pub use normalizer::GaussianNormalizer;
 pub use planner::{DiffuserPlanner, GuideSettings, LocoPlan, LocoPlanner, check_guide};
 pub use preset::{LOCO_PRESET_NAMES, LocoDiffusionPreset, TASKS, TaskDims};
 pub use roof_filter::{CgHeight, RoofColumns, RoofFilter, RoofOp, RoofSpec};
+pub use shd::{ShdModels, ShdPlanner};
 pub use training::{LocoTrainSummary, LocoTrainingRun, held_out_loss};
 pub use value_guide::{
     VALUE_GUIDE_FORMAT, ValueGuideModel, ValueGuidePreset, ValueGuideRun, returns_to_go,

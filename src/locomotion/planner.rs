@@ -108,7 +108,7 @@ impl GuideSettings {
 }
 
 /// Checks that a value guide reads the denoiser's trajectories: same task, same normaliser,
-/// same diffusion steps.
+/// same diffusion steps, same actions per row.
 ///
 /// # Errors
 /// [`DiffusionError::Config`] naming the mismatch and the fix.
@@ -130,6 +130,9 @@ pub fn check_guide(
     }
     if model.preset.n_diffusion_steps != guide.preset.n_diffusion_steps {
         return bad("number of diffusion steps");
+    }
+    if model.preset.jump != guide.preset.jump {
+        return bad("row layout (actions per row)");
     }
     Ok(())
 }
@@ -202,6 +205,14 @@ impl<'a> DiffuserPlanner<'a> {
         guide: Option<(&ValueGuideModel, GuideSettings)>,
         horizon: usize,
     ) -> Result<Self, DiffusionError> {
+        if model.preset.jump != 1 {
+            return Err(DiffusionError::Config(format!(
+                "the model {:?} plans rows of {} actions (SHD's high level); the Diffuser family \
+                 and G2SD need a denoiser of one action per row (`g2sd train loco-diffusion \
+                 --preset loco-hopper` or `loco-walker2d`); use it with `--method shd`",
+                model.preset.name, model.preset.jump
+            )));
+        }
         let unet = model.preset.unet()?;
         unet.check_horizon(horizon).map_err(|e| {
             DiffusionError::Config(format!(

@@ -71,6 +71,17 @@ pub struct LocoDiffusionPreset {
     pub dim: usize,
     /// U-Net channel multipliers (recommended `[1, 2, 4]`; Diffuser's locomotion `[1, 2, 4, 8]`).
     pub dim_mults: Vec<usize>,
+    /// Kernels of the downsamplers (default Diffuser's 3 on every level; SHD's levels: 3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub down_kernels: Option<Vec<usize>>,
+    /// Kernels of the upsamplers (default Diffuser's 4 on every level; SHD's levels: 3, so that
+    /// the odd horizons 9 and 5 come back to their length).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub up_kernels: Option<Vec<usize>>,
+    /// Actions per row (SHD's high level: 4, rows `[a_{4k} … a_{4k+3} | s_{4k}]`; default 1,
+    /// Diffuser's `[a_k | s_k]`). See [`super::windows`].
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub jump: usize,
     /// Diffusion steps `T` of the cosine schedule (Diffuser's locomotion: 20).
     pub n_diffusion_steps: usize,
     /// Horizons drawn from, one per optimiser step, uniformly.
@@ -107,8 +118,25 @@ pub struct LocoDiffusionPreset {
     pub curve_every: usize,
 }
 
+pub(crate) fn one() -> usize {
+    1
+}
+
+#[allow(clippy::trivially_copy_pass_by_ref)] // serde's `skip_serializing_if` passes a reference
+pub(crate) fn is_one(v: &usize) -> bool {
+    *v == 1
+}
+
 /// Names of the built-in presets.
-pub const LOCO_PRESET_NAMES: [&str; 3] = ["loco-smoke", "loco-hopper", "loco-walker2d"];
+pub const LOCO_PRESET_NAMES: [&str; 7] = [
+    "loco-smoke",
+    "loco-hopper",
+    "loco-walker2d",
+    "shd-hl-hopper",
+    "shd-ll-hopper",
+    "shd-hl-walker2d",
+    "shd-ll-walker2d",
+];
 
 impl LocoDiffusionPreset {
     /// A built-in preset by name.
@@ -120,6 +148,10 @@ impl LocoDiffusionPreset {
             "loco-smoke" => include_str!("../../models/loco/diffusion-smoke.toml"),
             "loco-hopper" => include_str!("../../models/loco/diffusion-hopper.toml"),
             "loco-walker2d" => include_str!("../../models/loco/diffusion-walker2d.toml"),
+            "shd-hl-hopper" => include_str!("../../models/loco/shd-hl-hopper.toml"),
+            "shd-ll-hopper" => include_str!("../../models/loco/shd-ll-hopper.toml"),
+            "shd-hl-walker2d" => include_str!("../../models/loco/shd-hl-walker2d.toml"),
+            "shd-ll-walker2d" => include_str!("../../models/loco/shd-ll-walker2d.toml"),
             _ => {
                 return Err(DiffusionError::Config(format!(
                     "unknown locomotion preset {name:?}; choose one of {LOCO_PRESET_NAMES:?} or \
@@ -155,16 +187,32 @@ impl LocoDiffusionPreset {
         TaskDims::of(&self.env)
     }
 
-    /// The U-Net: Diffuser's temporal U-Net on rows of the task's width.
+    /// Action columns of a row: `jump` actions of the task.
+    ///
+    /// # Errors
+    /// As [`TaskDims::of`].
+    pub fn row_act_dim(&self) -> Result<usize, DiffusionError> {
+        Ok(self.jump * self.task()?.act_dim)
+    }
+
+    /// The U-Net: Diffuser's temporal U-Net on rows of `jump` actions and one observation, with
+    /// the preset's resampling kernels where it names them.
     ///
     /// # Errors
     /// As [`TaskDims::of`].
     pub fn unet(&self) -> Result<UnetConfig, DiffusionError> {
-        Ok(UnetConfig::diffuser(
-            self.task()?.transition_dim(),
+        let task = self.task()?;
+        let unet = UnetConfig::diffuser(
+            self.jump * task.act_dim + task.obs_dim,
             self.dim,
             &self.dim_mults,
-        ))
+        );
+        let down = self
+            .down_kernels
+            .clone()
+            .unwrap_or(unet.down_kernels.clone());
+        let up = self.up_kernels.clone().unwrap_or(unet.up_kernels.clone());
+        Ok(unet.with_resampling(&down, &up))
     }
 
     /// The trainer options: `x̂₀`-prediction, uniform weighting.
@@ -190,6 +238,9 @@ impl LocoDiffusionPreset {
     /// [`DiffusionError::Config`] naming the first bad value.
     pub fn validate(&self) -> Result<(), DiffusionError> {
         let bad = |s: String| Err(DiffusionError::Config(s));
+        if self.jump == 0 {
+            return bad("jump must be at least 1 (1: one action per row)".into());
+        }
         let unet = self.unet()?;
         unet.validate()?;
         if self.n_diffusion_steps == 0 {

@@ -23,6 +23,23 @@ pub struct MethodRun {
     pub summary: RunSummary,
     /// Every episode's record.
     pub episodes: Vec<EpisodeRecord>,
+    /// The method's own models where they are not the file's denoiser and guide (SHD's four).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<ModelRef>,
+    /// The method's own guidance settings where they are not the file's (SHD's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guide: Option<GuideSettings>,
+}
+
+/// A model file a run used, with its role and content hash.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelRef {
+    /// What the model is for (`high`, `low`, `high-value`, `low-value`).
+    pub role: String,
+    /// The file as given.
+    pub path: String,
+    /// Its content hash.
+    pub content_hash: String,
 }
 
 /// A `loco eval` result file: the settings, the machine, and one run per method.

@@ -330,12 +330,13 @@ impl RoofOp {
 }
 
 /// Every method of the locomotion benchmark, in Table 2's order (`loco eval --methods all`).
-pub const LOCO_METHODS: [&str; 6] = [
+pub const LOCO_METHODS: [&str; 7] = [
     "diffuser",
     "truncated",
     "cg",
     "safediffuser",
     "safediffuser-c",
+    "shd",
     "g2sd",
 ];
 

@@ -68,12 +68,13 @@ impl<'a> LocoTrainingRun<'a> {
     ) -> Result<Self, DiffusionError> {
         preset.validate()?;
         check_task(data, &preset)?;
-        let windows = LocoWindows::new(data, Split::Train, preset.pad_episodes)?;
+        let windows =
+            LocoWindows::new(data, Split::Train, preset.pad_episodes)?.with_jump(preset.jump)?;
         for hb in &preset.horizons {
             if windows.count(hb.horizon) == 0 {
                 return Err(DiffusionError::Config(format!(
                     "no training episode holds a window of {} rows; use a shorter horizon",
-                    hb.horizon
+                    windows.span(hb.horizon)
                 )));
             }
         }
@@ -145,7 +146,8 @@ impl<'a> LocoTrainingRun<'a> {
         Ok(Self {
             data,
             normalizer: meta_json(path, &meta, "normalizer")?,
-            windows: LocoWindows::new(data, Split::Train, preset.pad_episodes)?,
+            windows: LocoWindows::new(data, Split::Train, preset.pad_episodes)?
+                .with_jump(preset.jump)?,
             trainer,
             curve: meta_json(path, &meta, "curve")?,
             preset,
@@ -195,7 +197,7 @@ impl<'a> LocoTrainingRun<'a> {
             p.p_end,
             &mut rng,
         )?;
-        let act_dim = self.normalizer.act_dim();
+        let act_dim = p.jump * self.normalizer.act_dim();
         let weights = (p.first_action_weight != 1.0)
             .then(|| first_action_weights(hb.horizon, x0.dim(2)?, act_dim, p.first_action_weight))
             .transpose()?;
@@ -344,7 +346,7 @@ pub struct LocoTrainSummary {
 }
 
 /// The unweighted `x̂₀` denoising loss of `model` on `windows` held-out windows of horizon `h`
-/// with start-only conditions (`p_end = 0`) and, separately, start-and-end conditions
+/// (rows of `jump` actions, see [`super::windows`]) with start-only conditions (`p_end = 0`) and, separately, start-and-end conditions
 /// (`p_end = 1`), at most 8192 tokens per pass. Windows, steps and noise come from
 /// `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments see
 /// the same draws. Returns `(start_only, both_ends)`.
@@ -357,10 +359,11 @@ pub fn held_out_loss(
     data: &LocomotionDataset,
     normalizer: &GaussianNormalizer,
     h: usize,
+    jump: usize,
     windows: usize,
     seed: u64,
 ) -> Result<(f64, f64), DiffusionError> {
-    let sampler = LocoWindows::new(data, Split::HeldOut, false)?;
+    let sampler = LocoWindows::new(data, Split::HeldOut, false)?.with_jump(jump)?;
     let per_pass = (8192 / h.max(1)).max(1);
     let mut out = [0f64; 2];
     for (slot, p_end) in [0.0, 1.0].into_iter().enumerate() {
@@ -370,7 +373,7 @@ pub fn held_out_loss(
         while done < windows {
             let n = per_pass.min(windows - done);
             let (x0, end) = sampler.sample(data, normalizer, h, n, p_end, &mut rng)?;
-            let batch = micro_batches(&x0, &end, normalizer.act_dim(), 1, None)?
+            let batch = micro_batches(&x0, &end, jump * normalizer.act_dim(), 1, None)?
                 .pop()
                 .expect("one batch");
             let loss = diffusion_loss(

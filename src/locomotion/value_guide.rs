@@ -60,6 +60,12 @@ pub struct ValueGuidePreset {
     /// Also pin the last state (a bridge guide, Hierarchical Diffuser's low level).
     #[serde(default)]
     pub condition_end: bool,
+    /// Actions per row, as the denoiser it guides (SHD's high level: 4; default 1).
+    #[serde(
+        default = "super::preset::one",
+        skip_serializing_if = "super::preset::is_one"
+    )]
+    pub jump: usize,
     /// Optimiser steps of a full run.
     pub steps: usize,
     /// Adam learning rate (2e−4).
@@ -84,7 +90,15 @@ pub struct ValueGuidePreset {
 }
 
 /// Names of the built-in value-guide presets.
-pub const VALUE_GUIDE_PRESET_NAMES: [&str; 3] = ["value-smoke", "value-hopper", "value-walker2d"];
+pub const VALUE_GUIDE_PRESET_NAMES: [&str; 7] = [
+    "value-smoke",
+    "value-hopper",
+    "value-walker2d",
+    "value-shd-hl-hopper",
+    "value-shd-ll-hopper",
+    "value-shd-hl-walker2d",
+    "value-shd-ll-walker2d",
+];
 
 impl ValueGuidePreset {
     /// A built-in preset by name.
@@ -96,6 +110,14 @@ impl ValueGuidePreset {
             "value-smoke" => include_str!("../../models/loco/value-smoke.toml"),
             "value-hopper" => include_str!("../../models/loco/value-hopper.toml"),
             "value-walker2d" => include_str!("../../models/loco/value-walker2d.toml"),
+            "value-shd-hl-hopper" => include_str!("../../models/loco/value-shd-hl-hopper.toml"),
+            "value-shd-ll-hopper" => include_str!("../../models/loco/value-shd-ll-hopper.toml"),
+            "value-shd-hl-walker2d" => {
+                include_str!("../../models/loco/value-shd-hl-walker2d.toml")
+            }
+            "value-shd-ll-walker2d" => {
+                include_str!("../../models/loco/value-shd-ll-walker2d.toml")
+            }
             _ => {
                 return Err(DiffusionError::Config(format!(
                     "unknown value-guide preset {name:?}; choose one of \
@@ -122,8 +144,9 @@ impl ValueGuidePreset {
     /// # Errors
     /// As [`TaskDims::of`].
     pub fn network(&self) -> Result<ValueConfig, DiffusionError> {
+        let task = TaskDims::of(&self.env)?;
         Ok(ValueConfig {
-            transition_dim: TaskDims::of(&self.env)?.transition_dim(),
+            transition_dim: self.jump * task.act_dim + task.obs_dim,
             dim: self.dim,
             dim_mults: self.dim_mults.clone(),
         })
@@ -140,6 +163,9 @@ impl ValueGuidePreset {
     /// [`DiffusionError::Config`] naming the first bad value.
     pub fn validate(&self) -> Result<(), DiffusionError> {
         let bad = |s: String| Err(DiffusionError::Config(s));
+        if self.jump == 0 {
+            return bad("jump must be at least 1 (1: one action per row)".into());
+        }
         let net = self.network()?;
         net.validate()?;
         if self.horizons.is_empty() {
@@ -378,7 +404,7 @@ impl<'a> ValueGuideRun<'a> {
                 preset.name, task.env, data.meta.env, task.env
             )));
         }
-        let windows = LocoWindows::new(data, Split::Train, false)?;
+        let windows = LocoWindows::new(data, Split::Train, false)?.with_jump(preset.jump)?;
         let returns = returns_to_go(data, preset.gamma, preset.termination_penalty);
         let target = standardisation(
             windows
@@ -508,7 +534,8 @@ impl<'a> ValueGuideRun<'a> {
         })?;
         let x_t = (x0.broadcast_mul(&a)? + noise.broadcast_mul(&b)?)?;
         let end = vec![self.preset.condition_end; n];
-        let conditions = micro_batches(&x0, &end, self.normalizer.act_dim(), 1, None)?
+        let act_cols = self.preset.jump * self.normalizer.act_dim();
+        let conditions = micro_batches(&x0, &end, act_cols, 1, None)?
             .pop()
             .expect("one batch")
             .conditions;
@@ -666,7 +693,8 @@ impl<'a> ValueGuideRun<'a> {
         seed: u64,
         shuffle: bool,
     ) -> Result<(f64, f64), DiffusionError> {
-        let held = LocoWindows::new(self.data, Split::HeldOut, false)?;
+        let held =
+            LocoWindows::new(self.data, Split::HeldOut, false)?.with_jump(self.preset.jump)?;
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let starts = held.starts(h, windows, &mut rng)?;
         let x0 = held.windows(self.data, &self.normalizer, &starts, h)?;

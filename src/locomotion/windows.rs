@@ -9,6 +9,11 @@
 //! the episode's end are zero observations and actions, normalised. Every `(episode, start)` pair
 //! is equally likely, as in Diffuser's uniform draw over its index list.
 //!
+//! **Jumps** (SHD's high level, locomotion specification §2.4): with a jump `j > 1` a row holds
+//! `j` consecutive actions and the state at the first of them, `[a_{jk} … a_{jk+j−1} | s_{jk}]`,
+//! so a window of `H` rows spans `jH` dataset rows; everything above holds with `H` replaced by
+//! that span. A jump of 1 is Diffuser's row `[a_k | s_k]`.
+//!
 //! **Held-out split**: the last [`HELD_OUT_FRACTION`] of the episodes in file order (at least
 //! one, leaving at least one for training).
 //!
@@ -61,6 +66,7 @@ pub struct LocoWindows {
     episodes: Vec<Range<usize>>,
     split: Split,
     pad: bool,
+    jump: usize,
 }
 
 impl LocoWindows {
@@ -84,7 +90,37 @@ impl LocoWindows {
             episodes,
             split,
             pad,
+            jump: 1,
         })
+    }
+
+    /// The same sampler over rows of `jump` actions each (see the module docs).
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for a jump of 0.
+    pub fn with_jump(mut self, jump: usize) -> Result<Self, DiffusionError> {
+        if jump == 0 {
+            return Err(DiffusionError::Config(
+                "a jump of 0 rows: use 1 for Diffuser's rows or SHD's 4".into(),
+            ));
+        }
+        self.jump = jump;
+        Ok(self)
+    }
+
+    /// Actions per row.
+    pub fn jump(&self) -> usize {
+        self.jump
+    }
+
+    /// Dataset rows spanned by a window of `h` rows.
+    pub fn span(&self, h: usize) -> usize {
+        h * self.jump
+    }
+
+    /// Width of a row: `jump` actions and one observation.
+    pub fn row_width(&self, normalizer: &GaussianNormalizer) -> usize {
+        self.jump * normalizer.act_dim() + normalizer.obs_dim()
     }
 
     /// The episodes drawn from.
@@ -94,6 +130,7 @@ impl LocoWindows {
 
     /// Window starts of horizon `h` in an episode of `len` rows.
     fn starts_in(&self, len: usize, h: usize) -> usize {
+        let h = self.span(h);
         if self.pad {
             (len.saturating_sub(1)).min(MAX_PATH_LENGTH.saturating_sub(h))
         } else {
@@ -126,9 +163,10 @@ impl LocoWindows {
         drawn.ok_or_else(|| {
             let longest = self.episodes.iter().map(Range::len).max().unwrap_or(0);
             DiffusionError::Config(format!(
-                "no episode of the {:?} split holds a window of {h} rows (the longest has \
+                "no episode of the {:?} split holds a window of {} rows (the longest has \
                  {longest}); use a shorter horizon",
-                self.split
+                self.split,
+                self.span(h)
             ))
         })
     }
@@ -139,8 +177,8 @@ impl LocoWindows {
         self.episodes.get(k).filter(|r| r.contains(&s))
     }
 
-    /// The normalised windows starting at `starts`, `(batch, h, act_dim + obs_dim)`; rows past
-    /// the episode's end are padding rows (only reachable with `pad`).
+    /// The normalised windows starting at `starts`, `(batch, h, jump·act_dim + obs_dim)`; steps
+    /// past the episode's end are padding (only reachable with `pad`).
     ///
     /// # Errors
     /// [`DiffusionError::Shape`] for a start outside the sampler's episodes, or a window past an
@@ -152,26 +190,37 @@ impl LocoWindows {
         starts: &[usize],
         h: usize,
     ) -> Result<Tensor, DiffusionError> {
-        let width = normalizer.transition_dim();
-        let padding = normalizer.padding_row();
+        let width = self.row_width(normalizer);
+        let (a, padding) = (normalizer.act_dim(), normalizer.padding_row());
         let mut flat = Vec::with_capacity(starts.len() * h * width);
         for &s in starts {
             let episode = self.episode_of(s).ok_or_else(|| {
                 DiffusionError::Shape(format!("row {s} lies in no episode of the split"))
             })?;
-            if !self.pad && s + h > episode.end {
+            let span = self.span(h);
+            if !self.pad && s + span > episode.end {
                 return Err(DiffusionError::Shape(format!(
                     "window {s}..{} runs past its episode's end at row {}",
-                    s + h,
+                    s + span,
                     episode.end
                 )));
             }
             for k in 0..h {
-                if s + k < episode.end {
-                    flat.extend(normalizer.row(data, s + k));
+                let first = s + k * self.jump;
+                let head = if first < episode.end {
+                    normalizer.row(data, first)
                 } else {
-                    flat.extend_from_slice(&padding);
+                    padding.clone()
+                };
+                flat.extend_from_slice(&head[..a]);
+                for i in first + 1..first + self.jump {
+                    if i < episode.end {
+                        flat.extend_from_slice(&normalizer.row(data, i)[..a]);
+                    } else {
+                        flat.extend_from_slice(&padding[..a]);
+                    }
                 }
+                flat.extend_from_slice(&head[a..]);
             }
         }
         Ok(Tensor::from_vec(
