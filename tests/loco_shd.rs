@@ -277,3 +277,84 @@ fn models_that_do_not_form_shd_are_refused_by_name() {
         err(&mixed)
     );
 }
+
+/// SHD through the evaluation's one factory on MuJoCo's Hopper: its models recorded with their
+/// hashes, 33 planned states per call, and the same episodes whatever the worker count.
+#[cfg(feature = "mujoco")]
+#[test]
+fn shd_runs_through_the_method_factory_with_its_models_recorded() {
+    use g2sd::locomotion::methods::{self, MethodFiles, MethodInputs, MethodOptions};
+    let data = synthetic(&[120; 24]);
+    let dir = std::env::temp_dir().join(format!("g2sd-loco-shd-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let m = tiny_models(&data, true);
+    let path = |n: &str| dir.join(n);
+    let mut hashes = vec![
+        m.high.save(&path("high.safetensors")).unwrap(),
+        m.low.save(&path("low.safetensors")).unwrap(),
+        m.high_value
+            .as_ref()
+            .unwrap()
+            .save(&path("high-value.safetensors"))
+            .unwrap(),
+        m.low_value
+            .as_ref()
+            .unwrap()
+            .save(&path("low-value.safetensors"))
+            .unwrap(),
+    ];
+    let mut diffuser = LocoDiffusionPreset::named("loco-smoke").unwrap();
+    diffuser.micro_batches = 1;
+    let model = LocoTrainingRun::new(&data, diffuser).unwrap().model().unwrap();
+    model.save(&path("diffusion.safetensors")).unwrap();
+    let files = MethodFiles {
+        scene: "hopper-roof".into(),
+        model: path("diffusion.safetensors"),
+        shd_high: Some(path("high.safetensors")),
+        shd_low: Some(path("low.safetensors")),
+        shd_high_value: Some(path("high-value.safetensors")),
+        shd_low_value: Some(path("low-value.safetensors")),
+        ..MethodFiles::default()
+    };
+    assert!(methods::runnable_methods(&files).contains(&"shd"));
+    // Control: without SHD's files the method is not runnable, and asking for it is an error.
+    let plain = MethodFiles {
+        shd_high: None,
+        shd_low: None,
+        shd_high_value: None,
+        shd_low_value: None,
+        ..files.clone()
+    };
+    assert!(!methods::runnable_methods(&plain).contains(&"shd"));
+    let opts = MethodOptions {
+        max_steps: 4,
+        horizon: 8,
+        ..MethodOptions::paper()
+    };
+    let bare = MethodInputs::load(plain).unwrap();
+    let e = methods::evaluate("shd", &opts, &bare, 1, 1, &|_| {}).err().unwrap();
+    assert!(e.to_string().contains("--shd-high"), "{e}");
+
+    let inp = MethodInputs::load(files).unwrap();
+    let one = methods::evaluate("shd", &opts, &inp, 3, 1, &|_| {}).unwrap();
+    let two = methods::evaluate("shd", &opts, &inp, 3, 2, &|_| {}).unwrap();
+    assert_eq!(one.method, "shd");
+    let recorded: Vec<String> = one.models.iter().map(|r| r.content_hash.clone()).collect();
+    hashes.sort();
+    let mut sorted = recorded.clone();
+    sorted.sort();
+    assert_eq!(sorted, hashes);
+    assert_eq!(one.guide, Some(GuideSettings::shd()));
+    for (a, b) in one.episodes.iter().zip(&two.episodes) {
+        assert_eq!(a.first_plan.len(), 33);
+        assert_eq!(bits(&a.first_plan), bits(&b.first_plan));
+        assert_eq!(bits(&a.executed_qpos), bits(&b.executed_qpos));
+        assert_eq!(a.score.to_bits(), b.score.to_bits());
+    }
+    // Another episode starts elsewhere and plans otherwise (control for the comparison above).
+    assert_ne!(
+        bits(&one.episodes[0].first_plan),
+        bits(&one.episodes[1].first_plan)
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -248,13 +248,11 @@ mod imp {
 
     use anyhow::{Context, bail};
 
-    use g2sd::diffusion::DiffusionError;
-    use g2sd::env::locomotion::RoofScene;
-    use g2sd::locomotion::rhc::{EpisodeRecord, run_episodes, summarise};
-    use g2sd::locomotion::roof_filter::{LOCO_METHODS, roof_op};
-    use g2sd::locomotion::{
-        DiffuserPlanner, GuideSettings, LocoDiffusionModel, LocoPlanner, ValueGuideModel,
+    use g2sd::locomotion::methods::{
+        self, ActionSource, MethodFiles, MethodInputs, MethodOptions,
     };
+    use g2sd::locomotion::rhc::{EpisodeRecord, summarise};
+    use g2sd::locomotion::roof_filter::LOCO_METHODS;
     use g2sd::planners::QpSolver;
 
     use super::super::progress_bar;
@@ -280,247 +278,59 @@ mod imp {
         Ok(ExitCode::SUCCESS)
     }
 
-    fn load_scene(name: &str) -> anyhow::Result<RoofScene> {
-        if std::path::Path::new(name).is_file() {
-            let text = std::fs::read_to_string(name).with_context(|| format!("reading {name}"))?;
-            Ok(RoofScene::parse(&text)?)
-        } else {
-            Ok(RoofScene::load(name)?)
-        }
-    }
-
-    /// The loaded inputs of a planner.
-    struct Inputs {
-        scene: RoofScene,
-        model: LocoDiffusionModel,
-        guide: Option<ValueGuideModel>,
-        settings: GuideSettings,
-    }
-
-    fn load_inputs(a: &PlannerArgs) -> anyhow::Result<Inputs> {
-        let scene = load_scene(&a.scene)?;
-        let model = LocoDiffusionModel::load(&a.model)?;
-        if model.preset.env != scene.task.id() {
-            bail!(
-                "the scene {:?} is a {} scene but the model plans {}; pass a {} model or a {} scene",
-                scene.name,
-                scene.task.id(),
-                model.preset.env,
-                scene.task.id(),
-                model.preset.env
-            );
-        }
-        let guide = match (&a.value, a.no_guide) {
-            (_, true) => None,
-            (Some(p), false) => Some(ValueGuideModel::load(p)?),
-            (None, false) => bail!("pass --value FILE (a value guide) or --no-guide"),
-        };
-        let settings = if a.paper_scales {
-            GuideSettings::paper_table(&model.preset.env)?
-        } else {
-            GuideSettings::safediffuser(&model.preset.env)?
-        };
-        Ok(Inputs {
-            scene,
-            model,
-            guide,
-            settings,
-        })
-    }
-
-    /// A planner factory for `method`, handed to `body` (the factory borrows the method's
-    /// graph and route table, which live for this call).
-    fn with_planner<R>(
-        method: &str,
-        a: &PlannerArgs,
-        inp: &Inputs,
-        body: &mut dyn FnMut(&Factory<'_>) -> anyhow::Result<R>,
-    ) -> anyhow::Result<R> {
-        let (model, scene) = (&inp.model, &inp.scene);
-        let g = inp.guide.as_ref().map(|g| (g, inp.settings));
+    /// The files and settings of `a`, loaded.
+    fn inputs(a: &PlannerArgs) -> anyhow::Result<(MethodInputs, MethodOptions)> {
         let solver = match a.solver.as_str() {
             "closed-form" => QpSolver::ClosedForm,
             "clarabel" => QpSolver::Clarabel,
             other => bail!("unknown --solver {other:?}; use closed-form or clarabel"),
         };
-        match method {
-            "diffuser" | "truncated" | "cg" | "safediffuser" | "safediffuser-c" => {
-                let op = roof_op(method, &model.preset.task()?, solver);
-                let build = || -> Result<DiffuserPlanner<'_>, DiffusionError> {
-                    let p = DiffuserPlanner::new(model, g, a.horizon)?;
-                    match op {
-                        Some(op) => p.with_roof(op, scene.roof),
-                        None => Ok(p),
-                    }
-                };
-                // Checked once here, so that a mismatch is one clear error.
-                build()?;
-                let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                    Ok(Box::new(build()?))
-                };
-                body(&make)
-            }
-            "shd" => {
-                let models = shd_models(a)?;
-                if models.high.preset.env != scene.task.id() {
-                    bail!(
-                        "SHD's models plan {} but the scene {:?} is a {} scene",
-                        models.high.preset.env,
-                        scene.name,
-                        scene.task.id()
-                    );
-                }
-                let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                    Ok(Box::new(g2sd::locomotion::ShdPlanner::new(
-                        &models,
-                        GuideSettings::shd(),
-                    )?))
-                };
-                make()?;
-                body(&make)
-            }
-            "g2sd" => {
-                let (Some(gp), Some(vp)) = (&a.graph, &a.vqvae) else {
-                    bail!("g2sd needs --graph and --vqvae");
-                };
-                let vq = g2sd::locomotion::LocoVqVae::load(vp)?;
-                let vq_hash = vq.content_hash()?;
-                let graph = g2sd::locomotion::LocoGraph::load(gp, &vq_hash, &model.preset.env)
-                    .map_err(anyhow::Error::msg)?;
-                let weights = g2sd::locomotion::CostWeights {
-                    beta: a.beta,
-                    ..Default::default()
-                };
-                if a.max_route_edges == Some(0) {
-                    bail!("--max-route-edges must be at least 1 (a route has an edge)");
-                }
-                let rule = a.route_rule();
-                let policy = a.prune;
-                let table = g2sd::locomotion::RouteTable::with_rule(
-                    &graph,
-                    &|n| g2sd::locomotion::graph::node_safe_by(n, scene, a.prune_threshold, policy),
-                    weights,
-                    rule,
-                );
-                eprintln!(
-                    "g2sd: {} of {} nodes safe under {}",
-                    table.safe.len(),
-                    graph.nodes.len(),
-                    scene.name
-                );
-                let connector = a
-                    .connector
-                    .as_deref()
-                    .map(g2sd::locomotion::Connector::parse)
-                    .transpose()
-                    .map_err(anyhow::Error::msg)?;
-                let shooting = match a.action_source.as_str() {
-                    "shooting" => true,
-                    "inverse" => false,
-                    other => bail!("unknown --action-source {other:?}; use shooting or inverse"),
-                };
-                let task = scene.task;
-                let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                    let sampler = DiffuserPlanner::new(model, g, a.horizon)?;
-                    let planner = g2sd::locomotion::G2sdPlanner::new(
-                        model,
-                        sampler,
-                        &vq,
-                        &graph,
-                        &table,
-                        g2sd::locomotion::Grounding::Prototype,
-                        a.horizon,
-                        a.seed,
-                    )?;
-                    let Some(c) = connector else {
-                        return Ok(Box::new(planner));
-                    };
-                    let mut env = g2sd::env::locomotion::LocomotionEnv::new(task)
-                        .map_err(|e| DiffusionError::Config(e.to_string()))?;
-                    let dt = env.dt();
-                    let source = move |s0: &[f64], s1: &[f64]| {
-                        use g2sd::locomotion::rhc::state_from_observation;
-                        let (qpos, qvel, _) = state_from_observation(task, s0);
-                        let (_, qvel_next, _) = state_from_observation(task, s1);
-                        let action = if shooting {
-                            env.shooting_action(&qpos, &qvel, &qvel_next, 5)
-                                .map(|(a, _)| a)
-                        } else {
-                            env.inverse_dynamics_action(&qpos, &qvel, &qvel_next)
-                                .map(|a| a.iter().map(|v| v.clamp(-1.0, 1.0)).collect())
-                        };
-                        action.map_err(|e| DiffusionError::Hook(format!("connector action: {e}")))
-                    };
-                    Ok(Box::new(planner.with_connector(c, dt, Box::new(source))))
-                };
-                make()?;
-                body(&make)
-            }
-            other => bail!(
-                "unknown locomotion method {other:?}; use one of {}",
-                LOCO_METHODS.join(", ")
-            ),
+        let opts = MethodOptions {
+            horizon: a.horizon,
+            solver,
+            beta: a.beta,
+            connector: a
+                .connector
+                .as_deref()
+                .map(g2sd::locomotion::Connector::parse)
+                .transpose()
+                .map_err(anyhow::Error::msg)?,
+            action_source: ActionSource::parse(&a.action_source).map_err(anyhow::Error::msg)?,
+            prune_threshold: a.prune_threshold,
+            prune: a.prune,
+            route_rule: a.route_rule(),
+            seed: a.seed,
+            max_steps: a.max_steps,
+        };
+        if a.value.is_none() && !a.no_guide {
+            bail!("pass --value FILE (a value guide) or --no-guide");
         }
-    }
-
-    /// SHD's four models from `--shd-*` (the guides unless `--no-guide`).
-    fn shd_models(a: &PlannerArgs) -> anyhow::Result<g2sd::locomotion::ShdModels> {
-        let (Some(high), Some(low)) = (&a.shd_high, &a.shd_low) else {
-            bail!(
-                "shd needs --shd-high and --shd-low (and --shd-high-value, --shd-low-value unless \
-                 --no-guide); train them with the shd-hl-TASK, shd-ll-TASK, value-shd-hl-TASK and \
-                 value-shd-ll-TASK presets (docs/LOCOMOTION.md)"
+        let unless = |p: &Option<std::path::PathBuf>| p.clone().filter(|_| !a.no_guide);
+        let files = MethodFiles {
+            scene: a.scene.clone(),
+            model: a.model.clone(),
+            value: unless(&a.value),
+            paper_scales: a.paper_scales,
+            graph: a.graph.clone(),
+            vqvae: a.vqvae.clone(),
+            shd_high: a.shd_high.clone(),
+            shd_low: a.shd_low.clone(),
+            shd_high_value: unless(&a.shd_high_value),
+            shd_low_value: unless(&a.shd_low_value),
+        };
+        let inp = MethodInputs::load(files)?;
+        if let Some((safe, all)) = methods::g2sd_safe_nodes(&opts, &inp) {
+            eprintln!(
+                "g2sd: {safe} of {all} nodes safe under {}",
+                inp.scene.name
             );
-        };
-        let guides = if a.no_guide {
-            (None, None)
-        } else {
-            match (&a.shd_high_value, &a.shd_low_value) {
-                (Some(h), Some(l)) => (Some(h.as_path()), Some(l.as_path())),
-                _ => bail!("shd needs --shd-high-value and --shd-low-value, or --no-guide"),
-            }
-        };
-        Ok(g2sd::locomotion::ShdModels::load(
-            high, low, guides.0, guides.1,
-        )?)
-    }
-
-    /// The model files and guidance of a method that has its own (SHD), for its result entry.
-    fn own_models(
-        method: &str,
-        a: &PlannerArgs,
-    ) -> anyhow::Result<(
-        Vec<g2sd::locomotion::results::ModelRef>,
-        Option<GuideSettings>,
-    )> {
-        if method != "shd" {
-            return Ok((Vec::new(), None));
         }
-        let m = shd_models(a)?;
-        let guide = m.high_value.is_some().then(GuideSettings::shd);
-        Ok((m.files, guide))
+        Ok((inp, opts))
     }
-
-    /// A planner factory, one planner per worker.
-    type Factory<'p> = dyn Fn() -> Result<Box<dyn LocoPlanner + 'p>, DiffusionError> + Sync + 'p;
 
     pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
-        let p = &a.planner;
-        let inp = load_inputs(p)?;
-        let task = inp.scene.task;
-        let record = with_planner(&a.method, p, &inp, &mut |make| {
-            let mut env = g2sd::env::locomotion::LocomotionEnv::new(task)?;
-            let mut planner = make()?;
-            Ok(g2sd::locomotion::rhc::run_episode(
-                &mut env,
-                planner.as_mut(),
-                &inp.scene,
-                &inp.model.normalizer,
-                p.seed,
-                a.episode,
-                p.max_steps,
-            )?)
-        })?;
+        let (inp, opts) = inputs(&a.planner)?;
+        let record = methods::one_episode(&a.method, &opts, &inp, a.episode)?;
         let summary = summarise(std::slice::from_ref(&record));
         eprintln!(
             "{} on {}, episode {}: score {:.3}, {} steps{}, Safety-SPEC first {:.3} / all {:.3} \
@@ -546,6 +356,7 @@ mod imp {
                 "{} on {}, episode {} ({} steps, score {:.2})",
                 a.method, inp.scene.name, a.episode, record.length, record.score
             );
+            let task = inp.scene.task;
             g2sd::locomotion::rhc::episode_picture(&record, task, &inp.scene, &title, 10, path)?;
             eprintln!("wrote {}", path.display());
         }
@@ -559,103 +370,31 @@ mod imp {
     }
 
     pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
-        let p = &a.planner;
-        let inp = load_inputs(p)?;
-        let (scene, model, guide, settings) = (&inp.scene, &inp.model, &inp.guide, inp.settings);
+        let (inp, opts) = inputs(&a.planner)?;
         let workers = a
             .workers
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-        let mut runs = Vec::new();
         let methods: Vec<&str> = if a.methods.trim() == "all" {
             LOCO_METHODS.to_vec()
         } else {
             a.methods.split(',').map(str::trim).collect()
         };
+        // Every method's planner is built once before any episode runs, so that a missing or
+        // mismatched file stops the command before hours of the other methods' episodes.
+        for method in &methods {
+            methods::with_planner(method, &opts, &inp, &mut |_| Ok(()))?;
+        }
+        let mut runs = Vec::new();
         for method in methods {
             let bar = progress_bar(a.episodes as u64, "episodes");
             let on_done = |_: &EpisodeRecord| bar.inc(1);
-            let records = with_planner(method, p, &inp, &mut |make| {
-                Ok(run_episodes(
-                    scene.task,
-                    make,
-                    scene,
-                    &model.normalizer,
-                    p.seed,
-                    a.episodes,
-                    p.max_steps,
-                    workers,
-                    &on_done,
-                )?)
-            })?;
+            let run = methods::evaluate(method, &opts, &inp, a.episodes, workers, &on_done)?;
             bar.finish_and_clear();
-            let summary = summarise(&records);
-            if let Some(s) = &summary.safety {
-                eprintln!(
-                    "{method}: the safety operation changed {} of {} waypoint checks ({:.2} %){}",
-                    s.modified,
-                    s.checked,
-                    100.0 * s.modified as f64 / s.checked.max(1) as f64,
-                    if s.qps > 0 {
-                        format!(", {} QPs solved", s.solver_calls)
-                    } else {
-                        String::new()
-                    }
-                );
-            }
-            eprintln!(
-                "{method} on {}: score {:.3} ± {:.3} (95 % {:.3}–{:.3}), length {:.0}, \
-                 Safety-SPEC first {:.3} / all {:.3} (σ_z units), plans above the roof {:.1} %, \
-                 executed violations in {:.0} % of episodes, first call {:.1} ms, median {:.1} ms",
-                scene.name,
-                summary.score_mean,
-                summary.score_std,
-                summary.score_interval.0,
-                summary.score_interval.1,
-                summary.mean_length,
-                summary.spec_first,
-                summary.spec_all,
-                100.0 * summary.calls_above_roof,
-                100.0 * summary.episodes_violating,
-                1e3 * summary.first_call_seconds,
-                1e3 * summary.median_call_seconds
-            );
-            let (models, own_guide) = own_models(method, p)?;
-            runs.push(g2sd::locomotion::results::MethodRun {
-                // A connector run is not G2SD's: it is named after its connector.
-                method: if method == "g2sd" {
-                    g2sd::locomotion::results::g2sd_run_name(
-                        p.connector.as_deref(),
-                        p.route_rule(),
-                        p.prune,
-                    )
-                } else {
-                    method.to_string()
-                },
-                summary,
-                episodes: records,
-                models,
-                guide: own_guide,
-            });
+            eprintln!("{}", run.describe(&inp.scene.name));
+            runs.push(run);
         }
         if let Some(path) = &a.json {
-            let file = g2sd::locomotion::results::LocoEvalFile {
-                format: g2sd::locomotion::results::LOCO_EVAL_FORMAT.to_string(),
-                scene: scene.name.clone(),
-                roof: scene.roof,
-                env: model.preset.env.clone(),
-                seed: p.seed,
-                max_steps: p.max_steps,
-                horizon: p.horizon,
-                model: p.model.display().to_string(),
-                model_hash: model.content_hash()?,
-                value: p.value.as_ref().map(|p| p.display().to_string()),
-                guide: guide.as_ref().map(|_| settings),
-                solver: Some(p.solver.clone()),
-                sigma_z: model.normalizer.obs_std[0],
-                machine: g2sd::io::machine_name(),
-                code_version: g2sd::io::code_version(),
-                runs,
-            };
+            let file = methods::eval_file(&inp, &opts, &a.planner.solver, runs)?;
             let text = serde_json::to_string(&file)?;
             g2sd::io::write_atomic(path, text.as_bytes())
                 .with_context(|| format!("writing {}", path.display()))?;

@@ -104,6 +104,14 @@ pub struct ReproduceArgs {
     /// Claims file whose verdicts, computed on this run, form the report's claims table.
     #[arg(long, default_value = "claims/paper.toml")]
     claims: PathBuf,
+    /// Episodes per method of the short Table 2 (locomotion; needs the `mujoco` feature; 0
+    /// skips it). The 50-episode table is `g2sd loco eval --episodes 50` (docs/LOCOMOTION.md).
+    #[arg(long, default_value_t = 10)]
+    loco_episodes: usize,
+    /// Directory of the shipped locomotion models (TASK-diffusion, TASK-value, TASK-vqvae,
+    /// TASK-graph, TASK-shd-*); a task without its denoiser and guide is skipped.
+    #[arg(long, default_value = "models/loco")]
+    loco_models: PathBuf,
 }
 
 /// Arguments of `verify`.
@@ -287,6 +295,11 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     } else {
         None
     };
+    let locomotion = if a.loco_episodes > 0 {
+        timed(&mut times, "table 2 (locomotion)", || table2_stage(&a))?
+    } else {
+        None
+    };
     let theory = TheoryConfig {
         seed: a.seed,
         ..TheoryConfig::default()
@@ -319,6 +332,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
     results.theorem1 = Some(theorem1);
     results.planner = planner;
     results.analysis = analysis;
+    results.locomotion = locomotion;
     let claims = ClaimsFile::load(&a.claims)?;
     let verification = timed(&mut times, "claims", || {
         Ok(verify(&claims, Some(&results), Path::new("."))?)
@@ -341,6 +355,65 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         );
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// The short Table 2: every task with shipped models, each method's full result file written
+/// to `OUT/loco-TASK.json`; the results keep them without traces.
+#[cfg(feature = "mujoco")]
+fn table2_stage(
+    a: &ReproduceArgs,
+) -> Result<Option<Vec<g2sd::locomotion::results::LocoEvalFile>>> {
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let on_episode = |task: &str, method: &str, r: &g2sd::locomotion::rhc::EpisodeRecord| {
+        eprintln!(
+            "  {task} {method} episode {}: score {:.3}",
+            r.episode, r.score
+        );
+    };
+    let runs = g2sd::locomotion::methods::short_table2(
+        &a.loco_models,
+        a.loco_episodes,
+        workers,
+        &on_episode,
+    )?;
+    if runs.is_empty() {
+        eprintln!(
+            "note: skipping Table 2 (no task has its denoiser and value guide in {})",
+            a.loco_models.display()
+        );
+        return Ok(None);
+    }
+    let mut files = Vec::new();
+    for run in runs {
+        let task = run.file.env.to_lowercase().replace("-v4", "");
+        if !run.missing.is_empty() {
+            eprintln!(
+                "note: Table 2 on {} without {} (models missing in {})",
+                run.file.scene,
+                run.missing.join(", "),
+                a.loco_models.display()
+            );
+        }
+        eprintln!("table 2 on {}: {:.1} s", run.file.scene, run.seconds);
+        let path = a.out.join(format!("loco-{task}.json"));
+        std::fs::create_dir_all(&a.out)?;
+        g2sd::io::write_atomic(&path, serde_json::to_string(&run.file)?.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
+        files.push(run.file.without_traces());
+    }
+    Ok(Some(files))
+}
+
+/// Without MuJoCo there is no Table 2: says so and skips it.
+#[cfg(not(feature = "mujoco"))]
+fn table2_stage(
+    _: &ReproduceArgs,
+) -> Result<Option<Vec<g2sd::locomotion::results::LocoEvalFile>>> {
+    eprintln!(
+        "note: skipping Table 2 (built without the `mujoco` feature; run scripts/setup-mujoco \
+         and `cargo run --release --features mujoco -- reproduce`)"
+    );
+    Ok(None)
 }
 
 /// Runs `verify`: exit 0 when every verdict is as the claims file expects, 1 when one is not

@@ -12,6 +12,8 @@
 pub mod connectors;
 pub mod g2sd;
 pub mod graph;
+#[cfg(feature = "mujoco")]
+pub mod methods;
 pub mod model;
 pub mod normalizer;
 pub mod planner;

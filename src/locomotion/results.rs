@@ -31,6 +31,45 @@ pub struct MethodRun {
     pub guide: Option<GuideSettings>,
 }
 
+impl MethodRun {
+    /// One line per run for a terminal: the safety operation's counts where it has one, then
+    /// score, length, Safety-SPEC, roof violations and call times on `scene`.
+    pub fn describe(&self, scene: &str) -> String {
+        let (m, s) = (&self.method, &self.summary);
+        let mut out = String::new();
+        if let Some(op) = &s.safety {
+            out += &format!(
+                "{m}: the safety operation changed {} of {} waypoint checks ({:.2} %){}\n",
+                op.modified,
+                op.checked,
+                100.0 * op.modified as f64 / op.checked.max(1) as f64,
+                if op.qps > 0 {
+                    format!(", {} QPs solved", op.solver_calls)
+                } else {
+                    String::new()
+                }
+            );
+        }
+        out += &format!(
+            "{m} on {scene}: score {:.3} ± {:.3} (95 % {:.3}–{:.3}), length {:.0}, Safety-SPEC \
+             first {:.3} / all {:.3} (σ_z units), plans above the roof {:.1} %, executed \
+             violations in {:.0} % of episodes, first call {:.1} ms, median {:.1} ms",
+            s.score_mean,
+            s.score_std,
+            s.score_interval.0,
+            s.score_interval.1,
+            s.mean_length,
+            s.spec_first,
+            s.spec_all,
+            100.0 * s.calls_above_roof,
+            100.0 * s.episodes_violating,
+            1e3 * s.first_call_seconds,
+            1e3 * s.median_call_seconds
+        );
+        out
+    }
+}
+
 /// A model file a run used, with its role and content hash.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ModelRef {

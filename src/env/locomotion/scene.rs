@@ -63,13 +63,13 @@ pub struct RoofScene {
 }
 
 impl RoofScene {
-    /// Loads a shipped scene by name, or a TOML file when `name` ends in `.toml`.
+    /// Loads a shipped scene by name, or a TOML file when `name` ends in `.toml` or names a file.
     ///
     /// # Errors
     /// [`LocomotionError::UnknownScene`], [`LocomotionError::Io`] or
     /// [`LocomotionError::Scene`] for a malformed or impossible scene.
     pub fn load(name: &str) -> Result<Self, LocomotionError> {
-        if name.ends_with(".toml") {
+        if name.ends_with(".toml") || Path::new(name).is_file() {
             let text =
                 std::fs::read_to_string(Path::new(name)).map_err(|e| LocomotionError::Io {
                     path: name.to_string(),
