@@ -70,8 +70,8 @@ pub enum DiffusionError {
         /// Horizon.
         horizon: usize,
     },
-    /// A training option out of range.
-    #[error("invalid training configuration: {0}")]
+    /// An option, a model pairing or a setting out of range (the message names it and the fix).
+    #[error("invalid configuration: {0}")]
     Config(String),
     /// A checkpoint that cannot be written or read: missing, truncated, foreign or modified.
     #[error("{path}: {message}")]
