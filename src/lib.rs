@@ -16,5 +16,6 @@ pub mod nn;
 pub mod planners;
 pub mod qp;
 pub mod report;
+pub mod reproduce;
 pub mod rl;
 pub mod vq;

@@ -305,7 +305,10 @@ fn shd_runs_through_the_method_factory_with_its_models_recorded() {
     ];
     let mut diffuser = LocoDiffusionPreset::named("loco-smoke").unwrap();
     diffuser.micro_batches = 1;
-    let model = LocoTrainingRun::new(&data, diffuser).unwrap().model().unwrap();
+    let model = LocoTrainingRun::new(&data, diffuser)
+        .unwrap()
+        .model()
+        .unwrap();
     model.save(&path("diffusion.safetensors")).unwrap();
     let files = MethodFiles {
         scene: "hopper-roof".into(),
@@ -332,7 +335,9 @@ fn shd_runs_through_the_method_factory_with_its_models_recorded() {
         ..MethodOptions::paper()
     };
     let bare = MethodInputs::load(plain).unwrap();
-    let e = methods::evaluate("shd", &opts, &bare, 1, 1, &|_| {}).err().unwrap();
+    let e = methods::evaluate("shd", &opts, &bare, 1, 1, &|_| {})
+        .err()
+        .unwrap();
     assert!(e.to_string().contains("--shd-high"), "{e}");
 
     let inp = MethodInputs::load(files).unwrap();

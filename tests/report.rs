@@ -5,8 +5,8 @@
 use std::path::Path;
 
 use g2sd::report::results::{Provenance, Results};
-use g2sd::report::stages::{self, TheoryConfig};
 use g2sd::report::{ReportError, ReportFormat, Verdict, write_report, write_report_as};
+use g2sd::reproduce::stages::{self, TheoryConfig};
 
 /// Small theory sections (seconds, not minutes) with fixed seeds.
 fn synthetic() -> Results {

@@ -248,9 +248,7 @@ mod imp {
 
     use anyhow::{Context, bail};
 
-    use g2sd::locomotion::methods::{
-        self, ActionSource, MethodFiles, MethodInputs, MethodOptions,
-    };
+    use g2sd::locomotion::methods::{self, ActionSource, MethodFiles, MethodInputs, MethodOptions};
     use g2sd::locomotion::rhc::{EpisodeRecord, summarise};
     use g2sd::locomotion::roof_filter::LOCO_METHODS;
     use g2sd::planners::QpSolver;
@@ -320,10 +318,7 @@ mod imp {
         };
         let inp = MethodInputs::load(files)?;
         if let Some((safe, all)) = methods::g2sd_safe_nodes(&opts, &inp) {
-            eprintln!(
-                "g2sd: {safe} of {all} nodes safe under {}",
-                inp.scene.name
-            );
+            eprintln!("g2sd: {safe} of {all} nodes safe under {}", inp.scene.name);
         }
         Ok((inp, opts))
     }

@@ -1,18 +1,15 @@
 //! `g2sd report` (results → report) and `g2sd reproduce` (run every stage, then the report).
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Args;
 
-use g2sd::env::Scene;
-use g2sd::graph::LatentGraph;
-use g2sd::report::results::Provenance;
-use g2sd::report::stages::{self, Discretiser, TheoryConfig};
+use g2sd::diffusion::training::TrainingEvent;
+use g2sd::locomotion::records::EpisodeRecord;
+use g2sd::report::Results;
 use g2sd::report::verify::{ClaimsFile, Verification, verify};
-use g2sd::report::{Results, write_report};
-use g2sd::vq::{VqVae, VqVaeConfig};
+use g2sd::reproduce::{Progress, ReproduceConfig};
 
 /// Arguments of `report`.
 #[derive(Debug, Args)]
@@ -39,9 +36,6 @@ pub struct ReportArgs {
     #[arg(long, value_delimiter = ',', default_value = "md,pdf")]
     format: Vec<g2sd::report::ReportFormat>,
 }
-
-/// The scenes the shipped graph is annotated for (the default of `g2sd graph build`).
-const SHIPPED_GRAPH_SCENES: [&str; 4] = ["paper", "paper-transposed", "safediffuser", "free"];
 
 /// Arguments of `reproduce`.
 #[derive(Debug, Args)]
@@ -156,264 +150,105 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn timed<T>(
-    times: &mut Vec<(String, f64)>,
-    name: &str,
-    f: impl FnOnce() -> Result<T>,
-) -> Result<T> {
-    let start = Instant::now();
-    eprintln!("{name} ...");
-    let out = f()?;
-    let s = start.elapsed().as_secs_f64();
-    eprintln!("{name}: {s:.1} s");
-    times.push((name.into(), s));
-    Ok(out)
+/// The command line's view of the pipeline: stage times, notes, a bar per training run.
+#[derive(Default)]
+struct Printer {
+    bar: std::sync::Mutex<Option<indicatif::ProgressBar>>,
 }
 
-/// Runs `reproduce`.
-pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
-    let total = Instant::now();
-    let mut times = Vec::new();
-    let mut hashes = Vec::new();
-    let models = a.out.join("models");
-    let dataset_path = if a.from_scratch {
-        models.join("maze2d-large.safetensors")
-    } else {
-        a.dataset.clone()
-    };
-    let (data, dataset) = timed(&mut times, "dataset", || {
-        Ok(stages::dataset_stage(&dataset_path, a.from_scratch)?)
-    })?;
-    hashes.push(("dataset".to_string(), data.meta.content_hash.clone()));
-    let env = timed(&mut times, "environment validation", || {
-        Ok(stages::env_stage(&a.traces)?)
-    })?;
-    let scenes = vec![Scene::load("paper")?, Scene::load("paper-transposed")?];
-    let (graph, discretiser, note) = timed(&mut times, "graph", || {
-        load_or_build_graph(&a, &data, &scenes, &models)
-    })?;
-    hashes.push(("graph".into(), graph.content_hash.clone()));
-    hashes.push(("discretiser".into(), graph.encoder_hash.clone()));
-    let routes = timed(&mut times, "routes and certificates", || {
-        Ok(stages::routes_stage(
-            &graph,
-            &discretiser,
-            &note,
-            &scenes,
-            a.episodes,
-            a.seed,
-        )?)
-    })?;
-    let (model, hd_high, hd_low) = if a.from_scratch {
-        let trained = timed(&mut times, "denoisers (from scratch)", || {
-            train_denoisers(&data, &models, a.train_steps)
-        })?;
-        hashes.extend(trained);
-        (
-            models.join("diffusion.safetensors"),
-            models.join("hd-high-d4rl.safetensors"),
-            models.join("hd-low.safetensors"),
-        )
-    } else {
-        (a.model.clone(), a.hd_high.clone(), a.hd_low.clone())
-    };
-    // The dataset stays loaded only if the analysis stage (its proxy's training windows) needs it.
-    let data = (a.analysis_episodes > 0).then_some(data);
-    let vqvae = if a.from_scratch {
-        models.join("vqvae.safetensors")
-    } else {
-        a.vqvae.clone()
-    };
-    let mut baselines = stages::BaselineSet::default();
-    for name in a
-        .baselines
-        .split(',')
-        .map(str::trim)
-        .filter(|m| !m.is_empty() && *m != "none")
-    {
-        if name == "hd" {
-            if hd_high.is_file() && hd_low.is_file() {
-                baselines.hd = Some((hd_high.clone(), hd_low.clone()));
-            } else {
-                eprintln!(
-                    "note: skipping HD ({} or {} missing)",
-                    hd_high.display(),
-                    hd_low.display()
-                );
-            }
-        } else if g2sd::planners::SafetyMethod::from_name(name).is_some() {
-            baselines.diffusers.push(name.to_string());
-        } else {
-            anyhow::bail!(
-                "unknown baseline {name:?}; use diffuser, truncated, truncated-all, cg, \
-                 safediffuser, safediffuser-qp, safediffuser-res, hd or none"
-            );
+impl Printer {
+    fn finish_bar(&self) {
+        if let Some(b) = self.bar.lock().expect("bar lock").take() {
+            b.finish_and_clear();
         }
     }
-    let planner = if model.is_file() && discretiser.name() == "vqvae" {
-        Some(timed(
-            &mut times,
-            "planner (G2SD and baseline episodes)",
-            || {
-                Ok(stages::planner_stage(
-                    &graph,
-                    &vqvae,
-                    &model,
-                    &scenes,
-                    a.planner_episodes,
-                    a.seed,
-                    &baselines,
-                )?)
-            },
-        )?)
-    } else {
-        eprintln!(
-            "note: skipping the planner stage ({} missing or no VQ-VAE graph)",
-            model.display()
-        );
-        None
-    };
-    let analysis = if model.is_file() && a.analysis_episodes > 0 && discretiser.name() == "vqvae" {
-        let scene = scenes
-            .iter()
-            .find(|s| !s.unsafe_sets.is_empty())
-            .context("no scene with an unsafe set for the rupture measurement")?;
-        Some(timed(&mut times, "analysis (rupture, bridges)", || {
-            Ok(stages::analysis_stage(
-                &graph,
-                &model,
-                scene,
-                &stages::AnalysisConfig {
-                    episodes: a.analysis_episodes,
-                    pairs: a.bridge_pairs,
-                    samples: a.bridge_samples,
-                    seed: a.seed,
-                },
-                data.as_ref(),
-            )?)
-        })?)
-    } else {
-        None
-    };
-    let locomotion = if a.loco_episodes > 0 {
-        timed(&mut times, "table 2 (locomotion)", || table2_stage(&a))?
-    } else {
-        None
-    };
-    let theory = TheoryConfig {
-        seed: a.seed,
-        ..TheoryConfig::default()
-    };
-    let lemma = timed(&mut times, "lemma", || Ok(stages::lemma_stage(&theory)?))?;
-    let theorem2 = timed(&mut times, "theorem 2", || {
-        Ok(stages::theorem2_stage(&theory)?)
-    })?;
-    let theorem1 = timed(&mut times, "theorem 1", || {
-        Ok(stages::theorem1_stage(&theory)?)
-    })?;
-    let mut results = Results::new(Provenance {
-        code_version: g2sd::io::code_version(),
-        machine: stages::machine_name(),
-        threads: rayon::current_num_threads(),
-        command: std::env::args().collect::<Vec<_>>().join(" "),
-        seeds: vec![
-            ("dataset generator".into(), data_seed(&dataset)),
-            ("routes".into(), a.seed),
-            ("theory".into(), a.seed),
-        ],
-        hashes,
-        stage_seconds: Vec::new(),
-    });
-    results.dataset = Some(dataset);
-    results.env_validation = Some(env);
-    results.graph = Some(routes);
-    results.lemma = Some(lemma);
-    results.theorem2 = Some(theorem2);
-    results.theorem1 = Some(theorem1);
-    results.planner = planner;
-    results.analysis = analysis;
-    results.locomotion = locomotion;
-    let claims = ClaimsFile::load(&a.claims)?;
-    let verification = timed(&mut times, "claims", || {
-        Ok(verify(&claims, Some(&results), Path::new("."))?)
-    })?;
-    let as_expected = verification.all_as_expected;
-    results.verification = Some(verification);
-    let report_dir = a.out.join("report");
-    times.push(("all stages".into(), total.elapsed().as_secs_f64()));
-    results.provenance.stage_seconds = times;
-    results.save(&a.out)?;
-    let summary = write_report(&results, &report_dir)?;
-    eprintln!("total {:.1} s", total.elapsed().as_secs_f64());
-    println!("{}", summary.dir.join("report.pdf").display());
-    if !as_expected {
-        eprintln!(
-            "some verdicts differ from {}'s expectations: see the claims table, or run `g2sd \
-             verify --results {}`",
-            a.claims.display(),
-            a.out.display()
-        );
-    }
-    Ok(ExitCode::SUCCESS)
 }
 
-/// The short Table 2: every task with shipped models, each method's full result file written
-/// to `OUT/loco-TASK.json`; the results keep them without traces.
-#[cfg(feature = "mujoco")]
-fn table2_stage(
-    a: &ReproduceArgs,
-) -> Result<Option<Vec<g2sd::locomotion::results::LocoEvalFile>>> {
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let on_episode = |task: &str, method: &str, r: &g2sd::locomotion::rhc::EpisodeRecord| {
+impl Progress for Printer {
+    fn stage(&self, name: &str) {
+        eprintln!("{name} ...");
+    }
+
+    fn stage_done(&self, name: &str, seconds: f64) {
+        self.finish_bar();
+        eprintln!("{name}: {seconds:.1} s");
+    }
+
+    fn note(&self, text: &str) {
+        eprintln!("note: {text}");
+    }
+
+    fn training_started(&self, preset: &str, from: usize, steps: usize) {
+        self.finish_bar();
+        eprintln!("training preset {preset:?}: steps {from} → {steps}");
+        *self.bar.lock().expect("bar lock") = Some(super::progress_bar(
+            steps.saturating_sub(from) as u64,
+            "steps",
+        ));
+    }
+
+    fn training(&self, event: TrainingEvent) {
+        let guard = self.bar.lock().expect("bar lock");
+        let Some(bar) = guard.as_ref() else { return };
+        match event {
+            TrainingEvent::Step { .. } => bar.inc(1),
+            TrainingEvent::Curve {
+                step,
+                loss,
+                steps_per_second,
+            } => bar.suspend(|| {
+                eprintln!("step {step:7}: loss {loss:.5} ({steps_per_second:.2} steps/s)");
+            }),
+            TrainingEvent::Saved { .. } => {}
+        }
+    }
+
+    fn episode(&self, task: &str, method: &str, r: &EpisodeRecord) {
         eprintln!(
             "  {task} {method} episode {}: score {:.3}",
             r.episode, r.score
         );
-    };
-    let runs = g2sd::locomotion::methods::short_table2(
-        &a.loco_models,
-        a.loco_episodes,
-        workers,
-        &on_episode,
-    )?;
-    if runs.is_empty() {
-        eprintln!(
-            "note: skipping Table 2 (no task has its denoiser and value guide in {})",
-            a.loco_models.display()
-        );
-        return Ok(None);
     }
-    let mut files = Vec::new();
-    for run in runs {
-        let task = run.file.env.to_lowercase().replace("-v4", "");
-        if !run.missing.is_empty() {
-            eprintln!(
-                "note: Table 2 on {} without {} (models missing in {})",
-                run.file.scene,
-                run.missing.join(", "),
-                a.loco_models.display()
-            );
-        }
-        eprintln!("table 2 on {}: {:.1} s", run.file.scene, run.seconds);
-        let path = a.out.join(format!("loco-{task}.json"));
-        std::fs::create_dir_all(&a.out)?;
-        g2sd::io::write_atomic(&path, serde_json::to_string(&run.file)?.as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
-        files.push(run.file.without_traces());
-    }
-    Ok(Some(files))
 }
 
-/// Without MuJoCo there is no Table 2: says so and skips it.
-#[cfg(not(feature = "mujoco"))]
-fn table2_stage(
-    _: &ReproduceArgs,
-) -> Result<Option<Vec<g2sd::locomotion::results::LocoEvalFile>>> {
-    eprintln!(
-        "note: skipping Table 2 (built without the `mujoco` feature; run scripts/setup-mujoco \
-         and `cargo run --release --features mujoco -- reproduce`)"
-    );
-    Ok(None)
+/// Runs `reproduce`.
+pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
+    let config = ReproduceConfig {
+        episodes: a.episodes,
+        from_scratch: a.from_scratch,
+        train_steps: a.train_steps,
+        out: a.out,
+        dataset: a.dataset,
+        graph: a.graph,
+        vqvae: a.vqvae,
+        traces: a.traces,
+        model: a.model,
+        planner_episodes: a.planner_episodes,
+        baselines: a.baselines.split(',').map(str::to_string).collect(),
+        analysis_episodes: a.analysis_episodes,
+        bridge_pairs: a.bridge_pairs,
+        bridge_samples: a.bridge_samples,
+        hd_high: a.hd_high,
+        hd_low: a.hd_low,
+        seed: a.seed,
+        claims: a.claims,
+        loco_episodes: a.loco_episodes,
+        loco_models: a.loco_models,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+        workers: std::thread::available_parallelism().map_or(1, |n| n.get()),
+    };
+    let outcome = g2sd::reproduce::reproduce(&config, &Printer::default())?;
+    eprintln!("total {:.1} s", outcome.seconds);
+    println!("{}", outcome.report_pdf.display());
+    if !outcome.as_expected {
+        eprintln!(
+            "some verdicts differ from {}'s expectations: see the claims table, or run `g2sd \
+             verify --results {}`",
+            config.claims.display(),
+            config.out.display()
+        );
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 /// Runs `verify`: exit 0 when every verdict is as the claims file expects, 1 when one is not
@@ -479,98 +314,4 @@ fn verification_table(v: &Verification) -> String {
         ));
     }
     out
-}
-
-/// Trains the denoiser and the two Hierarchical Diffuser levels from their presets into
-/// `models` (training states beside them, `*.state.safetensors`), each to its preset's step count
-/// or `cap`; returns the content hash of each model for the provenance.
-fn train_denoisers(
-    data: &g2sd::dataset::Dataset,
-    models: &Path,
-    cap: Option<usize>,
-) -> Result<Vec<(String, String)>> {
-    let mut hashes = Vec::new();
-    // (preset, file, the file it is warm-started from). HD's default high level is `hd-high-d4rl`
-    // warm-started from the `hd-high` trained just before it, as the shipped file was made.
-    for (preset, file, from) in [
-        ("default", "diffusion", None),
-        ("hd-high", "hd-high", None),
-        ("hd-low", "hd-low", None),
-        ("hd-high-d4rl", "hd-high-d4rl", Some("hd-high")),
-    ] {
-        let preset = g2sd::diffusion::DiffusionPreset::named(preset)?;
-        let target = cap.map_or(preset.steps, |c| c.min(preset.steps));
-        let out = models.join(format!("{file}.safetensors"));
-        let state = models.join(format!("{file}.state.safetensors"));
-        let mut run = match from {
-            None => g2sd::diffusion::TrainingRun::new(data, preset)?,
-            Some(source) => {
-                let source = models.join(format!("{source}.safetensors"));
-                let source = g2sd::diffusion::DiffusionModel::load(&source)?;
-                g2sd::diffusion::TrainingRun::warm_start(data, preset, &source)?
-            }
-        };
-        let summary = super::args::train_with_progress(&mut run, target, &out, &state)?;
-        let start = from.map_or(String::new(), |f| format!(", warm-started from {f}"));
-        eprintln!(
-            "{}: {} steps in {:.0} s{start}, wrote {}",
-            summary.preset, summary.steps, summary.seconds, summary.model
-        );
-        hashes.push((file.to_string(), summary.model_hash));
-    }
-    Ok(hashes)
-}
-
-fn data_seed(d: &g2sd::report::results::DatasetSection) -> u64 {
-    d.stats.seed
-}
-
-fn load_or_build_graph(
-    a: &ReproduceArgs,
-    data: &g2sd::dataset::Dataset,
-    scenes: &[Scene],
-    models: &Path,
-) -> Result<(LatentGraph, Discretiser, String)> {
-    if a.from_scratch {
-        let text =
-            std::fs::read_to_string("models/vqvae.toml").context("reading models/vqvae.toml")?;
-        let config: VqVaeConfig =
-            toml::from_str(&text).context("models/vqvae.toml: not a VQ-VAE config")?;
-        config.validate()?;
-        let (vq, report) = g2sd::vq::train(data, &config, |_, _, _| {})?;
-        let path = models.join("vqvae.safetensors");
-        vq.save(&path, &[("training", serde_json::to_string(&report)?)])?;
-        let codes = vq.encode(&g2sd::vq::dataset_states(data))?;
-        let mut g = LatentGraph::build(
-            data,
-            &codes,
-            &vq.prototypes()?,
-            g2sd::graph::GraphConfig::default(),
-            &vq.content_hash()?,
-        )?;
-        // The scenes `g2sd graph build` annotates by default, so that the graph equals the
-        // shipped one.
-        for name in SHIPPED_GRAPH_SCENES {
-            g.annotate(data, &codes, &Scene::load(name)?)?;
-        }
-        g.save(&models.join("graph.json"))?;
-        let note = "retrained from scratch with models/vqvae.toml".to_string();
-        return Ok((g, Discretiser::VqVae(Box::new(vq)), note));
-    }
-    if a.graph.exists() && a.vqvae.exists() {
-        let g = LatentGraph::load(&a.graph)?;
-        let (vq, _) = VqVae::load(&a.vqvae)?;
-        stages::check_graph_inputs(&g, &data.meta.content_hash, &vq.content_hash()?)
-            .with_context(|| format!("refusing {}", a.graph.display()))?;
-        let note = format!("shipped {} and {}", a.graph.display(), a.vqvae.display());
-        return Ok((g, Discretiser::VqVae(Box::new(vq)), note));
-    }
-    let g = stages::cell_graph(data, scenes)?;
-    let note = format!(
-        "stand-in: {} or {} is not shipped yet, so each maze cell is one node",
-        a.graph.display(),
-        a.vqvae.display()
-    );
-    let layout = scenes[0].layout();
-    Ok((g, Discretiser::Cells(layout), note))
 }

@@ -16,7 +16,7 @@ use super::{
 use crate::diffusion::DiffusionError;
 use crate::env::locomotion::{LocomotionEnv, RoofScene};
 use crate::graph::PrunePolicy;
-use crate::planners::QpSolver;
+use crate::qp::QpSolver;
 
 /// Where G2SD's connector ablation takes each row's action from (specification §8.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

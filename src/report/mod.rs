@@ -4,8 +4,8 @@
 //! The pipeline is [`Results`] (a versioned JSON file, see [`results`]) → [`claims::claims`]
 //! (verdicts computed from the numbers) and [`figures`] → a [`doc::Document`] → markdown and
 //! [`pdf::render_pdf`]. [`write_report`] writes the whole directory into a temporary sibling and
-//! renames it into place, so a report directory is either complete or absent. [`stages`] runs
-//! the measurements that fill a [`Results`].
+//! renames it into place, so a report directory is either complete or absent. The measurements
+//! that fill a [`Results`] are [`crate::reproduce`]'s stages.
 
 pub mod claims;
 pub mod doc;
@@ -14,7 +14,6 @@ pub mod markup;
 pub mod pdf;
 pub mod results;
 pub mod sfnt;
-pub mod stages;
 pub mod table2;
 pub mod vector;
 pub mod verify;

@@ -1,4 +1,4 @@
-//! The measurements behind a report: each stage fills one section of [`Results`](super::results::Results).
+//! The measurements behind a report: each stage fills one section of [`Results`](crate::report::results::Results).
 //!
 //! Every stochastic stage takes a seed; the same seed gives the same numbers for any thread
 //! count (the Monte-Carlo stages use the theory crate's block-wise streams).
@@ -19,17 +19,17 @@ use g2sd_monte_carlo::stats::clopper_pearson;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::ReportError;
-use super::results::{
-    ConvergenceCase, Counterexample, DatasetSection, EnvSection, GraphSection, LemmaPoint,
-    LemmaSection, McPoint, RouteFigure, SceneRoutes, Theorem1Section, Theorem2Curve,
-    Theorem2Section, TraceReplay,
-};
 use crate::certify::{RouteCertificate, check_route};
 use crate::dataset::{Dataset, DatasetStats, GeneratorConfig, generate};
 use crate::env::trace::{self, RecordedJitter, Table};
 use crate::env::{Cell, Layout, LayoutName, Physics, Scene, check_position};
 use crate::graph::{GraphConfig, LatentGraph, PruneConfig, RouteQuery, SafeGraph};
+use crate::report::ReportError;
+use crate::report::results::{
+    ConvergenceCase, Counterexample, DatasetSection, EnvSection, GraphSection, LemmaPoint,
+    LemmaSection, McPoint, RouteFigure, SceneRoutes, Theorem1Section, Theorem2Curve,
+    Theorem2Section, TraceReplay,
+};
 
 fn stage_err(stage: &'static str) -> impl Fn(String) -> ReportError {
     move |message| ReportError::Stage { stage, message }
@@ -573,7 +573,7 @@ pub fn planner_stage(
     episodes: usize,
     seed: u64,
     baselines: &BaselineSet,
-) -> Result<super::results::PlannerSection, ReportError> {
+) -> Result<crate::report::results::PlannerSection, ReportError> {
     use crate::diffusion::DiffusionModel;
     use crate::eval::{make_episodes, run_episodes, summarize};
     use crate::planners::methods::{self, ModelFiles, PlannerOptions};
@@ -653,7 +653,7 @@ pub fn planner_stage(
                 spec(a).total_cmp(&spec(b))
             });
         if let Some(i) = pick {
-            examples.push(super::results::ExamplePlans {
+            examples.push(crate::report::results::ExamplePlans {
                 scene: scene.name.clone(),
                 episode: i,
                 start: set[i].start,
@@ -670,7 +670,7 @@ pub fn planner_stage(
             });
         }
     }
-    Ok(super::results::PlannerSection {
+    Ok(crate::report::results::PlannerSection {
         model: model.display().to_string(),
         model_step,
         seed,
@@ -705,7 +705,7 @@ pub fn analysis_stage(
     scene: &Scene,
     config: &AnalysisConfig,
     data: Option<&crate::dataset::Dataset>,
-) -> Result<super::results::AnalysisSection, ReportError> {
+) -> Result<crate::report::results::AnalysisSection, ReportError> {
     let &AnalysisConfig {
         episodes,
         pairs,
@@ -746,7 +746,7 @@ pub fn analysis_stage(
         .map_err(|e| err(e.to_string()))?;
     let mut bridges = bridge_report(&segment_pairs, 199, &mut rng);
     bridges.per_pair.clear();
-    Ok(super::results::AnalysisSection {
+    Ok(crate::report::results::AnalysisSection {
         model_step: diffusion.step,
         scene: scene.name.clone(),
         episodes,
