@@ -38,6 +38,7 @@ pub mod bounds;
 pub mod bridge;
 pub mod diagnostics;
 pub mod error;
+pub mod experiments;
 pub mod gp_bridge;
 pub mod kolmogorov;
 pub mod lambert_w;

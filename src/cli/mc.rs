@@ -5,21 +5,20 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 use g2sd_monte_carlo::bounds::SegmentModel;
-use g2sd_monte_carlo::bridge::{BridgeScale, grid_max_abs, rb_exit_probability};
+use g2sd_monte_carlo::bridge::BridgeScale;
+use g2sd_monte_carlo::experiments::{self, SegParams, TailParams};
 use g2sd_monte_carlo::kolmogorov;
 use g2sd_monte_carlo::manifold::{
     AnalyticManifold, Circle3, FlatSubspace, LIMIT_LEVELS, NormalForceReading, RuptureInputs,
-    RuptureVerdict, Sphere, evaluate_rupture, one_step_monte_carlo,
+    RuptureVerdict, Sphere,
 };
 use g2sd_monte_carlo::parallel::{self, Shard};
 use g2sd_monte_carlo::shards::{BlockStat, ShardFile, merge_blocks, merge_run};
 use g2sd_monte_carlo::stats::sprt::run_sequential;
-use g2sd_monte_carlo::stats::{
-    Interval, SamplePlan, SprtDecision, clopper_pearson, empirical_bernstein, plan_samples,
-};
+use g2sd_monte_carlo::stats::{SamplePlan, SprtDecision, clopper_pearson, plan_samples};
 
 use super::print_json;
 
@@ -57,8 +56,7 @@ pub struct PlanSamplesArgs {
 }
 
 /// How `bridge-tail` estimates the tail.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum TailMethod {
     /// Exact draws of sup|B| by inversion (unbiased).
     Exact,
@@ -66,6 +64,16 @@ pub enum TailMethod {
     Grid,
     /// Grid path plus the exact between-grid no-exit probability (unbiased).
     GridCorrected,
+}
+
+impl From<TailMethod> for experiments::TailMethod {
+    fn from(m: TailMethod) -> Self {
+        match m {
+            TailMethod::Exact => Self::Exact,
+            TailMethod::Grid => Self::Grid,
+            TailMethod::GridCorrected => Self::GridCorrected,
+        }
+    }
 }
 
 /// Arguments of `mc bridge-tail`.
@@ -437,23 +445,6 @@ pub fn run(cmd: McCmd) -> Result<ExitCode> {
     })
 }
 
-#[derive(Serialize)]
-struct TailOutput {
-    method: &'static str,
-    estimate: f64,
-    ci_low: f64,
-    ci_high: f64,
-    alpha: f64,
-    exact: f64,
-    /// `ln Q(b)`, exact where `Q(b)` underflows.
-    ln_exact: f64,
-    /// Samples for a 10 % relative half-width at the exact value.
-    plan: Option<SamplePlan>,
-    consistent: bool,
-    samples: u64,
-    seed: u64,
-}
-
 fn check_samples(samples: u64) -> Result<()> {
     if samples < 2 {
         bail!("--samples = {samples} is too small; pass at least 2");
@@ -469,12 +460,12 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     if args.grid_steps == 0 {
         bail!("--grid-steps must be at least 1");
     }
-    let bridge = BridgeScale::new(1.0, 1.0)?;
-    let (b, n) = (args.b, args.grid_steps);
+    let b = args.b;
     if args.sequential.sequential {
         if args.method != TailMethod::Exact {
             bail!("--sequential draws exact suprema; use it with --method exact");
         }
+        let bridge = BridgeScale::new(1.0, 1.0)?;
         return sequential_run(
             &args.sequential,
             args.alpha,
@@ -487,38 +478,13 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     }
     let params = TailParams {
         b,
-        method: args.method,
-        grid_steps: n,
+        method: args.method.into(),
+        grid_steps: args.grid_steps,
         alpha: args.alpha,
         samples: args.samples,
         seed: args.seed,
     };
-    let blocks = args.shard.blocks(args.samples);
-    let parts: Vec<(u64, BlockStat)> = match args.method {
-        TailMethod::Exact | TailMethod::Grid => {
-            let grid = args.method == TailMethod::Grid;
-            parallel::count_events_in(args.seed, args.samples, blocks, |rng| {
-                let sup = if grid {
-                    grid_max_abs(&bridge.grid_path(rng, n))
-                } else {
-                    bridge.sample_sup_abs(rng)
-                };
-                sup > b
-            })
-            .into_iter()
-            .map(|(j, c)| (j, BlockStat::Counts(c)))
-            .collect()
-        }
-        TailMethod::GridCorrected => {
-            let h = bridge.grid_step(n);
-            parallel::moments_of_in(args.seed, args.samples, blocks, |rng| {
-                rb_exit_probability(&bridge.grid_path(rng, n), b, 1.0, h)
-            })
-            .into_iter()
-            .map(|(j, m)| (j, BlockStat::Moments(m)))
-            .collect()
-        }
-    };
+    let parts = experiments::tail_blocks(&params, args.shard.blocks(args.samples))?;
     shard_or_finish(
         &args.shard,
         "bridge-tail",
@@ -529,62 +495,15 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
     )
 }
 
-/// The parameters of a `bridge-tail` run (what a shard file records and `merge` checks).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct TailParams {
-    b: f64,
-    method: TailMethod,
-    grid_steps: usize,
-    alpha: f64,
-    samples: u64,
-    seed: u64,
-}
-
 fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
-    let b = p.b;
-    let (method, estimate, interval): (&'static str, f64, Interval) = match (p.method, stat) {
-        (TailMethod::Exact | TailMethod::Grid, BlockStat::Counts(counts)) => {
-            let ci = clopper_pearson(counts.hits, counts.trials, p.alpha)?;
-            let name = if p.method == TailMethod::Grid {
-                "grid"
-            } else {
-                "exact"
-            };
-            (name, counts.proportion(), ci)
-        }
-        (TailMethod::GridCorrected, BlockStat::Moments(m)) => {
-            // The per-path values lie in [0, 1]: a bounded-mean interval keeps its width for
-            // rare events, where a z-interval around a near-zero variance collapses.
-            let variance = m.variance().clamp(0.0, f64::INFINITY);
-            let ci = empirical_bernstein(m.mean.clamp(0.0, 1.0), variance, m.n, p.alpha)?;
-            ("grid-corrected", m.mean, ci)
-        }
-        _ => bail!(
-            "the shards' statistics do not match the method {:?}",
-            p.method
-        ),
-    };
-    let exact = kolmogorov::sf(b);
-    let out = TailOutput {
-        method,
-        estimate,
-        ci_low: interval.low,
-        ci_high: interval.high,
-        alpha: p.alpha,
-        exact,
-        ln_exact: kolmogorov::ln_sf(b),
-        plan: relative_plan(exact, p.alpha),
-        consistent: interval.contains(exact),
-        samples: p.samples,
-        seed: p.seed,
-    };
+    let out = experiments::finish_tail(p, stat)?;
     if json {
         print_json(&out)?;
         return Ok(out.consistent);
     }
     println!(
-        "P(sup|B| > {b}) by {method}, {} paths, seed {}",
-        out.samples, out.seed
+        "P(sup|B| > {}) by {}, {} paths, seed {}",
+        p.b, out.method, out.samples, out.seed
     );
     println!("estimate  {:.6e}", out.estimate);
     println!(
@@ -593,7 +512,7 @@ fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
     );
     println!(
         "exact Q   {:.6e}  (ln Q = {:.6}; {})",
-        exact,
+        out.exact,
         out.ln_exact,
         verdict_word(out.consistent)
     );
@@ -607,28 +526,6 @@ fn verdict_word(consistent: bool) -> &'static str {
     } else {
         "outside the interval"
     }
-}
-
-#[derive(Serialize)]
-struct SegmentsOutput {
-    estimate: f64,
-    ci_low: f64,
-    ci_high: f64,
-    alpha: f64,
-    exact: f64,
-    /// `ln P_ex(M)`, finite where `P_ex` underflows.
-    ln_exact: f64,
-    /// Samples for a 10 % relative half-width at the exact value.
-    plan: Option<SamplePlan>,
-    union: f64,
-    bound: f64,
-    /// `ln(2M e^{−cM})`, the paper's bound before the cap at 1.
-    ln_bound: f64,
-    vacuous: bool,
-    consistent: bool,
-    segments: u64,
-    samples: u64,
-    seed: u64,
 }
 
 fn segments(args: &SegmentsArgs) -> Result<bool> {
@@ -654,15 +551,7 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
         samples: args.samples,
         seed: args.seed,
     };
-    let blocks = args.shard.blocks(args.samples);
-    let (a, m) = (args.a, args.segments);
-    let parts: Vec<(u64, BlockStat)> =
-        parallel::count_events_in(args.seed, args.samples, blocks, |rng| {
-            g2sd_monte_carlo::segments::violates_by_segments(rng, a, m)
-        })
-        .into_iter()
-        .map(|(j, c)| (j, BlockStat::Counts(c)))
-        .collect();
+    let parts = experiments::segment_blocks(&params, args.shard.blocks(args.samples))?;
     shard_or_finish(
         &args.shard,
         "segments",
@@ -673,52 +562,19 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
     )
 }
 
-/// The parameters of a `segments` run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-struct SegParams {
-    a: f64,
-    segments: u64,
-    alpha: f64,
-    samples: u64,
-    seed: u64,
-}
-
 fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> {
-    let BlockStat::Counts(counts) = stat else {
-        bail!("the shards' statistics are not counts");
-    };
-    let model = SegmentModel::from_a(p.a)?;
-    let report = model.report(p.segments)?;
-    let args = p;
-    let ci = clopper_pearson(counts.hits, counts.trials, args.alpha)?;
-    let out = SegmentsOutput {
-        estimate: counts.proportion(),
-        ci_low: ci.low,
-        ci_high: ci.high,
-        alpha: args.alpha,
-        exact: report.exact,
-        ln_exact: model.ln_exact(p.segments),
-        plan: relative_plan(report.exact, p.alpha),
-        union: report.union,
-        bound: report.bound,
-        ln_bound: model.ln_raw_bound(p.segments as f64),
-        vacuous: report.vacuous,
-        consistent: ci.contains(report.exact),
-        segments: args.segments,
-        samples: args.samples,
-        seed: args.seed,
-    };
+    let out = experiments::finish_segments(p, stat)?;
     if json {
         print_json(&out)?;
         return Ok(out.consistent);
     }
     println!(
         "violation in some of M = {} segments, a = {}, {} paths",
-        args.segments, args.a, args.samples
+        p.segments, p.a, p.samples
     );
     println!(
         "estimate       {:.6e}  interval [{:.6e}, {:.6e}]",
-        out.estimate, ci.low, ci.high
+        out.estimate, out.ci_low, out.ci_high
     );
     println!(
         "exact P_ex(M)  {:.6e}  (ln P_ex = {:.6}; {})",
@@ -731,33 +587,6 @@ fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> 
     let note = if out.vacuous { "  (vacuous)" } else { "" };
     println!("paper's bound  {:.6e}{note}", out.bound);
     Ok(out.consistent)
-}
-
-#[derive(Serialize)]
-struct RuptureOutput {
-    manifold: &'static str,
-    eta: f64,
-    distance: f64,
-    exact_change: f64,
-    mc_change: f64,
-    mc_std_error: f64,
-    first_order_change: f64,
-    limit_change: f64,
-    limit_error: f64,
-    limit_order: usize,
-    claimed_change: f64,
-    dominance: f64,
-    normal_force: f64,
-    f_perp_norm: f64,
-    trace_hessian: f64,
-    curvature_bound: Option<f64>,
-    hypotheses_hold: bool,
-    holds_at_eta: bool,
-    conclusion_holds: Option<bool>,
-    verdict: RuptureVerdict,
-    reading: NormalForceReading,
-    samples: u64,
-    seed: u64,
 }
 
 fn rupture(args: &RuptureArgs) -> Result<bool> {
@@ -795,39 +624,8 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         Reading::Projection => NormalForceReading::Projection,
         Reading::NormalSpace => NormalForceReading::NormalSpaceNorm,
     };
-    let report = evaluate_rupture(m, &inputs, reading)?;
-    let g: Vec<f64> = score.iter().zip(&args.force).map(|(s, f)| s + f).collect();
-    let (values, _) = one_step_monte_carlo(m, &args.point, &g, args.eta, args.samples, args.seed)?;
-    let r0 = m.r(&args.point);
+    let out = experiments::rupture(m, name, &inputs, reading, args.samples, args.seed)?;
     let eta = args.eta;
-    let out = RuptureOutput {
-        manifold: name,
-        eta,
-        distance: report.distance,
-        exact_change: eta * report.exact_increment,
-        mc_change: values.mean - r0,
-        mc_std_error: values.std_error(),
-        first_order_change: eta * report.first_order_increment,
-        limit_change: eta * report.limit.limit,
-        limit_error: eta * report.limit.error,
-        limit_order: report.limit.order,
-        claimed_change: eta * report.claimed_increment,
-        dominance: report.dominance,
-        normal_force: report.normal_force,
-        f_perp_norm: report.f_perp_norm,
-        trace_hessian: report.trace_hessian,
-        curvature_bound: report
-            .curvature_bound
-            .is_finite()
-            .then_some(report.curvature_bound),
-        hypotheses_hold: report.hypotheses_hold,
-        holds_at_eta: report.holds_at_eta,
-        conclusion_holds: report.conclusion_holds,
-        verdict: report.verdict,
-        reading,
-        samples: args.samples,
-        seed: args.seed,
-    };
     if args.json {
         print_json(&out)?;
         return Ok(out.verdict != RuptureVerdict::Refuted);
@@ -867,13 +665,6 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         out.verdict
     );
     Ok(out.verdict != RuptureVerdict::Refuted)
-}
-
-/// The sample sizes for a 10 % relative half-width at `p` (none outside (0, 1) or beyond 2⁶²).
-fn relative_plan(p: f64, alpha: f64) -> Option<SamplePlan> {
-    (p > 0.0 && p < 1.0)
-        .then(|| plan_samples(p, 0.1 * p, alpha).ok())
-        .flatten()
 }
 
 fn print_plan(plan: Option<&SamplePlan>) {
