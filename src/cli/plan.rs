@@ -523,133 +523,6 @@ pub fn compare(a: CompareArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Merges the `--json` files of the shards of one `eval` run into the one-process run's file:
-/// episodes and rows in episode order, summaries recomputed from the rows, infeasible episodes
-/// and certificate tallies combined. The planning times are those the shards measured.
-///
-/// # Errors
-/// Files of different runs (scene, seed, episode count, methods, models) or an incomplete set.
-pub fn merge_eval(files: &[(PathBuf, serde_json::Value)]) -> anyhow::Result<serde_json::Value> {
-    let shard_of = |v: &serde_json::Value| -> anyhow::Result<(u64, u64, u64)> {
-        let s = &v["shard"];
-        match (
-            s["shard"]["index"].as_u64(),
-            s["shard"]["count"].as_u64(),
-            s["episodes_total"].as_u64(),
-        ) {
-            (Some(i), Some(n), Some(t)) => Ok((i, n, t)),
-            _ => bail!("not a sharded `eval --json` file (no `shard`); run eval with --shard K/N"),
-        }
-    };
-    let (first_path, first) = &files[0];
-    let (_, count, total) = shard_of(first).with_context(|| first_path.display().to_string())?;
-    let key = |v: &serde_json::Value| {
-        let mut k = v.clone();
-        for f in ["shard", "episodes", "feasibility", "results"] {
-            k.as_object_mut().map(|o| o.remove(f));
-        }
-        let methods: Vec<serde_json::Value> = v["results"]
-            .as_array()
-            .into_iter()
-            .flatten()
-            .map(|r| r["summary"]["method"].clone())
-            .collect();
-        (k, methods)
-    };
-    let reference = key(first);
-    let mut indices = Vec::new();
-    for (path, v) in files {
-        let (i, n, t) = shard_of(v).with_context(|| path.display().to_string())?;
-        if n != count || t != total || key(v) != reference {
-            bail!(
-                "{} and {} are shards of different eval runs (scene, seed, episodes, methods or \
-                 models differ); merge the shards of one run",
-                first_path.display(),
-                path.display()
-            );
-        }
-        indices.push(i);
-    }
-    indices.sort_unstable();
-    if indices != (0..count).collect::<Vec<_>>() {
-        bail!("shards {indices:?} given, but the run has shards 0..{count}: each exactly once");
-    }
-    let mut out = first.clone();
-    let obj = out.as_object_mut().expect("an object");
-    obj.remove("shard");
-    let mut episodes: Vec<serde_json::Value> = files
-        .iter()
-        .flat_map(|(_, v)| v["episodes"].as_array().cloned().unwrap_or_default())
-        .collect();
-    episodes.sort_by_key(|e| e["index"].as_u64());
-    if episodes.len() as u64 != total
-        || episodes
-            .iter()
-            .enumerate()
-            .any(|(i, e)| e["index"].as_u64() != Some(i as u64))
-    {
-        bail!(
-            "the shards hold {} episodes, not episodes 0..{total} each once",
-            episodes.len()
-        );
-    }
-    obj.insert("episodes".into(), serde_json::Value::Array(episodes));
-    let mut infeasible: Vec<u64> = files
-        .iter()
-        .flat_map(|(_, v)| {
-            v["feasibility"]["infeasible"]
-                .as_array()
-                .cloned()
-                .unwrap_or_default()
-        })
-        .filter_map(|x| x.as_u64())
-        .collect();
-    infeasible.sort_unstable();
-    obj["feasibility"]["infeasible"] = serde_json::json!(infeasible);
-    let scene = first["scene"]["name"].as_str().unwrap_or("?").to_string();
-    let methods = reference.1.len();
-    let mut results = Vec::with_capacity(methods);
-    for m in 0..methods {
-        let name = first["results"][m]["summary"]["method"]
-            .as_str()
-            .unwrap_or("?")
-            .to_string();
-        let mut rows: Vec<g2sd::eval::EpisodeResult> = Vec::new();
-        for (path, v) in files {
-            let part: Vec<g2sd::eval::EpisodeResult> =
-                serde_json::from_value(v["results"][m]["rows"].clone())
-                    .with_context(|| format!("the rows of {name} in {}", path.display()))?;
-            rows.extend(part);
-        }
-        rows.sort_by_key(|r| r.episode.index);
-        let mut r = serde_json::json!({
-            "summary": summarize(&name, &scene, &rows),
-            "rows": rows,
-        });
-        if first["results"][m].get("certificates").is_some() {
-            let (mut checked, mut valid) = (0u64, 0u64);
-            let mut claims = std::collections::BTreeMap::<String, u64>::new();
-            let mut failed = Vec::new();
-            for (_, v) in files {
-                let c = &v["results"][m]["certificates"];
-                checked += c["checked"].as_u64().unwrap_or(0);
-                valid += c["valid"].as_u64().unwrap_or(0);
-                for (k, n) in c["failed_claims"].as_object().into_iter().flatten() {
-                    *claims.entry(k.clone()).or_default() += n.as_u64().unwrap_or(0);
-                }
-                failed.extend(c["failed"].as_array().cloned().unwrap_or_default());
-            }
-            failed.sort_by_key(|f| f[0].as_u64());
-            r["certificates"] = serde_json::json!({
-                "checked": checked, "valid": valid, "failed_claims": claims, "failed": failed
-            });
-        }
-        results.push(r);
-    }
-    obj.insert("results".into(), serde_json::Value::Array(results));
-    Ok(out)
-}
-
 /// Runs `merge` on `eval` shard files (already read): writes the merged file to `out` and
 /// prints its table.
 pub fn merge_eval_files(
@@ -659,7 +532,11 @@ pub fn merge_eval_files(
     if let Some((p, _)) = files.iter().find(|(_, v)| v["format"] != "g2sd-eval/1") {
         bail!("{} is not an `eval --json` results file", p.display());
     }
-    let merged = merge_eval(&files)?;
+    let named: Vec<(String, serde_json::Value)> = files
+        .into_iter()
+        .map(|(p, v)| (p.display().to_string(), v))
+        .collect();
+    let merged = g2sd::eval::shards::merge_eval(&named)?;
     let Some(out) = out else {
         bail!("merging eval shards writes a results file: pass --out MERGED.json");
     };

@@ -24,6 +24,7 @@ mod episodes;
 pub mod paired;
 mod paper;
 mod rollout;
+pub mod shards;
 pub mod table;
 pub mod table2;
 
