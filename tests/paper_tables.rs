@@ -208,6 +208,44 @@ mod table2 {
         }
     }
 
+    /// Methods run by separate commands join into one file per task, scene, seed and length, in
+    /// Table 2's order, and are paired with G2SD there; a method twice, or a Diffuser-family run
+    /// on another denoiser, is refused; another seed stays apart (controls).
+    #[test]
+    fn result_files_of_one_setting_combine_and_others_do_not() {
+        use g2sd::locomotion::results::{ModelRef, combine};
+        let scores = [0.2, 0.3, 0.4, 0.5, 0.6, 0.7];
+        let mut shd = run("shd", &scores);
+        shd.models = vec![ModelRef {
+            role: "high".into(),
+            path: "h.safetensors".into(),
+            content_hash: "x".into(),
+        }];
+        let main = file(vec![run("g2sd", &scores), run("diffuser", &scores)]);
+        let mut other_denoiser = file(vec![shd.clone()]);
+        other_denoiser.model_hash = "another".into();
+        let joined = combine(vec![main.clone(), other_denoiser.clone()]).unwrap();
+        assert_eq!(joined.len(), 1);
+        let names: Vec<&str> = joined[0].runs.iter().map(|r| r.method.as_str()).collect();
+        assert_eq!(names, ["diffuser", "shd", "g2sd"]);
+        let table = table2_markdown(&joined);
+        let shd_row = table.lines().find(|l| l.contains("| SHD |")).unwrap();
+        assert!(
+            shd_row.contains("p = "),
+            "SHD is paired with G2SD: {shd_row}"
+        );
+
+        let twice = combine(vec![main.clone(), file(vec![run("diffuser", &scores)])]);
+        assert!(twice.unwrap_err().contains("twice"));
+        let mut foreign = file(vec![run("truncated", &scores)]);
+        foreign.model_hash = "another".into();
+        let e = combine(vec![main.clone(), foreign]).unwrap_err();
+        assert!(e.contains("another denoiser"), "{e}");
+        let mut seed1 = other_denoiser;
+        seed1.seed = 1;
+        assert_eq!(combine(vec![main, seed1]).unwrap().len(), 2);
+    }
+
     #[test]
     fn paired_scores_match_episodes_by_index() {
         let a = run("diffuser", &[0.1, 0.2, 0.3, 0.4, 0.5, 0.6]);

@@ -205,6 +205,13 @@ fn table(a: TableArgs) -> anyhow::Result<ExitCode> {
             }
         }
     }
+    let files = match g2sd::locomotion::results::combine(files) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("error: {e}");
+            return Ok(ExitCode::from(2));
+        }
+    };
     let text = format!(
         "{}\nVerdicts on the caption's claims (score comparisons by the exact Wilcoxon \
          signed-rank test, family-wise level 0.05):\n\n{}",

@@ -132,6 +132,7 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
             let f = g2sd::locomotion::results::LocoEvalFile::load(p).map_err(anyhow::Error::msg)?;
             files.push(f.without_traces());
         }
+        let files = g2sd::locomotion::results::combine(files).map_err(anyhow::Error::msg)?;
         results.locomotion = Some(files);
     }
     if a.no_claims {

@@ -178,6 +178,65 @@ impl LocoEvalFile {
     }
 }
 
+/// Joins result files of one task, scene, seed and episode length into one file per such group,
+/// so that methods run by separate `loco eval` commands are tabled and paired together. The
+/// runs keep Table 2's method order. A run that uses the file's denoiser and guide (every method
+/// but SHD) may only join a file with the same denoiser, guide, horizon and solver.
+///
+/// # Errors
+/// A message naming both files' settings for a method run twice in one group, or a run whose
+/// denoiser settings differ from the group's.
+pub fn combine(files: Vec<LocoEvalFile>) -> Result<Vec<LocoEvalFile>, String> {
+    let key = |f: &LocoEvalFile| {
+        (
+            f.env.clone(),
+            f.scene.clone(),
+            f.roof.to_bits(),
+            f.seed,
+            f.max_steps,
+        )
+    };
+    let same_denoiser = |a: &LocoEvalFile, b: &LocoEvalFile| {
+        a.model_hash == b.model_hash
+            && a.guide == b.guide
+            && a.horizon == b.horizon
+            && a.solver == b.solver
+    };
+    let mut out: Vec<LocoEvalFile> = Vec::new();
+    for f in files {
+        let Some(group) = out.iter_mut().find(|g| key(g) == key(&f)) else {
+            out.push(f);
+            continue;
+        };
+        for run in f.runs.iter() {
+            if group.run(&run.method).is_some() {
+                return Err(format!(
+                    "{} is run twice on {} (seed {}, {} steps); pass one result per method",
+                    run.method, f.scene, f.seed, f.max_steps
+                ));
+            }
+            if run.models.is_empty() && !same_denoiser(group, &f) {
+                return Err(format!(
+                    "{} on {} was run with another denoiser, guide, horizon or solver than the \
+                     other methods of that scene; run them with the same settings",
+                    run.method, f.scene
+                ));
+            }
+        }
+        group.runs.extend(f.runs);
+    }
+    let order = |m: &str| {
+        super::roof_filter::LOCO_METHODS
+            .iter()
+            .position(|x| m.starts_with(x) && (m == *x || *x == "g2sd"))
+            .unwrap_or(usize::MAX)
+    };
+    for g in &mut out {
+        g.runs.sort_by_key(|r| order(&r.method));
+    }
+    Ok(out)
+}
+
 /// Two methods' scores paired by episode (§7.7).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct PairedScores {
