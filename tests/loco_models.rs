@@ -177,8 +177,19 @@ fn locomotion_training_resumes_bit_for_bit_and_learns() {
     let untrained = fresh.trainer().frozen_model().unwrap();
     let schedule = model.schedule().unwrap();
     let loss = |m: &dyn Denoiser| {
-        g2sd::locomotion::held_out_loss(m, &schedule, &data, &model.normalizer, 16, 1, 64, 5)
-            .unwrap()
+        g2sd::locomotion::held_out_loss(
+            m,
+            &schedule,
+            &data,
+            &model.normalizer,
+            g2sd::locomotion::WindowShape {
+                horizon: 16,
+                jump: 1,
+            },
+            64,
+            5,
+        )
+        .unwrap()
     };
     let (a, b) = (loss(&trained), loss(&untrained));
     assert!(a.0 < b.0 && a.1 < b.1, "trained {a:?}, untrained {b:?}");

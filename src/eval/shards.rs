@@ -43,7 +43,6 @@ pub enum MergeError {
 ///
 /// # Errors
 /// Files of different runs (scene, seed, episode count, methods, models) or an incomplete set.
-
 pub fn merge_eval(files: &[(String, serde_json::Value)]) -> Result<serde_json::Value, MergeError> {
     let shard_of = |path: &str, v: &serde_json::Value| -> Result<(u64, u64, u64), MergeError> {
         let s = &v["shard"];

@@ -38,7 +38,7 @@ pub use planner::{DiffuserPlanner, GuideSettings, LocoPlan, LocoPlanner, check_g
 pub use preset::{LOCO_PRESET_NAMES, LocoDiffusionPreset, TASKS, TaskDims};
 pub use roof_filter::{CgHeight, RoofColumns, RoofFilter, RoofOp, RoofSpec};
 pub use shd::{ShdModels, ShdPlanner};
-pub use training::{LocoTrainSummary, LocoTrainingRun, held_out_loss};
+pub use training::{LocoTrainSummary, LocoTrainingRun, WindowShape, held_out_loss};
 pub use value_guide::{
     VALUE_GUIDE_FORMAT, ValueGuideModel, ValueGuidePreset, ValueGuideRun, returns_to_go,
 };

@@ -345,24 +345,34 @@ pub struct LocoTrainSummary {
     pub state: String,
 }
 
-/// The unweighted `x̂₀` denoising loss of `model` on `windows` held-out windows of horizon `h`
-/// (rows of `jump` actions, see [`super::windows`]) with start-only conditions (`p_end = 0`) and, separately, start-and-end conditions
-/// (`p_end = 1`), at most 8192 tokens per pass. Windows, steps and noise come from
+/// The shape of the windows a loss is measured on: rows and actions per row.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WindowShape {
+    /// Rows `H`.
+    pub horizon: usize,
+    /// Actions per row (1: Diffuser's rows; SHD's high level: 4).
+    pub jump: usize,
+}
+
+/// The unweighted `x̂₀` denoising loss of `model` on `windows` held-out windows of `shape` (rows
+/// and actions per row, see [`super::windows`]) with start-only conditions (`p_end = 0`) and,
+/// separately, start-and-end conditions (`p_end = 1`), at most 8192 tokens per pass. Windows, steps and noise come from
 /// `ChaCha8(seed)` on a stream per horizon, so two models compared with the same arguments see
 /// the same draws. Returns `(start_only, both_ends)`.
 ///
 /// # Errors
-/// [`DiffusionError::Config`] when the held-out split has no window of `h` rows; network errors.
+/// [`DiffusionError::Config`] when the held-out split has no window of that shape; network
+/// errors.
 pub fn held_out_loss(
     model: &dyn Denoiser,
     schedule: &Schedule,
     data: &LocomotionDataset,
     normalizer: &GaussianNormalizer,
-    h: usize,
-    jump: usize,
+    shape: WindowShape,
     windows: usize,
     seed: u64,
 ) -> Result<(f64, f64), DiffusionError> {
+    let (h, jump) = (shape.horizon, shape.jump);
     let sampler = LocoWindows::new(data, Split::HeldOut, false)?.with_jump(jump)?;
     let per_pass = (8192 / h.max(1)).max(1);
     let mut out = [0f64; 2];
