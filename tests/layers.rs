@@ -15,6 +15,7 @@ const LAYERS: &[&[&str]] = &[
     &["eval"],
     &["analysis"],
     &["report"],
+    &["reproduce"],
     &["cli"],
 ];
 
