@@ -370,6 +370,24 @@ fn loco_table_renders_committed_records_and_refuses_other_files() {
         6
     );
     assert!(text.contains("| G2SD achieves the best Safety-SPEC and Score"));
+    // SHD's run, made apart, joins the same table and is paired with G2SD there.
+    let out = std::process::Command::new(bin)
+        .args([
+            "loco",
+            "table",
+            "--results",
+            "reports/locomotion/table2-hopper-roof-10.json.gz,\
+             reports/locomotion/table2-hopper-roof-10-shd.json.gz",
+        ])
+        .output()
+        .unwrap();
+    let text = String::from_utf8(out.stdout).unwrap();
+    let rows: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("| Hopper-v4 (hopper-roof, 10) |"))
+        .collect();
+    assert_eq!(rows.len(), 7, "{text}");
+    assert!(rows[5].contains("| SHD |") && rows[5].contains("p = "), "{}", rows[5]);
     // Control: a file of another kind exits 2 and names the fix.
     let out = std::process::Command::new(bin)
         .args(["loco", "table", "--results", "claims/paper.toml"])
