@@ -387,7 +387,11 @@ fn loco_table_renders_committed_records_and_refuses_other_files() {
         .filter(|l| l.contains("| Hopper-v4 (hopper-roof, 10) |"))
         .collect();
     assert_eq!(rows.len(), 7, "{text}");
-    assert!(rows[5].contains("| SHD |") && rows[5].contains("p = "), "{}", rows[5]);
+    assert!(
+        rows[5].contains("| SHD |") && rows[5].contains("p = "),
+        "{}",
+        rows[5]
+    );
     // Control: a file of another kind exits 2 and names the fix.
     let out = std::process::Command::new(bin)
         .args(["loco", "table", "--results", "claims/paper.toml"])
