@@ -363,3 +363,36 @@ fn shd_runs_through_the_method_factory_with_its_models_recorded() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// `reproduce`'s Table 2 finds a task's shipped files by name: none without the denoiser and its
+/// guide, SHD only once all four of its files are there, G2SD only with graph and VQ-VAE.
+#[cfg(feature = "mujoco")]
+#[test]
+fn shipped_files_take_each_method_only_whole() {
+    use g2sd::locomotion::methods::{runnable_methods, shipped_files};
+    let dir = tempfile::tempdir().unwrap();
+    let touch = |n: &str| std::fs::write(dir.path().join(format!("hopper-{n}")), b"").unwrap();
+    touch("diffusion.safetensors");
+    assert!(
+        shipped_files("hopper", dir.path()).is_none(),
+        "no guide yet"
+    );
+    touch("value.safetensors");
+    touch("graph.json");
+    for r in ["high", "low", "high-value"] {
+        touch(&format!("shd-{r}.safetensors"));
+    }
+    let f = shipped_files("hopper", dir.path()).unwrap();
+    assert_eq!(f.scene, "hopper-roof");
+    assert!(
+        f.shd_high.is_none() && f.graph.is_none(),
+        "SHD and G2SD are incomplete"
+    );
+    assert!(!runnable_methods(&f).contains(&"shd") && !runnable_methods(&f).contains(&"g2sd"));
+    touch("shd-low-value.safetensors");
+    touch("vqvae.safetensors");
+    let f = shipped_files("hopper", dir.path()).unwrap();
+    assert!(f.shd_low_value.is_some() && f.vqvae.is_some());
+    assert_eq!(runnable_methods(&f).len(), 7);
+    assert!(shipped_files("walker2d", dir.path()).is_none());
+}

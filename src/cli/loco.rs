@@ -195,17 +195,7 @@ fn table(a: TableArgs) -> anyhow::Result<ExitCode> {
     use g2sd::eval::table2::table2_markdown;
     use g2sd::locomotion::results::LocoEvalFile;
     use g2sd::report::table2::{table2_verdicts, verdicts_markdown};
-    let mut files = Vec::new();
-    for p in &a.results {
-        match LocoEvalFile::load(p) {
-            Ok(f) => files.push(f),
-            Err(e) => {
-                eprintln!("error: {e}");
-                return Ok(ExitCode::from(2));
-            }
-        }
-    }
-    let files = match g2sd::locomotion::results::combine(files) {
+    let files = match LocoEvalFile::load_all(&a.results) {
         Ok(f) => f,
         Err(e) => {
             eprintln!("error: {e}");

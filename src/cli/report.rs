@@ -127,13 +127,9 @@ pub struct VerifyArgs {
 pub fn report(a: ReportArgs) -> Result<ExitCode> {
     let mut results = Results::load(&a.results)?;
     if !a.loco_results.is_empty() {
-        let mut files = Vec::new();
-        for p in &a.loco_results {
-            let f = g2sd::locomotion::results::LocoEvalFile::load(p).map_err(anyhow::Error::msg)?;
-            files.push(f.without_traces());
-        }
-        let files = g2sd::locomotion::results::combine(files).map_err(anyhow::Error::msg)?;
-        results.locomotion = Some(files);
+        let files = g2sd::locomotion::results::LocoEvalFile::load_all(&a.loco_results)
+            .map_err(anyhow::Error::msg)?;
+        results.locomotion = Some(files.iter().map(|f| f.without_traces()).collect());
     }
     if a.no_claims {
         results.verification = None;

@@ -463,12 +463,13 @@ pub fn shipped_files(task: &str, dir: &std::path::Path) -> Option<MethodFiles> {
         (Some(g), Some(v)) => (Some(g), Some(v)),
         _ => (None, None),
     };
-    let shd: Vec<Option<PathBuf>> = ["high", "low", "high-value", "low-value"]
-        .iter()
-        .map(|r| file(&format!("shd-{r}.safetensors")))
-        .collect();
-    let shd = shd.iter().all(Option::is_some).then_some(shd);
-    let pick = |i: usize| shd.as_ref().and_then(|s| s[i].clone());
+    let shd =
+        ["high", "low", "high-value", "low-value"].map(|r| file(&format!("shd-{r}.safetensors")));
+    let [shd_high, shd_low, shd_high_value, shd_low_value] = if shd.iter().all(Option::is_some) {
+        shd
+    } else {
+        Default::default()
+    };
     Some(MethodFiles {
         scene: format!("{task}-roof"),
         model,
@@ -476,10 +477,10 @@ pub fn shipped_files(task: &str, dir: &std::path::Path) -> Option<MethodFiles> {
         paper_scales: false,
         graph,
         vqvae,
-        shd_high: pick(0),
-        shd_low: pick(1),
-        shd_high_value: pick(2),
-        shd_low_value: pick(3),
+        shd_high,
+        shd_low,
+        shd_high_value,
+        shd_low_value,
     })
 }
 
@@ -499,6 +500,8 @@ pub fn runnable_methods(files: &MethodFiles) -> Vec<&'static str> {
 
 /// What the short Table 2 of `reproduce` did for one task.
 pub struct Table2Run {
+    /// The task (`hopper`, `walker2d`).
+    pub task: &'static str,
     /// The result file, traces included.
     pub file: LocoEvalFile,
     /// Table 2's methods left out for want of their models.
@@ -540,6 +543,7 @@ pub fn short_table2(
             runs.push(evaluate(method, &opts, &inp, episodes, workers, &seen)?);
         }
         out.push(Table2Run {
+            task,
             file: eval_file(&inp, &opts, "closed-form", runs)?,
             missing,
             seconds: started.elapsed().as_secs_f64(),

@@ -114,15 +114,21 @@ impl GaussianNormalizer {
 
     /// The normalised trajectory row `[a | s]` of dataset row `i`, in `f32`.
     pub fn row(&self, data: &LocomotionDataset, i: usize) -> Vec<f32> {
+        let obs: Vec<f64> = data.observation(i).iter().map(|&v| f64::from(v)).collect();
+        let mut row = self.action_row(data, i);
+        row.extend(self.normalize_obs(&obs).into_iter().map(|v| v as f32));
+        row
+    }
+
+    /// The normalised action of dataset row `i`, in `f32` (the first columns of [`Self::row`]).
+    pub fn action_row(&self, data: &LocomotionDataset, i: usize) -> Vec<f32> {
         let a = data.act_dim;
         let act: Vec<f64> = data.actions[i * a..(i + 1) * a]
             .iter()
             .map(|&v| f64::from(v))
             .collect();
-        let obs: Vec<f64> = data.observation(i).iter().map(|&v| f64::from(v)).collect();
         self.normalize_action(&act)
             .into_iter()
-            .chain(self.normalize_obs(&obs))
             .map(|v| v as f32)
             .collect()
     }

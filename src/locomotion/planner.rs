@@ -95,6 +95,17 @@ impl GuideSettings {
         })
     }
 
+    /// These settings with `guide`, as the sampler takes them.
+    pub fn with_guide<'g>(self, guide: &'g dyn crate::diffusion::Guide) -> Guidance<'g> {
+        Guidance {
+            guide,
+            scale: self.scale,
+            n_guide_steps: self.n_guide_steps,
+            t_stopgrad: self.t_stopgrad,
+            grad_scale: self.grad_scale,
+        }
+    }
+
     /// The paper's table (`tab:app_hparams`): Hopper 0.1, Walker2d 0.001, which look swapped
     /// against SafeDiffuser's configuration; a named variant.
     ///
@@ -135,6 +146,23 @@ pub fn check_guide(
         return bad("row layout (actions per row)");
     }
     Ok(())
+}
+
+/// The observation `obs` in `model`'s normalised units, `f32`, for pinning.
+///
+/// # Errors
+/// [`DiffusionError::Shape`] for an observation of another width, naming the model's task.
+pub fn normalized_obs(model: &LocoDiffusionModel, obs: &[f64]) -> Result<Vec<f32>, DiffusionError> {
+    let norm = &model.normalizer;
+    if obs.len() != norm.obs_dim() {
+        return Err(DiffusionError::Shape(format!(
+            "an observation of {} values for a model of {} ({})",
+            obs.len(),
+            norm.obs_dim(),
+            model.preset.env
+        )));
+    }
+    Ok(norm.normalize_obs(obs).iter().map(|&v| v as f32).collect())
 }
 
 /// Converts a sampled `(1, H, A + O)` plan to a [`LocoPlan`].
@@ -275,28 +303,12 @@ impl<'a> DiffuserPlanner<'a> {
         hook: Option<&mut dyn StepHook>,
     ) -> Result<Tensor, DiffusionError> {
         let norm = &self.model.normalizer;
-        if obs.len() != norm.obs_dim() {
-            return Err(DiffusionError::Shape(format!(
-                "an observation of {} values for a model of {} ({})",
-                obs.len(),
-                norm.obs_dim(),
-                self.model.preset.env
-            )));
-        }
         let mut c = Conditions::new(1, horizon, norm.transition_dim(), norm.act_dim())?;
-        let s0: Vec<f32> = norm.normalize_obs(obs).iter().map(|&v| v as f32).collect();
-        c.pin(0, 0, &s0)?;
+        c.pin(0, 0, &normalized_obs(self.model, obs)?)?;
         if let Some(g) = goal {
-            let sg: Vec<f32> = norm.normalize_obs(g).iter().map(|&v| v as f32).collect();
-            c.pin(0, horizon - 1, &sg)?;
+            c.pin(0, horizon - 1, &normalized_obs(self.model, g)?)?;
         }
-        let guidance = self.guide.as_ref().map(|(net, s)| Guidance {
-            guide: net,
-            scale: s.scale,
-            n_guide_steps: s.n_guide_steps,
-            t_stopgrad: s.t_stopgrad,
-            grad_scale: s.grad_scale,
-        });
+        let guidance = self.guide.as_ref().map(|(net, s)| s.with_guide(net));
         self.sampler
             .sample_guided(&self.net, &c, rng, hook, guidance.as_ref())
     }

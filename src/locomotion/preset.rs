@@ -187,14 +187,6 @@ impl LocoDiffusionPreset {
         TaskDims::of(&self.env)
     }
 
-    /// Action columns of a row: `jump` actions of the task.
-    ///
-    /// # Errors
-    /// As [`TaskDims::of`].
-    pub fn row_act_dim(&self) -> Result<usize, DiffusionError> {
-        Ok(self.jump * self.task()?.act_dim)
-    }
-
     /// The U-Net: Diffuser's temporal U-Net on rows of `jump` actions and one observation, with
     /// the preset's resampling kernels where it names them.
     ///

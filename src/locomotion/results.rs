@@ -157,6 +157,19 @@ impl LocoEvalFile {
         serde_json::from_value(v).map_err(|e| format!("{}: {e}", path.display()))
     }
 
+    /// Reads result files and joins those of one setting ([`combine`]).
+    ///
+    /// # Errors
+    /// As [`LocoEvalFile::load`] and [`combine`].
+    pub fn load_all(paths: &[std::path::PathBuf]) -> Result<Vec<Self>, String> {
+        combine(
+            paths
+                .iter()
+                .map(|p| Self::load(p))
+                .collect::<Result<Vec<_>, _>>()?,
+        )
+    }
+
     /// The same file without the per-call records, plans and executed states (scores, lengths
     /// and summaries kept): what a report stores.
     pub fn without_traces(&self) -> Self {
@@ -225,10 +238,11 @@ pub fn combine(files: Vec<LocoEvalFile>) -> Result<Vec<LocoEvalFile>, String> {
         }
         group.runs.extend(f.runs);
     }
+    // A G2SD run under a departure (`g2sd-…`) stands in G2SD's place.
     let order = |m: &str| {
         super::roof_filter::LOCO_METHODS
             .iter()
-            .position(|x| m.starts_with(x) && (m == *x || *x == "g2sd"))
+            .position(|x| m == *x || (*x == "g2sd" && m.starts_with("g2sd-")))
             .unwrap_or(usize::MAX)
     };
     for g in &mut out {

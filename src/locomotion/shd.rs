@@ -27,10 +27,12 @@ use std::time::Instant;
 
 use candle_core::Tensor;
 
-use super::planner::{GuideSettings, LocoPlan, LocoPlanner, check_guide, plan_from_tensor};
+use super::planner::{
+    GuideSettings, LocoPlan, LocoPlanner, check_guide, normalized_obs, plan_from_tensor,
+};
 use super::results::ModelRef;
 use super::{LocoDiffusionModel, ValueGuideModel};
-use crate::diffusion::{Conditions, DiffusionError, GradScale, Guidance, Sampler};
+use crate::diffusion::{Conditions, DiffusionError, GradScale, Sampler};
 use crate::nn::{ConvKernels, TemporalUnet, ValueNet};
 
 impl GuideSettings {
@@ -227,17 +229,6 @@ impl<'a> ShdPlanner<'a> {
         })
     }
 
-    fn guidance<'g>(&self, guide: Option<&'g ValueNet>) -> Option<Guidance<'g>> {
-        let s = self.settings;
-        guide.map(|g| Guidance {
-            guide: g,
-            scale: s.scale,
-            n_guide_steps: s.n_guide_steps,
-            t_stopgrad: s.t_stopgrad,
-            grad_scale: s.grad_scale,
-        })
-    }
-
     /// The high-level plan from `obs`, `(1, H, j·A + O)` in normalised units.
     ///
     /// # Errors
@@ -247,21 +238,16 @@ impl<'a> ShdPlanner<'a> {
         obs: &[f64],
         rng: &mut dyn rand::RngCore,
     ) -> Result<Tensor, DiffusionError> {
+        let s0 = normalized_obs(&self.models.high, obs)?;
         let norm = &self.models.high.normalizer;
-        if obs.len() != norm.obs_dim() {
-            return Err(DiffusionError::Shape(format!(
-                "an observation of {} values for a model of {} ({})",
-                obs.len(),
-                norm.obs_dim(),
-                self.models.high.preset.env
-            )));
-        }
         let act_cols = self.models.jump() * norm.act_dim();
         let h = self.models.high_horizon();
         let mut c = Conditions::new(1, h, act_cols + norm.obs_dim(), act_cols)?;
-        let s0: Vec<f32> = norm.normalize_obs(obs).iter().map(|&v| v as f32).collect();
         c.pin(0, 0, &s0)?;
-        let guidance = self.guidance(self.high_guide.as_ref());
+        let guidance = self
+            .high_guide
+            .as_ref()
+            .map(|g| self.settings.with_guide(g));
         self.high_sampler
             .sample_guided(&self.high, &c, rng, None, guidance.as_ref())
     }
@@ -295,7 +281,7 @@ impl<'a> ShdPlanner<'a> {
             c.pin(k, 0, &pair[0])?;
             c.pin(k, rows - 1, &pair[1])?;
         }
-        let guidance = self.guidance(self.low_guide.as_ref());
+        let guidance = self.low_guide.as_ref().map(|g| self.settings.with_guide(g));
         self.low_sampler
             .sample_guided(&self.low, &c, rng, None, guidance.as_ref())
     }

@@ -215,7 +215,7 @@ impl LocoWindows {
                 flat.extend_from_slice(&head[..a]);
                 for i in first + 1..first + self.jump {
                     if i < episode.end {
-                        flat.extend_from_slice(&normalizer.row(data, i)[..a]);
+                        flat.extend(normalizer.action_row(data, i));
                     } else {
                         flat.extend_from_slice(&padding[..a]);
                     }

@@ -385,8 +385,8 @@ fn train_denoisers(
     Ok(hashes)
 }
 
-fn input(what: &str) -> impl Fn(String) -> ReproduceError + '_ {
-    move |e| ReproduceError::Input(format!("{what}: {e}"))
+fn input(what: impl std::fmt::Display, e: impl std::fmt::Display) -> ReproduceError {
+    ReproduceError::Input(format!("{what}: {e}"))
 }
 
 fn load_or_build_graph(
@@ -397,9 +397,9 @@ fn load_or_build_graph(
 ) -> Result<(LatentGraph, Discretiser, String), ReproduceError> {
     if c.from_scratch {
         let text = std::fs::read_to_string("models/vqvae.toml")
-            .map_err(|e| input("reading models/vqvae.toml")(e.to_string()))?;
+            .map_err(|e| input("reading models/vqvae.toml", e))?;
         let config: VqVaeConfig = toml::from_str(&text)
-            .map_err(|e| input("models/vqvae.toml: not a VQ-VAE config")(e.to_string()))?;
+            .map_err(|e| input("models/vqvae.toml: not a VQ-VAE config", e))?;
         config.validate()?;
         let (vq, report) = crate::vq::train(data, &config, |_, _, _| {})?;
         let path = models.join("vqvae.safetensors");
@@ -426,7 +426,7 @@ fn load_or_build_graph(
         let g = LatentGraph::load(&c.graph)?;
         let (vq, _) = VqVae::load(&c.vqvae)?;
         stages::check_graph_inputs(&g, &data.meta.content_hash, &vq.content_hash()?)
-            .map_err(|e| input(&format!("refusing {}", c.graph.display()))(e.to_string()))?;
+            .map_err(|e| input(format_args!("refusing {}", c.graph.display()), e))?;
         let note = format!("shipped {} and {}", c.graph.display(), c.vqvae.display());
         return Ok((g, Discretiser::VqVae(Box::new(vq)), note));
     }
@@ -465,7 +465,6 @@ fn table2_stage(
     }
     let mut files = Vec::new();
     for run in runs {
-        let task = run.file.env.to_lowercase().replace("-v4", "");
         if !run.missing.is_empty() {
             progress.note(&format!(
                 "Table 2 on {} without {} (models missing in {})",
@@ -478,7 +477,7 @@ fn table2_stage(
             "table 2 on {}: {:.1} s",
             run.file.scene, run.seconds
         ));
-        let path = c.out.join(format!("loco-{task}.json"));
+        let path = c.out.join(format!("loco-{}.json", run.task));
         let io = |e: std::io::Error| ReportError::Io {
             path: path.display().to_string(),
             source: e,
