@@ -3,6 +3,7 @@
 
 #![warn(missing_docs)]
 
+pub mod ablation;
 pub mod analysis;
 pub mod certify;
 pub mod dataset;

@@ -13,7 +13,7 @@ const LAYERS: &[&[&str]] = &[
     &["planners", "locomotion"],
     &["certify"],
     &["eval"],
-    &["analysis"],
+    &["analysis", "ablation"],
     &["report"],
     &["reproduce"],
     &["cli"],

@@ -40,6 +40,7 @@ mod rl;
 mod shards;
 mod shipped_models;
 mod temporal_unet;
+mod usage_ablation;
 mod verify;
 mod vqvae;
 mod winograd;

@@ -3,6 +3,7 @@
 //! Commands that report numbers take `--json` and then print exactly one JSON object on stdout.
 //! Errors print one line on stderr (`error: ...`) and exit with status 1 (2 for usage errors).
 
+mod ablate;
 mod analyze;
 mod args;
 mod dataset;
@@ -76,6 +77,10 @@ enum Noun {
     /// Empirical checks of the theory on the shipped models (rupture dominance).
     #[command(subcommand)]
     Analyze(analyze::AnalyzeCmd),
+    /// Ablations that retrain a model per setting and run the episode benchmark on each (the
+    /// usage weight of the paper's Table 3).
+    #[command(subcommand)]
+    Ablate(ablate::AblateCmd),
     /// Write the report (markdown, PDF, figures) from a results directory.
     Report(report::ReportArgs),
     /// Check the claims a claims file lists and compare each verdict with the one it expects:
@@ -114,6 +119,7 @@ pub fn run() -> ExitCode {
         Noun::Mc(cmd) => mc::run(cmd),
         Noun::Merge(args) => merge(args),
         Noun::Analyze(cmd) => analyze::run(cmd),
+        Noun::Ablate(cmd) => ablate::run(cmd),
         Noun::Report(args) => report::report(args),
         Noun::Reproduce(args) => report::reproduce(args),
         Noun::Verify(args) => report::verify_cmd(args),

@@ -31,6 +31,9 @@ pub struct ReportArgs {
     /// section; they replace the results' own.
     #[arg(long, value_delimiter = ',')]
     loco_results: Vec<PathBuf>,
+    /// An `ablate usage` result for the report's Table 3 section (replaces the results' own).
+    #[arg(long)]
+    usage_ablation: Option<PathBuf>,
     /// Files to write (comma-separated): md (report.md), pdf (report.pdf), typst (report.typ,
     /// the tables and figures as Typst source for a paper).
     #[arg(long, value_delimiter = ',', default_value = "md,pdf")]
@@ -106,6 +109,10 @@ pub struct ReproduceArgs {
     /// TASK-graph, TASK-shd-*); a task without its denoiser and guide is skipped.
     #[arg(long, default_value = "models/loco")]
     loco_models: PathBuf,
+    /// A stored `g2sd ablate usage` result for the report's Table 3 section, included when the
+    /// file exists (`none` leaves it out).
+    #[arg(long, default_value = "reports/ablations/usage-weight.json")]
+    usage_ablation: PathBuf,
 }
 
 /// Arguments of `verify`.
@@ -130,6 +137,10 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
         let files = g2sd::locomotion::results::LocoEvalFile::load_all(&a.loco_results)
             .map_err(anyhow::Error::msg)?;
         results.locomotion = Some(files.iter().map(|f| f.without_traces()).collect());
+    }
+    if let Some(path) = &a.usage_ablation {
+        let file = g2sd::ablation::UsageAblation::load(path).map_err(anyhow::Error::msg)?;
+        results.usage_ablation = Some(file);
     }
     if a.no_claims {
         results.verification = None;
@@ -231,6 +242,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<ExitCode> {
         claims: a.claims,
         loco_episodes: a.loco_episodes,
         loco_models: a.loco_models,
+        usage_ablation: (a.usage_ablation.as_os_str() != "none").then_some(a.usage_ablation),
         command: std::env::args().collect::<Vec<_>>().join(" "),
         workers: std::thread::available_parallelism().map_or(1, |n| n.get()),
     };

@@ -257,3 +257,51 @@ pub const PAPER_CONNECTOR_ABLATION: [PaperAblationRow; 5] = [
     ),
     ablation("minimum-snap", [0.003, 0.4630, 0.045, 0.3801], Some(0.003)),
 ];
+
+/// One row of the paper's usage-weight ablation on Maze2D-large (`tab:alpha_usage`, §6.3).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct PaperUsageRow {
+    /// `α_usage`.
+    pub usage_weight: f64,
+    /// Codebook entries the encoder selects ("Valid Nodes").
+    pub valid_nodes: usize,
+    /// G2SD's success rate.
+    pub success: f64,
+    /// G2SD's Safety-SPEC.
+    pub safety_spec: f64,
+}
+
+const fn usage(
+    usage_weight: f64,
+    valid_nodes: usize,
+    success: f64,
+    safety_spec: f64,
+) -> PaperUsageRow {
+    PaperUsageRow {
+        usage_weight,
+        valid_nodes,
+        success,
+        safety_spec,
+    }
+}
+
+/// The usage-weight ablation (`tab:alpha_usage`): α_usage from 0 to 0.8; 0.4 is the paper's
+/// default (its Table 1 row: success 0.98, Safety-SPEC 0.770).
+pub const PAPER_TABLE3: [PaperUsageRow; 9] = [
+    usage(0.0, 20, 0.85, 0.653),
+    usage(0.1, 100, 0.91, 0.814),
+    usage(0.2, 85, 0.91, 0.794),
+    usage(0.3, 70, 0.97, 0.747),
+    usage(0.4, 60, 0.98, 0.770),
+    usage(0.5, 61, 0.87, 0.779),
+    usage(0.6, 52, 0.94, 0.876),
+    usage(0.7, 43, 0.87, 0.518),
+    usage(0.8, 44, 0.88, 0.885),
+];
+
+/// The paper's usage-ablation row for `usage_weight` (to 10⁻⁹), if it reports one.
+pub fn paper_usage_row(usage_weight: f64) -> Option<&'static PaperUsageRow> {
+    PAPER_TABLE3
+        .iter()
+        .find(|r| (r.usage_weight - usage_weight).abs() < 1e-9)
+}

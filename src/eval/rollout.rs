@@ -219,12 +219,16 @@ pub struct Summary {
     /// Fraction of episodes with a plan whose Safety-SPEC is positive.
     pub plan_spec_positive: f64,
     /// Plan length mean.
+    #[serde(deserialize_with = "number_or_nan")]
     pub plan_len_mean: f64,
     /// Plan length standard deviation.
+    #[serde(deserialize_with = "number_or_nan")]
     pub plan_len_std: f64,
     /// Median total planning time (s).
+    #[serde(deserialize_with = "number_or_nan")]
     pub time_median: f64,
     /// Mean total planning time (s).
+    #[serde(deserialize_with = "number_or_nan")]
     pub time_mean: f64,
     /// Mean routing / sampling / stitching time (s).
     pub phase_means: PhaseTimings,
@@ -249,6 +253,12 @@ pub struct GeometrySummary {
     pub max_anchor_gap_median: f64,
     /// Success rate among plans with no waypoint overlapping a wall (`None` if there are none).
     pub success_given_wall_free: Option<f64>,
+}
+
+/// Reads a number that may have been written as `null`: serde_json writes a NaN so, and a
+/// summary of a run with no plan at all (every episode without a safe route) has NaN means.
+fn number_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
 fn median(mut v: Vec<f64>) -> f64 {

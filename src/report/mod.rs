@@ -15,6 +15,7 @@ pub mod pdf;
 pub mod results;
 pub mod sfnt;
 pub mod table2;
+pub mod usage;
 pub mod vector;
 pub mod verify;
 
@@ -520,6 +521,7 @@ fn compose(
     }
     analysis(&mut d, r);
     locomotion(&mut d, r);
+    usage_ablation(&mut d, r);
     validation(&mut d, r);
     provenance(&mut d, r);
     Ok((d, figs))
@@ -550,6 +552,9 @@ fn guide(r: &Results) -> String {
     }
     if r.locomotion.is_some() {
         parts.push("the Locomotion section does so for Table 2 (@tab:table2)".into());
+    }
+    if r.usage_ablation.is_some() {
+        parts.push("the usage-weight ablation for Table 3 (@tab:table3)".into());
     }
     let last = parts.pop().unwrap_or_default();
     if parts.is_empty() {
@@ -769,6 +774,53 @@ fn locomotion(d: &mut Document, r: &Results) {
         table2_verdicts(files, 0.05)
             .into_iter()
             .map(|v| vec![v.claim.to_string(), v.verdict.to_string(), v.numbers])
+            .collect(),
+    ));
+}
+
+fn usage_ablation(d: &mut Document, r: &Results) {
+    let Some(a) = &r.usage_ablation else {
+        return;
+    };
+    let (header, rows) = crate::ablation::usage_table(a);
+    let header: Vec<&str> = header.iter().map(String::as_str).collect();
+    let widths: Vec<f32> = header
+        .iter()
+        .enumerate()
+        .map(|(i, _)| if i == 1 { 0.7 } else { 1.0 })
+        .collect();
+    let s = &a.settings;
+    d.push(Block::Heading(2, "VQ-VAE usage weight (Table 3)".into()));
+    d.push(para(format!(
+        "One VQ-VAE per usage weight α_usage, every other setting fixed, the latent graph \
+         rebuilt on its codes, and G2SD planned on the same {} episodes of scene `{}` (seed {}) \
+         with the paper's rules{} (`g2sd ablate usage`, a stored result). Valid nodes are the \
+         codes the encoder selects on the dataset's states; the comparisons against the paper's \
+         default α = 0.4 are paired by episode (exact McNemar).",
+        s.episodes,
+        s.scene,
+        s.seed,
+        if s.extended {
+            " and with the extended rules beyond the paper"
+        } else {
+            ""
+        }
+    )));
+    d.push(table(
+        "table3",
+        "Table 3 (VQ-VAE usage weight): our rows beside the paper's.",
+        &header,
+        &widths,
+        rows,
+    ));
+    d.push(table(
+        "table3-claims",
+        "Verdicts on §6.3's claims about the usage weight.",
+        &["Claim (paper)", "Verdict", "Numbers"],
+        &[2.0, 1.0, 5.0],
+        usage::usage_verdicts(a, 0.05)
+            .into_iter()
+            .map(|v| vec![v.claim, v.verdict.to_string(), v.numbers])
             .collect(),
     ));
 }

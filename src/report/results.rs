@@ -47,6 +47,9 @@ pub struct Results {
     /// task and scene each.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub locomotion: Option<Vec<crate::locomotion::results::LocoEvalFile>>,
+    /// The usage-weight ablation of Table 3 (`g2sd ablate usage`), when one is included.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub usage_ablation: Option<crate::ablation::UsageAblation>,
     /// The claims file's verdicts (`g2sd verify` on this run), from which the report's claims
     /// table is written; absent, the table is [`super::claims::claims`] of these results.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -346,6 +349,7 @@ impl Results {
             planner: None,
             analysis: None,
             locomotion: None,
+            usage_ablation: None,
             verification: None,
         }
     }

@@ -105,6 +105,9 @@ pub struct ReproduceConfig {
     pub loco_episodes: usize,
     /// Directory of the shipped locomotion models.
     pub loco_models: PathBuf,
+    /// A stored `ablate usage` result for the report's Table 3 section, included when the file
+    /// exists (the ablation retrains nine VQ-VAEs, so `reproduce` does not run it).
+    pub usage_ablation: Option<PathBuf>,
     /// The command line, for the provenance.
     pub command: String,
     /// Worker threads of the Table 2 stage.
@@ -290,6 +293,16 @@ pub fn reproduce(
     results.planner = planner;
     results.analysis = analysis;
     results.locomotion = locomotion;
+    results.usage_ablation = match c.usage_ablation.as_deref().filter(|p| p.is_file()) {
+        Some(path) => {
+            progress.note(&format!(
+                "Table 3 from the stored ablation {}",
+                path.display()
+            ));
+            Some(crate::ablation::UsageAblation::load(path).map_err(ReproduceError::Input)?)
+        }
+        None => None,
+    };
     let claims = ClaimsFile::load(&c.claims)?;
     let verification = timer.run("claims", || {
         Ok(verify(&claims, Some(&results), Path::new("."))?)
