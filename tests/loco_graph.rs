@@ -225,19 +225,32 @@ fn one_edge_routes_pay_more_where_the_cheap_end_is_two_edges_away() {
     assert_eq!(RouteGoal::parse("max-utility"), Ok(RouteGoal::MaxUtility));
     // Runs under a departure from the paper's rules carry it in their name.
     use g2sd::graph::PrunePolicy;
-    use g2sd::locomotion::results::g2sd_run_name;
-    assert_eq!(
-        g2sd_run_name(None, RouteRule::default(), PrunePolicy::Prototype),
-        "g2sd"
-    );
+    use g2sd::locomotion::results::{G2sdDepartures, g2sd_run_name};
+    assert_eq!(g2sd_run_name(G2sdDepartures::default()), "g2sd");
     let both = RouteRule {
         goal: RouteGoal::MaxUtility,
         max_edges: Some(3),
     };
     assert_eq!(
-        g2sd_run_name(Some("linear"), both, PrunePolicy::Members),
+        g2sd_run_name(G2sdDepartures {
+            connector: Some("linear"),
+            rule: both,
+            prune: PrunePolicy::Members,
+            ..G2sdDepartures::default()
+        }),
         "g2sd-linear-members-max-utility-k3"
     );
+    // The β ablation's rows and a pruning threshold are named too; the paper's β is not.
+    let named = |beta: f64, prune_threshold: f64| {
+        g2sd_run_name(G2sdDepartures {
+            beta,
+            prune_threshold,
+            ..G2sdDepartures::default()
+        })
+    };
+    assert_eq!(named(0.1, 0.0), "g2sd");
+    assert_eq!(named(0.0, 0.0), "g2sd-beta0");
+    assert_eq!(named(50.0, 0.05), "g2sd-beta50-threshold0.05");
     assert!(
         RouteGoal::parse("nearest")
             .unwrap_err()

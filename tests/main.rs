@@ -23,6 +23,7 @@ mod g2sd_planner;
 mod graph_routing;
 mod hierarchical;
 mod layers;
+mod loco_ablations;
 mod loco_connectors;
 mod loco_graph;
 mod loco_models;

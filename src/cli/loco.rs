@@ -15,7 +15,7 @@ pub enum LocoCmd {
     /// Plan and execute one episode, replanning every step; optionally draw it under the roof.
     Plan(PlanArgs),
     /// Table 2 from `loco eval` result files: our rows beside the paper's, with paired
-    /// comparisons against G2SD (needs no MuJoCo).
+    /// comparisons against G2SD (needs no MuJoCo); with --ablation, the β or connector table.
     Table(TableArgs),
 }
 
@@ -28,6 +28,10 @@ pub struct TableArgs {
     /// Write the markdown table here (printed otherwise).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// One of the paper's ablations on the tight roofs instead of Table 2: beta (the runs of
+    /// `loco eval --methods g2sd --beta B`) or connector (`--connector C`), beside G2SD's own run.
+    #[arg(long, value_parser = g2sd::eval::loco_ablations::LocoAblation::parse)]
+    ablation: Option<g2sd::eval::loco_ablations::LocoAblation>,
 }
 
 /// Arguments of `loco graph`.
@@ -202,12 +206,21 @@ fn table(a: TableArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(2));
         }
     };
-    let text = format!(
-        "{}\nVerdicts on the caption's claims (score comparisons by the exact Wilcoxon \
-         signed-rank test, family-wise level 0.05):\n\n{}",
-        table2_markdown(&files),
-        verdicts_markdown(&table2_verdicts(&files, 0.05))
-    );
+    let text = match a.ablation {
+        Some(kind) => match g2sd::eval::loco_ablations::ablation_markdown(kind, &files) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return Ok(ExitCode::from(2));
+            }
+        },
+        None => format!(
+            "{}\nVerdicts on the caption's claims (score comparisons by the exact Wilcoxon \
+             signed-rank test, family-wise level 0.05):\n\n{}",
+            table2_markdown(&files),
+            verdicts_markdown(&table2_verdicts(&files, 0.05))
+        ),
+    };
     match &a.out {
         Some(path) => {
             g2sd::io::write_atomic(path, text.as_bytes())

@@ -31,6 +31,10 @@ pub struct ReportArgs {
     /// section; they replace the results' own.
     #[arg(long, value_delimiter = ',')]
     loco_results: Vec<PathBuf>,
+    /// `loco eval` result files of the β and connector ablations on the tight roofs
+    /// (comma-separated; G2SD's default run included) for the report's ablation section.
+    #[arg(long, value_delimiter = ',')]
+    loco_ablation_results: Vec<PathBuf>,
     /// An `ablate usage` result for the report's Table 3 section (replaces the results' own).
     #[arg(long)]
     usage_ablation: Option<PathBuf>,
@@ -137,6 +141,19 @@ pub fn report(a: ReportArgs) -> Result<ExitCode> {
         let files = g2sd::locomotion::results::LocoEvalFile::load_all(&a.loco_results)
             .map_err(anyhow::Error::msg)?;
         results.locomotion = Some(files.iter().map(|f| f.without_traces()).collect());
+    }
+    if !a.loco_ablation_results.is_empty() {
+        let files = g2sd::locomotion::results::LocoEvalFile::load_all(&a.loco_ablation_results)
+            .map_err(anyhow::Error::msg)?;
+        for kind in [
+            g2sd::eval::loco_ablations::LocoAblation::Beta,
+            g2sd::eval::loco_ablations::LocoAblation::Connector,
+        ] {
+            if let Err(e) = g2sd::eval::loco_ablations::ablation_rows(kind, &files) {
+                eprintln!("note: no {} table: {e}", kind.name());
+            }
+        }
+        results.loco_ablations = Some(files.iter().map(|f| f.without_traces()).collect());
     }
     if let Some(path) = &a.usage_ablation {
         let file = g2sd::ablation::UsageAblation::load(path).map_err(anyhow::Error::msg)?;

@@ -21,6 +21,7 @@
 
 pub mod benchmark;
 mod episodes;
+pub mod loco_ablations;
 pub mod paired;
 mod paper;
 mod rollout;

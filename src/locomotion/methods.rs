@@ -6,7 +6,9 @@
 use std::path::PathBuf;
 
 use super::graph::{CostWeights, LocoGraph, RouteRule, RouteTable, node_safe_by};
-use super::results::{LOCO_EVAL_FORMAT, LocoEvalFile, MethodRun, ModelRef, g2sd_run_name};
+use super::results::{
+    G2sdDepartures, LOCO_EVAL_FORMAT, LocoEvalFile, MethodRun, ModelRef, g2sd_run_name,
+};
 use super::rhc::{EpisodeRecord, run_episodes, state_from_observation, summarise};
 use super::roof_filter::{LOCO_METHODS, roof_op};
 use super::{
@@ -76,7 +78,7 @@ impl MethodOptions {
         Self {
             horizon: 32,
             solver: QpSolver::ClosedForm,
-            beta: 0.1,
+            beta: super::CostWeights::default().beta,
             connector: None,
             action_source: ActionSource::Shooting,
             prune_threshold: 0.0,
@@ -91,11 +93,13 @@ impl MethodOptions {
     /// after it ([`g2sd_run_name`]), so ablation rows are never read as G2SD's.
     pub fn run_name(&self, method: &str) -> String {
         if method == "g2sd" {
-            g2sd_run_name(
-                self.connector.map(Connector::name),
-                self.route_rule,
-                self.prune,
-            )
+            g2sd_run_name(G2sdDepartures {
+                connector: self.connector.map(Connector::name),
+                rule: self.route_rule,
+                prune: self.prune,
+                beta: self.beta,
+                prune_threshold: self.prune_threshold,
+            })
         } else {
             method.to_string()
         }

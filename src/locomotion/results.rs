@@ -301,14 +301,45 @@ pub fn paired_scores(a: &MethodRun, b: &MethodRun) -> Option<PairedScores> {
     })
 }
 
+/// How a G2SD run departs from the paper's rules, for its name ([`g2sd_run_name`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct G2sdDepartures<'a> {
+    /// The connector replacing every diffusion bridge, by name.
+    pub connector: Option<&'a str>,
+    /// The routing rule.
+    pub rule: super::RouteRule,
+    /// The pruning rule.
+    pub prune: crate::graph::PrunePolicy,
+    /// The density weight β (the paper's: 0.1).
+    pub beta: f64,
+    /// The pruning threshold on a node's roof margin, metres (the paper's: 0).
+    pub prune_threshold: f64,
+}
+
+impl Default for G2sdDepartures<'_> {
+    /// The paper's rules: no departure.
+    fn default() -> Self {
+        Self {
+            connector: None,
+            rule: super::RouteRule::default(),
+            prune: crate::graph::PrunePolicy::Prototype,
+            beta: super::CostWeights::default().beta,
+            prune_threshold: 0.0,
+        }
+    }
+}
+
 /// The name of a G2SD run: `g2sd` under the paper's rules, or with each departure the ablations
-/// make appended (`g2sd-minimum-snap`, `g2sd-members`, `g2sd-max-utility`, `g2sd-k3`), so that
-/// such rows are never read as G2SD's.
-pub fn g2sd_run_name(
-    connector: Option<&str>,
-    rule: super::RouteRule,
-    prune: crate::graph::PrunePolicy,
-) -> String {
+/// make appended (`g2sd-minimum-snap`, `g2sd-members`, `g2sd-max-utility`, `g2sd-k3`,
+/// `g2sd-beta50`, `g2sd-threshold0.05`), so that such rows are never read as G2SD's.
+pub fn g2sd_run_name(d: G2sdDepartures<'_>) -> String {
+    let G2sdDepartures {
+        connector,
+        rule,
+        prune,
+        beta,
+        prune_threshold,
+    } = d;
     let mut name = String::from("g2sd");
     if let Some(c) = connector {
         name.push_str(&format!("-{c}"));
@@ -321,6 +352,12 @@ pub fn g2sd_run_name(
     }
     if let Some(k) = rule.max_edges {
         name.push_str(&format!("-k{k}"));
+    }
+    if beta != super::CostWeights::default().beta {
+        name.push_str(&format!("-beta{beta}"));
+    }
+    if prune_threshold != 0.0 {
+        name.push_str(&format!("-threshold{prune_threshold}"));
     }
     name
 }

@@ -522,6 +522,7 @@ fn compose(
     analysis(&mut d, r);
     locomotion(&mut d, r);
     usage_ablation(&mut d, r);
+    loco_ablations(&mut d, r);
     validation(&mut d, r);
     provenance(&mut d, r);
     Ok((d, figs))
@@ -823,6 +824,58 @@ fn usage_ablation(d: &mut Document, r: &Results) {
             .map(|v| vec![v.claim, v.verdict.to_string(), v.numbers])
             .collect(),
     ));
+}
+
+fn loco_ablations(d: &mut Document, r: &Results) {
+    use crate::eval::loco_ablations::{LocoAblation, ablation_rows};
+    let Some(files) = &r.loco_ablations else {
+        return;
+    };
+    let tables: Vec<(LocoAblation, Vec<Vec<String>>)> =
+        [LocoAblation::Beta, LocoAblation::Connector]
+            .into_iter()
+            .filter_map(|k| ablation_rows(k, files).ok().map(|rows| (k, rows)))
+            .collect();
+    if tables.is_empty() {
+        return;
+    }
+    d.push(Block::Heading(
+        2,
+        "Locomotion ablations (tight roofs)".into(),
+    ));
+    d.push(para(
+        "G2SD on the tight roofs (Walker2d 1.3 m, Hopper 1.5 m) with one setting changed at a \
+         time (`g2sd loco eval --methods g2sd --beta B` or `--connector C`; `g2sd loco table \
+         --ablation`), on the same episodes as G2SD's default run. Scores are D4RL-normalised; \
+         Safety-SPEC is the first call's minimum planned margin in our data's σ_z (the paper's \
+         in D4RL's units, so they compare in sign and order). The last column is the setting's \
+         score minus the default's on the same episodes, with its 95 % interval and the exact \
+         Wilcoxon signed-rank p; a task with no run shows –.",
+    ));
+    for (kind, rows) in tables {
+        let header = kind.header();
+        let (label, caption) = match kind {
+            LocoAblation::Beta => (
+                "ablation-beta",
+                "The return–density weight β of V = V_RL + β ln N: ours beside the paper's.",
+            ),
+            LocoAblation::Connector => (
+                "ablation-connector",
+                "The diffusion bridge against geometric connectors: ours beside the paper's.",
+            ),
+        };
+        let widths: Vec<f32> = header
+            .iter()
+            .map(|h| {
+                if h.starts_with("setting −") {
+                    2.4
+                } else {
+                    1.0
+                }
+            })
+            .collect();
+        d.push(table(label, caption, &header, &widths, rows));
+    }
 }
 
 fn validation(d: &mut Document, r: &Results) {

@@ -47,6 +47,10 @@ pub struct Results {
     /// task and scene each.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub locomotion: Option<Vec<crate::locomotion::results::LocoEvalFile>>,
+    /// The locomotion ablations on the tight roofs (β and connectors): `loco eval` result files
+    /// without their traces, one task each.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loco_ablations: Option<Vec<crate::locomotion::results::LocoEvalFile>>,
     /// The usage-weight ablation of Table 3 (`g2sd ablate usage`), when one is included.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub usage_ablation: Option<crate::ablation::UsageAblation>,
@@ -350,6 +354,7 @@ impl Results {
             analysis: None,
             locomotion: None,
             usage_ablation: None,
+            loco_ablations: None,
             verification: None,
         }
     }
