@@ -479,7 +479,11 @@ pub fn usage_table(a: &UsageAblation) -> (Vec<String>, Vec<Vec<String>>) {
     let versus = |r: &UsageRun, reference: Option<&UsageRun>, same: bool| match reference {
         Some(reference) if !same => {
             let (g, l, p) = r.paired(reference);
-            format!("{g} / {l}, p = {p:.2}")
+            if p < 0.01 {
+                format!("{g} / {l}, p = {p:.1e}")
+            } else {
+                format!("{g} / {l}, p = {p:.2}")
+            }
         }
         _ => "—".to_string(),
     };

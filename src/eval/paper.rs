@@ -1,5 +1,6 @@
-//! The paper's own numbers, printed beside ours: Maze2D-large (Table 1, `tab:maze2d`), the
-//! locomotion benchmark (Table 2, `tab:locomotion`) and its two ablations on the tight roofs.
+//! The paper's own numbers, printed beside ours: Maze2D-large (Table 1, `tab:maze2d`, and the
+//! usage-weight ablation, Table 3, `tab:alpha_usage`), the locomotion benchmark (Table 2,
+//! `tab:locomotion`) and its two ablations on the tight roofs.
 
 use serde::Serialize;
 
