@@ -6,8 +6,8 @@ use std::process::ExitCode;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 
-use g2sd::ablation::{UsageAblation, UsageAblationConfig, UsageProgress, usage_markdown};
-use g2sd::report::usage::usage_verdicts;
+use g2sd::ablation::{UsageAblation, UsageAblationConfig, UsageProgress};
+use g2sd::report::usage::usage_document;
 
 /// Ablations.
 #[derive(Debug, Subcommand)]
@@ -140,17 +140,7 @@ fn save(a: &UsageAblation, out: &std::path::Path) -> Result<()> {
     a.save(out)
         .with_context(|| format!("writing {}", out.display()))?;
     let md = out.with_extension("md");
-    let mut text = format!(
-        "# Usage-weight ablation (paper Table 3)\n\n{}",
-        usage_markdown(a)
-    );
-    text.push_str("\nVerdicts on §6.3's claims (computed by `g2sd ablate usage`):\n\n");
-    for v in usage_verdicts(a, 0.05) {
-        text.push_str(&format!(
-            "- {}: **{}**. {}\n",
-            v.claim, v.verdict, v.numbers
-        ));
-    }
+    let text = usage_document(a, 0.05);
     g2sd::io::write_atomic(&md, text.as_bytes())
         .with_context(|| format!("writing {}", md.display()))
 }
@@ -187,10 +177,7 @@ fn usage(a: UsageArgs) -> Result<ExitCode> {
     let result = g2sd::ablation::run_usage_ablation(&data, &config, &previous, &mut printer)?;
     printer.saved?;
     save(&result, &a.out)?;
-    println!("{}", usage_markdown(&result));
-    for v in usage_verdicts(&result, 0.05) {
-        println!("- {}: {}. {}", v.claim, v.verdict, v.numbers);
-    }
+    println!("{}", usage_document(&result, 0.05));
     eprintln!(
         "wrote {} and {}",
         a.out.display(),

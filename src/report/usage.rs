@@ -179,3 +179,20 @@ fn best_regime(a: &UsageAblation, alpha: f64, extended: bool, rules: &str) -> Us
         ),
     }
 }
+
+/// The ablation's markdown file: a title, [`crate::ablation::usage_markdown`] and the verdicts of
+/// [`usage_verdicts`] at family-wise level `alpha`.
+pub fn usage_document(a: &UsageAblation, alpha: f64) -> String {
+    let mut text = format!(
+        "# Usage-weight ablation (paper Table 3)\n\n{}",
+        crate::ablation::usage_markdown(a)
+    );
+    text.push_str("\nVerdicts on §6.3's claims (computed by `g2sd ablate usage`):\n\n");
+    for v in usage_verdicts(a, alpha) {
+        text.push_str(&format!(
+            "- {}: **{}**. {}\n",
+            v.claim, v.verdict, v.numbers
+        ));
+    }
+    text
+}
