@@ -152,9 +152,13 @@ fn rows_match_an_independent_recomputation_and_resume_by_weight() {
     }
     // A complete earlier result: nothing is retrained and the rows come back as they were.
     let mut again = Count::default();
-    let b = run_usage_ablation(&data, &config, std::slice::from_ref(&a), &mut again).unwrap();
+    let mut earlier = a.clone();
+    earlier.code_version = "the code that made the rows".into();
+    let b = run_usage_ablation(&data, &config, std::slice::from_ref(&earlier), &mut again).unwrap();
     assert_eq!((again.batches, again.rows_done), (0, 0));
     assert_eq!(b.rows, a.rows);
+    // Joining computes nothing, so the rows keep the code version that made them.
+    assert_eq!(b.code_version, earlier.code_version);
     // A partial one: only the missing weight is trained, with the same bits.
     let mut partial = a.clone();
     partial.rows.truncate(1);
@@ -267,7 +271,6 @@ fn row(w: f64, valid_nodes: usize, run: UsageRun) -> UsageRow {
         vqvae_hash: String::new(),
         graph_hash: String::new(),
         valid_nodes,
-        sample_codes: valid_nodes,
         edges: 0,
         safe_nodes: valid_nodes,
         last_epoch: EpochLog {

@@ -21,14 +21,14 @@ use serde::{Deserialize, Serialize};
 use crate::dataset::Dataset;
 use crate::env::Scene;
 use crate::eval::{
-    Episode, Outcome, Summary, make_episodes, mcnemar_exact, run_episodes, summarize,
+    Episode, Outcome, Summary, gained_lost, make_episodes, mcnemar_exact, run_episodes, summarize,
 };
 use crate::graph::{GraphConfig, LatentGraph, SafeGraph, scene_hash};
 use crate::planners::G2sdConfig;
 use crate::planners::methods::{self, ModelFiles, PlannerOptions};
 use crate::vq::{EpochLog, VqVaeConfig};
 
-pub use crate::eval::{PAPER_TABLE3, PaperUsageRow, paper_usage_row};
+pub use crate::eval::{PAPER_TABLE3, PaperUsageRow, paper_usage_row, same_weight};
 
 /// Format tag of an ablation result file.
 pub const USAGE_FORMAT: &str = "g2sd-usage-ablation/1";
@@ -154,12 +154,7 @@ impl UsageRun {
             reference.outcomes.len(),
             "paired runs must share their episodes"
         );
-        let (mut gained, mut lost) = (0u64, 0u64);
-        for (a, r) in self.outcomes.iter().zip(&reference.outcomes) {
-            let (a, r) = (*a == Outcome::Success, *r == Outcome::Success);
-            gained += u64::from(a && !r);
-            lost += u64::from(r && !a);
-        }
+        let (gained, lost) = gained_lost(&reference.outcomes, &self.outcomes);
         (gained, lost, mcnemar_exact(gained, lost))
     }
 }
@@ -175,8 +170,6 @@ pub struct UsageRow {
     pub graph_hash: String,
     /// Codes the encoder selects on the dataset's states (the paper's "Valid Nodes").
     pub valid_nodes: usize,
-    /// Codes in use on the training report's evaluation sample after the last epoch.
-    pub sample_codes: usize,
     /// Edges of the graph.
     pub edges: usize,
     /// Nodes kept by G2SD's safety pruning (the paper's rule) in the scene.
@@ -201,16 +194,17 @@ pub struct UsageAblation {
     pub settings: UsageSettings,
     /// One row per weight, in the order asked for.
     pub rows: Vec<UsageRow>,
-    /// The code version of the last row written.
+    /// The code version of the last row computed (an earlier result's, for a run that only joins
+    /// its rows).
     pub code_version: String,
 }
 
 impl UsageAblation {
-    /// The row of `usage_weight` (to 10⁻⁹).
+    /// The row of `usage_weight` ([`same_weight`]).
     pub fn row(&self, usage_weight: f64) -> Option<&UsageRow> {
         self.rows
             .iter()
-            .find(|r| (r.usage_weight - usage_weight).abs() < 1e-9)
+            .find(|r| same_weight(r.usage_weight, usage_weight))
     }
 
     /// Reads a result file and checks its format.
@@ -297,7 +291,7 @@ fn check(config: &UsageAblationConfig) -> Result<(), UsageError> {
                 "usage weight {w} must be a non-negative number"
             )));
         }
-        if config.weights[..i].iter().any(|v| (v - w).abs() < 1e-9) {
+        if config.weights[..i].iter().any(|&v| same_weight(v, *w)) {
             return Err(UsageError::Config(format!(
                 "usage weight {w} is listed twice"
             )));
@@ -352,11 +346,14 @@ pub fn run_usage_ablation(
         format: USAGE_FORMAT.into(),
         settings,
         rows: Vec::new(),
-        code_version: crate::io::code_version(),
+        // A result that only joins earlier rows keeps the code version they were made with.
+        code_version: previous
+            .first()
+            .map_or_else(crate::io::code_version, |p| p.code_version.clone()),
     };
     let n = config.weights.len();
     for (i, &w) in config.weights.iter().enumerate() {
-        if let Some(row) = kept.iter().find(|r| (r.usage_weight - w).abs() < 1e-9) {
+        if let Some(row) = kept.iter().find(|r| same_weight(r.usage_weight, w)) {
             out.rows.push((*row).clone());
             continue;
         }
@@ -433,7 +430,6 @@ fn usage_row(
         vqvae_hash,
         graph_hash: graph.content_hash.clone(),
         valid_nodes: graph.valid_nodes(),
-        sample_codes: last_epoch.valid_codes,
         edges: graph.edges.len(),
         safe_nodes,
         last_epoch,
@@ -496,7 +492,7 @@ pub fn usage_table(a: &UsageAblation) -> (Vec<String>, Vec<Vec<String>>) {
     };
     let mut rows = Vec::new();
     for r in &a.rows {
-        let same = (r.usage_weight - DEFAULT_USAGE_WEIGHT).abs() < 1e-9;
+        let same = same_weight(r.usage_weight, DEFAULT_USAGE_WEIGHT);
         let mut row = vec![
             format!("{:.2}", r.usage_weight),
             "ours".to_string(),

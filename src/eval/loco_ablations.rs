@@ -151,11 +151,9 @@ pub fn ablation_rows(
             run(k, name).map_or("–".into(), |r| format!("{:.3}", r.summary.spec_first))
         };
         let paired: Vec<String> = (0..2)
+            .filter(|_| name != "g2sd")
             .filter_map(|k| {
                 let (r, d) = (run(k, name)?, run(k, "g2sd")?);
-                if name == "g2sd" {
-                    return None;
-                }
                 paired_scores(d, r).map(|p| {
                     format!(
                         "{}: {:+.3} ({:+.3} to {:+.3}), p = {:.2e}",

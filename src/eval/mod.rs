@@ -34,11 +34,11 @@ pub use benchmark::{
     CertificateTally, EpisodeError, Feasibility, MethodResults, for_each_plan, run_episodes,
 };
 pub use episodes::{CLEARANCE, Episode, make_episodes};
-pub use paired::{PairedComparison, compare, mcnemar_exact, success_interval};
+pub use paired::{PairedComparison, compare, gained_lost, mcnemar_exact, success_interval};
 pub use paper::{
     PAPER_BETA_ABLATION, PAPER_CONNECTOR_ABLATION, PAPER_TABLE1, PAPER_TABLE2, PAPER_TABLE3,
     PaperAblationRow, PaperLocoRow, PaperRow, PaperUsageRow, format_spec, paper_row,
-    paper_table2_row, paper_usage_row,
+    paper_table2_row, paper_usage_row, same_weight,
 };
 pub use rollout::{
     EpisodeResult, GeometrySummary, Outcome, PlanGeometry, Summary, no_route_result, rollout,

@@ -30,6 +30,18 @@ pub fn mcnemar_exact(gained: u64, lost: u64) -> f64 {
     (2.0 * ln_upper_tail_by_summation(n - k, n, 0.5).exp()).min(1.0)
 }
 
+/// Episodes `b` solves and `a` does not (gained), and the reverse (lost), over outcomes paired
+/// by position.
+pub fn gained_lost(a: &[Outcome], b: &[Outcome]) -> (u64, u64) {
+    let (mut gained, mut lost) = (0u64, 0u64);
+    for (x, y) in a.iter().zip(b) {
+        let (ok_a, ok_b) = (*x == Outcome::Success, *y == Outcome::Success);
+        gained += u64::from(ok_b && !ok_a);
+        lost += u64::from(ok_a && !ok_b);
+    }
+    (gained, lost)
+}
+
 /// The 95 % Clopper–Pearson interval of `successes` of `episodes` (`[0, 1]` for none).
 pub fn success_interval(successes: u64, episodes: u64) -> Interval {
     clopper_pearson(successes, episodes, SUCCESS_INTERVAL_ALPHA).unwrap_or(Interval {
@@ -84,7 +96,6 @@ pub fn compare(
     if a.is_empty() {
         return Err("no episodes to compare".into());
     }
-    let (mut gained, mut lost, mut sa, mut sb) = (0u64, 0u64, 0u64, 0u64);
     for (x, y) in a.iter().zip(b) {
         let (ex, ey) = (&x.episode, &y.episode);
         if ex.index != ey.index || ex.seed != ey.seed || ex.start != ey.start || ex.goal != ey.goal
@@ -95,12 +106,12 @@ pub fn compare(
                 ex.index
             ));
         }
-        let (ok_a, ok_b) = (x.outcome == Outcome::Success, y.outcome == Outcome::Success);
-        sa += u64::from(ok_a);
-        sb += u64::from(ok_b);
-        gained += u64::from(ok_b && !ok_a);
-        lost += u64::from(ok_a && !ok_b);
     }
+    let outcomes = |r: &[EpisodeResult]| r.iter().map(|e| e.outcome).collect::<Vec<_>>();
+    let (oa, ob) = (outcomes(a), outcomes(b));
+    let successes = |o: &[Outcome]| o.iter().filter(|&&x| x == Outcome::Success).count() as u64;
+    let (sa, sb) = (successes(&oa), successes(&ob));
+    let (gained, lost) = gained_lost(&oa, &ob);
     let n = a.len() as u64;
     Ok(PairedComparison {
         a: a_name.into(),

@@ -300,9 +300,15 @@ pub const PAPER_TABLE3: [PaperUsageRow; 9] = [
     usage(0.8, 44, 0.88, 0.885),
 ];
 
-/// The paper's usage-ablation row for `usage_weight` (to 10⁻⁹), if it reports one.
+/// Whether two usage weights are the same setting (to 10⁻⁹: weights are written as decimals, as
+/// 0.1 is, and read back from files and command lines).
+pub fn same_weight(a: f64, b: f64) -> bool {
+    (a - b).abs() < 1e-9
+}
+
+/// The paper's usage-ablation row for `usage_weight` ([`same_weight`]), if it reports one.
 pub fn paper_usage_row(usage_weight: f64) -> Option<&'static PaperUsageRow> {
     PAPER_TABLE3
         .iter()
-        .find(|r| (r.usage_weight - usage_weight).abs() < 1e-9)
+        .find(|r| same_weight(r.usage_weight, usage_weight))
 }

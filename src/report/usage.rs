@@ -4,7 +4,7 @@
 use serde::Serialize;
 
 use super::claims::Verdict;
-use crate::ablation::usage::{DEFAULT_USAGE_WEIGHT, UsageAblation, UsageRun};
+use crate::ablation::usage::{DEFAULT_USAGE_WEIGHT, UsageAblation, UsageRun, same_weight};
 
 /// A computed verdict on one of Table 3's claims.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -139,7 +139,7 @@ fn best_regime(a: &UsageAblation, alpha: f64, extended: bool, rules: &str) -> Us
     let others: Vec<(f64, &UsageRun)> = a
         .rows
         .iter()
-        .filter(|r| !inside.iter().any(|w| (r.usage_weight - w).abs() < 1e-9))
+        .filter(|r| !inside.iter().any(|&w| same_weight(r.usage_weight, w)))
         .filter_map(|r| run_of(a, r.usage_weight, extended).map(|u| (r.usage_weight, u)))
         .collect();
     if others.is_empty() {
