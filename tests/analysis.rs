@@ -535,3 +535,46 @@ fn iterate_distances_measure_known_offsets_at_the_chosen_steps() {
     obs.observe(0, &iterate(0.5)).unwrap();
     assert!(obs.distances[&0][0] > 0.1);
 }
+
+/// The whole studies of `g2sd analyze`: settings are checked before any model is read.
+mod studies {
+    use std::path::Path;
+
+    use g2sd::analysis::studies::iterate_steps;
+    use g2sd::analysis::{RuptureConfig, StudyError, rupture_study};
+    use g2sd::env::Scene;
+
+    #[test]
+    fn rupture_settings_are_refused_by_name_before_the_model_is_read() {
+        let missing = Path::new("no/such/model.safetensors");
+        let paper = Scene::load("paper").expect("shipped scene");
+        // Control: valid settings get as far as reading the (missing) model.
+        let err = rupture_study(missing, &paper, &RuptureConfig::paper(1, 0), None).unwrap_err();
+        assert!(matches!(err, StudyError::Diffusion(_)), "{err}");
+        let free = Scene::load("free").expect("shipped scene");
+        let err = rupture_study(missing, &free, &RuptureConfig::paper(1, 0), None).unwrap_err();
+        assert!(
+            matches!(&err, StudyError::Input(m) if m.contains("no unsafe set")),
+            "{err}"
+        );
+        let mut config = RuptureConfig::paper(1, 0);
+        config.methods.push("diffuser".into());
+        let err = rupture_study(missing, &paper, &config, None).unwrap_err();
+        assert!(
+            matches!(&err, StudyError::Input(m) if m.contains("\"diffuser\" is not a guided method")),
+            "{err}"
+        );
+        let err = rupture_study(missing, &paper, &RuptureConfig::paper(0, 0), None).unwrap_err();
+        assert!(
+            matches!(&err, StudyError::Input(m) if m.contains("--episodes")),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn iterates_are_measured_at_the_last_step_then_halving_to_zero() {
+        assert_eq!(iterate_steps(256), [255, 127, 63, 31, 15, 7, 3, 1, 0]);
+        assert_eq!(iterate_steps(20), [19, 9, 4, 1, 0]);
+        assert_eq!(iterate_steps(1), [0]);
+    }
+}

@@ -130,3 +130,26 @@ fn compare_command_pairs_two_methods_and_refuses_unknown_ones() {
         "{err}"
     );
 }
+
+/// Results files are read back only as `eval --json` files, and their tables joined only when
+/// they share one scene and episode set.
+#[test]
+fn results_files_join_only_runs_of_one_episode_set() {
+    use g2sd::eval::results_file::{ResultsFileError, joined_table, method_rows, read_eval_file};
+    let file = |p: &str| std::path::PathBuf::from(format!("{ROOT}/{p}"));
+    let paper = file("reports/g2sd-eval/paper.json");
+    let md = joined_table(&[paper.clone(), paper.clone()]).unwrap();
+    assert_eq!(md.matches("| g2sd | ours |").count(), 2, "{md}");
+    // Control: a run on another scene is refused, both files named.
+    let transposed = file("reports/g2sd-eval/paper-transposed.json");
+    let err = joined_table(&[paper.clone(), transposed]).unwrap_err();
+    assert!(
+        matches!(err, ResultsFileError::Mixed { .. }) && err.to_string().contains("paper.json"),
+        "{err}"
+    );
+    let err = read_eval_file(&file("reports/ablations/usage-weight.json")).unwrap_err();
+    assert!(matches!(err, ResultsFileError::NotEval(_)), "{err}");
+    assert!(matches!(joined_table(&[]), Err(ResultsFileError::Empty)));
+    let (name, rows) = method_rows(&paper, None).unwrap();
+    assert_eq!((name.as_str(), rows.len()), ("g2sd", 100));
+}

@@ -250,3 +250,20 @@ fn velocity_scale_shrinks_the_velocity_features_and_is_invisible_at_one() {
             .contains("velocity_scale")
     );
 }
+
+#[test]
+fn a_config_file_is_read_or_refused_with_its_path_and_reason() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let shipped = VqVaeConfig::read(&root.join("models/vqvae.toml")).expect("the shipped config");
+    shipped.validate().expect("a valid config");
+    for (path, reason) in [
+        (root.join("Cargo.toml"), "not a VQ-VAE config"),
+        (root.join("models/no-such.toml"), "cannot read"),
+    ] {
+        let err = VqVaeConfig::read(&path).unwrap_err().to_string();
+        assert!(
+            err.contains(reason) && err.contains(&path.display().to_string()),
+            "{err}"
+        );
+    }
+}

@@ -14,8 +14,8 @@ use crate::bridge::{BridgeScale, grid_max_abs, rb_exit_probability};
 use crate::error::{Result, TheoryError};
 use crate::kolmogorov;
 use crate::manifold::{
-    AnalyticManifold, NormalForceReading, RuptureInputs, RuptureVerdict, evaluate_rupture,
-    one_step_monte_carlo,
+    AnalyticManifold, LIMIT_LEVELS, NormalForceReading, RuptureInputs, RuptureVerdict,
+    evaluate_rupture, one_step_monte_carlo,
 };
 use crate::parallel;
 use crate::shards::BlockStat;
@@ -416,4 +416,275 @@ pub fn rupture<M: AnalyticManifold>(
         samples,
         seed,
     })
+}
+
+/// Settings of a sequential decision ([`sequential`]): Wald's SPRT of `p ≤ θ − δ` against
+/// `p ≥ θ + δ`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SequentialParams {
+    /// θ, the centre of the indifference region.
+    pub theta: f64,
+    /// δ, the half-width of the indifference region.
+    pub delta: f64,
+    /// The probability of accepting `p ≥ θ + δ` when `p ≤ θ − δ` (also the interval's level).
+    pub alpha: f64,
+    /// The probability of accepting `p ≤ θ − δ` when `p ≥ θ + δ`.
+    pub beta: f64,
+    /// Trials per batch.
+    pub batch: u64,
+    /// The sample budget.
+    pub max_trials: u64,
+    /// Seed; batch `k` draws from the stream of `seed + k·0x9E3779B97F4A7C15`.
+    pub seed: u64,
+}
+
+/// The result of a sequential decision, against the exact value.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SequentialOutput {
+    /// The decision when sampling stopped.
+    pub decision: crate::stats::SprtDecision,
+    /// What the decision says about p.
+    pub reading: String,
+    /// θ.
+    pub theta: f64,
+    /// δ.
+    pub delta: f64,
+    /// The error rate α.
+    pub alpha: f64,
+    /// The error rate β.
+    pub beta: f64,
+    /// Trials drawn.
+    pub trials: u64,
+    /// Batches drawn.
+    pub batches: u64,
+    /// Events per trial.
+    pub estimate: f64,
+    /// Lower end of the Clopper–Pearson interval at level α.
+    pub ci_low: f64,
+    /// Its upper end.
+    pub ci_high: f64,
+    /// The exact probability.
+    pub exact: f64,
+    /// Whether the decision agrees with the exact value (any decision is right inside the
+    /// indifference region).
+    pub consistent: bool,
+    /// Seed.
+    pub seed: u64,
+}
+
+/// Runs the SPRT of `params` on batches of draws of `event` and sets the decision against
+/// `exact`.
+///
+/// # Errors
+/// As [`crate::stats::sprt::run_sequential`] and [`clopper_pearson`].
+pub fn sequential<F>(params: &SequentialParams, exact: f64, event: F) -> Result<SequentialOutput>
+where
+    F: Fn(&mut rand_chacha::ChaCha8Rng) -> bool + Sync,
+{
+    use crate::stats::SprtDecision;
+    let &SequentialParams {
+        theta,
+        delta,
+        alpha,
+        beta,
+        batch,
+        max_trials,
+        seed,
+    } = params;
+    let out = crate::stats::sprt::run_sequential(
+        theta,
+        delta,
+        alpha,
+        beta,
+        batch,
+        max_trials,
+        |k, n| {
+            let batch_seed = seed.wrapping_add(k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            Ok(parallel::count_events(batch_seed, n, &event))
+        },
+    )?;
+    let ci = clopper_pearson(out.events, out.trials, alpha)?;
+    let (lo, hi) = (theta - delta, theta + delta);
+    let (consistent, reading) = match out.decision {
+        SprtDecision::AcceptNull => (exact < hi, format!("p ≤ {lo}")),
+        SprtDecision::AcceptAlternative => (exact > lo, format!("p ≥ {hi}")),
+        SprtDecision::Continue => (true, format!("undecided after {} samples", out.trials)),
+    };
+    Ok(SequentialOutput {
+        decision: out.decision,
+        reading,
+        theta,
+        delta,
+        alpha,
+        beta,
+        trials: out.trials,
+        batches: out.batches,
+        estimate: out.events as f64 / out.trials as f64,
+        ci_low: ci.low,
+        ci_high: ci.high,
+        exact,
+        consistent,
+        seed,
+    })
+}
+
+fn interval_word(consistent: bool) -> &'static str {
+    if consistent {
+        "inside the interval"
+    } else {
+        "outside the interval"
+    }
+}
+
+/// The sample-size line of a plan, when there is one.
+fn plan_line(plan: Option<&SamplePlan>) -> String {
+    plan.map_or(String::new(), |p| {
+        format!(
+            "samples for ±10 % at the exact value: {} (Clopper–Pearson), {} (relative Chernoff)\n",
+            p.clopper_pearson,
+            p.chernoff_relative
+                .map_or("—".to_string(), |n| n.to_string())
+        )
+    })
+}
+
+impl TailOutput {
+    /// A plain-text summary of the run at threshold `b`, one fact per line.
+    #[must_use]
+    pub fn summary(&self, b: f64) -> String {
+        format!(
+            "P(sup|B| > {b}) by {}, {} paths, seed {}\nestimate  {:.6e}\ninterval  [{:.6e}, \
+             {:.6e}] at alpha = {:e}\nexact Q   {:.6e}  (ln Q = {:.6}; {})\n{}",
+            self.method,
+            self.samples,
+            self.seed,
+            self.estimate,
+            self.ci_low,
+            self.ci_high,
+            self.alpha,
+            self.exact,
+            self.ln_exact,
+            interval_word(self.consistent),
+            plan_line(self.plan.as_ref())
+        )
+    }
+}
+
+impl SegmentsOutput {
+    /// A plain-text summary of the run at `a`, with both bounds.
+    #[must_use]
+    pub fn summary(&self, a: f64) -> String {
+        format!(
+            "violation in some of M = {} segments, a = {a}, {} paths\nestimate       {:.6e}  \
+             interval [{:.6e}, {:.6e}]\nexact P_ex(M)  {:.6e}  (ln P_ex = {:.6}; {})\n{}union \
+             bound    {:.6e}\npaper's bound  {:.6e}{}\n",
+            self.segments,
+            self.samples,
+            self.estimate,
+            self.ci_low,
+            self.ci_high,
+            self.exact,
+            self.ln_exact,
+            interval_word(self.consistent),
+            plan_line(self.plan.as_ref()),
+            self.union,
+            self.bound,
+            if self.vacuous { "  (vacuous)" } else { "" }
+        )
+    }
+}
+
+impl RuptureOutput {
+    /// A plain-text summary: the changes of `E[d²/2]` exactly, by Monte Carlo, to first order
+    /// and in the limit, Theorem 1's claim, and the verdict.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let conclusion = match self.conclusion_holds {
+            Some(true) => "holds",
+            Some(false) => "fails",
+            None => "undecided",
+        };
+        format!(
+            "one step near the {} manifold, eta = {}, d = {}\nE[r'] - r exact          {:.6e}\n\
+             E[r'] - r Monte Carlo    {:.6e} +- {:.1e}\nfirst order eta[d n.g + Tr/2]  {:.6e}\n\
+             limit eta * lim (E[r'] - r)/eta  {:.6e} +- {:.1e} (extrapolated from eta/2^k, k = \
+             0..{LIMIT_LEVELS}, order {})\nTheorem 1's claim eta[d(|f_perp| - C_s) - R/2]  \
+             {:.6e}\ndominance {} ({:?} reading); hypotheses {}; conclusion in the limit {}; at \
+             this eta {}; verdict {:?}\n",
+            self.manifold,
+            self.eta,
+            self.distance,
+            self.exact_change,
+            self.mc_change,
+            self.mc_std_error,
+            self.first_order_change,
+            self.limit_change,
+            self.limit_error,
+            self.limit_order,
+            self.claimed_change,
+            self.dominance,
+            self.reading,
+            if self.hypotheses_hold { "hold" } else { "fail" },
+            conclusion,
+            if self.holds_at_eta { "holds" } else { "fails" },
+            self.verdict
+        )
+    }
+}
+
+impl SequentialOutput {
+    /// A plain-text summary: the decision, the estimate and whether the exact value agrees.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        format!(
+            "sequential test of p ≤ {} against p ≥ {} (alpha {:e}, beta {:e}): {} after {} \
+             samples in {} batches\nestimate {:.6e}, interval [{:.6e}, {:.6e}]; exact {:.6e} \
+             ({})\n",
+            self.theta - self.delta,
+            self.theta + self.delta,
+            self.alpha,
+            self.beta,
+            self.reading,
+            self.trials,
+            self.batches,
+            self.estimate,
+            self.ci_low,
+            self.ci_high,
+            self.exact,
+            if self.consistent {
+                "consistent with the decision"
+            } else {
+                "CONTRADICTS the decision"
+            }
+        )
+    }
+}
+
+impl SamplePlan {
+    /// A plain-text table of the four sample sizes.
+    #[must_use]
+    pub fn summary(&self) -> String {
+        let chernoff = match self.chernoff_relative {
+            Some(n) => format!(
+                "  relative Chernoff (±{:.3} %) {:>14} samples\n",
+                100.0 * self.half_width / self.p,
+                n
+            ),
+            None => {
+                "  relative Chernoff           (half-width above p: not applicable)\n".to_string()
+            }
+        };
+        format!(
+            "estimating p = {:e} to ±{:e} at alpha = {:e}:\n  exact Clopper–Pearson       \
+             {:>14} samples\n  Okamoto–Hoeffding (any p)   {:>14} samples\n{chernoff}  zero \
+             failures for p ≤ {:e} {:>14} failure-free samples\n",
+            self.p,
+            self.half_width,
+            self.alpha,
+            self.clopper_pearson,
+            self.hoeffding,
+            self.half_width,
+            self.zero_failure
+        )
+    }
 }

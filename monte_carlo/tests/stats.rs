@@ -431,3 +431,38 @@ fn sequential_runner_decides_the_side_of_a_known_probability() {
     assert_eq!((mid.decision, mid.trials), (SprtDecision::Continue, 200));
     assert!(run_sequential(0.01, 0.02, 1e-6, 1e-6, 10, 10, |_, _| unreachable!()).is_err());
 }
+
+/// The sequential experiment of `mc --sequential` on draws of a known p = 0.3 against θ = 0.2,
+/// δ = 0.02: it accepts p ≥ θ + δ (a wrong decision has probability at most about 1e-6) and
+/// judges the decision consistent with the exact value; control: the same decision read
+/// against an exact value below θ − δ is a contradiction, and one inside the indifference
+/// region is not.
+#[test]
+fn the_sequential_experiment_judges_its_decision_against_the_exact_value() {
+    use g2sd_monte_carlo::experiments::{SequentialParams, sequential};
+    use g2sd_monte_carlo::stats::SprtDecision;
+    use rand::Rng;
+    let params = SequentialParams {
+        theta: 0.2,
+        delta: 0.02,
+        alpha: 1e-6,
+        beta: 1e-6,
+        batch: 1000,
+        max_trials: 1_000_000,
+        seed: 7,
+    };
+    let draw = |rng: &mut rand_chacha::ChaCha8Rng| rng.random::<f64>() < 0.3;
+    let out = sequential(&params, 0.3, draw).unwrap();
+    assert_eq!(out.decision, SprtDecision::AcceptAlternative);
+    assert_eq!(out.reading, "p ≥ 0.22");
+    assert!(out.consistent);
+    assert!(out.ci_low < 0.3 && 0.3 < out.ci_high, "{out:?}");
+    assert!(out.summary().contains("consistent with the decision"));
+    // Controls on the same draws: an exact value below θ − δ contradicts the decision; one in
+    // the indifference region does not.
+    let wrong = sequential(&params, 0.1, draw).unwrap();
+    assert_eq!((wrong.decision, wrong.trials), (out.decision, out.trials));
+    assert!(!wrong.consistent);
+    assert!(wrong.summary().contains("CONTRADICTS"));
+    assert!(sequential(&params, 0.19, draw).unwrap().consistent);
+}

@@ -23,7 +23,7 @@ use crate::env::Scene;
 use crate::eval::{
     Episode, Outcome, Summary, gained_lost, make_episodes, mcnemar_exact, run_episodes, summarize,
 };
-use crate::graph::{GraphConfig, LatentGraph, SafeGraph, scene_hash};
+use crate::graph::{GraphConfig, SafeGraph, scene_hash};
 use crate::planners::G2sdConfig;
 use crate::planners::methods::{self, ModelFiles, PlannerOptions};
 use crate::vq::{EpochLog, VqVaeConfig};
@@ -387,15 +387,12 @@ fn usage_row(
     let vq_path = config.models.join(format!("vqvae-{}.safetensors", stem(w)));
     let training = serde_json::to_string(&report).expect("a training report serialises");
     let vqvae_hash = vq.save(&vq_path, &[("training", training)])?;
-    let codes = vq.encode(&crate::vq::dataset_states(data))?;
-    let mut graph = LatentGraph::build(
+    let mut graph = crate::planners::build_graph(
         data,
-        &codes,
-        &vq.prototypes()?,
+        &vq,
         GraphConfig::default(),
-        &vqvae_hash,
+        std::slice::from_ref(&config.scene),
     )?;
-    graph.annotate(data, &codes, &config.scene)?;
     let graph_path = config.models.join(format!("graph-{}.json", stem(w)));
     graph.save(&graph_path)?;
     let safe_nodes =

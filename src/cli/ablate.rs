@@ -146,10 +146,7 @@ fn save(a: &UsageAblation, out: &std::path::Path) -> Result<()> {
 }
 
 fn usage(a: UsageArgs) -> Result<ExitCode> {
-    let text = std::fs::read_to_string(&a.config)
-        .with_context(|| format!("reading {}", a.config.display()))?;
-    let vqvae: g2sd::vq::VqVaeConfig = toml::from_str(&text)
-        .with_context(|| format!("{} is not a VQ-VAE config", a.config.display()))?;
+    let vqvae = g2sd::vq::VqVaeConfig::read(&a.config)?;
     let scene = g2sd::env::Scene::load(&a.scene)?;
     let data = g2sd::dataset::Dataset::load(&a.dataset)?;
     let mut previous = Vec::new();

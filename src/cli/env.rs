@@ -10,10 +10,7 @@ use serde::Serialize;
 
 use g2sd::env::render::{RenderOptions, render_scene};
 use g2sd::env::trace::{self, RecordedJitter, Table};
-use g2sd::env::{
-    ContactModel, MazeEnv, Physics, QIterationPlanner, Scene, State, WaypointController,
-    check_position,
-};
+use g2sd::env::{ContactModel, Physics, Scene, expert_rollout};
 
 use super::args::{emit, parse_pair};
 
@@ -142,11 +139,8 @@ pub struct RenderArgs {
 }
 
 fn contact_model(name: &str) -> anyhow::Result<ContactModel> {
-    Ok(match name {
-        "mujoco2" => ContactModel::MUJOCO_2,
-        "mujoco3.0" => ContactModel::MUJOCO_3_0,
-        "mujoco3.5" => ContactModel::MUJOCO_3_5,
-        other => bail!("unknown contact model {other:?}; use mujoco2, mujoco3.0 or mujoco3.5"),
+    ContactModel::from_name(name).with_context(|| {
+        format!("unknown contact model {name:?}; use mujoco2, mujoco3.0 or mujoco3.5")
     })
 }
 
@@ -301,6 +295,7 @@ mod locomotion {
     use std::process::ExitCode;
 
     use anyhow::{Context, bail};
+    use g2sd::env::locomotion::render::{Frames, qpos_rows};
     use g2sd::env::locomotion::{
         self, RoofScene, StickFigureOptions, Task, poses_from_qpos, render_stick_figures,
     };
@@ -378,145 +373,25 @@ mod locomotion {
                 locomotion::LocomotionEnv::new(task)?.init_qpos().to_vec(),
             ]);
         };
+        let frames = a.row.map_or(Frames::Spaced(a.frames), Frames::Row);
         let table = Table::read(path)?;
-        let prefix = if table.has("qpos_0") {
-            "qpos_"
-        } else {
-            "qpos0_"
-        };
-        let names: Vec<String> = (0..task.nq()).map(|i| format!("{prefix}{i}")).collect();
-        let refs: Vec<&str> = names.iter().map(String::as_str).collect();
-        table.require(&refs).with_context(|| {
-            format!(
-                "{} needs qpos_0..qpos_{} for {}",
-                path.display(),
-                task.nq() - 1,
-                task.id()
-            )
-        })?;
-        if table.is_empty() {
-            bail!("{}: no rows", path.display());
-        }
-        let rows: Vec<usize> = match a.row {
-            Some(r) if r >= table.len() => {
-                bail!(
-                    "--row {r} is past the last row {} of {}",
-                    table.len() - 1,
-                    path.display()
-                )
-            }
-            Some(r) => vec![r],
-            None => {
-                let n = a.frames.clamp(1, table.len());
-                (0..n)
-                    .map(|k| {
-                        if n == 1 {
-                            0
-                        } else {
-                            k * (table.len() - 1) / (n - 1)
-                        }
-                    })
-                    .collect()
-            }
-        };
-        Ok(rows
-            .into_iter()
-            .map(|r| refs.iter().map(|n| table.get(r, n)).collect())
-            .collect())
+        Ok(qpos_rows(
+            &table,
+            task,
+            frames,
+            &path.display().to_string(),
+        )?)
     }
-}
-
-/// Outcome of `env rollout`.
-#[derive(Debug, Serialize)]
-struct RolloutReport {
-    scene: String,
-    start: [f64; 2],
-    goal: [f64; 2],
-    reached: bool,
-    steps: usize,
-    wall_contact_steps: usize,
-    min_margin: f64,
-    plan_cells: Vec<(i64, i64)>,
-    final_state: [f64; 4],
 }
 
 fn rollout(a: RolloutArgs) -> anyhow::Result<ExitCode> {
-    use rand::SeedableRng;
     let scene = Scene::load(&a.scene)?;
-    let layout = scene.layout();
-    check_position(&layout, "start", a.start)?;
-    check_position(&layout, "goal", a.goal)?;
-    for (what, p) in [("start", a.start), ("goal", a.goal)] {
-        let margin = scene.margin(p);
-        if margin < 0.0 {
-            return Err(g2sd::env::EnvError::InUnsafeSet {
-                what: what.into(),
-                pos: p,
-                margin,
-                scene: scene.name.clone(),
-            }
-            .into());
-        }
-    }
-    let mut env = MazeEnv::new(&layout);
-    env.reset_to(State::new(a.start, [0.0, 0.0]))?;
-    env.set_target(a.goal);
-    let mut controller = WaypointController::new(QIterationPlanner::new(&layout));
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(a.seed);
-    let (limit, ..) = g2sd::env::maze_env::episode_constants(scene.layout);
-    let mut rows = vec![];
-    let mut report = RolloutReport {
-        scene: scene.name.clone(),
-        start: a.start,
-        goal: a.goal,
-        reached: false,
-        steps: 0,
-        wall_contact_steps: 0,
-        min_margin: scene.margin(a.start),
-        plan_cells: vec![],
-        final_state: env.state().to_array(),
-    };
-    for t in 0..limit {
-        let s = env.state();
-        let out = controller.act(s.pos, s.vel, a.goal, &mut rng)?;
-        if t == 0 {
-            report.plan_cells = controller.plan_cells().to_vec();
-        }
-        let step = env.step(out.action)?;
-        report.steps = t + 1;
-        report.wall_contact_steps += usize::from(step.contacts > 0);
-        report.min_margin = report.min_margin.min(scene.margin(step.state.pos));
-        rows.push((t, s, out.action, step.contacts, scene.margin(s.pos)));
-        if out.done {
-            report.reached = true;
-            break;
-        }
-    }
-    report.final_state = env.state().to_array();
+    let report = expert_rollout(&scene, a.start, a.goal, a.seed)?;
     if let Some(path) = &a.trajectory {
-        let mut text = String::from("t,x,y,vx,vy,ux,uy,contacts,margin\n");
-        for (t, s, u, c, m) in &rows {
-            text.push_str(&format!(
-                "{t},{},{},{},{},{},{},{c},{m}\n",
-                s.pos[0], s.pos[1], s.vel[0], s.vel[1], u[0], u[1]
-            ));
-        }
-        g2sd::io::write_atomic(path, text.as_bytes())
+        g2sd::io::write_atomic(path, report.csv().as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
-    emit(a.json.json, &report, || {
-        format!(
-            "{} after {} steps; {} steps in wall contact; min margin {:.3}",
-            if report.reached {
-                "reached the goal"
-            } else {
-                "did not reach the goal"
-            },
-            report.steps,
-            report.wall_contact_steps,
-            report.min_margin
-        )
-    })
+    emit(a.json.json, &report, || report.summary())
 }
 
 /// The shipped locomotion roof scenes as JSON values (none without the `mujoco` feature).

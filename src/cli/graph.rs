@@ -154,13 +154,18 @@ fn scene_list(s: &str) -> anyhow::Result<Vec<Scene>> {
         .collect()
 }
 
-fn encode_dataset(data: &Dataset, vq: &VqVae) -> anyhow::Result<Vec<u32>> {
+/// Says so when `vq` was trained on another dataset than the one it encodes.
+fn note_dataset(data: &Dataset, vq: &VqVae) {
     if vq.dataset_hash != data.meta.content_hash {
         eprintln!(
             "note: the VQ-VAE was trained on dataset {}, encoding dataset {}",
             vq.dataset_hash, data.meta.content_hash
         );
     }
+}
+
+fn encode_dataset(data: &Dataset, vq: &VqVae) -> anyhow::Result<Vec<u32>> {
+    note_dataset(data, vq);
     Ok(vq.encode(&dataset_states(data))?)
 }
 
@@ -182,23 +187,14 @@ pub fn run(cmd: GraphCmd) -> anyhow::Result<ExitCode> {
         GraphCmd::Build(a) => {
             let data = Dataset::load(&a.dataset)?;
             let (vq, _) = VqVae::load(&a.vqvae)?;
-            let codes = encode_dataset(&data, &vq)?;
+            note_dataset(&data, &vq);
             let config = GraphConfig {
                 horizon: a.horizon,
                 lambda_prob: a.lambda_prob,
                 lambda_dist: a.lambda_dist,
                 supports_per_edge: a.supports_per_edge,
             };
-            let mut g = LatentGraph::build(
-                &data,
-                &codes,
-                &vq.prototypes()?,
-                config,
-                &vq.content_hash()?,
-            )?;
-            for scene in scene_list(&a.scenes)? {
-                g.annotate(&data, &codes, &scene)?;
-            }
+            let mut g = g2sd::planners::build_graph(&data, &vq, config, &scene_list(&a.scenes)?)?;
             g.save(&a.out)?;
             eprintln!("wrote {}", a.out.display());
             let s = BuildSummary {

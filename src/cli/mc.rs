@@ -9,16 +9,15 @@ use serde::Serialize;
 
 use g2sd_monte_carlo::bounds::SegmentModel;
 use g2sd_monte_carlo::bridge::BridgeScale;
-use g2sd_monte_carlo::experiments::{self, SegParams, TailParams};
+use g2sd_monte_carlo::experiments::{self, SegParams, SequentialParams, TailParams};
 use g2sd_monte_carlo::kolmogorov;
 use g2sd_monte_carlo::manifold::{
-    AnalyticManifold, Circle3, FlatSubspace, LIMIT_LEVELS, NormalForceReading, RuptureInputs,
-    RuptureVerdict, Sphere,
+    AnalyticManifold, Circle3, FlatSubspace, NormalForceReading, RuptureInputs, RuptureVerdict,
+    Sphere,
 };
-use g2sd_monte_carlo::parallel::{self, Shard};
+use g2sd_monte_carlo::parallel::Shard;
 use g2sd_monte_carlo::shards::{BlockStat, ShardFile, merge_blocks, merge_run};
-use g2sd_monte_carlo::stats::sprt::run_sequential;
-use g2sd_monte_carlo::stats::{SamplePlan, SprtDecision, clopper_pearson, plan_samples};
+use g2sd_monte_carlo::stats::plan_samples;
 
 use super::print_json;
 
@@ -258,32 +257,12 @@ pub struct SequentialArgs {
     batch: u64,
 }
 
-#[derive(Serialize)]
-struct SequentialOutput {
-    decision: SprtDecision,
-    /// What the decision says about p.
-    reading: String,
-    theta: f64,
-    delta: f64,
-    alpha: f64,
-    beta: f64,
-    trials: u64,
-    batches: u64,
-    estimate: f64,
-    ci_low: f64,
-    ci_high: f64,
-    exact: f64,
-    /// Whether the decision agrees with the exact value (any decision is right inside the
-    /// indifference region).
-    consistent: bool,
-    seed: u64,
-}
-
-/// Runs the SPRT on batches of `event` draws and reports it against `exact`.
+/// Runs the SPRT on batches of `event` draws, prints it against `exact`, and says whether the
+/// two agree.
 fn sequential_run<F>(
     s: &SequentialArgs,
     alpha: f64,
-    max: u64,
+    max_trials: u64,
     seed: u64,
     exact: f64,
     json: bool,
@@ -292,61 +271,28 @@ fn sequential_run<F>(
 where
     F: Fn(&mut rand_chacha::ChaCha8Rng) -> bool + Sync,
 {
-    let theta = s.theta.unwrap_or(f64::NAN);
-    let out = run_sequential(theta, s.delta, alpha, s.beta, s.batch, max, |k, n| {
-        let batch_seed = seed.wrapping_add(k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        Ok(parallel::count_events(batch_seed, n, &event))
-    })?;
-    let ci = clopper_pearson(out.events, out.trials, alpha)?;
-    let (lo, hi) = (theta - s.delta, theta + s.delta);
-    let consistent = match out.decision {
-        SprtDecision::AcceptNull => exact < hi,
-        SprtDecision::AcceptAlternative => exact > lo,
-        SprtDecision::Continue => true,
-    };
-    let reading = match out.decision {
-        SprtDecision::AcceptNull => format!("p ≤ {lo}"),
-        SprtDecision::AcceptAlternative => format!("p ≥ {hi}"),
-        SprtDecision::Continue => format!("undecided after {} samples", out.trials),
-    };
-    let o = SequentialOutput {
-        decision: out.decision,
-        reading,
-        theta,
+    let params = SequentialParams {
+        theta: s.theta.unwrap_or(f64::NAN),
         delta: s.delta,
         alpha,
         beta: s.beta,
-        trials: out.trials,
-        batches: out.batches,
-        estimate: out.events as f64 / out.trials as f64,
-        ci_low: ci.low,
-        ci_high: ci.high,
-        exact,
-        consistent,
+        batch: s.batch,
+        max_trials,
         seed,
     };
+    let out = experiments::sequential(&params, exact, event)?;
+    show(&out, json, || out.summary())?;
+    Ok(out.consistent)
+}
+
+/// Prints `out` as one JSON object with `json`, else its plain-text summary.
+fn show<T: Serialize>(out: &T, json: bool, summary: impl FnOnce() -> String) -> Result<()> {
     if json {
-        print_json(&o)?;
+        print_json(out)
     } else {
-        println!(
-            "sequential test of p ≤ {lo} against p ≥ {hi} (alpha {alpha:e}, beta {:e}): {} after \
-             {} samples in {} batches",
-            s.beta, o.reading, o.trials, o.batches
-        );
-        println!(
-            "estimate {:.6e}, interval [{:.6e}, {:.6e}]; exact {:.6e} ({})",
-            o.estimate,
-            o.ci_low,
-            o.ci_high,
-            exact,
-            if consistent {
-                "consistent with the decision"
-            } else {
-                "CONTRADICTS the decision"
-            }
-        );
+        print!("{}", summary());
+        Ok(())
     }
-    Ok(consistent)
 }
 
 /// Which analytic manifold `mc rupture` uses.
@@ -497,35 +443,8 @@ fn bridge_tail(args: &BridgeTailArgs) -> Result<bool> {
 
 fn finish_tail(p: &TailParams, stat: &BlockStat, json: bool) -> Result<bool> {
     let out = experiments::finish_tail(p, stat)?;
-    if json {
-        print_json(&out)?;
-        return Ok(out.consistent);
-    }
-    println!(
-        "P(sup|B| > {}) by {}, {} paths, seed {}",
-        p.b, out.method, out.samples, out.seed
-    );
-    println!("estimate  {:.6e}", out.estimate);
-    println!(
-        "interval  [{:.6e}, {:.6e}] at alpha = {:e}",
-        out.ci_low, out.ci_high, out.alpha
-    );
-    println!(
-        "exact Q   {:.6e}  (ln Q = {:.6}; {})",
-        out.exact,
-        out.ln_exact,
-        verdict_word(out.consistent)
-    );
-    print_plan(out.plan.as_ref());
+    show(&out, json, || out.summary(p.b))?;
     Ok(out.consistent)
-}
-
-fn verdict_word(consistent: bool) -> &'static str {
-    if consistent {
-        "inside the interval"
-    } else {
-        "outside the interval"
-    }
 }
 
 fn segments(args: &SegmentsArgs) -> Result<bool> {
@@ -564,28 +483,7 @@ fn segments(args: &SegmentsArgs) -> Result<bool> {
 
 fn finish_segments(p: &SegParams, stat: &BlockStat, json: bool) -> Result<bool> {
     let out = experiments::finish_segments(p, stat)?;
-    if json {
-        print_json(&out)?;
-        return Ok(out.consistent);
-    }
-    println!(
-        "violation in some of M = {} segments, a = {}, {} paths",
-        p.segments, p.a, p.samples
-    );
-    println!(
-        "estimate       {:.6e}  interval [{:.6e}, {:.6e}]",
-        out.estimate, out.ci_low, out.ci_high
-    );
-    println!(
-        "exact P_ex(M)  {:.6e}  (ln P_ex = {:.6}; {})",
-        out.exact,
-        out.ln_exact,
-        verdict_word(out.consistent)
-    );
-    print_plan(out.plan.as_ref());
-    println!("union bound    {:.6e}", out.union);
-    let note = if out.vacuous { "  (vacuous)" } else { "" };
-    println!("paper's bound  {:.6e}{note}", out.bound);
+    show(&out, json, || out.summary(p.a))?;
     Ok(out.consistent)
 }
 
@@ -625,87 +523,11 @@ fn rupture_on<M: AnalyticManifold>(m: &M, name: &'static str, args: &RuptureArgs
         Reading::NormalSpace => NormalForceReading::NormalSpaceNorm,
     };
     let out = experiments::rupture(m, name, &inputs, reading, args.samples, args.seed)?;
-    let eta = args.eta;
-    if args.json {
-        print_json(&out)?;
-        return Ok(out.verdict != RuptureVerdict::Refuted);
-    }
-    println!(
-        "one step near the {name} manifold, eta = {eta}, d = {}",
-        out.distance
-    );
-    println!("E[r'] - r exact          {:.6e}", out.exact_change);
-    println!(
-        "E[r'] - r Monte Carlo    {:.6e} +- {:.1e}",
-        out.mc_change, out.mc_std_error
-    );
-    println!(
-        "first order eta[d n.g + Tr/2]  {:.6e}",
-        out.first_order_change
-    );
-    println!(
-        "limit eta * lim (E[r'] - r)/eta  {:.6e} +- {:.1e} (extrapolated from eta/2^k, k = 0..{LIMIT_LEVELS}, order {})",
-        out.limit_change, out.limit_error, out.limit_order
-    );
-    println!(
-        "Theorem 1's claim eta[d(|f_perp| - C_s) - R/2]  {:.6e}",
-        out.claimed_change
-    );
-    println!(
-        "dominance {} ({:?} reading); hypotheses {}; conclusion in the limit {}; at this eta {}; verdict {:?}",
-        out.dominance,
-        reading,
-        if out.hypotheses_hold { "hold" } else { "fail" },
-        match out.conclusion_holds {
-            Some(true) => "holds",
-            Some(false) => "fails",
-            None => "undecided",
-        },
-        if out.holds_at_eta { "holds" } else { "fails" },
-        out.verdict
-    );
+    show(&out, args.json, || out.summary())?;
     Ok(out.verdict != RuptureVerdict::Refuted)
-}
-
-fn print_plan(plan: Option<&SamplePlan>) {
-    if let Some(p) = plan {
-        println!(
-            "samples for ±10 % at the exact value: {} (Clopper–Pearson), {} (relative Chernoff)",
-            p.clopper_pearson,
-            p.chernoff_relative
-                .map_or("—".to_string(), |n| n.to_string())
-        );
-    }
 }
 
 fn plan_samples_cmd(args: &PlanSamplesArgs) -> Result<()> {
     let plan = plan_samples(args.p, args.half_width, args.alpha)?;
-    if args.json {
-        return print_json(&plan);
-    }
-    println!(
-        "estimating p = {:e} to ±{:e} at alpha = {:e}:",
-        plan.p, plan.half_width, plan.alpha
-    );
-    println!(
-        "  exact Clopper–Pearson       {:>14} samples",
-        plan.clopper_pearson
-    );
-    println!(
-        "  Okamoto–Hoeffding (any p)   {:>14} samples",
-        plan.hoeffding
-    );
-    match plan.chernoff_relative {
-        Some(n) => println!(
-            "  relative Chernoff (±{:.3} %) {:>14} samples",
-            100.0 * plan.half_width / plan.p,
-            n
-        ),
-        None => println!("  relative Chernoff           (half-width above p: not applicable)"),
-    }
-    println!(
-        "  zero failures for p ≤ {:e} {:>14} failure-free samples",
-        plan.half_width, plan.zero_failure
-    );
-    Ok(())
+    show(&plan, args.json, || plan.summary())
 }

@@ -11,9 +11,12 @@ use serde::Serialize;
 use g2sd::certify::{PlanCertificate, RouteCertificate};
 use g2sd::env::render::{GraphOverlay, RenderOptions, render_scene};
 use g2sd::env::{Scene, State};
+use g2sd::eval::results_file::{
+    EVAL_FORMAT, ResultsFileError, joined_table, method_rows, run_markdown,
+};
 use g2sd::eval::{
-    CertificateTally, Episode, EpisodeResult, Feasibility, MethodResults, Summary,
-    feasibility_note, make_episodes, rollout, run_episodes, summarize, table1_markdown,
+    CertificateTally, Episode, EpisodeResult, Feasibility, MethodResults, make_episodes, rollout,
+    run_episodes, summarize,
 };
 use g2sd::graph::{PruneConfig, SafeGraph};
 use g2sd::io::write_atomic;
@@ -109,17 +112,6 @@ struct PlanOut<'a> {
     states: &'a [[f64; 4]],
 }
 
-/// The safe latent graph of `scene` as a picture overlay: node prototypes (pruned ones marked)
-/// and kept edges.
-fn graph_overlay(scene: &Scene, models: &ModelArgs) -> anyhow::Result<GraphOverlay> {
-    let (graph, _) = g2sd::planners::load_graph_and_vqvae(&models.graph, &models.vqvae)?;
-    let safe = SafeGraph::new(&graph, scene, models.prune.config()?)?;
-    Ok(GraphOverlay {
-        nodes: safe.node_positions(),
-        edges: safe.kept_edge_positions(),
-    })
-}
-
 /// Runs `plan`.
 pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
     let a = PlanArgs {
@@ -156,15 +148,23 @@ pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
     };
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
     let result = rollout(&scene, &episode, &plan, limit, true);
+    // The pruned graph, once: the planner's own (G2SD), else loaded for the overlay only.
+    let loaded = if a.graph_overlay && planner.safe_graph().is_none() {
+        Some(g2sd::planners::load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?.0)
+    } else {
+        None
+    };
+    let safe = match (planner.safe_graph(), &loaded) {
+        (Some(safe), _) => Some(safe),
+        (None, Some(graph)) => Some(SafeGraph::new(graph, &scene, a.models.prune.config()?)?),
+        (None, None) => None,
+    };
     if let Some(path) = &a.certificate {
-        let route = match &plan.route {
-            Some(route) => {
-                let (graph, _) =
-                    g2sd::planners::load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?;
-                let safe = SafeGraph::new(&graph, &scene, a.models.prune.config()?)?;
-                Some(RouteCertificate::issue(&safe, route, a.start, a.goal))
+        let route = match (&plan.route, &safe) {
+            (Some(route), Some(safe)) => {
+                Some(RouteCertificate::issue(safe, route, a.start, a.goal))
             }
-            None => None,
+            _ => None,
         };
         let cert = PlanCertificate::issue(&a.method, &scene, &query.start, a.goal, &plan, route);
         write_atomic(path, serde_json::to_string_pretty(&cert)?.as_bytes())
@@ -194,11 +194,13 @@ pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
                 .enumerate()
                 .map(|(i, s)| (format!("{i}"), [s[0], s[1]]))
                 .collect(),
-            graph: if a.graph_overlay {
-                Some(graph_overlay(&scene, &a.models)?)
-            } else {
-                None
-            },
+            graph: safe
+                .as_ref()
+                .filter(|_| a.graph_overlay)
+                .map(|safe| GraphOverlay {
+                    nodes: safe.node_positions(),
+                    edges: safe.kept_edge_positions(),
+                }),
             ..RenderOptions::default()
         };
         render_scene(&scene, &options, path)?;
@@ -262,53 +264,9 @@ struct EvalShard {
     episodes_total: usize,
 }
 
-/// Reads an `eval --json` results file.
-fn read_eval_file(path: &Path) -> anyhow::Result<serde_json::Value> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    let v: serde_json::Value =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", path.display()))?;
-    if v["format"] != "g2sd-eval/1" {
-        bail!("{} is not an `eval --json` results file", path.display());
-    }
-    Ok(v)
-}
-
-/// Re-renders the table of one or more `eval --json` files of the same scene and episodes.
+/// Prints (and with `markdown` writes) the joined table of `eval --json` files.
 fn render(files: &[PathBuf], markdown: Option<&Path>) -> anyhow::Result<ExitCode> {
-    let mut summaries = Vec::new();
-    let mut reference: Option<(serde_json::Value, serde_json::Value, PathBuf)> = None;
-    for f in files {
-        let v = read_eval_file(f)?;
-        let key = (v["scene"].clone(), v["episodes"].clone());
-        match &reference {
-            None => reference = Some((key.0, key.1, f.clone())),
-            Some((scene, episodes, first)) => {
-                if *scene != key.0 || *episodes != key.1 {
-                    bail!(
-                        "{} and {} were run on different scenes or episode sets; merge only runs \
-                         of the same `--scene`, `--episodes` and `--seed`",
-                        first.display(),
-                        f.display()
-                    );
-                }
-            }
-        }
-        for r in v["results"].as_array().into_iter().flatten() {
-            let s: Summary = serde_json::from_value(r["summary"].clone())
-                .with_context(|| format!("a summary in {}", f.display()))?;
-            summaries.push(s);
-        }
-    }
-    let Some((scene, episodes, _)) = reference else {
-        bail!("--render needs at least one results file");
-    };
-    let refs: Vec<&Summary> = summaries.iter().collect();
-    let md = table1_markdown(
-        &refs,
-        scene["name"].as_str().unwrap_or("?"),
-        episodes.as_array().map_or(0, Vec::len),
-    );
+    let md = joined_table(files)?;
     println!("{md}");
     if let Some(path) = markdown {
         write_atomic(path, md.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
@@ -378,44 +336,15 @@ pub fn eval(a: EvalArgs) -> anyhow::Result<ExitCode> {
             certificates: tally,
         });
     }
-    let summaries: Vec<&Summary> = all.iter().map(|m| &m.summary).collect();
-    let mut md = table1_markdown(&summaries, &scene.name, episodes.len());
     let feasibility = Feasibility::of(&scene, &episodes);
-    md.push_str(&feasibility_note(&feasibility, &all, episodes.len()));
-    if a.certify {
-        md.push_str(
-            "\nPlan certificates, issued for every plan and checked by `g2sd certify`'s checker \
-             (a plan that overlaps a wall or an unsafe set fails at `walls` or `safety`):\n\n\
-             | method | valid | failed claims |\n|---|---|---|\n",
-        );
-        for m in &all {
-            if let Some(t) = &m.certificates {
-                let failed: Vec<String> = t
-                    .failed_claims
-                    .iter()
-                    .map(|(c, n)| format!("{c}: {n}"))
-                    .collect();
-                md.push_str(&format!(
-                    "| {} | {} of {} | {} |\n",
-                    m.summary.method,
-                    t.valid,
-                    t.checked,
-                    if failed.is_empty() {
-                        "none".to_string()
-                    } else {
-                        failed.join(", ")
-                    }
-                ));
-            }
-        }
-    }
+    let md = run_markdown(&all, &scene.name, episodes.len(), &feasibility);
     println!("{md}");
     if let Some(path) = &a.markdown {
         write_atomic(path, md.as_bytes()).with_context(|| format!("writing {}", path.display()))?;
     }
     if let Some(path) = &a.json {
         let out = EvalOut {
-            format: "g2sd-eval/1",
+            format: EVAL_FORMAT,
             scene: scene.clone(),
             seed: a.seed,
             prune: a.models.prune.config()?,
@@ -454,37 +383,6 @@ pub struct CompareArgs {
     /// Print one JSON object.
     #[arg(long)]
     json: bool,
-}
-
-/// One method's rows of an `eval --json` file.
-fn method_rows(
-    path: &Path,
-    method: Option<&str>,
-) -> anyhow::Result<(String, Vec<g2sd::eval::EpisodeResult>)> {
-    let v = read_eval_file(path)?;
-    let results = v["results"].as_array().cloned().unwrap_or_default();
-    let names: Vec<String> = results
-        .iter()
-        .filter_map(|r| r["summary"]["method"].as_str().map(str::to_string))
-        .collect();
-    let pick = match method {
-        Some(m) => results
-            .iter()
-            .find(|r| r["summary"]["method"] == m)
-            .ok_or_else(|| {
-                anyhow::anyhow!("{} has no method {m:?}; it has {names:?}", path.display())
-            })?,
-        None => results
-            .first()
-            .ok_or_else(|| anyhow::anyhow!("{} has no results", path.display()))?,
-    };
-    let name = pick["summary"]["method"]
-        .as_str()
-        .unwrap_or("?")
-        .to_string();
-    let rows: Vec<g2sd::eval::EpisodeResult> = serde_json::from_value(pick["rows"].clone())
-        .with_context(|| format!("the rows of {name} in {}", path.display()))?;
-    Ok((name, rows))
 }
 
 /// Runs `compare`: two methods paired by episode, with the exact McNemar test.
@@ -529,8 +427,8 @@ pub fn merge_eval_files(
     files: Vec<(PathBuf, serde_json::Value)>,
     out: Option<&Path>,
 ) -> anyhow::Result<ExitCode> {
-    if let Some((p, _)) = files.iter().find(|(_, v)| v["format"] != "g2sd-eval/1") {
-        bail!("{} is not an `eval --json` results file", p.display());
+    if let Some((p, _)) = files.iter().find(|(_, v)| v["format"] != EVAL_FORMAT) {
+        return Err(ResultsFileError::NotEval(p.display().to_string()).into());
     }
     let named: Vec<(String, serde_json::Value)> = files
         .into_iter()

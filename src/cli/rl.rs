@@ -2,14 +2,14 @@
 //! estimate of a locomotion dataset; `g2sd dataset locomotion` collects the medium-expert data.
 //! Training, evaluation and collection need the `mujoco` feature; without it they fail with the
 //! steps that enable it. The value fit needs no simulator.
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
 use serde::Serialize;
 
 use g2sd::dataset::LocomotionDataset;
-use g2sd::rl::{ValueConfig, fit_value};
+use g2sd::rl::{ValueConfig, beside, fit_value};
 
 use super::args::emit;
 use super::progress_bar;
@@ -122,15 +122,6 @@ pub fn run(cmd: RlCmd) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// `path` with its extension replaced by `suffix` (`a/b.safetensors` → `a/b.suffix`).
-fn beside(path: &Path, suffix: &str) -> PathBuf {
-    let stem = path
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "output".into());
-    path.with_file_name(format!("{stem}.{suffix}"))
-}
-
 /// Outcome of `rl value`.
 #[derive(Debug, Serialize)]
 struct ValueReport {
@@ -210,21 +201,19 @@ mod locomotion {
 /// Training, evaluation and collection on MuJoCo.
 #[cfg(feature = "mujoco")]
 mod locomotion {
-    use std::io::Write;
     use std::path::{Path, PathBuf};
     use std::process::ExitCode;
-    use std::time::Instant;
 
-    use anyhow::{Context, bail};
+    use anyhow::Context;
     use serde::Serialize;
 
     use g2sd::env::locomotion::Task;
     use g2sd::rl::{
-        CurvePoint, LocomotionTask, Policy, Td3Config, Trainer, TrainingState, evaluate,
-        stream_rng, streams,
+        LocomotionTask, Policy, RunEvent, RunFiles, RunSchedule, Td3Config, Trainer, TrainingState,
+        beside, evaluate, run_to, stream_rng, streams,
     };
 
-    use super::{EvalArgs, TrainArgs, beside, emit, progress_bar};
+    use super::{EvalArgs, TrainArgs, emit, progress_bar};
 
     fn task_env(task: Task) -> anyhow::Result<LocomotionTask> {
         Ok(LocomotionTask::new(task)?)
@@ -238,53 +227,27 @@ mod locomotion {
         PathBuf::from("runs").join(format!("{stem}.{suffix}"))
     }
 
-    fn append_log(path: &Path, point: &CurvePoint, seconds: f64) -> anyhow::Result<()> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)?;
-        }
-        let mut file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("opening the log {}", path.display()))?;
-        let line = serde_json::json!({
-            "step": point.step,
-            "mean_return": point.mean_return,
-            "mean_score": point.mean_score,
-            "score_interval": point.score_interval,
-            "mean_length": point.mean_length,
-            "seconds": seconds,
-        });
-        writeln!(file, "{line}").with_context(|| format!("writing the log {}", path.display()))
-    }
-
-    fn validate(a: &TrainArgs) -> anyhow::Result<()> {
-        if a.steps == 0 {
-            bail!("--steps must be at least 1");
-        }
-        if let Some(&s) = a.save_at.iter().find(|&&s| s == 0 || s > a.steps) {
-            bail!("--save-at {s} is outside 1..={}", a.steps);
-        }
-        if a.state_every == 0 {
-            bail!("--state-every must be at least 1");
-        }
-        if let Some(m) = a.medium_score.filter(|m| !m.is_finite()) {
-            bail!("--medium-score {m} is not a finite number");
-        }
-        Ok(())
-    }
-
     pub fn train(a: TrainArgs) -> anyhow::Result<ExitCode> {
-        validate(&a)?;
+        let schedule = RunSchedule {
+            steps: a.steps,
+            save_at: a.save_at.clone(),
+            state_every: a.state_every,
+            medium_score: a.medium_score,
+            medium_done: false,
+        };
+        schedule.validate()?;
         let task = Task::parse(&a.env)?;
-        let state_path = a
-            .state
-            .clone()
-            .unwrap_or_else(|| runs_path(&a.out, "state.safetensors"));
-        let log_path = a.log.clone().unwrap_or_else(|| runs_path(&a.out, "log"));
-        let medium_path = beside(&a.out, "medium.safetensors");
+        let files = RunFiles {
+            policy: a.out.clone(),
+            state: a
+                .state
+                .clone()
+                .unwrap_or_else(|| runs_path(&a.out, "state.safetensors")),
+            log: a.log.clone().unwrap_or_else(|| runs_path(&a.out, "log")),
+            medium: beside(&a.out, "medium.safetensors"),
+        };
         let mut trainer = if a.resume {
-            let state = TrainingState::load(&state_path)?;
+            let state = TrainingState::load(&files.state)?;
             eprintln!("resuming {} at step {}", state.env(), state.step());
             Trainer::resume(state, task_env(task)?, task_env(task)?)?
         } else {
@@ -301,48 +264,28 @@ mod locomotion {
                 a.eval_episodes,
             )?
         };
-        let mut medium_done = medium_path.exists() && a.resume;
+        let schedule = RunSchedule {
+            medium_done: files.medium.exists() && a.resume,
+            ..schedule
+        };
         let bar = progress_bar(a.steps as u64, "steps");
-        let start = Instant::now();
-        let mut last_state = trainer.step();
-        while trainer.step() < a.steps {
-            let r = trainer.step_once()?;
-            bar.set_position(r.step as u64);
-            if a.save_at.contains(&r.step) {
-                let path = beside(&a.out, &format!("step-{}.safetensors", r.step));
-                trainer.policy()?.save(&path)?;
-                bar.println(format!("wrote {}", path.display()));
-            }
-            if let Some(p) = r.evaluation {
-                append_log(&log_path, &p, start.elapsed().as_secs_f64())?;
-                bar.println(format!(
-                    "step {}: return {:.1}, normalised score {:.3} [{:.3}, {:.3}]",
-                    p.step, p.mean_return, p.mean_score, p.score_interval.0, p.score_interval.1
-                ));
-                if let Some(m) = a
-                    .medium_score
-                    .filter(|&m| !medium_done && p.mean_score >= m)
-                {
-                    trainer.policy()?.save(&medium_path)?;
-                    medium_done = true;
-                    bar.println(format!(
-                        "wrote {} (score {:.3} ≥ {m})",
-                        medium_path.display(),
-                        p.mean_score
-                    ));
-                }
-            }
-            if r.episode_end.is_some() && r.step - last_state >= a.state_every {
-                trainer.state()?.save(&state_path)?;
-                trainer.policy()?.save(&a.out)?;
-                last_state = r.step;
-            }
-        }
+        let hash = run_to(&mut trainer, &schedule, &files, |e| match e {
+            RunEvent::Step(step) => bar.set_position(step as u64),
+            RunEvent::Snapshot(path) => bar.println(format!("wrote {}", path.display())),
+            RunEvent::Evaluated(p) => bar.println(format!(
+                "step {}: return {:.1}, normalised score {:.3} [{:.3}, {:.3}]",
+                p.step, p.mean_return, p.mean_score, p.score_interval.0, p.score_interval.1
+            )),
+            RunEvent::Medium {
+                path,
+                score,
+                threshold,
+            } => bar.println(format!(
+                "wrote {} (score {score:.3} ≥ {threshold})",
+                path.display()
+            )),
+        })?;
         bar.finish_and_clear();
-        if trainer.at_episode_boundary() && trainer.step() > last_state {
-            trainer.state()?.save(&state_path)?;
-        }
-        let hash = trainer.policy()?.save(&a.out)?;
         eprintln!(
             "wrote {} ({} steps, content hash {hash})",
             a.out.display(),

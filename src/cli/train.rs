@@ -64,12 +64,7 @@ pub fn run(cmd: TrainCmd) -> anyhow::Result<ExitCode> {
         TrainCmd::LocoVqvae(a) => train_loco_vqvae(a),
         TrainCmd::Vqvae(a) => {
             let mut config = match &a.config {
-                Some(p) => {
-                    let text = std::fs::read_to_string(p)
-                        .with_context(|| format!("reading {}", p.display()))?;
-                    toml::from_str::<VqVaeConfig>(&text)
-                        .with_context(|| format!("{}: not a VQ-VAE config", p.display()))?
-                }
+                Some(p) => VqVaeConfig::read(p)?,
                 None => VqVaeConfig::default(),
             };
             if let Some(e) = a.epochs {
@@ -430,10 +425,7 @@ pub struct LocoVqArgs {
 /// Runs `train loco-vqvae`: the normaliser is fitted on the dataset, as the denoiser's is, so a
 /// graph built from both checks that they agree.
 fn train_loco_vqvae(a: LocoVqArgs) -> anyhow::Result<ExitCode> {
-    let text = std::fs::read_to_string(&a.config)
-        .with_context(|| format!("reading {}", a.config.display()))?;
-    let mut config: VqVaeConfig = toml::from_str(&text)
-        .with_context(|| format!("{}: not a VQ-VAE config", a.config.display()))?;
+    let mut config = VqVaeConfig::read(&a.config)?;
     if let Some(e) = a.epochs {
         config.epochs = e;
     }

@@ -13,7 +13,7 @@ pub mod locomotion;
 pub mod maze_env;
 pub mod physics;
 pub mod render;
-
+pub mod rollout;
 pub mod scene;
 pub mod trace;
 
@@ -23,6 +23,7 @@ pub use free_space::{FEASIBILITY_STEP, FreeSpace};
 pub use layout::{Cell, Layout, LayoutName, WallBox};
 pub use maze_env::{MazeEnv, check_position, normalized_score};
 pub use physics::{ContactModel, Physics, State, Step};
+pub use rollout::{ExpertRollout, RolloutStep, expert_rollout};
 pub use scene::{Scene, UnsafeSet};
 
 /// Errors of the environment module: bad input, always with what was wrong and how to fix it.

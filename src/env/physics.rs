@@ -67,6 +67,17 @@ impl ContactModel {
         diag_approx: 1.0 / MASS,
         margin: 0.004,
     };
+
+    /// The model named `mujoco2`, `mujoco3.0` or `mujoco3.5`.
+    #[must_use]
+    pub fn from_name(name: &str) -> Option<Self> {
+        match name {
+            "mujoco2" => Some(Self::MUJOCO_2),
+            "mujoco3.0" => Some(Self::MUJOCO_3_0),
+            "mujoco3.5" => Some(Self::MUJOCO_3_5),
+            _ => None,
+        }
+    }
 }
 
 impl Default for ContactModel {

@@ -24,6 +24,7 @@ mod episodes;
 pub mod loco_ablations;
 pub mod paired;
 mod paper;
+pub mod results_file;
 mod rollout;
 pub mod shards;
 pub mod table;

@@ -325,6 +325,10 @@ impl Planner for G2sdPlanner {
         "g2sd"
     }
 
+    fn safe_graph(&self) -> Option<SafeGraph<'_>> {
+        Some(self.pruned_view())
+    }
+
     fn plan(
         &mut self,
         query: &Query,
@@ -348,14 +352,9 @@ impl Planner for G2sdPlanner {
 }
 
 impl G2sdPlanner {
-    fn plan_with(
-        &mut self,
-        query: &Query,
-        rng: &mut rand_chacha::ChaCha8Rng,
-        hook: Option<&mut dyn crate::diffusion::StepHook>,
-    ) -> Result<Plan, PlanError> {
-        let t0 = Instant::now();
-        let safe = SafeGraph {
+    /// The graph as pruned at assembly.
+    fn pruned_view(&self) -> SafeGraph<'_> {
+        SafeGraph {
             graph: &self.graph,
             scene: self.scene.clone(),
             config: self.config.prune,
@@ -363,7 +362,17 @@ impl G2sdPlanner {
             node_safe: self.pruned.node_safe.clone(),
             edge_kept: self.pruned.edge_kept.clone(),
             adjacency: self.pruned.adjacency.clone(),
-        };
+        }
+    }
+
+    fn plan_with(
+        &mut self,
+        query: &Query,
+        rng: &mut rand_chacha::ChaCha8Rng,
+        hook: Option<&mut dyn crate::diffusion::StepHook>,
+    ) -> Result<Plan, PlanError> {
+        let t0 = Instant::now();
+        let safe = self.pruned_view();
         if let Some(free) = &self.free_space {
             if !free.connects(query.start.pos, query.goal) {
                 return Err(PlanError::NoRoute(crate::graph::NoRoute::NoFreePath {

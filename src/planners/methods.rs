@@ -210,6 +210,27 @@ pub fn load_graph_and_vqvae(
     Ok((g, vq))
 }
 
+/// The latent graph of `vq` on `data`: every row encoded, the graph built on the VQ-VAE's
+/// prototypes and stamped with its content hash (so that [`load_graph_and_vqvae`] accepts the
+/// pair), then annotated with each of `scenes`.
+///
+/// # Errors
+/// Encoder and graph errors.
+pub fn build_graph(
+    data: &crate::dataset::Dataset,
+    vq: &VqVae,
+    config: crate::graph::GraphConfig,
+    scenes: &[Scene],
+) -> Result<LatentGraph, MethodError> {
+    let codes = vq.encode(&crate::vq::dataset_states(data))?;
+    let mut graph =
+        LatentGraph::build(data, &codes, &vq.prototypes()?, config, &vq.content_hash()?)?;
+    for scene in scenes {
+        graph.annotate(data, &codes, scene)?;
+    }
+    Ok(graph)
+}
+
 /// The planner named `method` for `scene`, assembled from `files` with `options`, wrapped in its
 /// refinement when the options ask for one.
 ///

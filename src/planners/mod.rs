@@ -32,7 +32,7 @@ pub use g2sd::{
 pub use hierarchical::HierarchicalPlanner;
 pub use methods::{
     METHODS, MethodError, ModelFiles, PlannerOptions, TABLE1_METHODS, build, build_g2sd,
-    load_graph_and_vqvae, method_list,
+    build_graph, load_graph_and_vqvae, method_list,
 };
 pub use refine::{KinematicRefinement, Refined};
 pub use safediffuser::{
@@ -255,6 +255,13 @@ pub trait Planner {
     ) -> Result<(Plan, bool), PlanError> {
         let _ = observer;
         Ok((self.plan(query, rng)?, false))
+    }
+
+    /// The pruned latent graph the planner routes on, for planners that route on one (G2SD),
+    /// so that a route certificate or a picture of the graph reads the planner's own pruning
+    /// instead of loading and pruning the graph again.
+    fn safe_graph(&self) -> Option<crate::graph::SafeGraph<'_>> {
+        None
     }
 }
 

@@ -618,6 +618,10 @@ impl Planner for Refined {
         let (plan, observed) = self.inner.plan_observed(query, rng, observer)?;
         Ok((self.refinement.apply(&plan, &self.scene)?, observed))
     }
+
+    fn safe_graph(&self) -> Option<crate::graph::SafeGraph<'_>> {
+        self.inner.safe_graph()
+    }
 }
 
 #[cfg(test)]

@@ -37,6 +37,9 @@ pub enum ReproduceError {
     /// The latent graph.
     #[error(transparent)]
     Graph(#[from] crate::graph::GraphError),
+    /// The graph and VQ-VAE assembled for the planners.
+    #[error(transparent)]
+    Method(#[from] crate::planners::MethodError),
     /// A scene.
     #[error(transparent)]
     Env(#[from] crate::env::EnvError),
@@ -409,28 +412,20 @@ fn load_or_build_graph(
     models: &Path,
 ) -> Result<(LatentGraph, Discretiser, String), ReproduceError> {
     if c.from_scratch {
-        let text = std::fs::read_to_string("models/vqvae.toml")
-            .map_err(|e| input("reading models/vqvae.toml", e))?;
-        let config: VqVaeConfig = toml::from_str(&text)
-            .map_err(|e| input("models/vqvae.toml: not a VQ-VAE config", e))?;
+        let config = VqVaeConfig::read(Path::new("models/vqvae.toml"))?;
         config.validate()?;
         let (vq, report) = crate::vq::train(data, &config, |_, _, _| {})?;
         let path = models.join("vqvae.safetensors");
         let report = serde_json::to_string(&report).expect("a training report serialises");
         vq.save(&path, &[("training", report)])?;
-        let codes = vq.encode(&crate::vq::dataset_states(data))?;
-        let mut g = LatentGraph::build(
-            data,
-            &codes,
-            &vq.prototypes()?,
-            crate::graph::GraphConfig::default(),
-            &vq.content_hash()?,
-        )?;
         // The scenes `g2sd graph build` annotates by default, so that the graph equals the
         // shipped one.
-        for name in SHIPPED_GRAPH_SCENES {
-            g.annotate(data, &codes, &Scene::load(name)?)?;
-        }
+        let scenes = SHIPPED_GRAPH_SCENES
+            .iter()
+            .map(|name| Scene::load(name))
+            .collect::<Result<Vec<_>, _>>()?;
+        let mut g =
+            crate::planners::build_graph(data, &vq, crate::graph::GraphConfig::default(), &scenes)?;
         g.save(&models.join("graph.json"))?;
         let note = "retrained from scratch with models/vqvae.toml".to_string();
         return Ok((g, Discretiser::VqVae(Box::new(vq)), note));

@@ -712,39 +712,26 @@ pub fn analysis_stage(
         samples,
         seed,
     } = config;
-    use crate::analysis::{NormalProxy, bridge_report, measure_rupture, sample_segment_pairs};
-    use crate::diffusion::DiffusionModel;
-    use crate::planners::{DIFFUSER_HORIZON, DiffuserPlanner, SafetyMethod};
+    use crate::analysis::{BridgesConfig, RuptureConfig, bridges_study, rupture_study};
     let err = stage_err("analysis");
-    let load = || DiffusionModel::load(model).map_err(|e| err(e.to_string()));
-    let set = crate::eval::make_episodes(scene, episodes, seed);
-    let proxy = match data {
-        Some(data) => Some(
-            NormalProxy::from_data(
-                data,
-                &load()?,
-                8,
-                4096,
-                &mut ChaCha8Rng::seed_from_u64(seed),
-            )
-            .map_err(|e| err(e.to_string()))?,
-        ),
-        None => None,
+    let rupture = rupture_study(model, scene, &RuptureConfig::paper(episodes, seed), data)
+        .map_err(|e| err(e.to_string()))?
+        .methods
+        .into_iter()
+        .map(|m| (m.method, m.summary))
+        .collect();
+    let diffusion =
+        crate::diffusion::DiffusionModel::load(model).map_err(|e| err(e.to_string()))?;
+    let config = BridgesConfig {
+        pairs,
+        samples,
+        segment_len: 32,
+        bootstrap: 199,
+        seed,
     };
-    let mut rupture = Vec::new();
-    for name in ["truncated", "cg", "safediffuser"] {
-        let method = SafetyMethod::from_name(name).expect("known method");
-        let mut planner = DiffuserPlanner::new(load()?, scene, method, DIFFUSER_HORIZON)
-            .map_err(|e| err(e.to_string()))?;
-        let (_, summary) =
-            measure_rupture(&mut planner, &set, proxy.as_ref()).map_err(|e| err(e.to_string()))?;
-        rupture.push((name.to_string(), summary));
-    }
-    let diffusion = load()?;
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let (_, segment_pairs) = sample_segment_pairs(graph, &diffusion, pairs, samples, 32, &mut rng)
-        .map_err(|e| err(e.to_string()))?;
-    let mut bridges = bridge_report(&segment_pairs, 199, &mut rng);
+    let mut bridges = bridges_study(graph, &diffusion, &config)
+        .map_err(|e| err(e.to_string()))?
+        .report;
     bridges.per_pair.clear();
     Ok(crate::report::results::AnalysisSection {
         model_step: diffusion.step,

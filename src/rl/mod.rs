@@ -52,7 +52,10 @@ pub use policy::{POLICY_FORMAT, Policy};
 pub use replay::{Batch, ReplayBuffer};
 pub use stats::{EvalSummary, mean_interval, student_t_quantile};
 pub use td3::{Td3, Td3Config, UpdateReport};
-pub use train::{CurvePoint, STATE_FORMAT, StepReport, Trainer, TrainingState, evaluate};
+pub use train::{
+    CurvePoint, RunEvent, RunFiles, RunSchedule, STATE_FORMAT, StepReport, Trainer, TrainingState,
+    beside, evaluate, run_to,
+};
 pub use value::{
     VALUE_FORMAT, ValueConfig, ValueFit, ValueFunction, discounted_returns, fit_value,
 };

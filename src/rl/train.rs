@@ -630,3 +630,163 @@ impl TrainingState {
         Ok(state)
     }
 }
+
+/// The files of a whole training run ([`run_to`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunFiles {
+    /// The policy, rewritten with every state checkpoint and at the end.
+    pub policy: std::path::PathBuf,
+    /// The full training state for resuming.
+    pub state: std::path::PathBuf,
+    /// The evaluation log, one JSON object per line (appended).
+    pub log: std::path::PathBuf,
+    /// The snapshot taken the first time an evaluation reaches the medium score.
+    pub medium: std::path::PathBuf,
+}
+
+/// When a run ([`run_to`]) writes what.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RunSchedule {
+    /// Environment steps to reach.
+    pub steps: usize,
+    /// Steps at which a policy snapshot `<policy stem>.step-N.safetensors` is written.
+    pub save_at: Vec<usize>,
+    /// Least steps between two state checkpoints (taken at episode ends only, so that a resumed
+    /// run continues bit for bit).
+    pub state_every: usize,
+    /// The normalised score at which the medium snapshot is taken (none: no snapshot).
+    pub medium_score: Option<f64>,
+    /// Whether the medium snapshot already exists from an earlier part of the run.
+    pub medium_done: bool,
+}
+
+impl RunSchedule {
+    /// Checks the schedule.
+    ///
+    /// # Errors
+    /// [`RlError::Config`] for zero steps, a snapshot step outside `1..=steps`, a zero state
+    /// interval or a medium score that is not finite.
+    pub fn validate(&self) -> Result<(), RlError> {
+        let bad = |m: String| Err(RlError::Config(m));
+        if self.steps == 0 {
+            return bad("--steps must be at least 1".into());
+        }
+        if let Some(&s) = self.save_at.iter().find(|&&s| s == 0 || s > self.steps) {
+            return bad(format!("--save-at {s} is outside 1..={}", self.steps));
+        }
+        if self.state_every == 0 {
+            return bad("--state-every must be at least 1".into());
+        }
+        if let Some(m) = self.medium_score.filter(|m| !m.is_finite()) {
+            return bad(format!("--medium-score {m} is not a finite number"));
+        }
+        Ok(())
+    }
+}
+
+/// What a run reports as it goes.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunEvent<'a> {
+    /// A step was taken (the steps so far).
+    Step(usize),
+    /// A policy snapshot of `save_at` was written.
+    Snapshot(&'a Path),
+    /// An evaluation of the training curve.
+    Evaluated(&'a CurvePoint),
+    /// The medium snapshot was written: the evaluation's score reached the threshold.
+    Medium {
+        /// The snapshot.
+        path: &'a Path,
+        /// The evaluation's mean normalised score.
+        score: f64,
+        /// The medium score asked for.
+        threshold: f64,
+    },
+}
+
+/// `path` with its extension replaced by `suffix` (`a/b.safetensors` → `a/b.suffix`).
+#[must_use]
+pub fn beside(path: &Path, suffix: &str) -> std::path::PathBuf {
+    let stem = path
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "output".into());
+    path.with_file_name(format!("{stem}.{suffix}"))
+}
+
+fn append_log(path: &Path, point: &CurvePoint, seconds: f64) -> Result<(), RlError> {
+    use std::io::Write;
+    let io = |e: std::io::Error| RlError::File {
+        path: path.display().to_string(),
+        message: format!("cannot append to the evaluation log: {e}"),
+    };
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(io)?;
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .map_err(io)?;
+    let line = serde_json::json!({
+        "step": point.step,
+        "mean_return": point.mean_return,
+        "mean_score": point.mean_score,
+        "score_interval": point.score_interval,
+        "mean_length": point.mean_length,
+        "seconds": seconds,
+    });
+    writeln!(file, "{line}").map_err(io)
+}
+
+/// Trains to `schedule.steps`, writing the snapshots, the evaluation log, the medium snapshot
+/// and the state checkpoints of `files` as `schedule` says, and the final policy; returns the
+/// policy's content hash.
+///
+/// # Errors
+/// An invalid schedule, training errors, or a file that cannot be written.
+pub fn run_to<E: Environment>(
+    trainer: &mut Trainer<E>,
+    schedule: &RunSchedule,
+    files: &RunFiles,
+    mut event: impl FnMut(RunEvent<'_>),
+) -> Result<String, RlError> {
+    schedule.validate()?;
+    let mut medium_done = schedule.medium_done;
+    let start = std::time::Instant::now();
+    let mut last_state = trainer.step();
+    while trainer.step() < schedule.steps {
+        let r = trainer.step_once()?;
+        event(RunEvent::Step(r.step));
+        if schedule.save_at.contains(&r.step) {
+            let path = beside(&files.policy, &format!("step-{}.safetensors", r.step));
+            trainer.policy()?.save(&path)?;
+            event(RunEvent::Snapshot(&path));
+        }
+        if let Some(p) = r.evaluation {
+            append_log(&files.log, &p, start.elapsed().as_secs_f64())?;
+            event(RunEvent::Evaluated(&p));
+            if let Some(m) = schedule
+                .medium_score
+                .filter(|&m| !medium_done && p.mean_score >= m)
+            {
+                trainer.policy()?.save(&files.medium)?;
+                medium_done = true;
+                event(RunEvent::Medium {
+                    path: &files.medium,
+                    score: p.mean_score,
+                    threshold: m,
+                });
+            }
+        }
+        if r.episode_end.is_some() && r.step - last_state >= schedule.state_every {
+            trainer.state()?.save(&files.state)?;
+            trainer.policy()?.save(&files.policy)?;
+            last_state = r.step;
+        }
+    }
+    if trainer.at_episode_boundary() && trainer.step() > last_state {
+        trainer.state()?.save(&files.state)?;
+    }
+    trainer.policy()?.save(&files.policy)
+}

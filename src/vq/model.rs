@@ -95,6 +95,20 @@ impl Default for VqVaeConfig {
 }
 
 impl VqVaeConfig {
+    /// The settings of the TOML file at `path` (such as `models/vqvae.toml`), not yet validated.
+    ///
+    /// # Errors
+    /// [`VqError::Format`] for a file that cannot be read or is not a VQ-VAE config.
+    pub fn read(path: &Path) -> Result<Self, VqError> {
+        let format = |message: String| VqError::Format {
+            path: path.display().to_string(),
+            message,
+        };
+        let text =
+            std::fs::read_to_string(path).map_err(|e| format(format!("cannot read: {e}")))?;
+        toml::from_str(&text).map_err(|e| format(format!("not a VQ-VAE config: {e}")))
+    }
+
     /// The learning rate of epoch `epoch` (1-based) under [`VqVaeConfig::lr_steps`].
     pub fn lr_at(&self, epoch: usize) -> f64 {
         self.lr_steps

@@ -7,6 +7,7 @@ use std::path::Path;
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::LocomotionError;
 use super::env::LocomotionEnv;
@@ -30,6 +31,76 @@ impl Pose {
             bodies: env.body_positions().into_iter().map(|(_, p)| p).collect(),
         }
     }
+}
+
+/// Which rows of a trajectory to draw: one row, or `frames` rows evenly spaced from the first
+/// to the last.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Frames {
+    /// The row of that index.
+    Row(usize),
+    /// This many rows (at least 1, at most the table's).
+    Spaced(usize),
+}
+
+/// The qpos vectors of `frames` rows of a trajectory table of `task` (columns `qpos_0…` of a
+/// plan or episode file, or `qpos0_0…` of a recorded trace).
+///
+/// # Errors
+/// [`LocomotionError::Format`] for a table without the task's qpos columns, without rows, or a
+/// row past the last one.
+pub fn qpos_rows(
+    table: &crate::env::trace::Table,
+    task: Task,
+    frames: Frames,
+    path: &str,
+) -> Result<Vec<Vec<f64>>, LocomotionError> {
+    let format = |message: String| LocomotionError::Format {
+        path: path.to_string(),
+        message,
+    };
+    let prefix = if table.has("qpos_0") {
+        "qpos_"
+    } else {
+        "qpos0_"
+    };
+    let names: Vec<String> = (0..task.nq()).map(|i| format!("{prefix}{i}")).collect();
+    let refs: Vec<&str> = names.iter().map(String::as_str).collect();
+    table.require(&refs).map_err(|e| {
+        format(format!(
+            "needs qpos_0..qpos_{} for {} ({e})",
+            task.nq() - 1,
+            task.id()
+        ))
+    })?;
+    if table.is_empty() {
+        return Err(format("no rows".into()));
+    }
+    let rows: Vec<usize> = match frames {
+        Frames::Row(r) if r >= table.len() => {
+            return Err(format(format!(
+                "row {r} is past the last row {}",
+                table.len() - 1
+            )));
+        }
+        Frames::Row(r) => vec![r],
+        Frames::Spaced(n) => {
+            let n = n.clamp(1, table.len());
+            (0..n)
+                .map(|k| {
+                    if n == 1 {
+                        0
+                    } else {
+                        k * (table.len() - 1) / (n - 1)
+                    }
+                })
+                .collect()
+        }
+    };
+    Ok(rows
+        .into_iter()
+        .map(|r| refs.iter().map(|n| table.get(r, n)).collect())
+        .collect())
 }
 
 /// Poses of a sequence of qpos vectors (forward kinematics only; velocities do not matter).
@@ -161,6 +232,9 @@ fn draw<DB: DrawingBackend>(
             ground.mix(0.35).filled(),
         )))
         .map_err(err)?;
+    // Vertical metres per pixel of the plotting area, for labels placed in pixels.
+    let metres_per_px = extent.z_span() / f64::from(chart.plotting_area().dim_in_pixel().1.max(1));
+    let above = Pos::new(HPos::Left, VPos::Bottom);
     if let Some(r) = options.roof {
         let red = RGBColor(210, 40, 40);
         chart
@@ -169,11 +243,13 @@ fn draw<DB: DrawingBackend>(
                 red.stroke_width(2),
             )))
             .map_err(err)?;
+        // Bottom-anchored a few pixels above the line, so that no width or height of the
+        // picture draws the line through the label.
         chart
             .draw_series(std::iter::once(Text::new(
                 format!("roof h_r = {r}"),
-                (extent.x.0 + 0.05, r + 0.04),
-                ("sans-serif", 13).into_font().color(&red),
+                (extent.x.0 + 0.05, r + 3.0 * metres_per_px),
+                ("sans-serif", 13).into_font().color(&red).pos(above),
             )))
             .map_err(err)?;
     }
@@ -218,8 +294,11 @@ fn draw<DB: DrawingBackend>(
         chart
             .draw_series(std::iter::once(Text::new(
                 format!("blue: {m} planned poses; orange: executed"),
-                (extent.x.0 + 0.05, extent.z.0 + 0.04),
-                ("sans-serif", 13).into_font().color(&RGBColor(40, 80, 200)),
+                (extent.x.0 + 0.05, extent.z.0 + 3.0 * metres_per_px),
+                ("sans-serif", 13)
+                    .into_font()
+                    .color(&RGBColor(40, 80, 200))
+                    .pos(above),
             )))
             .map_err(err)?;
     }
