@@ -573,3 +573,87 @@ fn cli_scenes_lists_the_roof_scenes() {
     }
     assert!(v["scenes"].as_array().unwrap().len() >= 4);
 }
+
+/// Specification check 12 on the shipped graphs and the real roof scenes: the pruning rule
+/// agrees on every node with the rule written out from gymnasium's constants (margin
+/// `h_r − z ≥ 0`, `healthy_z_range`, `healthy_angle_range`, Hopper's `healthy_state_range` on
+/// `state_vector()[2:]`), and every route of the pruned table runs through safe nodes only.
+/// Control: without pruning, routes run through the nodes the rule excludes.
+#[test]
+fn shipped_graphs_route_only_through_nodes_safe_under_the_real_roofs() {
+    use g2sd::locomotion::graph::node_safe;
+    use g2sd::locomotion::{CostWeights, LocoGraph, LocoNode, LocoVqVae, RouteTable};
+    // Observations are qpos[1..] then qvel: obs[0] is the torso height, obs[1] its pitch.
+    let oracle = |task: &str, roof: f64, p: &[f64]| {
+        let open = |x: f64, lo: f64, hi: f64| lo < x && x < hi;
+        let healthy = if task == "hopper" {
+            open(p[0], 0.7, f64::INFINITY)
+                && open(p[1], -0.2, 0.2)
+                && p[1..].iter().all(|&v| open(v, -100.0, 100.0))
+        } else {
+            open(p[0], 0.8, 2.0) && open(p[1], -1.0, 1.0)
+        };
+        roof - p[0] >= 0.0 && healthy
+    };
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let mut pruned_somewhere = 0;
+    for (task, env, scene) in [
+        ("hopper", "Hopper-v4", "hopper-roof"),
+        ("hopper", "Hopper-v4", "hopper-roof-tight"),
+        ("walker2d", "Walker2d-v4", "walker2d-roof"),
+        ("walker2d", "Walker2d-v4", "walker2d-roof-tight"),
+    ] {
+        let vq =
+            LocoVqVae::load(&root.join(format!("models/loco/{task}-vqvae.safetensors"))).unwrap();
+        let graph = LocoGraph::load(
+            &root.join(format!("models/loco/{task}-graph.json")),
+            &vq.content_hash().unwrap(),
+            env,
+        )
+        .unwrap();
+        let scene = RoofScene::load(scene).unwrap();
+        let excluded: Vec<u32> = graph
+            .nodes
+            .iter()
+            .filter(|n| !oracle(task, scene.roof, &n.prototype))
+            .map(|n| n.code)
+            .collect();
+        for n in &graph.nodes {
+            assert_eq!(
+                node_safe(n, &scene, 0.0),
+                !excluded.contains(&n.code),
+                "{}: node {} (prototype {:?})",
+                scene.name,
+                n.code,
+                &n.prototype[..2]
+            );
+        }
+        let safe = |n: &LocoNode| node_safe(n, &scene, 0.0);
+        let table = RouteTable::new(&graph, &safe, CostWeights::default());
+        let routes: Vec<_> = table.routes.values().flatten().collect();
+        assert!(!routes.is_empty(), "{}: no route at all", scene.name);
+        for r in &routes {
+            assert!(
+                r.codes.iter().all(|c| !excluded.contains(c)),
+                "{}: route {:?} through an excluded node",
+                scene.name,
+                r.codes
+            );
+        }
+        if !excluded.is_empty() {
+            pruned_somewhere += 1;
+            let open = RouteTable::new(&graph, &|_| true, CostWeights::default());
+            assert!(
+                open.routes
+                    .values()
+                    .flatten()
+                    .any(|r| r.codes.iter().any(|c| excluded.contains(c))),
+                "{}: the control routes around every excluded node",
+                scene.name
+            );
+        }
+    }
+    // The control bites on at least one of the four scenes (Walker2d under 1.3 m has prototypes
+    // above the roof).
+    assert!(pruned_somewhere >= 1);
+}

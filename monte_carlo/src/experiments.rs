@@ -482,27 +482,20 @@ where
     F: Fn(&mut rand_chacha::ChaCha8Rng) -> bool + Sync,
 {
     use crate::stats::SprtDecision;
-    let &SequentialParams {
-        theta,
-        delta,
-        alpha,
-        beta,
-        batch,
-        max_trials,
-        seed,
-    } = params;
+    let p = params;
     let out = crate::stats::sprt::run_sequential(
-        theta,
-        delta,
-        alpha,
-        beta,
-        batch,
-        max_trials,
+        p.theta,
+        p.delta,
+        p.alpha,
+        p.beta,
+        p.batch,
+        p.max_trials,
         |k, n| {
-            let batch_seed = seed.wrapping_add(k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+            let batch_seed = p.seed.wrapping_add(k.wrapping_mul(0x9E37_79B9_7F4A_7C15));
             Ok(parallel::count_events(batch_seed, n, &event))
         },
     )?;
+    let (theta, delta, alpha, beta, seed) = (p.theta, p.delta, p.alpha, p.beta, p.seed);
     let ci = clopper_pearson(out.events, out.trials, alpha)?;
     let (lo, hi) = (theta - delta, theta + delta);
     let (consistent, reading) = match out.decision {

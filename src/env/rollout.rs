@@ -6,9 +6,7 @@ use rand::SeedableRng;
 use serde::Serialize;
 
 use super::maze_env::episode_constants;
-use super::{
-    EnvError, MazeEnv, QIterationPlanner, Scene, State, WaypointController, check_position,
-};
+use super::{EnvError, MazeEnv, QIterationPlanner, Scene, State, WaypointController};
 
 /// One executed step of an expert rollout.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -62,20 +60,9 @@ pub fn expert_rollout(
     goal: [f64; 2],
     seed: u64,
 ) -> Result<ExpertRollout, EnvError> {
+    scene.check_query("start", start)?;
+    scene.check_query("goal", goal)?;
     let layout = scene.layout();
-    check_position(&layout, "start", start)?;
-    check_position(&layout, "goal", goal)?;
-    for (what, p) in [("start", start), ("goal", goal)] {
-        let margin = scene.margin(p);
-        if margin < 0.0 {
-            return Err(EnvError::InUnsafeSet {
-                what: what.into(),
-                pos: p,
-                margin,
-                scene: scene.name.clone(),
-            });
-        }
-    }
     let mut env = MazeEnv::new(&layout);
     env.reset_to(State::new(start, [0.0, 0.0]))?;
     env.set_target(goal);

@@ -141,6 +141,22 @@ fn position(d: &Dataset, i: usize) -> [f64; 2] {
 }
 
 impl LatentGraph {
+    /// Refuses a VQ-VAE of content hash `vq_hash` that this graph was not built with: the
+    /// codes it assigns would name other nodes.
+    ///
+    /// # Errors
+    /// [`GraphError::Mismatch`] naming both hashes and the fix.
+    pub fn check_encoder(&self, vq_hash: &str) -> Result<(), GraphError> {
+        if self.encoder_hash == vq_hash {
+            return Ok(());
+        }
+        Err(GraphError::Mismatch(format!(
+            "the graph was built with VQ-VAE {} but the VQ-VAE is {vq_hash}; rebuild the graph \
+             with `g2sd graph build` or pass the matching checkpoint",
+            self.encoder_hash
+        )))
+    }
+
     /// Builds the graph from a dataset, the code of every row, and the prototype of every code.
     ///
     /// # Errors

@@ -218,13 +218,9 @@ impl G2sdPlanner {
         scene: Scene,
         config: G2sdConfig,
     ) -> Result<Self, PlanError> {
-        let vq_hash = vq.content_hash()?;
-        if graph.encoder_hash != vq_hash {
-            return Err(PlanError::Mismatch(format!(
-                "the graph was built with VQ-VAE {} but the VQ-VAE given is {vq_hash}; rebuild the graph",
-                graph.encoder_hash
-            )));
-        }
+        graph
+            .check_encoder(&vq.content_hash()?)
+            .map_err(|e| PlanError::Mismatch(e.to_string()))?;
         super::require_flat_model(&model)?;
         model
             .unet()

@@ -199,7 +199,7 @@ pub fn load_graph_and_vqvae(
     let g = LatentGraph::load(graph)?;
     let (vq, _) = VqVae::load(vqvae)?;
     let hash = vq.content_hash()?;
-    if g.encoder_hash != hash {
+    if g.check_encoder(&hash).is_err() {
         return Err(MethodError::EncoderMismatch {
             graph: graph.display().to_string(),
             expected: g.encoder_hash,

@@ -419,14 +419,9 @@ pub fn check_graph_inputs(
             graph.dataset_hash
         )));
     }
-    if graph.encoder_hash != encoder_hash {
-        return Err(ReportError::Mismatch(format!(
-            "the graph was built with VQ-VAE {} but the VQ-VAE is {encoder_hash}; rebuild it \
-             with `g2sd graph build` or pass the matching checkpoint",
-            graph.encoder_hash
-        )));
-    }
-    Ok(())
+    graph
+        .check_encoder(encoder_hash)
+        .map_err(|e| ReportError::Mismatch(e.to_string()))
 }
 
 /// Draws `n` start/goal pairs: a random free cell's centre plus uniform noise in `±0.3`, kept
