@@ -149,15 +149,14 @@ pub fn plan(a: PlanArgs) -> anyhow::Result<ExitCode> {
     let limit = g2sd::env::maze_env::episode_constants(scene.layout).0;
     let result = rollout(&scene, &episode, &plan, limit, true);
     // The pruned graph, once: the planner's own (G2SD), else loaded for the overlay only.
-    let loaded = if a.graph_overlay && planner.safe_graph().is_none() {
-        Some(g2sd::planners::load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?.0)
-    } else {
-        None
-    };
-    let safe = match (planner.safe_graph(), &loaded) {
-        (Some(safe), _) => Some(safe),
-        (None, Some(graph)) => Some(SafeGraph::new(graph, &scene, a.models.prune.config()?)?),
-        (None, None) => None,
+    let loaded;
+    let safe = match planner.safe_graph() {
+        Some(safe) => Some(safe),
+        None if a.graph_overlay => {
+            loaded = g2sd::planners::load_graph_and_vqvae(&a.models.graph, &a.models.vqvae)?.0;
+            Some(SafeGraph::new(&loaded, &scene, a.models.prune.config()?)?)
+        }
+        None => None,
     };
     if let Some(path) = &a.certificate {
         let route = match (&plan.route, &safe) {

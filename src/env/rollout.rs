@@ -152,10 +152,17 @@ mod tests {
         assert_eq!(run.csv().lines().count(), run.steps + 1);
         let first = run.trajectory[0];
         assert_eq!((first.t, first.state.pos), (0, [1.0, 1.0]));
-        // The goal is reached within 0.5 (the controller's done test), ball at rest-ish.
+        // The goal is reached within 0.5 (the controller's done test).
         let end = run.final_state;
         assert!(((end[0] - 7.0).powi(2) + (end[1] - 10.0).powi(2)).sqrt() < 0.5);
-        assert!(run.min_margin <= scene.margin([1.0, 1.0]));
+        // The least margin is over every state visited: the recorded pre-step states and the
+        // final one.
+        let least = run
+            .trajectory
+            .iter()
+            .map(|r| r.margin)
+            .fold(scene.margin([end[0], end[1]]), f64::min);
+        assert_eq!(run.min_margin, least);
     }
 
     #[test]
