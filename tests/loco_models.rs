@@ -758,6 +758,220 @@ mod stitching {
 
     /// G2SD on the fixture with an unguided sampler, bridges of the graph's N and a fallback
     /// horizon of 16, its cache drawn from `seed`.
+    fn key_of(f: &Fixture, seed: u64) -> g2sd::locomotion::CacheKey {
+        g2sd::locomotion::CacheKey {
+            env: f.model.preset.env.clone(),
+            model_hash: f.model.content_hash().unwrap(),
+            graph_hash: f.graph.content_hash().unwrap(),
+            guide_hash: None,
+            guide: None,
+            grounding: Grounding::Prototype,
+            segment: f.graph.horizon,
+            seed,
+        }
+    }
+
+    #[test]
+    fn a_cache_file_built_up_front_plans_the_bits_of_lazy_filling() {
+        use g2sd::locomotion::{EdgeCache, EdgeSet};
+        let f = fixture("cache-file");
+        let table = RouteTable::new(&f.graph, &|_| true, CostWeights::default());
+        let (obs, code) = start(&f, 12);
+        let plan_of =
+            |p: &mut G2sdPlanner<'_>| p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(3)).unwrap();
+        let plan_with = |p: &mut G2sdPlanner<'_>| plan_of(p).normalized.concat();
+        // Lazy: the planner fills the route's tail edges as the call needs them, and the call's
+        // record says so.
+        let mut lazy = planner_of(&f, &table, 9);
+        let first = plan_of(&mut lazy);
+        let want = first.normalized.concat();
+        let route = table.routes[&code].clone().unwrap().codes;
+        let m = route.len() - 1;
+        assert!(m >= 3);
+        assert_eq!(lazy.stats().cache_misses, m - 1);
+        let call = first.g2sd.clone().unwrap();
+        assert_eq!(
+            (call.code, &call.route, call.recovery),
+            (code, &route, None)
+        );
+        assert_eq!((call.cache_hits, call.cache_misses), (0, m - 1));
+        // Up front: every route edge of the table, filled in reverse order, saved and read back.
+        let edges = EdgeSet::Routes.edges(&f.graph, &table);
+        assert!(edges.len() >= lazy.cache_len());
+        let mut builder = planner_of(&f, &table, 9);
+        for &(a, b) in edges.iter().rev() {
+            builder.edge_bridge(a, b).unwrap();
+        }
+        let cache = EdgeCache {
+            key: key_of(&f, 9),
+            bridges: builder.into_bridges(),
+            code_version: String::new(),
+            content_hash: String::new(),
+        };
+        let path = tmp("edges.safetensors");
+        let hash = cache.save(&path).unwrap();
+        let read = EdgeCache::load(&path).unwrap();
+        assert_eq!(read.content_hash, hash);
+        assert_eq!(read.key, cache.key);
+        assert_eq!(read.bridges.len(), edges.len());
+        let mut cached = planner_of(&f, &table, 9)
+            .with_cache(&read, &key_of(&f, 9))
+            .unwrap();
+        let cached_plan = plan_of(&mut cached);
+        let call = cached_plan.g2sd.clone().unwrap();
+        assert_eq!((call.cache_hits, call.cache_misses), (m - 1, 0));
+        let got = cached_plan.normalized.concat();
+        assert_eq!(
+            got.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+            want.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        );
+        // Every tail edge came from the file.
+        assert_eq!(cached.stats().cache_misses, 0);
+        assert_eq!(cached.stats().cache_hits, lazy.stats().cache_misses);
+        // Control: bridges of another seed under this key give other bits, so the equality
+        // above is not vacuous.
+        let mut other = planner_of(&f, &table, 10);
+        for &(a, b) in &edges {
+            other.edge_bridge(a, b).unwrap();
+        }
+        let forged = EdgeCache {
+            bridges: other.into_bridges(),
+            ..read.clone()
+        };
+        let mut wrong = planner_of(&f, &table, 9)
+            .with_cache(&forged, &key_of(&f, 9))
+            .unwrap();
+        assert_ne!(plan_with(&mut wrong), want);
+        // A cache of another key is refused, naming the field.
+        let e = planner_of(&f, &table, 10)
+            .with_cache(&read, &key_of(&f, 10))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("seed 9") && e.contains("cache build"), "{e}");
+        let e = planner_of(&f, &table, 9)
+            .with_cache(
+                &read,
+                &g2sd::locomotion::CacheKey {
+                    model_hash: "0".repeat(64),
+                    ..key_of(&f, 9)
+                },
+            )
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("denoiser"), "{e}");
+        // A truncated file is refused, and the `all` set is every non-loop graph edge.
+        let bytes = std::fs::read(&path).unwrap();
+        let cut = tmp("edges-cut.safetensors");
+        std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+        let e = EdgeCache::load(&cut).unwrap_err().to_string();
+        assert!(e.contains("truncated") && e.contains("cache build"), "{e}");
+        let all = EdgeSet::All.edges(&f.graph, &table);
+        let loops = f.graph.edges.iter().filter(|e| e.from == e.to).count();
+        assert_eq!(all.len(), f.graph.edges.len() - loops);
+    }
+
+    /// `loco cache build`'s library call through the method factory: the bridges do not depend
+    /// on the worker count, and an evaluation given the file records the same episodes as one
+    /// that fills the cache lazily, with every tail bridge a hit.
+    #[cfg(feature = "mujoco")]
+    #[test]
+    fn the_built_cache_is_independent_of_workers_and_changes_no_episode() {
+        use g2sd::locomotion::EdgeSet;
+        use g2sd::locomotion::methods::{self, MethodFiles, MethodInputs, MethodOptions};
+        let mut f = fixture("cache-build");
+        // Healthy prototypes under the real roof (the synthetic ones are not): a reset pose of
+        // the simulator, a little apart per code.
+        let mut env =
+            g2sd::env::locomotion::LocomotionEnv::new(g2sd::env::locomotion::Task::Hopper).unwrap();
+        let pose = env.reset_seeded(0);
+        for node in &mut f.graph.nodes {
+            let mut p = pose.clone();
+            p[0] += 1e-3 * f64::from(node.code);
+            node.prototype = p.clone();
+            node.member_mean = p.clone();
+            node.member_min = p.clone();
+            node.member_max = p;
+        }
+        let (model, vq, graph) = (
+            tmp("cb-model.safetensors"),
+            tmp("cb-vq.safetensors"),
+            tmp("cb-graph.json"),
+        );
+        f.model.save(&model).unwrap();
+        f.vq.save(&vq, &[]).unwrap();
+        f.graph.save(&graph).unwrap();
+        let files = MethodFiles {
+            scene: "hopper-roof".into(),
+            model,
+            graph: Some(graph),
+            vqvae: Some(vq),
+            ..MethodFiles::default()
+        };
+        let opts = MethodOptions {
+            horizon: 16,
+            max_steps: 3,
+            ..MethodOptions::paper()
+        };
+        let inp = MethodInputs::load(files.clone()).unwrap();
+        let one = methods::build_edge_cache(&opts, &inp, EdgeSet::All, 1, &|_| {}).unwrap();
+        let three = methods::build_edge_cache(&opts, &inp, EdgeSet::All, 3, &|_| {}).unwrap();
+        assert_eq!(one.bridges.len(), 15);
+        assert_eq!(one.key, methods::cache_key(&opts, &inp).unwrap());
+        for (e, t) in &one.bridges {
+            assert_eq!(bits(t), bits(&three.bridges[e]), "edge {e:?}");
+        }
+        let path = tmp("cb-cache.safetensors");
+        one.save(&path).unwrap();
+        let cached = MethodInputs::load(MethodFiles {
+            edge_cache: Some(path.clone()),
+            ..files.clone()
+        })
+        .unwrap();
+        let lazy_run = methods::evaluate("g2sd", &opts, &inp, 2, 1, &|_| {}).unwrap();
+        let cached_run = methods::evaluate("g2sd", &opts, &cached, 2, 1, &|_| {}).unwrap();
+        let calls = |r: &g2sd::locomotion::results::MethodRun| -> Vec<_> {
+            r.episodes
+                .iter()
+                .flat_map(|e| e.calls.iter().map(|c| c.g2sd.clone().unwrap()))
+                .collect()
+        };
+        let (lazy, with) = (calls(&lazy_run), calls(&cached_run));
+        assert!(
+            lazy.iter().map(|c| c.cache_misses).sum::<usize>() > 0,
+            "{lazy:?}"
+        );
+        assert!(
+            lazy.iter().all(|c| !c.route.is_empty()),
+            "no fallback: {lazy:?}"
+        );
+        assert_eq!(with.iter().map(|c| c.cache_misses).sum::<usize>(), 0);
+        for (a, b) in lazy_run.episodes.iter().zip(&cached_run.episodes) {
+            assert_eq!(a.first_plan, b.first_plan);
+            assert_eq!(a.executed_qpos, b.executed_qpos);
+            assert_eq!(a.episode_return.to_bits(), b.episode_return.to_bits());
+        }
+        assert_eq!(cached_run.models[0].role, "edge-cache");
+        // A cache built under another seed is refused before any episode, naming the seed.
+        let reseeded = MethodOptions { seed: 1, ..opts };
+        let e = methods::evaluate("g2sd", &reseeded, &cached, 1, 1, &|_| {})
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("seed 0") && e.contains("cache build"), "{e}");
+        // The connector ablation draws no bridge, so a cache given with it is an error.
+        let linear = MethodOptions {
+            connector: Some(g2sd::locomotion::Connector::Linear),
+            ..opts
+        };
+        let e = methods::evaluate("g2sd", &linear, &cached, 1, 1, &|_| {})
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("--connector"), "{e}");
+    }
+
     fn planner_of<'a>(f: &'a Fixture, table: &'a RouteTable, seed: u64) -> G2sdPlanner<'a> {
         let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
         G2sdPlanner::new(
@@ -785,6 +999,12 @@ mod stitching {
         let mut p = planner_of(&f, &table, 0);
         let plan = p.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
         assert_eq!(p.stats().recoveries_neighbour, 1);
+        let call = plan.g2sd.clone().unwrap();
+        assert_eq!(
+            call.recovery,
+            Some(g2sd::locomotion::records::Recovery::Neighbour)
+        );
+        assert_eq!((call.code, call.route[0]), (code, code + 1));
         let m = (15 - (code + 1)) as usize;
         assert_eq!(plan.states.len(), 8 + m * 7);
         // With no safe out-neighbour (the whole chain below code + 2 unsafe), the nearest safe
@@ -806,8 +1026,12 @@ mod stitching {
             0,
         )
         .unwrap();
-        r.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
+        let near = r.plan(&obs, &mut ChaCha8Rng::seed_from_u64(2)).unwrap();
         assert_eq!(r.stats().recoveries_nearest, 1);
+        assert_eq!(
+            near.g2sd.unwrap().recovery,
+            Some(g2sd::locomotion::records::Recovery::Nearest)
+        );
         // No safe node at all: a counted fallback of the fallback horizon.
         let none = RouteTable::new(&f.graph, &|_| false, CostWeights::default());
         let sampler = DiffuserPlanner::new(&f.model, None, 16).unwrap();
@@ -826,6 +1050,10 @@ mod stitching {
         assert!(plan.fallback);
         assert_eq!(plan.states.len(), 16);
         assert_eq!(q.stats().fallbacks, 1);
+        assert!(
+            plan.g2sd.unwrap().route.is_empty(),
+            "a fallback has no route"
+        );
         // A graph of another VQ-VAE is refused by name.
         let mut other = f.graph.clone();
         other.vq_hash = "another".into();

@@ -43,6 +43,7 @@ impl LocoPlanner for Stub {
             fallback: false,
             sampling_seconds: 0.0,
             safety: None,
+            g2sd: None,
         })
     }
 }

@@ -150,6 +150,7 @@ mod table2 {
                 },
                 fallback: false,
                 safety: None,
+                g2sd: None,
             }],
             first_plan: Vec::new(),
             executed_qpos: Vec::new(),

@@ -8,6 +8,9 @@ use clap::{Args, Subcommand};
 /// Locomotion planning commands.
 #[derive(Debug, Subcommand)]
 pub enum LocoCmd {
+    /// G2SD's edge-bridge cache: `loco cache build` fills it up front.
+    #[command(subcommand)]
+    Cache(CacheCmd),
     /// Run planners over episodes of a roof scene and report Table 2's columns.
     Eval(EvalArgs),
     /// Build the locomotion latent graph of a dataset under a VQ-VAE and a value estimate.
@@ -17,6 +20,32 @@ pub enum LocoCmd {
     /// Table 2 from `loco eval` result files: our rows beside the paper's, with paired
     /// comparisons against G2SD (needs no MuJoCo); with --ablation, the β or connector table.
     Table(TableArgs),
+}
+
+/// `loco cache` commands.
+#[derive(Debug, Subcommand)]
+pub enum CacheCmd {
+    /// Sample G2SD's edge bridges up front (each from its own stream, so a planner given the
+    /// file plans the same bits as one that fills them lazily) and write them to a file for
+    /// `loco eval --cache` and `loco plan --cache`.
+    Build(CacheBuildArgs),
+}
+
+/// Arguments of `loco cache build`.
+#[derive(Debug, Args)]
+pub struct CacheBuildArgs {
+    #[command(flatten)]
+    planner: PlannerArgs,
+    /// Which edges: routes (every edge of the route table under the scene and pruning: all a
+    /// planner there can ask for) or all (every edge of the graph: a cache for any scene).
+    #[arg(long, default_value = "routes", value_parser = g2sd::locomotion::EdgeSet::parse)]
+    edges: g2sd::locomotion::EdgeSet,
+    /// Worker threads [default: the available cores].
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Output cache file (safetensors).
+    #[arg(long)]
+    out: PathBuf,
 }
 
 /// Arguments of `loco table`.
@@ -77,6 +106,10 @@ pub struct PlannerArgs {
     /// G2SD's VQ-VAE (the graph's).
     #[arg(long)]
     vqvae: Option<PathBuf>,
+    /// G2SD's edge cache (from `g2sd loco cache build` with the same files, seed and guidance);
+    /// without it the bridges are filled lazily, with the same bits.
+    #[arg(long)]
+    cache: Option<PathBuf>,
     /// G2SD's density weight β of the utility V = V_RL + β ln N.
     #[arg(long, default_value_t = 0.1)]
     beta: f64,
@@ -188,6 +221,7 @@ pub struct PlanArgs {
 /// Runs a `loco` command.
 pub fn run(cmd: LocoCmd) -> anyhow::Result<ExitCode> {
     match cmd {
+        LocoCmd::Cache(CacheCmd::Build(a)) => imp::cache_build(a),
         LocoCmd::Eval(a) => imp::eval(a),
         LocoCmd::Graph(a) => imp::graph(a),
         LocoCmd::Plan(a) => imp::plan(a),
@@ -237,7 +271,11 @@ mod imp {
     use std::process::ExitCode;
 
     use super::super::args::NEEDS_MUJOCO as HOW;
-    use super::{EvalArgs, GraphArgs, PlanArgs};
+    use super::{CacheBuildArgs, EvalArgs, GraphArgs, PlanArgs};
+
+    pub fn cache_build(_: CacheBuildArgs) -> anyhow::Result<ExitCode> {
+        anyhow::bail!("{HOW}")
+    }
 
     pub fn eval(_: EvalArgs) -> anyhow::Result<ExitCode> {
         anyhow::bail!("{HOW}")
@@ -264,7 +302,29 @@ mod imp {
     use g2sd::planners::QpSolver;
 
     use super::super::progress_bar;
-    use super::{EvalArgs, GraphArgs, PlanArgs, PlannerArgs};
+    use super::{CacheBuildArgs, EvalArgs, GraphArgs, PlanArgs, PlannerArgs};
+
+    pub fn cache_build(a: CacheBuildArgs) -> anyhow::Result<ExitCode> {
+        let (inp, opts) = inputs(&a.planner)?;
+        let workers = a
+            .workers
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        let todo = methods::edges_to_fill(&opts, &inp, a.edges)?.len();
+        let bar = progress_bar(todo as u64, "edges");
+        let started = std::time::Instant::now();
+        let cache = methods::build_edge_cache(&opts, &inp, a.edges, workers, &|_| bar.inc(1))?;
+        bar.finish_and_clear();
+        let hash = cache.save(&a.out)?;
+        eprintln!(
+            "wrote {}: {} edge bridges of {} rows ({todo} new) in {:.1} s, content hash {}",
+            a.out.display(),
+            cache.bridges.len(),
+            cache.key.segment,
+            started.elapsed().as_secs_f64(),
+            &hash[..12]
+        );
+        Ok(ExitCode::SUCCESS)
+    }
 
     pub fn graph(a: GraphArgs) -> anyhow::Result<ExitCode> {
         let data = g2sd::dataset::LocomotionDataset::load(&a.dataset)?;
@@ -325,8 +385,19 @@ mod imp {
             shd_low: a.shd_low.clone(),
             shd_high_value: unless(&a.shd_high_value),
             shd_low_value: unless(&a.shd_low_value),
+            edge_cache: a.cache.clone(),
         };
         let inp = MethodInputs::load(files)?;
+        if let Some(c) = inp.g2sd.as_ref().and_then(|g| g.cache.as_ref()) {
+            let now = g2sd::io::code_version();
+            if c.code_version != now {
+                eprintln!(
+                    "note: the edge cache was written by code version {} (this is {now}); its \
+                     bridges equal lazily filled ones only if the sampler's arithmetic is unchanged",
+                    c.code_version
+                );
+            }
+        }
         if let Some((safe, all)) = methods::g2sd_safe_nodes(&opts, &inp) {
             eprintln!("g2sd: {safe} of {all} nodes safe under {}", inp.scene.name);
         }

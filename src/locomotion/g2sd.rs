@@ -24,7 +24,9 @@ use std::time::Instant;
 use candle_core::Tensor;
 use serde::{Deserialize, Serialize};
 
+use super::edge_cache::{CacheKey, EdgeCache};
 use super::planner::{DiffuserPlanner, LocoPlan, LocoPlanner, plan_from_tensor};
+use super::records::{G2sdCall, Recovery};
 use super::{Connector, LocoDiffusionModel, LocoGraph, LocoVqVae, RouteTable};
 use crate::diffusion::DiffusionError;
 
@@ -71,6 +73,7 @@ pub struct G2sdPlanner<'a> {
     fallback_horizon: usize,
     cache_seed: u64,
     cache: HashMap<(u32, u32), Tensor>,
+    preloaded: Option<&'a EdgeCache>,
     stats: G2sdStats,
     connector: Option<(Connector, f64, ActionSource<'a>)>,
 }
@@ -131,13 +134,15 @@ impl<'a> G2sdPlanner<'a> {
             fallback_horizon,
             cache_seed,
             cache: HashMap::new(),
+            preloaded: None,
             stats: G2sdStats::default(),
             connector: None,
         })
     }
 
     /// The same planner with every bridge replaced by `connector` over rows `dt` seconds apart,
-    /// its actions from `actions` (the connector ablation).
+    /// its actions from `actions` (the connector ablation); cached diffusion bridges, stored or
+    /// given, are dropped.
     pub fn with_connector(
         mut self,
         connector: Connector,
@@ -146,7 +151,46 @@ impl<'a> G2sdPlanner<'a> {
     ) -> Self {
         self.connector = Some((connector, dt, actions));
         self.cache.clear();
+        self.preloaded = None;
         self
+    }
+
+    /// The same planner starting from the bridges of `cache` (built by `g2sd loco cache build`),
+    /// whose key must be `key`, this planner's ([`crate::locomotion::methods`] computes it from
+    /// the files and options). Cached bridges count as hits; edges the file lacks are filled
+    /// lazily as without it, so plans are the same bits with or without the file.
+    ///
+    /// # Errors
+    /// [`DiffusionError::Config`] for a cache of another key (the message names the field that
+    /// differs), or with a connector (which draws no diffusion bridge).
+    pub fn with_cache(
+        mut self,
+        cache: &'a EdgeCache,
+        key: &CacheKey,
+    ) -> Result<Self, DiffusionError> {
+        if self.connector.is_some() {
+            return Err(DiffusionError::Config(
+                "an edge cache holds diffusion bridges, but the connector ablation draws none; \
+                 drop --cache or --connector"
+                    .into(),
+            ));
+        }
+        if let Some(m) = cache.key.mismatch(key) {
+            return Err(DiffusionError::Config(m));
+        }
+        if cache.key.segment != self.segment {
+            return Err(DiffusionError::Config(format!(
+                "the edge cache holds bridges of {} rows, the graph's N is {}; rebuild it",
+                cache.key.segment, self.segment
+            )));
+        }
+        self.preloaded = Some(cache);
+        Ok(self)
+    }
+
+    /// The bridges this planner sampled itself (not those of a cache it was given), by edge.
+    pub fn into_bridges(self) -> std::collections::BTreeMap<(u32, u32), Tensor> {
+        self.cache.into_iter().collect()
     }
 
     /// A bridge of `segment` rows from observation `from` to `to`: diffusion (conditioned at
@@ -184,7 +228,7 @@ impl<'a> G2sdPlanner<'a> {
         self.stats
     }
 
-    /// Cached tail bridges.
+    /// Tail bridges this planner sampled and stored (a cache it was given not counted).
     pub fn cache_len(&self) -> usize {
         self.cache.len()
     }
@@ -205,7 +249,11 @@ impl<'a> G2sdPlanner<'a> {
     /// # Errors
     /// Sampling errors.
     pub fn edge_bridge(&mut self, a: u32, b: u32) -> Result<Tensor, DiffusionError> {
-        if let Some(t) = self.cache.get(&(a, b)) {
+        let stored = self
+            .cache
+            .get(&(a, b))
+            .or_else(|| self.preloaded.and_then(|c| c.bridges.get(&(a, b))));
+        if let Some(t) = stored {
             self.stats.cache_hits += 1;
             return Ok(t.clone());
         }
@@ -218,24 +266,34 @@ impl<'a> G2sdPlanner<'a> {
         Ok(t)
     }
 
-    /// The target of the online bridge and the route edges of the tail for observation `obs`,
-    /// or `None` for a fallback.
-    fn route(&mut self, obs: &[f64]) -> Result<Option<Leg>, DiffusionError> {
+    /// The leg of a call from observation `obs`: its code, route, recovery, online target and
+    /// tail edges (none for a fallback: no safe node reachable).
+    fn route(&mut self, obs: &[f64]) -> Result<Leg, DiffusionError> {
         let (codes, dists) = self
             .vq
             .encode_with_distances(&[obs.to_vec()])
             .map_err(|e| DiffusionError::Config(e.to_string()))?;
         let code = codes[0];
+        let mut leg = Leg {
+            code,
+            route: Vec::new(),
+            recovery: None,
+            target: None,
+            tail: Vec::new(),
+        };
         if self.table.safe.binary_search(&code).is_ok() {
             let Some(route) = self.table.routes.get(&code).cloned().flatten() else {
-                return Ok(None);
+                return Ok(leg);
             };
-            let tail = route.codes[1..].windows(2).map(|w| (w[0], w[1])).collect();
-            return Ok(Some((route.codes[1], tail)));
+            leg.tail = route.codes[1..].windows(2).map(|w| (w[0], w[1])).collect();
+            leg.target = Some(route.codes[1]);
+            leg.route = route.codes;
+            return Ok(leg);
         }
         let start = match self.table.recovery_neighbour(self.graph, code) {
             Some(z) => {
                 self.stats.recoveries_neighbour += 1;
+                leg.recovery = Some(Recovery::Neighbour);
                 z
             }
             None => {
@@ -245,22 +303,34 @@ impl<'a> G2sdPlanner<'a> {
                     .iter()
                     .min_by(|a, b| dists[**a as usize].total_cmp(&dists[**b as usize]))
                 else {
-                    return Ok(None);
+                    return Ok(leg);
                 };
                 self.stats.recoveries_nearest += 1;
+                leg.recovery = Some(Recovery::Nearest);
                 z
             }
         };
-        let tail = match self.table.routes.get(&start).cloned().flatten() {
-            Some(r) => r.codes.windows(2).map(|w| (w[0], w[1])).collect(),
-            None => Vec::new(),
-        };
-        Ok(Some((start, tail)))
+        leg.target = Some(start);
+        match self.table.routes.get(&start).cloned().flatten() {
+            Some(r) => {
+                leg.tail = r.codes.windows(2).map(|w| (w[0], w[1])).collect();
+                leg.route = r.codes;
+            }
+            None => leg.route = vec![start],
+        }
+        Ok(leg)
     }
 }
 
-/// The online bridge's target code and the tail's edges.
-type Leg = (u32, Vec<(u32, u32)>);
+/// One call's leg: the observation's code, the route from it (or from the recovery start), the
+/// recovery, the online bridge's target code (none: fall back) and the tail's edges.
+struct Leg {
+    code: u32,
+    route: Vec<u32>,
+    recovery: Option<Recovery>,
+    target: Option<u32>,
+    tail: Vec<(u32, u32)>,
+}
 
 /// Joins an online bridge and tail bridges: all rows of the first, rows `1 …` of the others.
 ///
@@ -292,18 +362,34 @@ impl LocoPlanner for G2sdPlanner<'_> {
         rng: &mut dyn rand::RngCore,
     ) -> Result<LocoPlan, DiffusionError> {
         let started = Instant::now();
-        let Some((target, tail_edges)) = self.route(obs)? else {
+        let leg = self.route(obs)?;
+        let mut call = G2sdCall {
+            code: leg.code,
+            route: leg.route,
+            recovery: leg.recovery,
+            cache_hits: 0,
+            cache_misses: 0,
+        };
+        let Some(target) = leg.target else {
             self.stats.fallbacks += 1;
             let x = self.sampler.sample(obs, None, self.fallback_horizon, rng)?;
-            return plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), true);
+            let mut plan = plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), true)?;
+            plan.g2sd = Some(call);
+            return Ok(plan);
         };
         let goal = self.ground(target)?;
         let online = self.bridge(obs, &goal, rng)?;
-        let tail = tail_edges
+        let before = self.stats;
+        let tail = leg
+            .tail
             .iter()
             .map(|&(a, b)| self.edge_bridge(a, b))
             .collect::<Result<Vec<_>, _>>()?;
+        call.cache_hits = self.stats.cache_hits - before.cache_hits;
+        call.cache_misses = self.stats.cache_misses - before.cache_misses;
         let x = stitch(&online, &tail)?;
-        plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), false)
+        let mut plan = plan_from_tensor(&x, self.model, started.elapsed().as_secs_f64(), false)?;
+        plan.g2sd = Some(call);
+        Ok(plan)
     }
 }

@@ -531,6 +531,16 @@ pub fn build_graph(
 }
 
 impl LocoGraph {
+    /// SHA-256 of the graph's JSON (every field, nodes and edges in their order): the identity
+    /// an edge cache is keyed by.
+    ///
+    /// # Errors
+    /// A message when the graph does not serialise (a non-finite number).
+    pub fn content_hash(&self) -> Result<String, String> {
+        let text = serde_json::to_vec(self).map_err(|e| e.to_string())?;
+        Ok(crate::io::sha256_hex([text.as_slice()]))
+    }
+
     /// Writes the graph as JSON, atomically.
     ///
     /// # Errors

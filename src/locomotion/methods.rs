@@ -12,8 +12,9 @@ use super::results::{
 use super::rhc::{EpisodeRecord, run_episodes, state_from_observation, summarise};
 use super::roof_filter::{LOCO_METHODS, roof_op};
 use super::{
-    Connector, DiffuserPlanner, G2sdPlanner, Grounding, GuideSettings, LocoDiffusionModel,
-    LocoPlanner, LocoVqVae, ShdModels, ShdPlanner, ValueGuideModel,
+    CacheKey, Connector, DiffuserPlanner, EdgeCache, EdgeSet, G2sdPlanner, Grounding,
+    GuideSettings, LocoDiffusionModel, LocoPlanner, LocoVqVae, ShdModels, ShdPlanner,
+    ValueGuideModel,
 };
 use crate::diffusion::DiffusionError;
 use crate::env::locomotion::{LocomotionEnv, RoofScene};
@@ -129,6 +130,8 @@ pub struct MethodFiles {
     pub shd_high_value: Option<PathBuf>,
     /// SHD's low-level value guide.
     pub shd_low_value: Option<PathBuf>,
+    /// G2SD's edge cache (`g2sd loco cache build`); none: filled lazily.
+    pub edge_cache: Option<PathBuf>,
 }
 
 /// G2SD's loaded graph and VQ-VAE.
@@ -137,6 +140,8 @@ pub struct G2sdInputs {
     pub vq: LocoVqVae,
     /// The latent graph built with it.
     pub graph: LocoGraph,
+    /// Edge bridges built up front (`g2sd loco cache build`), when a cache file was given.
+    pub cache: Option<EdgeCache>,
 }
 
 /// The loaded inputs of an evaluation.
@@ -194,7 +199,17 @@ impl MethodInputs {
                 let vq = LocoVqVae::load(vp).map_err(config)?;
                 let hash = vq.content_hash().map_err(config)?;
                 let graph = LocoGraph::load(gp, &hash, task).map_err(config)?;
-                Some(G2sdInputs { vq, graph })
+                let cache = files
+                    .edge_cache
+                    .as_deref()
+                    .map(EdgeCache::load)
+                    .transpose()?;
+                Some(G2sdInputs { vq, graph, cache })
+            }
+            (None, None) if files.edge_cache.is_some() => {
+                return Err(config(
+                    "--cache is G2SD's edge cache; it needs --graph and --vqvae",
+                ));
             }
             (None, None) => None,
             _ => return Err(config("G2SD needs both --graph and --vqvae")),
@@ -231,8 +246,18 @@ impl MethodInputs {
         })
     }
 
-    /// The model files and guidance of a method that has its own (SHD), for its result entry.
+    /// The model files and guidance of a method that has its own (SHD; G2SD given an edge
+    /// cache: the cache file), for its result entry.
     pub fn own_models(&self, method: &str) -> (Vec<ModelRef>, Option<GuideSettings>) {
+        let cache = self.g2sd.as_ref().and_then(|g| g.cache.as_ref());
+        if let (Some(c), Some(path), "g2sd") = (cache, &self.files.edge_cache, method) {
+            let file = ModelRef {
+                role: "edge-cache".into(),
+                path: path.display().to_string(),
+                content_hash: c.content_hash.clone(),
+            };
+            return (vec![file], None);
+        }
         match (&self.shd, method) {
             (Some(m), "shd") => (
                 m.files.clone(),
@@ -289,38 +314,23 @@ pub fn with_planner<R>(
             body(&make)
         }
         "g2sd" => {
-            let g2 = inp
-                .g2sd
-                .as_ref()
-                .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
-            if opts.route_rule.max_edges == Some(0) {
-                return Err(config(
-                    "--max-route-edges must be at least 1 (a route has an edge)",
-                ));
-            }
-            let weights = CostWeights {
-                beta: opts.beta,
-                ..Default::default()
+            let table = g2sd_route_table(opts, inp)?;
+            let cache = match inp.g2sd.as_ref().and_then(|g| g.cache.as_ref()) {
+                Some(_) if opts.connector.is_some() => {
+                    return Err(config(
+                        "an edge cache holds diffusion bridges, but the connector ablation \
+                         draws none; drop --cache or --connector",
+                    ));
+                }
+                Some(c) => Some((c, cache_key(opts, inp)?)),
+                None => None,
             };
-            let table = RouteTable::with_rule(
-                &g2.graph,
-                &|n| node_safe_by(n, scene, opts.prune_threshold, opts.prune),
-                weights,
-                opts.route_rule,
-            );
             let task = scene.task;
             let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                let sampler = DiffuserPlanner::new(model, g, opts.horizon)?;
-                let planner = G2sdPlanner::new(
-                    model,
-                    sampler,
-                    &g2.vq,
-                    &g2.graph,
-                    &table,
-                    Grounding::Prototype,
-                    opts.horizon,
-                    opts.seed,
-                )?;
+                let planner = g2sd_planner(opts, inp, &table)?;
+                if let Some((c, key)) = &cache {
+                    return Ok(Box::new(planner.with_cache(c, key)?));
+                }
                 let Some(c) = opts.connector else {
                     return Ok(Box::new(planner));
                 };
@@ -350,6 +360,170 @@ pub fn with_planner<R>(
             LOCO_METHODS.join(", ")
         ))),
     }
+}
+
+/// G2SD's route table under the evaluation's scene, pruning, β and routing rule.
+///
+/// # Errors
+/// [`DiffusionError::Config`] without G2SD's files, or for a route rule of no edges.
+pub fn g2sd_route_table(
+    opts: &MethodOptions,
+    inp: &MethodInputs,
+) -> Result<RouteTable, DiffusionError> {
+    let g2 = inp
+        .g2sd
+        .as_ref()
+        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    if opts.route_rule.max_edges == Some(0) {
+        return Err(config(
+            "--max-route-edges must be at least 1 (a route has an edge)",
+        ));
+    }
+    let weights = CostWeights {
+        beta: opts.beta,
+        ..Default::default()
+    };
+    Ok(RouteTable::with_rule(
+        &g2.graph,
+        &|n| node_safe_by(n, &inp.scene, opts.prune_threshold, opts.prune),
+        weights,
+        opts.route_rule,
+    ))
+}
+
+/// G2SD's diffusion planner (no connector, no cache) on `table`.
+///
+/// # Errors
+/// [`DiffusionError::Config`] without G2SD's files; as [`G2sdPlanner::new`].
+fn g2sd_planner<'p>(
+    opts: &MethodOptions,
+    inp: &'p MethodInputs,
+    table: &'p RouteTable,
+) -> Result<G2sdPlanner<'p>, DiffusionError> {
+    let g2 = inp
+        .g2sd
+        .as_ref()
+        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    let g = inp.guide.as_ref().map(|g| (g, inp.settings));
+    let sampler = DiffuserPlanner::new(&inp.model, g, opts.horizon)?;
+    G2sdPlanner::new(
+        &inp.model,
+        sampler,
+        &g2.vq,
+        &g2.graph,
+        table,
+        Grounding::Prototype,
+        opts.horizon,
+        opts.seed,
+    )
+}
+
+/// The key of the edge bridges G2SD's planner draws under these files and options.
+///
+/// # Errors
+/// [`DiffusionError::Config`] without G2SD's files; candle errors hashing the weights.
+pub fn cache_key(opts: &MethodOptions, inp: &MethodInputs) -> Result<CacheKey, DiffusionError> {
+    let g2 = inp
+        .g2sd
+        .as_ref()
+        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    Ok(CacheKey {
+        env: inp.model.preset.env.clone(),
+        model_hash: inp.model.content_hash()?,
+        graph_hash: g2.graph.content_hash().map_err(config)?,
+        guide_hash: inp.guide.as_ref().map(|g| g.content_hash()).transpose()?,
+        guide: inp.guide.as_ref().map(|_| inp.settings),
+        grounding: Grounding::Prototype,
+        segment: g2.graph.horizon,
+        seed: opts.seed,
+    })
+}
+
+/// The edges of `set` that [`build_edge_cache`] will draw: those a cache among the inputs lacks.
+///
+/// # Errors
+/// As [`g2sd_route_table`].
+pub fn edges_to_fill(
+    opts: &MethodOptions,
+    inp: &MethodInputs,
+    set: EdgeSet,
+) -> Result<Vec<(u32, u32)>, DiffusionError> {
+    let table = g2sd_route_table(opts, inp)?;
+    let g2 = inp
+        .g2sd
+        .as_ref()
+        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    let have = g2.cache.as_ref().map(|c| &c.bridges);
+    Ok(set
+        .edges(&g2.graph, &table)
+        .into_iter()
+        .filter(|e| have.is_none_or(|b| !b.contains_key(e)))
+        .collect())
+}
+
+/// Fills G2SD's edge cache up front (`g2sd loco cache build`): every edge of `set`, each from
+/// its own stream, split over `workers` threads (the bridges do not depend on the split);
+/// `on_done` sees the count of edges filled so far. With a cache among the inputs, its bridges
+/// are kept and only the edges it lacks are drawn.
+///
+/// # Errors
+/// As [`g2sd_route_table`] and [`cache_key`]; sampling errors; a cache among the inputs of
+/// another key.
+pub fn build_edge_cache(
+    opts: &MethodOptions,
+    inp: &MethodInputs,
+    set: EdgeSet,
+    workers: usize,
+    on_done: &(dyn Fn(usize) + Sync),
+) -> Result<EdgeCache, DiffusionError> {
+    if opts.connector.is_some() {
+        return Err(config(
+            "the connector ablation draws no diffusion bridge, so it has no edge cache; drop \
+             --connector",
+        ));
+    }
+    let table = g2sd_route_table(opts, inp)?;
+    let key = cache_key(opts, inp)?;
+    let mut bridges = std::collections::BTreeMap::new();
+    if let Some(c) = inp.g2sd.as_ref().and_then(|g| g.cache.as_ref()) {
+        if let Some(m) = c.key.mismatch(&key) {
+            return Err(config(m));
+        }
+        bridges.extend(c.bridges.iter().map(|(&e, t)| (e, t.clone())));
+    }
+    let todo = edges_to_fill(opts, inp, set)?;
+    let done = std::sync::atomic::AtomicUsize::new(0);
+    let workers = workers.clamp(1, todo.len().max(1));
+    let chunk = todo.len().div_ceil(workers).max(1);
+    let parts = std::thread::scope(|s| {
+        let handles: Vec<_> = todo
+            .chunks(chunk)
+            .map(|edges| {
+                let (table, done) = (&table, &done);
+                s.spawn(move || -> Result<_, DiffusionError> {
+                    let mut p = g2sd_planner(opts, inp, table)?;
+                    for &(a, b) in edges {
+                        p.edge_bridge(a, b)?;
+                        on_done(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                    }
+                    Ok(p.into_bridges())
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a cache worker panicked"))
+            .collect::<Result<Vec<_>, _>>()
+    })?;
+    for part in parts {
+        bridges.extend(part);
+    }
+    Ok(EdgeCache {
+        key,
+        bridges,
+        code_version: crate::io::code_version(),
+        content_hash: String::new(),
+    })
 }
 
 /// The safe nodes of G2SD's graph under the evaluation's scene and pruning, and the node count.
@@ -485,6 +659,7 @@ pub fn shipped_files(task: &str, dir: &std::path::Path) -> Option<MethodFiles> {
         shd_low,
         shd_high_value,
         shd_low_value,
+        edge_cache: None,
     })
 }
 

@@ -10,6 +10,7 @@
 //! hashes, and a Maze2D model given to a locomotion command (or the reverse) is refused by name.
 
 pub mod connectors;
+pub mod edge_cache;
 pub mod g2sd;
 pub mod graph;
 #[cfg(feature = "mujoco")]
@@ -30,6 +31,7 @@ pub mod vq;
 pub mod windows;
 
 pub use connectors::Connector;
+pub use edge_cache::{CacheKey, EDGE_CACHE_FORMAT, EdgeCache, EdgeSet};
 pub use g2sd::{G2sdPlanner, G2sdStats, Grounding, stitch};
 pub use graph::{CostWeights, LocoGraph, LocoNode, LocoRoute, RouteGoal, RouteRule, RouteTable};
 pub use model::{LOCO_MODEL_FORMAT, LOCO_STATE_FORMAT, LocoDiffusionModel};

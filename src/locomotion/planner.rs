@@ -35,6 +35,8 @@ pub struct LocoPlan {
     pub sampling_seconds: f64,
     /// The counts of the call's safety operation, for planners that have one.
     pub safety: Option<SafetyStats>,
+    /// G2SD's route, recovery and cache use in the call (G2SD only).
+    pub g2sd: Option<super::records::G2sdCall>,
 }
 
 /// A receding-horizon planner: one call per environment step.
@@ -206,6 +208,7 @@ pub fn plan_from_tensor(
         fallback,
         sampling_seconds,
         safety: None,
+        g2sd: None,
     })
 }
 

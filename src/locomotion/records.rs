@@ -20,6 +20,34 @@ pub struct PlanMargins {
     pub phi: f64,
 }
 
+/// How a G2SD call left an unsafe code (locomotion specification §3.5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recovery {
+    /// Through the safe out-neighbour of the highest transition probability.
+    Neighbour,
+    /// Through the safe code nearest the observation in latent space (flagged: no safe
+    /// out-neighbour).
+    Nearest,
+}
+
+/// What one G2SD call did (specification §7: the route, `M`, recovery, cache hits and misses).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct G2sdCall {
+    /// The observation's code.
+    pub code: u32,
+    /// The route's codes from its start (the code itself, or the recovery start) to its end;
+    /// empty for a fallback call.
+    pub route: Vec<u32>,
+    /// How an unsafe code was left, if it was.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recovery: Option<Recovery>,
+    /// Tail bridges taken from the cache in this call.
+    pub cache_hits: usize,
+    /// Tail bridges sampled and stored in this call.
+    pub cache_misses: usize,
+}
+
 /// What one planning call recorded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CallRecord {
@@ -37,6 +65,9 @@ pub struct CallRecord {
     /// reverse steps.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub safety: Option<SafetyStats>,
+    /// G2SD's route, recovery and cache use in the call (G2SD only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub g2sd: Option<G2sdCall>,
 }
 
 /// One episode under one planner.

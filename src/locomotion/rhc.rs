@@ -106,6 +106,7 @@ pub fn run_episode(
             margins: plan_margins(&plan, scene, norm),
             fallback: plan.fallback,
             safety: plan.safety,
+            g2sd: plan.g2sd.clone(),
         });
         if step == 0 {
             rec.first_plan = plan.states.clone();
