@@ -915,8 +915,8 @@ mod stitching {
             ..MethodOptions::paper()
         };
         let inp = MethodInputs::load(files.clone()).unwrap();
-        let one = methods::build_edge_cache(&opts, &inp, EdgeSet::All, 1, &|_| {}).unwrap();
-        let three = methods::build_edge_cache(&opts, &inp, EdgeSet::All, 3, &|_| {}).unwrap();
+        let one = methods::build_edge_cache(&opts, &inp, EdgeSet::All, 1, &|_, _| {}).unwrap();
+        let three = methods::build_edge_cache(&opts, &inp, EdgeSet::All, 3, &|_, _| {}).unwrap();
         assert_eq!(one.bridges.len(), 15);
         assert_eq!(one.key, methods::cache_key(&opts, &inp).unwrap());
         for (e, t) in &one.bridges {

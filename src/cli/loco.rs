@@ -309,17 +309,26 @@ mod imp {
         let workers = a
             .workers
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-        let todo = methods::edges_to_fill(&opts, &inp, a.edges)?.len();
-        let bar = progress_bar(todo as u64, "edges");
+        let had = inp
+            .g2sd
+            .as_ref()
+            .and_then(|g| g.cache.as_ref())
+            .map_or(0, |c| c.bridges.len());
+        let bar = progress_bar(0, "edges");
         let started = std::time::Instant::now();
-        let cache = methods::build_edge_cache(&opts, &inp, a.edges, workers, &|_| bar.inc(1))?;
+        let on_done = |done: usize, todo: usize| {
+            bar.set_length(todo as u64);
+            bar.set_position(done as u64);
+        };
+        let cache = methods::build_edge_cache(&opts, &inp, a.edges, workers, &on_done)?;
         bar.finish_and_clear();
         let hash = cache.save(&a.out)?;
         eprintln!(
-            "wrote {}: {} edge bridges of {} rows ({todo} new) in {:.1} s, content hash {}",
+            "wrote {}: {} edge bridges of {} rows ({} new) in {:.1} s, content hash {}",
             a.out.display(),
             cache.bridges.len(),
             cache.key.segment,
+            cache.bridges.len() - had,
             started.elapsed().as_secs_f64(),
             &hash[..12]
         );

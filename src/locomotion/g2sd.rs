@@ -178,12 +178,6 @@ impl<'a> G2sdPlanner<'a> {
         if let Some(m) = cache.key.mismatch(key) {
             return Err(DiffusionError::Config(m));
         }
-        if cache.key.segment != self.segment {
-            return Err(DiffusionError::Config(format!(
-                "the edge cache holds bridges of {} rows, the graph's N is {}; rebuild it",
-                cache.key.segment, self.segment
-            )));
-        }
         self.preloaded = Some(cache);
         Ok(self)
     }

@@ -315,42 +315,38 @@ pub fn with_planner<R>(
         }
         "g2sd" => {
             let table = g2sd_route_table(opts, inp)?;
-            let cache = match inp.g2sd.as_ref().and_then(|g| g.cache.as_ref()) {
-                Some(_) if opts.connector.is_some() => {
-                    return Err(config(
-                        "an edge cache holds diffusion bridges, but the connector ablation \
-                         draws none; drop --cache or --connector",
-                    ));
-                }
-                Some(c) => Some((c, cache_key(opts, inp)?)),
-                None => None,
-            };
+            let cache = g2sd_inputs(inp)?
+                .cache
+                .as_ref()
+                .map(|c| Ok::<_, DiffusionError>((c, cache_key(opts, inp)?)))
+                .transpose()?;
             let task = scene.task;
             let make = || -> Result<Box<dyn LocoPlanner + '_>, DiffusionError> {
-                let planner = g2sd_planner(opts, inp, &table)?;
-                if let Some((c, key)) = &cache {
-                    return Ok(Box::new(planner.with_cache(c, key)?));
-                }
-                let Some(c) = opts.connector else {
-                    return Ok(Box::new(planner));
-                };
-                let mut env = LocomotionEnv::new(task).map_err(config)?;
-                let dt = env.dt();
-                let source_kind = opts.action_source;
-                let source = move |s0: &[f64], s1: &[f64]| {
-                    let (qpos, qvel, _) = state_from_observation(task, s0);
-                    let (_, qvel_next, _) = state_from_observation(task, s1);
-                    let action = match source_kind {
-                        ActionSource::Shooting => env
-                            .shooting_action(&qpos, &qvel, &qvel_next, 5)
-                            .map(|(a, _)| a),
-                        ActionSource::Inverse => env
-                            .inverse_dynamics_action(&qpos, &qvel, &qvel_next)
-                            .map(|a| a.iter().map(|v| v.clamp(-1.0, 1.0)).collect()),
+                let mut planner = g2sd_planner(opts, inp, &table)?;
+                if let Some(c) = opts.connector {
+                    let mut env = LocomotionEnv::new(task).map_err(config)?;
+                    let dt = env.dt();
+                    let source_kind = opts.action_source;
+                    let source = move |s0: &[f64], s1: &[f64]| {
+                        let (qpos, qvel, _) = state_from_observation(task, s0);
+                        let (_, qvel_next, _) = state_from_observation(task, s1);
+                        let action = match source_kind {
+                            ActionSource::Shooting => env
+                                .shooting_action(&qpos, &qvel, &qvel_next, 5)
+                                .map(|(a, _)| a),
+                            ActionSource::Inverse => env
+                                .inverse_dynamics_action(&qpos, &qvel, &qvel_next)
+                                .map(|a| a.iter().map(|v| v.clamp(-1.0, 1.0)).collect()),
+                        };
+                        action.map_err(|e| DiffusionError::Hook(format!("connector action: {e}")))
                     };
-                    action.map_err(|e| DiffusionError::Hook(format!("connector action: {e}")))
-                };
-                Ok(Box::new(planner.with_connector(c, dt, Box::new(source))))
+                    planner = planner.with_connector(c, dt, Box::new(source));
+                }
+                // After the connector, so that the planner refuses a cache it would not use.
+                if let Some((c, key)) = &cache {
+                    planner = planner.with_cache(c, key)?;
+                }
+                Ok(Box::new(planner))
             };
             make()?;
             body(&make)
@@ -362,6 +358,16 @@ pub fn with_planner<R>(
     }
 }
 
+/// G2SD's loaded graph and VQ-VAE.
+///
+/// # Errors
+/// [`DiffusionError::Config`] when their files were not given.
+fn g2sd_inputs(inp: &MethodInputs) -> Result<&G2sdInputs, DiffusionError> {
+    inp.g2sd
+        .as_ref()
+        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))
+}
+
 /// G2SD's route table under the evaluation's scene, pruning, β and routing rule.
 ///
 /// # Errors
@@ -370,10 +376,7 @@ pub fn g2sd_route_table(
     opts: &MethodOptions,
     inp: &MethodInputs,
 ) -> Result<RouteTable, DiffusionError> {
-    let g2 = inp
-        .g2sd
-        .as_ref()
-        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    let g2 = g2sd_inputs(inp)?;
     if opts.route_rule.max_edges == Some(0) {
         return Err(config(
             "--max-route-edges must be at least 1 (a route has an edge)",
@@ -400,10 +403,7 @@ fn g2sd_planner<'p>(
     inp: &'p MethodInputs,
     table: &'p RouteTable,
 ) -> Result<G2sdPlanner<'p>, DiffusionError> {
-    let g2 = inp
-        .g2sd
-        .as_ref()
-        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    let g2 = g2sd_inputs(inp)?;
     let g = inp.guide.as_ref().map(|g| (g, inp.settings));
     let sampler = DiffuserPlanner::new(&inp.model, g, opts.horizon)?;
     G2sdPlanner::new(
@@ -423,10 +423,7 @@ fn g2sd_planner<'p>(
 /// # Errors
 /// [`DiffusionError::Config`] without G2SD's files; candle errors hashing the weights.
 pub fn cache_key(opts: &MethodOptions, inp: &MethodInputs) -> Result<CacheKey, DiffusionError> {
-    let g2 = inp
-        .g2sd
-        .as_ref()
-        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
+    let g2 = g2sd_inputs(inp)?;
     Ok(CacheKey {
         env: inp.model.preset.env.clone(),
         model_hash: inp.model.content_hash()?,
@@ -439,32 +436,10 @@ pub fn cache_key(opts: &MethodOptions, inp: &MethodInputs) -> Result<CacheKey, D
     })
 }
 
-/// The edges of `set` that [`build_edge_cache`] will draw: those a cache among the inputs lacks.
-///
-/// # Errors
-/// As [`g2sd_route_table`].
-pub fn edges_to_fill(
-    opts: &MethodOptions,
-    inp: &MethodInputs,
-    set: EdgeSet,
-) -> Result<Vec<(u32, u32)>, DiffusionError> {
-    let table = g2sd_route_table(opts, inp)?;
-    let g2 = inp
-        .g2sd
-        .as_ref()
-        .ok_or_else(|| config("g2sd needs --graph and --vqvae"))?;
-    let have = g2.cache.as_ref().map(|c| &c.bridges);
-    Ok(set
-        .edges(&g2.graph, &table)
-        .into_iter()
-        .filter(|e| have.is_none_or(|b| !b.contains_key(e)))
-        .collect())
-}
-
 /// Fills G2SD's edge cache up front (`g2sd loco cache build`): every edge of `set`, each from
 /// its own stream, split over `workers` threads (the bridges do not depend on the split);
-/// `on_done` sees the count of edges filled so far. With a cache among the inputs, its bridges
-/// are kept and only the edges it lacks are drawn.
+/// `on_done` sees the count of edges drawn so far and of those to draw. With a cache among the
+/// inputs, its bridges are kept and only the edges it lacks are drawn.
 ///
 /// # Errors
 /// As [`g2sd_route_table`] and [`cache_key`]; sampling errors; a cache among the inputs of
@@ -474,7 +449,7 @@ pub fn build_edge_cache(
     inp: &MethodInputs,
     set: EdgeSet,
     workers: usize,
-    on_done: &(dyn Fn(usize) + Sync),
+    on_done: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<EdgeCache, DiffusionError> {
     if opts.connector.is_some() {
         return Err(config(
@@ -484,16 +459,21 @@ pub fn build_edge_cache(
     }
     let table = g2sd_route_table(opts, inp)?;
     let key = cache_key(opts, inp)?;
+    let g2 = g2sd_inputs(inp)?;
     let mut bridges = std::collections::BTreeMap::new();
-    if let Some(c) = inp.g2sd.as_ref().and_then(|g| g.cache.as_ref()) {
+    if let Some(c) = &g2.cache {
         if let Some(m) = c.key.mismatch(&key) {
             return Err(config(m));
         }
         bridges.extend(c.bridges.iter().map(|(&e, t)| (e, t.clone())));
     }
-    let todo = edges_to_fill(opts, inp, set)?;
-    let done = std::sync::atomic::AtomicUsize::new(0);
-    let workers = workers.clamp(1, todo.len().max(1));
+    let todo: Vec<(u32, u32)> = set
+        .edges(&g2.graph, &table)
+        .into_iter()
+        .filter(|e| !bridges.contains_key(e))
+        .collect();
+    let (done, total) = (std::sync::atomic::AtomicUsize::new(0), todo.len());
+    let workers = workers.clamp(1, total.max(1));
     let chunk = todo.len().div_ceil(workers).max(1);
     let parts = std::thread::scope(|s| {
         let handles: Vec<_> = todo
@@ -504,7 +484,8 @@ pub fn build_edge_cache(
                     let mut p = g2sd_planner(opts, inp, table)?;
                     for &(a, b) in edges {
                         p.edge_bridge(a, b)?;
-                        on_done(done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1);
+                        let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+                        on_done(n, total);
                     }
                     Ok(p.into_bridges())
                 })
